@@ -1,0 +1,363 @@
+"""The race environment: N robots of one kind in one MJX world, each seeing its rivals' gaps.
+
+`RaceEnv.reset(key) -> RaceState` and `RaceEnv.step(state, action) -> RaceState` are pure and
+jittable; batched worlds come from `jax.vmap` over states. Every per-racer array has a leading
+racer axis N.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from mjx_race import physics as physics_lib
+from mjx_race.physics import RacerView
+from mjx_race.tasks import TASKS, PhysicsProfile, TaskConfig
+
+COMPETITION_MODES = ("relative", "none", "noise")
+LAYOUTS = ("vmap", "shared")
+DEFAULT_LAYOUT = "vmap"  # about 2x faster than `shared` at N = 5 on CPU (SPEC.md, benchmark)
+PAIR_SIZE = 2  # [x_j - x_i, v_j - v_i]
+ACTUATOR_QFRC_SKIP = 6  # Humanoid's observation drops the free joint's 6 actuator-force dofs
+ENV_OPTIONS = ("layout", "noise_scale")
+
+
+@struct.dataclass
+class RewardTerms:
+    """Weighted reward terms of one step, each [N]; their sum is the reward."""
+
+    forward: jax.Array
+    ctrl: jax.Array
+    contact: jax.Array
+    survive: jax.Array
+
+    def total(self) -> jax.Array:
+        return self.forward + self.ctrl + self.contact + self.survive
+
+
+@struct.dataclass
+class EpisodeStats:
+    """Per-racer statistics of the current episode up to this step, each [N]."""
+
+    episode_return: jax.Array
+    length: jax.Array
+    distance: jax.Array
+
+
+@struct.dataclass
+class RaceState:
+    """State of one race world after a step (or a reset). Arrays have a leading racer axis N."""
+
+    data: mjx.Data
+    obs: jax.Array  # [N, obs_size], the next step's input (after any auto-reset)
+    final_obs: jax.Array  # [N, obs_size], the observation this step led to, before any reset
+    reward: jax.Array  # [N]
+    terminated: jax.Array  # [N] bool, the racer fell during this step
+    truncated: jax.Array  # [N] bool, the time limit cut the racer's episode at this step
+    active: jax.Array  # [N] bool, the racer raced during this step: its transition counts
+    racing: jax.Array  # [N] bool, the racer takes part in the next step
+    done: jax.Array  # [] bool, the world was reset at the end of this step
+    x: jax.Array  # [N] forward position (held where the racer fell)
+    v: jax.Array  # [N] forward velocity (zero once fallen)
+    x_start: jax.Array  # [N] forward position at the episode's start
+    held_qpos: jax.Array  # [N, nq] where a fallen racer is held
+    step_count: jax.Array  # [] int32, steps of the current episode
+    terms: RewardTerms
+    episode: EpisodeStats
+    key: jax.Array
+
+
+class RaceEnv:
+    """A race of `num_racers` copies of one robot. Build it with `mjx_race.make`.
+
+    Attributes:
+      task: the robot's `TaskConfig` (overrides applied).
+      num_racers: N, the racers of one world.
+      competition: `relative`, `none` or `noise`: what the competitive part of the obs holds.
+      layout: `vmap` (N single-robot models) or `shared` (one model with N robots in lanes).
+      obs_slots: racers described by the competitive part (N, or N_train in `eval_env()`).
+      proprio_size, action_size, obs_size: sizes of one racer's s_i, action and [s_i, o_i].
+      dt: seconds per environment step.
+    """
+
+    def __init__(self, task_name: str, task: TaskConfig, num_racers: int, competition: str,
+                 layout: str = DEFAULT_LAYOUT, noise_scale: float = 1.0,
+                 obs_slots: int | None = None):
+        self.task_name, self.task, self.num_racers = task_name, task, num_racers
+        self.competition, self.layout, self.noise_scale = competition, layout, noise_scale
+        self.obs_slots = num_racers if obs_slots is None else obs_slots
+        needs_cfrc = "cfrc_ext" in "".join(task.obs_extras) or task.contact_cost_weight > 0
+        self.physics = physics_lib.make_physics(task, num_racers, layout, needs_cfrc)
+        single = physics_lib.single_model(task)
+        self.nq, self.nv, self.action_size = single.nq, single.nv, single.nu
+        self.dt = float(single.opt.timestep * task.frame_skip)
+        self.action_low = jnp.asarray(single.actuator_ctrlrange[:, 0], jnp.float32)
+        self.action_high = jnp.asarray(single.actuator_ctrlrange[:, 1], jnp.float32)
+        self._body_mass = jnp.asarray(single.body_mass, jnp.float32)
+        self._init_qpos = jnp.asarray(single.qpos0, jnp.float32)
+        self.proprio_size = int(proprio_obs(task, _rest_view(single)).shape[0])
+
+    def __repr__(self):
+        return (f"RaceEnv({self.task_name}, num_racers={self.num_racers}, "
+                f"competition={self.competition!r}, layout={self.layout!r})")
+
+    @property
+    def obs_size(self) -> int:
+        return self.proprio_size + PAIR_SIZE * self.obs_slots
+
+    def eval_env(self) -> "RaceEnv":
+        """The one-racer environment of the paper's evaluation: obs [s, zeros(2 N_train)]."""
+        return RaceEnv(
+            self.task_name, self.task, 1, "none", self.layout, self.noise_scale, self.obs_slots
+        )
+
+    # ---------------------------------------------------------------- reset
+
+    def reset(self, key: jax.Array) -> RaceState:
+        """A new world: every racer at x = 0 of its lane with Gymnasium's reset noise."""
+        key, world_key, obs_key = jax.random.split(key, 3)
+        data = self._fresh_data(world_key)
+        view = self.physics.view(data)
+        x = forward_position(self.task, view, self._body_mass)
+        zeros = jnp.zeros(self.num_racers)
+        racing = jnp.ones(self.num_racers, bool)
+        obs = self._observe(view, x, zeros, obs_key)
+        return RaceState(
+            data=data,
+            obs=obs,
+            final_obs=obs,
+            reward=zeros,
+            terminated=~racing,
+            truncated=~racing,
+            active=racing,
+            racing=racing,
+            done=jnp.array(False),
+            x=x,
+            v=zeros,
+            x_start=x,
+            held_qpos=view.qpos,
+            step_count=jnp.array(0, jnp.int32),
+            terms=RewardTerms(zeros, zeros, zeros, zeros),
+            episode=EpisodeStats(zeros, jnp.zeros(self.num_racers, jnp.int32), zeros),
+            key=key,
+        )
+
+    def _fresh_data(self, key: jax.Array) -> mjx.Data:
+        qpos_key, qvel_key = jax.random.split(key)
+        n, scale = self.num_racers, self.task.reset_noise_scale
+        qpos = self._init_qpos + jax.random.uniform(qpos_key, (n, self.nq), minval=-scale, maxval=scale)
+        if self.task.qvel_noise == "normal":
+            qvel = scale * jax.random.normal(qvel_key, (n, self.nv))
+        else:
+            qvel = jax.random.uniform(qvel_key, (n, self.nv), minval=-scale, maxval=scale)
+        return self.physics.init(qpos, qvel)
+
+    # ---------------------------------------------------------------- step
+
+    def step(self, state: RaceState, action: jax.Array) -> RaceState:
+        """Advances every racer by one environment step under action [N, action_size]."""
+        expected = (self.num_racers, self.action_size)
+        if tuple(action.shape) != expected:
+            raise ValueError(f"action must have shape {expected}, got {tuple(action.shape)}")
+        racing = state.racing
+        action = jnp.where(racing[:, None], jnp.clip(action, self.action_low, self.action_high), 0.0)
+        data = self.physics.step(state.data, action)
+        view = self.physics.view(data)
+        x_now = forward_position(self.task, view, self._body_mass)
+        velocity = (x_now - state.x) / self.dt
+        healthy = jax.vmap(is_healthy, (None, 0))(self.task, view)
+        terms = jax.tree.map(
+            lambda t: jnp.where(racing, t, 0.0), reward_terms(self.task, view, action, velocity, healthy)
+        )
+        racing_next = racing & healthy
+        step_count = state.step_count + 1
+        time_up = step_count >= self.task.episode_length
+        x = jnp.where(racing, x_now, state.x)
+        v = jnp.where(racing_next, velocity, 0.0)
+        key, obs_key, reset_key = jax.random.split(state.key, 3)
+        obs = jnp.where(racing[:, None], self._observe(view, x, v, obs_key), state.obs)
+        held_qpos = jnp.where(racing[:, None] & _finite_rows(view.qpos), view.qpos, state.held_qpos)
+        data = self.physics.set_state(
+            data,
+            jnp.where(racing_next[:, None], view.qpos, held_qpos),
+            jnp.where(racing_next[:, None], view.qvel, 0.0),
+        )
+        episode = _accumulate(state, terms.total(), racing, x)
+        stepped = state.replace(
+            data=data, obs=obs, final_obs=obs, reward=terms.total(), terminated=racing & ~healthy,
+            truncated=racing_next & time_up, active=racing, racing=racing_next,
+            done=time_up | ~jnp.any(racing_next), x=x, v=v, held_qpos=held_qpos,
+            step_count=step_count, terms=terms, episode=episode, key=key,
+        )
+        return self._auto_reset(stepped, reset_key)
+
+    def _auto_reset(self, state: RaceState, key: jax.Array) -> RaceState:
+        """Where the world is done, swaps in a new world, keeping this step's outcome fields."""
+        fresh = self.reset(key)
+        keep = dict(
+            final_obs=state.final_obs, reward=state.reward, terminated=state.terminated,
+            truncated=state.truncated, active=state.active, done=state.done, terms=state.terms,
+            episode=state.episode, key=state.key,
+        )
+        fresh = fresh.replace(**keep)
+        return jax.tree.map(lambda a, b: jnp.where(state.done, a, b), fresh, state)
+
+    # ---------------------------------------------------------------- observation
+
+    def _observe(self, view: RacerView, x: jax.Array, v: jax.Array, key: jax.Array) -> jax.Array:
+        """[N, obs_size]: each racer's proprioceptive state, then its competitive part."""
+        proprio = jax.vmap(proprio_obs, (None, 0))(self.task, view)
+        return jnp.concatenate([proprio, self._competitive(x, v, key)], axis=-1)
+
+    def _competitive(self, x: jax.Array, v: jax.Array, key: jax.Array) -> jax.Array:
+        """[N, 2 * obs_slots] competitive observation o_i = [x_j - x_i, v_j - v_i for all j]."""
+        shape = (self.num_racers, PAIR_SIZE * self.obs_slots)
+        if self.competition == "none":
+            return jnp.zeros(shape)
+        if self.competition == "noise":
+            return self.noise_scale * jax.random.normal(key, shape)
+        return competitive_obs(x, v)
+
+
+def _rest_view(model: mujoco.MjModel) -> RacerView:
+    """A RacerView of one racer at the model's rest state, for sizing the observation."""
+    mj_data = mujoco.MjData(model)
+    return RacerView(
+        qpos=jnp.asarray(mj_data.qpos), qvel=jnp.asarray(mj_data.qvel), xpos=jnp.asarray(mj_data.xpos),
+        xipos=jnp.asarray(mj_data.xipos), cinert=jnp.asarray(mj_data.cinert),
+        cvel=jnp.asarray(mj_data.cvel), cfrc_ext=jnp.asarray(mj_data.cfrc_ext),
+        qfrc_actuator=jnp.asarray(mj_data.qfrc_actuator),
+    )
+
+
+def _finite_rows(x: jax.Array) -> jax.Array:
+    """[N, 1] whether every entry of each racer's row is finite."""
+    return jnp.all(jnp.isfinite(x), axis=-1, keepdims=True)
+
+
+def _accumulate(state: RaceState, reward: jax.Array, racing: jax.Array, x: jax.Array) -> EpisodeStats:
+    """Episode statistics including this step; a world reset last step starts them anew."""
+    prev = jax.tree.map(lambda s: jnp.where(state.done, jnp.zeros_like(s), s), state.episode)
+    return EpisodeStats(
+        episode_return=prev.episode_return + reward,
+        length=prev.length + racing.astype(jnp.int32),
+        distance=x - state.x_start,
+    )
+
+
+# -------------------------------------------------------------------- task functions (one racer)
+
+
+def competitive_obs(x: jax.Array, v: jax.Array) -> jax.Array:
+    """[N, 2N]: row i is [x_j - x_i, v_j - v_i] for j = 0..N-1, from x [N] and v [N]."""
+    pairs = jnp.stack([x[None, :] - x[:, None], v[None, :] - v[:, None]], axis=-1)  # [N, N, 2]
+    return pairs.reshape(x.shape[0], -1)
+
+
+def proprio_obs(task: TaskConfig, view: RacerView) -> jax.Array:
+    """Gymnasium v5's `_get_obs()` of one racer (view without the racer axis)."""
+    blocks = [view.qpos[task.excluded_qpos :], jnp.clip(view.qvel, -task.clip_qvel, task.clip_qvel)]
+    lo, hi = task.contact_force_range
+    extras = {
+        "cfrc_ext_clipped": lambda: jnp.clip(view.cfrc_ext[1:], lo, hi).ravel(),
+        "cinert": lambda: view.cinert[1:].ravel(),
+        "cvel": lambda: view.cvel[1:].ravel(),
+        "qfrc_actuator": lambda: view.qfrc_actuator[ACTUATOR_QFRC_SKIP:],
+        "cfrc_ext": lambda: view.cfrc_ext[1:].ravel(),
+    }
+    blocks += [extras[name]() for name in task.obs_extras]
+    return jnp.concatenate(blocks).astype(jnp.float32)
+
+
+def forward_position(task: TaskConfig, view: RacerView, body_mass: jax.Array) -> jax.Array:
+    """[N] forward position of each racer, measured as the task's Gymnasium reward measures it."""
+    if task.forward_measure == "main_body_x":
+        return view.xpos[:, 1, 0]
+    if task.forward_measure == "mass_center_x":
+        return jnp.einsum("b,nb->n", body_mass, view.xipos[..., 0]) / jnp.sum(body_mass)
+    return view.qpos[:, 0]
+
+
+def is_healthy(task: TaskConfig, view: RacerView) -> jax.Array:
+    """Gymnasium v5's `is_healthy` of one racer; always true for tasks without a health check."""
+    qpos, qvel = view.qpos, view.qvel
+    z_lo, z_hi = task.healthy_z_range
+    if task.health_check == "none":
+        return jnp.array(True)
+    if task.health_check == "ant":
+        state = jnp.concatenate([qpos, qvel])
+        return jnp.all(jnp.isfinite(state)) & (z_lo <= qpos[2]) & (qpos[2] <= z_hi)
+    if task.health_check == "humanoid":
+        return (z_lo < qpos[2]) & (qpos[2] < z_hi)
+    a_lo, a_hi = task.healthy_angle_range
+    healthy = (z_lo < qpos[1]) & (qpos[1] < z_hi) & (a_lo < qpos[2]) & (qpos[2] < a_hi)
+    if task.health_check == "hopper":
+        s_lo, s_hi = task.healthy_state_range
+        state = jnp.concatenate([qpos, qvel])[2:]
+        healthy &= jnp.all((s_lo < state) & (state < s_hi))
+    return healthy
+
+
+def reward_terms(
+    task: TaskConfig, view: RacerView, action: jax.Array, velocity: jax.Array, healthy: jax.Array
+) -> RewardTerms:
+    """Gymnasium v5's weighted reward terms for racers [N] (costs are negative terms)."""
+    sq_forces = jnp.square(jnp.clip(view.cfrc_ext, *task.contact_force_range))
+    contact_cost = task.contact_cost_weight * jnp.sum(sq_forces, axis=(1, 2))
+    return RewardTerms(
+        forward=task.forward_reward_weight * velocity,
+        ctrl=-task.ctrl_cost_weight * jnp.sum(jnp.square(action), axis=-1),
+        contact=-jnp.clip(contact_cost, *task.contact_cost_range),
+        survive=task.healthy_reward * healthy.astype(jnp.float32),
+    )
+
+
+# -------------------------------------------------------------------- construction
+
+
+def _split_overrides(task: TaskConfig, overrides: dict) -> tuple[TaskConfig, dict]:
+    """Applies task and physics overrides; returns the task and the environment options."""
+    task_keys = {f.name for f in dataclasses.fields(TaskConfig)} - {"name", "xml_file", "physics"}
+    physics_keys = {f.name for f in dataclasses.fields(PhysicsProfile)}
+    allowed = sorted(task_keys | physics_keys | set(ENV_OPTIONS))
+    unknown = sorted(set(overrides) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown override(s) {unknown}; allowed: {allowed}")
+    physics = dataclasses.replace(
+        task.physics, **{k: v for k, v in overrides.items() if k in physics_keys}
+    )
+    task = dataclasses.replace(
+        task, physics=physics, **{k: v for k, v in overrides.items() if k in task_keys}
+    )
+    task.validate()
+    return task, {k: v for k, v in overrides.items() if k in ENV_OPTIONS}
+
+
+def make(task: str, num_racers: int = 3, competition: str = "relative", **overrides) -> RaceEnv:
+    """Builds the race of `num_racers` copies of `task`'s robot.
+
+    Args:
+      task: one of `mjx_race.TASKS` (`MultiHopper`, ...).
+      num_racers: N >= 1 robots in the world.
+      competition: `relative` ([x_j - x_i, v_j - v_i]), `none` (zeros) or `noise` (N(0, 1) noise).
+      **overrides: any `TaskConfig` field (`ctrl_cost_weight=...`, `episode_length=...`), any
+        `PhysicsProfile` field (`integrator=`, `solver=`, `iterations=`, `ls_iterations=`),
+        `layout` (`vmap` | `shared`) or `noise_scale`.
+    """
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; known tasks: {sorted(TASKS)}")
+    if not isinstance(num_racers, (int, np.integer)) or num_racers < 1:
+        raise ValueError(f"num_racers must be an integer >= 1, got {num_racers!r}")
+    if competition not in COMPETITION_MODES:
+        raise ValueError(f"unknown competition {competition!r}; allowed: {list(COMPETITION_MODES)}")
+    config, options = _split_overrides(TASKS[task], overrides)
+    layout = options.get("layout", DEFAULT_LAYOUT)
+    if layout not in LAYOUTS:
+        raise ValueError(f"unknown layout {layout!r}; allowed: {list(LAYOUTS)}")
+    return RaceEnv(task, config, int(num_racers), competition, layout, options.get("noise_scale", 1.0))

@@ -1,0 +1,218 @@
+"""The two layouts of a race world, behind one interface.
+
+`VmapPhysics` steps N copies of the single-robot model, vmapped over the racer axis.
+`SharedPhysics` steps one MjModel that holds N robots in lanes (built with `mujoco.MjSpec`).
+Both expose the world as per-racer arrays (`RacerView`, leading axis N) indexed exactly as in the
+single-robot model (body 0 is the world body), so that observation and reward code is the same.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from mjx_race.tasks import INTEGRATORS, SOLVERS, PhysicsProfile, TaskConfig
+
+# Robots in different lanes must never collide; each racer gets its own collision bit, so the
+# number of racers in one shared model is bounded by the width of MuJoCo's bit masks.
+MAX_SHARED_RACERS = 31
+ROBOT_ROOT_BODY = "torso"
+FLOOR_GEOM = "floor"
+
+
+@struct.dataclass
+class RacerView:
+    """Per-racer physics quantities, each with a leading racer axis [N, ...]."""
+
+    qpos: jax.Array  # [N, nq]
+    qvel: jax.Array  # [N, nv]
+    xpos: jax.Array  # [N, nbody, 3]
+    xipos: jax.Array  # [N, nbody, 3]
+    cinert: jax.Array  # [N, nbody, 10]
+    cvel: jax.Array  # [N, nbody, 6]
+    cfrc_ext: jax.Array  # [N, nbody, 6]
+    qfrc_actuator: jax.Array  # [N, nv]
+
+
+def apply_profile(model: mujoco.MjModel, profile: PhysicsProfile) -> mujoco.MjModel:
+    """Sets the integrator and solver settings of `model` in place and returns it."""
+    model.opt.integrator = INTEGRATORS[profile.integrator]
+    model.opt.solver = SOLVERS[profile.solver]
+    model.opt.iterations = profile.iterations
+    model.opt.ls_iterations = profile.ls_iterations
+    return model
+
+
+def single_model(task: TaskConfig) -> mujoco.MjModel:
+    """The Gymnasium robot's MjModel with our physics profile."""
+    return apply_profile(mujoco.MjModel.from_xml_path(task.xml_path), task.physics)
+
+
+def _lane_bit(lane: int) -> int:
+    return 1 << (lane + 1)
+
+
+def _robot_spec(task: TaskConfig, lane: int) -> mujoco.MjSpec:
+    """One robot's spec, stripped of the floor and lights, with collision bits of its lane only."""
+    spec = mujoco.MjSpec.from_file(task.xml_path)
+    spec.delete(spec.geom(FLOOR_GEOM))
+    for light in list(spec.worldbody.lights):
+        spec.delete(light)
+    for geom in spec.body(ROBOT_ROOT_BODY).find_all(mujoco.mjtObj.mjOBJ_GEOM):
+        geom.contype = _lane_bit(lane) if geom.contype else 0
+        geom.conaffinity = _lane_bit(lane) if geom.conaffinity else 0
+    return spec
+
+
+def shared_model(task: TaskConfig, num_racers: int) -> mujoco.MjModel:
+    """One MjModel with `num_racers` copies of the robot, lane k at y = k * lane_spacing.
+
+    Masses and inertias are copied from the single-robot model, so that a compiler option such as
+    HalfCheetah's `settotalmass` weighs each robot as Gymnasium does (not the whole scene).
+    """
+    if num_racers > MAX_SHARED_RACERS:
+        raise ValueError(
+            f"layout='shared' supports at most {MAX_SHARED_RACERS} racers, got {num_racers}"
+        )
+    scene = mujoco.MjSpec.from_file(task.xml_path)
+    scene.delete(scene.body(ROBOT_ROOT_BODY))
+    every_lane = sum(_lane_bit(k) for k in range(num_racers))
+    for geom in scene.worldbody.geoms:
+        geom.contype = every_lane if geom.contype else 0
+        geom.conaffinity = every_lane if geom.conaffinity else 0
+    for lane in range(num_racers):
+        frame = scene.worldbody.add_frame(pos=[0.0, lane * task.lane_spacing, 0.0])
+        frame.attach_body(_robot_spec(task, lane).body(ROBOT_ROOT_BODY), f"racer{lane}/", "")
+    model = scene.compile()
+    single = mujoco.MjModel.from_xml_path(task.xml_path)
+    model.body_mass[1:] = np.tile(single.body_mass[1:], num_racers)
+    model.body_inertia[1:] = np.tile(single.body_inertia[1:], (num_racers, 1))
+    mujoco.mj_setConst(model, mujoco.MjData(model))
+    return apply_profile(model, task.physics)
+
+
+def _fresh(model: mjx.Model, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+    """Fresh data at (qpos, qvel) with what a reset observation needs: body poses, com inertias
+    and velocities.
+
+    Gymnasium's reset (mj_resetData, set_state, mj_forward) leaves contact and actuator forces at
+    zero (ctrl is zero, every actuator of these robots is a motor) and carries no warm start; a
+    full `mjx.forward` would give the same observation at about twice the compile time, and
+    `mjx.step` recomputes everything from qpos and qvel anyway.
+    """
+    data = mjx.make_data(model).replace(qpos=qpos, qvel=qvel)
+    return mjx.com_vel(model, mjx.com_pos(model, mjx.kinematics(model, data)))
+
+
+def _multi_step(model: mjx.Model, data: mjx.Data, ctrl: jax.Array, frame_skip: int, post: bool):
+    """`frame_skip` physics steps under one control, then (for contact forces) RNE post-constraint."""
+    data = data.replace(ctrl=ctrl)
+    data = jax.lax.fori_loop(0, frame_skip, lambda _, d: mjx.step(model, d), data)
+    return mjx.rne_postconstraint(model, data) if post else data
+
+
+class VmapPhysics:
+    """N single-robot MJX models stepped under `vmap` over the racer axis."""
+
+    layout = "vmap"
+
+    def __init__(self, task: TaskConfig, num_racers: int, needs_cfrc: bool):
+        self.num_racers = num_racers
+        self.frame_skip = task.frame_skip
+        self.needs_cfrc = needs_cfrc
+        self.mj_model = single_model(task)
+        self.model = mjx.put_model(self.mj_model)
+
+    def init(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        """Fresh data of the world with racer states qpos [N, nq], qvel [N, nv] (see `_fresh`)."""
+
+        return jax.vmap(functools.partial(_fresh, self.model))(qpos, qvel)
+
+    def step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
+        """One environment step of every racer under ctrl [N, nu]."""
+        step = functools.partial(
+            _multi_step, self.model, frame_skip=self.frame_skip, post=self.needs_cfrc
+        )
+        return jax.vmap(step)(data, ctrl)
+
+    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        return data.replace(qpos=qpos, qvel=qvel)
+
+    def view(self, data: mjx.Data) -> RacerView:
+        return RacerView(
+            qpos=data.qpos,
+            qvel=data.qvel,
+            xpos=data.xpos,
+            xipos=data.xipos,
+            cinert=data._impl.cinert,
+            cvel=data.cvel,
+            cfrc_ext=data._impl.cfrc_ext,
+            qfrc_actuator=data.qfrc_actuator,
+        )
+
+
+class SharedPhysics:
+    """One MJX model holding all N robots in lanes; per-racer views by reshaping."""
+
+    layout = "shared"
+
+    def __init__(self, task: TaskConfig, num_racers: int, needs_cfrc: bool):
+        self.num_racers = num_racers
+        self.frame_skip = task.frame_skip
+        self.needs_cfrc = needs_cfrc
+        single = mujoco.MjModel.from_xml_path(task.xml_path)
+        self.nq, self.nv, self.nu, self.nbody = single.nq, single.nv, single.nu, single.nbody
+        self.mj_model = shared_model(task, num_racers)
+        self.model = mjx.put_model(self.mj_model)
+        # Free joints store world positions, so the lane offset shows in qpos; racers see their own.
+        self.qpos_offset = jnp.asarray(
+            self.mj_model.qpos0.reshape(num_racers, self.nq) - single.qpos0, jnp.float32
+        )
+        lanes = np.arange(num_racers) * task.lane_spacing
+        # [N, nbody, 3]: the y offset of each racer's lane, zero on the world body's row.
+        shift = np.zeros((num_racers, self.nbody, 3), np.float32)
+        shift[:, 1:, 1] = lanes[:, None]
+        self.lane_shift = jnp.asarray(shift)
+
+    def _racers(self, x: jax.Array) -> jax.Array:
+        """[N * k, ...] -> [N, k, ...]."""
+        return x.reshape((self.num_racers, -1) + x.shape[1:])
+
+    def _bodies(self, x: jax.Array) -> jax.Array:
+        """[1 + N * (nbody - 1), d] -> [N, nbody, d], each racer's rows behind the world body's."""
+        world = jnp.broadcast_to(x[:1], (self.num_racers, 1) + x.shape[1:])
+        return jnp.concatenate([world, self._racers(x[1:])], axis=1)
+
+    def init(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        return _fresh(self.model, (qpos + self.qpos_offset).reshape(-1), qvel.reshape(-1))
+
+    def step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
+        return _multi_step(self.model, data, ctrl.reshape(-1), self.frame_skip, self.needs_cfrc)
+
+    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        return data.replace(qpos=(qpos + self.qpos_offset).reshape(-1), qvel=qvel.reshape(-1))
+
+    def view(self, data: mjx.Data) -> RacerView:
+        return RacerView(
+            qpos=self._racers(data.qpos) - self.qpos_offset,
+            qvel=self._racers(data.qvel),
+            xpos=self._bodies(data.xpos) - self.lane_shift,
+            xipos=self._bodies(data.xipos) - self.lane_shift,
+            cinert=self._bodies(data._impl.cinert),
+            cvel=self._bodies(data.cvel),
+            cfrc_ext=self._bodies(data._impl.cfrc_ext),
+            qfrc_actuator=self._racers(data.qfrc_actuator),
+        )
+
+
+def make_physics(task: TaskConfig, num_racers: int, layout: str, needs_cfrc: bool):
+    layouts = {"vmap": VmapPhysics, "shared": SharedPhysics}
+    if layout not in layouts:
+        raise ValueError(f"unknown layout {layout!r}; allowed: {sorted(layouts)}")
+    return layouts[layout](task, num_racers, needs_cfrc)

@@ -1,0 +1,56 @@
+"""Checkpoints of a whole `TrainState` (parameters, optimiser, normaliser, worlds, key, update
+count) with orbax, plus the run's config as JSON beside it."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+from ppo.config import PPOConfig
+from ppo.train import TrainState
+
+CONFIG_FILE = "ppo_config.json"
+
+
+def save(directory: str, state: TrainState, cfg: PPOConfig, extra: dict | None = None) -> str:
+    """Writes `state` under directory/update_<n> (atomically: orbax finalises by rename)."""
+    step = int(state.update)
+    path = os.path.abspath(os.path.join(directory, f"update_{step:08d}"))
+    with ocp.StandardCheckpointer() as ckpt:
+        ckpt.save(path, state, force=True)
+    meta = {"config": dataclasses.asdict(cfg), "update": step, **(extra or {})}
+    tmp = os.path.join(path, CONFIG_FILE + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(meta, f, indent=1)
+    os.replace(tmp, os.path.join(path, CONFIG_FILE))
+    return path
+
+
+def latest(directory: str) -> str | None:
+    """The newest complete checkpoint under `directory`, or None."""
+    if not os.path.isdir(directory):
+        return None
+    done = [d for d in sorted(os.listdir(directory))
+            if d.startswith("update_") and os.path.exists(os.path.join(directory, d, CONFIG_FILE))]
+    return os.path.join(directory, done[-1]) if done else None
+
+
+def restore(path: str, like: TrainState) -> TrainState:
+    """The TrainState saved at `path`, with the structure of `like` (e.g. `trainer.init(key)`)."""
+    if not os.path.exists(os.path.join(path, CONFIG_FILE)):
+        raise FileNotFoundError(f"no complete checkpoint at {path!r} (missing {CONFIG_FILE})")
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), like)
+    with ocp.StandardCheckpointer() as ckpt:
+        return ckpt.restore(os.path.abspath(path), abstract)
+
+
+def load_config(path: str) -> PPOConfig:
+    with open(os.path.join(path, CONFIG_FILE)) as f:
+        raw = json.load(f)["config"]
+    raw["hidden_sizes"] = tuple(raw["hidden_sizes"])
+    return PPOConfig(**raw)

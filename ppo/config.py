@@ -1,0 +1,93 @@
+"""PPO hyperparameters, with the paper's values (SPEC.md) as defaults."""
+
+from __future__ import annotations
+
+import dataclasses
+
+POLICY_SHARING = ("shared", "separate")
+CRITIC_INPUTS = ("local", "global")
+DISTRIBUTIONS = ("gaussian", "beta")
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Every PPO setting of a run. Shape-setting fields are static; the rest are plain scalars."""
+
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the actor and of the critic (tanh activations)."""
+    distribution: str = "gaussian"
+    """`gaussian` (learned state-independent log-std) or `beta` (for box action spaces)."""
+    init_log_std: float = 0.0
+    """Initial log standard deviation of the Gaussian policy."""
+    learning_rate: float = 5e-4
+    """Adam step size at the first update."""
+    anneal_lr: bool = True
+    """Decay the learning rate linearly to 0 over the run."""
+    clip_eps: float = 0.2
+    """PPO ratio clip."""
+    gamma: float = 0.995
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    num_epochs: int = 15
+    """Gradient steps per update on the whole batch (per minibatch when `num_minibatches` > 1)."""
+    num_minibatches: int = 1
+    """Minibatches per epoch; the paper updates on the whole batch (1)."""
+    ent_coef: float = 0.01
+    """Entropy bonus coefficient."""
+    vf_coef: float = 0.5
+    """Value loss coefficient."""
+    max_grad_norm: float = 10.0
+    """Global gradient-norm clip."""
+    normalize_advantages: bool = True
+    """Standardise advantages over the batch's active transitions."""
+    normalize_obs: bool = True
+    """Running mean / variance normalisation of observations."""
+    rollout_length: int = 1000
+    """Environment steps per world per update (T)."""
+    num_worlds: int = 15
+    """Race worlds stepped in parallel per seed (W)."""
+    total_env_steps: int = 30_000_000
+    """Environment steps of a run (world steps, not robot samples)."""
+    policy_sharing: str = "shared"
+    """`shared`: one actor-critic and one batch for all racers; `separate`: one per racer."""
+    critic_input: str = "local"
+    """`local`: the critic sees the racer's own obs; `global`: its own then its rivals' obs."""
+    eval_episodes: int = 4
+    """Deterministic evaluation episodes (single-racer env) per evaluation."""
+
+    @property
+    def env_steps_per_update(self) -> int:
+        return self.rollout_length * self.num_worlds
+
+    @property
+    def num_updates(self) -> int:
+        return max(1, self.total_env_steps // self.env_steps_per_update)
+
+    def validate(self, num_racers: int) -> None:
+        """Raises ValueError naming a field whose value cannot work."""
+        choices = {
+            "policy_sharing": POLICY_SHARING,
+            "critic_input": CRITIC_INPUTS,
+            "distribution": DISTRIBUTIONS,
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}={getattr(self, name)!r}; allowed: {list(allowed)}")
+        for name in ("rollout_length", "num_worlds", "num_epochs", "num_minibatches", "eval_episodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        samples = self.env_steps_per_update * (num_racers if self.policy_sharing == "shared" else 1)
+        if samples % self.num_minibatches:
+            raise ValueError(
+                f"num_minibatches={self.num_minibatches} does not divide the batch of {samples} "
+                f"samples (rollout_length x num_worlds x racers per agent)"
+            )
+
+    def replace(self, **changes) -> "PPOConfig":
+        """A copy with `changes`; an unknown field is an error listing the fields."""
+        fields = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - fields)
+        if unknown:
+            raise ValueError(f"unknown PPOConfig field(s) {unknown}; allowed: {sorted(fields)}")
+        return dataclasses.replace(self, **changes)

@@ -1,0 +1,87 @@
+"""A probe race that compiles in seconds: point masses on a line, for testing the learner.
+
+Each racer pushes itself with a in [-1, 1]; reward = velocity - 0.01 a^2; a racer that backs past
+x < -BACK_LIMIT falls (terminates). The state is a real `RaceState` (its `data` a plain array), so
+PPO runs on it exactly as on an MJX race.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mjx_race.env import PAIR_SIZE, EpisodeStats, RaceState, RewardTerms, competitive_obs
+
+DT = 0.1
+DAMPING = 0.5
+BACK_LIMIT = 0.5
+CTRL_WEIGHT = 0.01
+EPISODE = 40
+
+
+class _Task:
+    episode_length = EPISODE
+
+
+class PointRace:
+    proprio_size = 2  # [velocity, sin(x)] (x itself is excluded, as in Gymnasium)
+    action_size = 1
+    task = _Task()
+    task_name = "probe"
+
+    def __init__(self, num_racers: int, competition: str = "relative", obs_slots: int | None = None):
+        self.num_racers, self.competition = num_racers, competition
+        self.obs_slots = num_racers if obs_slots is None else obs_slots
+        self.action_low, self.action_high = -jnp.ones(1), jnp.ones(1)
+
+    @property
+    def obs_size(self):
+        return self.proprio_size + PAIR_SIZE * self.obs_slots
+
+    def eval_env(self):
+        return PointRace(1, "none", self.obs_slots)
+
+    def _obs(self, x, v):
+        comp = competitive_obs(x, v) if self.competition == "relative" else jnp.zeros(
+            (self.num_racers, PAIR_SIZE * self.obs_slots))
+        return jnp.concatenate([jnp.stack([v, jnp.sin(x)], -1), comp], -1)
+
+    def reset(self, key):
+        key, sub = jax.random.split(key)
+        n = self.num_racers
+        x = 0.05 * jax.random.normal(sub, (n,))
+        v, zeros, on = jnp.zeros(n), jnp.zeros(n), jnp.ones(n, bool)
+        obs = self._obs(x, v)
+        return RaceState(
+            data=jnp.stack([x, v], -1), obs=obs, final_obs=obs, reward=zeros, terminated=~on,
+            truncated=~on, active=on, racing=on, done=jnp.array(False), x=x, v=v, x_start=x,
+            held_qpos=x[:, None], step_count=jnp.array(0, jnp.int32),
+            terms=RewardTerms(zeros, zeros, zeros, zeros),
+            episode=EpisodeStats(zeros, jnp.zeros(n, jnp.int32), zeros), key=key)
+
+    def step(self, state, action):
+        a = jnp.where(state.racing, jnp.clip(action[:, 0], -1, 1), 0.0)
+        v = jnp.where(state.racing, state.v + DT * (a - DAMPING * state.v), 0.0)
+        x = jnp.where(state.racing, state.x + DT * v, state.x)
+        fell = state.racing & (x < -BACK_LIMIT)
+        reward = jnp.where(state.racing, v - CTRL_WEIGHT * a**2, 0.0)
+        racing = state.racing & ~fell
+        count = state.step_count + 1
+        time_up = count >= EPISODE
+        done = time_up | ~jnp.any(racing)
+        prev = jax.tree.map(lambda s: jnp.where(state.done, 0 * s, s), state.episode)
+        episode = EpisodeStats(prev.episode_return + reward, prev.length + state.racing, x - state.x_start)
+        obs = self._obs(x, jnp.where(racing, v, 0.0))
+        out = state.replace(
+            data=jnp.stack([x, v], -1), obs=obs, final_obs=obs, reward=reward, terminated=fell,
+            truncated=racing & time_up, active=state.racing, racing=racing, done=done, x=x,
+            v=jnp.where(racing, v, 0.0), step_count=count, episode=episode,
+            terms=RewardTerms(v, -CTRL_WEIGHT * a**2, 0 * v, 0 * v))
+        key, sub = jax.random.split(state.key)
+        fresh = self.reset(sub).replace(
+            final_obs=out.final_obs, reward=out.reward, terminated=out.terminated,
+            truncated=out.truncated, active=out.active, done=out.done, terms=out.terms,
+            episode=out.episode)
+        out = out.replace(key=key)
+        return jax.tree.map(lambda f, o: jnp.where(done, f, o), fresh.replace(key=key), out)
+

@@ -1,0 +1,175 @@
+"""PPO: GAE against a plain loop, losses against hand-worked values, seeds, separate policies,
+checkpoint resume, and a short run that must learn (on the probe race, which compiles fast)."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import ppo
+from ppo import checkpoint, losses, networks
+from probe_env import PointRace
+
+pytestmark = pytest.mark.xdist_group("ppo")
+SMALL = ppo.PPOConfig(rollout_length=20, num_worlds=4, total_env_steps=20 * 4 * 6, num_epochs=3,
+                      eval_episodes=2)
+
+
+def python_gae(r, v, nv, term, end, active, gamma, lam):
+    T, B = r.shape
+    adv = np.zeros((T, B))
+    for b in range(B):
+        nxt = 0.0
+        for t in reversed(range(T)):
+            if not active[t, b]:
+                adv[t, b], nxt = 0.0, 0.0
+                continue
+            boot = 0.0 if term[t, b] else nv[t, b]
+            delta = r[t, b] + gamma * boot - v[t, b]
+            nxt = delta + gamma * lam * (0.0 if end[t, b] else nxt)
+            adv[t, b] = nxt
+    return adv, np.where(active, adv + v, 0.0)
+
+
+def test_gae_matches_a_python_loop_with_terminations_truncations_and_inactive():
+    rng = np.random.default_rng(0)
+    T, B = 30, 6
+    r, v, nv = (rng.normal(size=(T, B)) for _ in range(3))
+    term = rng.random((T, B)) < 0.1
+    trunc = (rng.random((T, B)) < 0.1) & ~term
+    active = rng.random((T, B)) < 0.85
+    end = term | trunc | (rng.random((T, B)) < 0.05)
+    adv, target = ppo.gae(*(jnp.asarray(a) for a in (r, v, nv, term, end, active)), 0.99, 0.9)
+    adv_ref, target_ref = python_gae(r, v, nv, term, end, active, 0.99, 0.9)
+    np.testing.assert_allclose(adv, adv_ref, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(target, target_ref, rtol=1e-4, atol=1e-5)
+    # a truncated step bootstraps on V(final obs), a terminated one does not
+    t, b = np.argwhere(trunc & active & ~term)[0]
+    assert np.asarray(adv)[t, b] != pytest.approx(r[t, b] - v[t, b])
+
+
+def test_policy_loss_by_hand():
+    # ratio = e^0.5 = 1.6487 > 1.2 with A = 2: min(3.297, 2.4) = 2.4;
+    # ratio = e^-0.5 = 0.6065 < 0.8 with A = -1: min(-0.6065, -0.8) = -0.8; mean = 0.8 -> loss -0.8
+    logp = jnp.array([0.5, -0.5, 0.0])
+    adv = jnp.array([2.0, -1.0, 5.0])
+    w = jnp.array([1.0, 1.0, 0.0])  # the third transition is inactive
+    loss, clip = losses.policy_loss(logp, jnp.zeros(3), adv, w, 0.2)
+    assert float(loss) == pytest.approx(-0.8, abs=1e-6)
+    assert float(clip) == pytest.approx(1.0)
+
+
+def test_value_loss_and_entropy_by_hand():
+    v = losses.value_loss(jnp.array([1.0, 2.0, 9.0]), jnp.array([0.0, 4.0, 0.0]), jnp.array([1.0, 1.0, 0.0]))
+    assert float(v) == pytest.approx(0.5 * (1 + 4) / 2)
+    log_std = jnp.array([0.0, math.log(2.0)])
+    ent = networks.entropy("gaussian", (jnp.zeros(2), log_std), -jnp.ones(2), jnp.ones(2))
+    assert float(ent) == pytest.approx(sum(0.5 * math.log(2 * math.pi * math.e * s**2) for s in (1, 2)), rel=1e-5)
+    # Beta(1, 1) on [-1, 1] is uniform: entropy log 2 per dimension
+    ones = jnp.ones(2)
+    assert float(networks.entropy("beta", (ones, ones), -ones, ones)) == pytest.approx(2 * math.log(2), rel=1e-5)
+
+
+def test_normalizer_matches_numpy():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(3, 2, (50, 4)), rng.normal(-1, 1, (30, 4))
+    nz = networks.Normalizer.create(4).update(jnp.asarray(a), jnp.ones(50))
+    nz = nz.update(jnp.asarray(np.concatenate([b, 100 + b])), jnp.asarray([1.0] * 30 + [0.0] * 30))
+    both = np.concatenate([a, b])
+    np.testing.assert_allclose(nz.mean, both.mean(0), rtol=1e-4)
+    np.testing.assert_allclose(nz.var, both.var(0), rtol=1e-3)
+
+
+@pytest.fixture(scope="module")
+def shared_trainer():
+    return ppo.make_train(PointRace(3), SMALL)
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+def test_same_key_same_params_and_vmapped_seeds_equal_single_runs(shared_trainer):
+    train = jax.jit(shared_trainer.train)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    batched, metrics = jax.jit(jax.vmap(shared_trainer.train))(keys)
+    for i in range(2):
+        single, _ = train(keys[i])
+        for a, b in zip(_leaves(single.actor), _leaves(jax.tree.map(lambda x: x[i], batched.actor))):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    again, _ = train(keys[0])
+    for a, b in zip(_leaves(again.actor), _leaves(train(keys[0])[0].actor)):
+        np.testing.assert_array_equal(a, b)
+    assert metrics["policy_loss"].shape == (2, SMALL.num_updates)
+    assert not np.allclose(_leaves(batched.actor)[0][0], _leaves(batched.actor)[0][1])
+
+
+def test_chunks_and_checkpoint_resume_equal_an_uninterrupted_run(shared_trainer, tmp_path):
+    t = shared_trainer
+    start = t.init(jax.random.PRNGKey(3))
+    whole, _ = t.run(t.run(start, 3)[0], 3)
+    half, _ = t.run(start, 3)
+    path = checkpoint.save(str(tmp_path), half, t.cfg)
+    assert checkpoint.latest(str(tmp_path)) == path
+    restored = checkpoint.restore(path, t.init(jax.random.PRNGKey(99)))
+    assert int(restored.update) == 3 and checkpoint.load_config(path) == t.cfg
+    resumed, _ = t.run(restored, 3)
+    for a, b in zip(_leaves(whole), _leaves(resumed)):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
+        checkpoint.restore(str(tmp_path / "nowhere"), start)
+
+
+def test_separate_policies_do_not_leak():
+    cfg = SMALL.replace(policy_sharing="separate", critic_input="global", total_env_steps=20 * 4 * 2)
+    t = ppo.make_train(PointRace(2), cfg)
+    start = t.init(jax.random.PRNGKey(0))
+    kernel = start.actor["params"]["MLP_0"]["Dense_0"]["kernel"]
+    assert kernel.shape[0] == 2  # one parameter set per racer
+    assert start.critic["params"]["MLP_0"]["Dense_0"]["kernel"].shape[1] == 2 * t.env.obs_size
+    # Zero racer 1's learning signal: make its transitions inactive (weight 0). Its parameters
+    # must not move while racer 0's do.
+    env_state, key, out = t._rollout(start)
+    batch = t._batch(start, out)
+    batch = batch.replace(weight=batch.weight.at[:, :, 1].set(0.0))
+    flat = jax.tree.map(lambda x: jnp.moveaxis(x, 2, 0).reshape((2, -1) + x.shape[3:]), batch)
+    actor, _, _, _ = jax.vmap(t._fit, in_axes=(0, 0, 0, 0, None))(
+        start.actor, start.critic, start.opt_state, flat, key)
+    before, after = _leaves(start.actor), _leaves(actor)
+    assert all(np.array_equal(a[1], b[1]) for a, b in zip(before, after))
+    assert any(not np.array_equal(a[0], b[0]) for a, b in zip(before, after))
+
+
+def test_bad_configs_name_the_field():
+    with pytest.raises(ValueError, match=r"policy_sharing='both'; allowed: \['shared', 'separate'\]"):
+        ppo.make_train(PointRace(2), SMALL.replace(policy_sharing="both"))
+    with pytest.raises(ValueError, match="num_minibatches=7 does not divide the batch of 240"):
+        ppo.make_train(PointRace(3), SMALL.replace(num_minibatches=7))
+    with pytest.raises(ValueError, match=r"unknown PPOConfig field\(s\) \['lr'\]"):
+        SMALL.replace(lr=1.0)
+    unbounded = PointRace(1)
+    unbounded.action_high = jnp.array([jnp.inf])
+    with pytest.raises(ValueError, match="distribution='beta' needs a bounded"):
+        ppo.make_train(unbounded, SMALL.replace(distribution="beta"))
+
+
+@pytest.mark.parametrize("distribution", ["gaussian", "beta"])
+def test_a_short_run_learns(distribution):
+    """The probe race pays velocity: pushing forward gives ~+1 per step after spin-up; a random
+    policy's mean push is zero. Evaluation is alone, with the competitive part zero."""
+    cfg = ppo.PPOConfig(rollout_length=40, num_worlds=8, total_env_steps=40 * 8 * 40, num_epochs=5,
+                        learning_rate=3e-3, distribution=distribution, eval_episodes=4)
+    t = ppo.make_train(PointRace(2), cfg)
+    start = t.init(jax.random.PRNGKey(0))
+    before = ppo.evaluate(t, start, jax.random.PRNGKey(1))
+    final, metrics = t.run(start, cfg.num_updates)
+    after = ppo.evaluate(t, final, jax.random.PRNGKey(1))
+    assert float(before["eval_return"]) < 5.0
+    assert float(after["eval_return"]) > 20.0, (before, after)
+    assert np.all(np.isfinite(np.asarray(metrics["value_loss"])))
+    race = ppo.evaluate(t, final, jax.random.PRNGKey(1), solo=False)
+    assert float(race["eval_return"]) > 20.0
