@@ -3,6 +3,7 @@
 from ppo.config import PPOConfig
 from ppo.evaluate import evaluate
 from ppo.gae import gae
+from ppo.loop import fit
 from ppo.train import Trainer, TrainState, make_train
 
-__all__ = ["PPOConfig", "Trainer", "TrainState", "evaluate", "gae", "make_train"]
+__all__ = ["PPOConfig", "Trainer", "TrainState", "evaluate", "fit", "gae", "make_train"]

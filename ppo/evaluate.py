@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -9,6 +11,7 @@ from ppo import networks
 from ppo.train import Trainer, TrainState
 
 
+@functools.partial(jax.jit, static_argnames=("trainer", "solo"))
 def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = True) -> dict:
     """Mean return, length and forward distance over `cfg.eval_episodes` first episodes.
 

@@ -173,3 +173,26 @@ def test_a_short_run_learns(distribution):
     assert np.all(np.isfinite(np.asarray(metrics["value_loss"])))
     race = ppo.evaluate(t, final, jax.random.PRNGKey(1), solo=False)
     assert float(race["eval_return"]) > 20.0
+
+
+class Crash(Exception):
+    pass
+
+
+def test_host_loop_resumes_after_a_crash(shared_trainer, tmp_path):
+    """A run killed after its first chunk (its checkpoint written) and started again ends with the
+    same parameters as a run never interrupted; metrics carry steps per second and evaluation."""
+    t, key = shared_trainer, jax.random.PRNGKey(5)
+    whole, records = ppo.fit(t, key, chunk=3, ckpt_dir=str(tmp_path / "a"), progress=False)
+    assert [r["update"] for r in records] == [3, 6]
+    assert records[-1]["steps_per_second"] > 0 and "eval_return" in records[-1]
+
+    def crash(record):
+        raise Crash
+
+    with pytest.raises(Crash):
+        ppo.fit(t, key, chunk=3, ckpt_dir=str(tmp_path / "b"), log=crash, progress=False)
+    resumed, records = ppo.fit(t, key, chunk=3, ckpt_dir=str(tmp_path / "b"), progress=False)
+    assert [r["update"] for r in records] == [6]
+    for a, b in zip(_leaves(whole.actor), _leaves(resumed.actor)):
+        np.testing.assert_array_equal(a, b)
