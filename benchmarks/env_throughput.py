@@ -17,6 +17,7 @@ os.environ.setdefault(
 )
 
 import argparse  # noqa: E402
+import functools  # noqa: E402
 import time  # noqa: E402
 
 import jax  # noqa: E402
@@ -39,12 +40,12 @@ def mjx_rate(env, worlds: int, steps: int) -> tuple[float, float]:
         action = jax.random.uniform(key, shape, minval=env.action_low, maxval=env.action_high)
         return jax.vmap(env.step)(state, action), None
 
-    @jax.jit
+    @functools.partial(jax.jit, out_shardings=sharding)
     def run(state, key):
         return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
 
-    keys = jax.device_put(jax.random.split(jax.random.PRNGKey(0), worlds), sharding)
-    state = jax.jit(jax.vmap(env.reset))(keys)
+    keys = jax.random.split(jax.random.PRNGKey(0), worlds)
+    state = jax.device_put(jax.jit(jax.vmap(env.reset))(keys), sharding)  # every leaf is [W, ...]
     start = time.perf_counter()
     compiled = run.lower(state, jax.random.PRNGKey(1)).compile()
     compile_s = time.perf_counter() - start

@@ -37,8 +37,9 @@ def ours(num_racers: int, worlds: int, rollout: int, updates: int) -> tuple[floa
     mesh = Mesh(np.array(jax.devices()), ("worlds",))
     shard = NamedSharding(mesh, PartitionSpec("worlds"))
     state = state.replace(env_state=jax.device_put(state.env_state, shard))
+    shardings = jax.tree.map(lambda x: x.sharding, state)
     start = time.perf_counter()
-    compiled = jax.jit(trainer.update).lower(state).compile()
+    compiled = jax.jit(trainer.update, out_shardings=(shardings, None)).lower(state).compile()
     compile_s = time.perf_counter() - start
     state, _ = jax.block_until_ready(compiled(state))
     start = time.perf_counter()

@@ -19,10 +19,10 @@ CONFIG_FILE = "ppo_config.json"
 
 def save(directory: str, state: TrainState, cfg: PPOConfig, extra: dict | None = None) -> str:
     """Writes `state` under directory/update_<n> (atomically: orbax finalises by rename)."""
-    step = int(state.update)
+    step = int(np.max(np.asarray(state.update)))  # a seed-batched state has update [S]
     path = os.path.abspath(os.path.join(directory, f"update_{step:08d}"))
     with ocp.StandardCheckpointer() as ckpt:
-        ckpt.save(path, state, force=True)
+        ckpt.save(path, _payload(state), force=True)
     meta = {"config": dataclasses.asdict(cfg), "update": step, **(extra or {})}
     tmp = os.path.join(path, CONFIG_FILE + ".tmp")
     with open(tmp, "w") as f:
@@ -44,9 +44,17 @@ def restore(path: str, like: TrainState) -> TrainState:
     """The TrainState saved at `path`, with the structure of `like` (e.g. `trainer.init(key)`)."""
     if not os.path.exists(os.path.join(path, CONFIG_FILE)):
         raise FileNotFoundError(f"no complete checkpoint at {path!r} (missing {CONFIG_FILE})")
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), like)
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), _payload(like))
     with ocp.StandardCheckpointer() as ckpt:
-        return ckpt.restore(os.path.abspath(path), abstract)
+        saved = ckpt.restore(os.path.abspath(path), abstract)
+    leaves, treedef = jax.tree.flatten(like)
+    return jax.tree.unflatten(treedef, [saved.get(str(i), x) for i, x in enumerate(leaves)])
+
+
+def _payload(state: TrainState) -> dict:
+    """The state's leaves by index, less the zero-size ones (MJX data has some; orbax refuses
+    them, and `restore` takes them from its `like`)."""
+    return {str(i): x for i, x in enumerate(jax.tree.leaves(state)) if np.size(x) > 0}
 
 
 def load_config(path: str) -> PPOConfig:

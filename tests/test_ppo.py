@@ -196,3 +196,17 @@ def test_host_loop_resumes_after_a_crash(shared_trainer, tmp_path):
     assert [r["update"] for r in records] == [6]
     for a, b in zip(_leaves(whole.actor), _leaves(resumed.actor)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_checkpoint_of_a_real_race_state(tmp_path):
+    """MJX data carries zero-size arrays, which orbax refuses: the checkpoint must still round-trip."""
+    import mjx_race
+
+    t = ppo.make_train(mjx_race.make("MultiHopper", 2), SMALL)
+    init = jax.jit(t.init)
+    state = init(jax.random.PRNGKey(0))
+    assert any(np.size(x) == 0 for x in jax.tree.leaves(state))
+    path = checkpoint.save(str(tmp_path), state, t.cfg)
+    restored = checkpoint.restore(path, init(jax.random.PRNGKey(1)))
+    for a, b in zip(_leaves(state), _leaves(restored)):
+        np.testing.assert_array_equal(a, b)

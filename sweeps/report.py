@@ -1,0 +1,101 @@
+"""A grid's outputs: summary.csv, table.md (ours beside the paper's), learning curves, report.md."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from tabulate import tabulate  # noqa: E402
+
+from sweeps.runner import write_atomic  # noqa: E402
+
+PAPER_TABLE = os.path.join(os.path.dirname(__file__), "paper_table.csv")
+SUMMARY_FIELDS = ("task", "variant", "num_racers", "seeds", "eval_return_mean", "eval_return_std",
+                  "env_steps", "robot_samples", "wall_s")
+X_AXES = {"env_steps": "environment steps", "robot_samples": "robot samples"}
+
+
+def paper_numbers() -> dict:
+    """{(task, setting, N): (mean, std)} from the paper's table; setting as in the paper's CSV."""
+    with open(PAPER_TABLE) as f:
+        rows = csv.DictReader(line for line in f if not line.startswith("#"))
+        return {(r["task"], r["setting"], int(r["num_racers"])): (r["mean"], r["std"]) for r in rows}
+
+
+def paper_setting(variant: str) -> str:
+    """`3A-Sh-Decent-Comp` -> `Sh-Decent-Comp` (the CSV's setting column); `SA` stays."""
+    return variant if variant == "SA" else variant.split("-", 1)[1]
+
+
+def write_summary(out: str, finals: list[dict]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, SUMMARY_FIELDS, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(finals)
+    write_atomic(os.path.join(out, "summary.csv"), buf.getvalue())
+    return buf.getvalue()
+
+
+def table_markdown(finals: list[dict]) -> str:
+    paper = paper_numbers()
+    rows = []
+    for f in finals:
+        task = f["task"].removeprefix("Multi")
+        mean, std = paper.get((task, paper_setting(f["variant"]), f["num_racers"]), ("", ""))
+        ours = f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}"
+        theirs = f"{mean} ± {std}" if std else (mean or "-")
+        rows.append([task, f["variant"], f["seeds"], ours, theirs, f"{f['env_steps']:,}",
+                     f"{f['robot_samples']:,}"])
+    headers = ["task", "variant", "seeds", "ours (eval return)", "paper", "env steps", "robot samples"]
+    return tabulate(rows, headers, tablefmt="github")
+
+
+def plot_curves(out: str, task: str, curves: dict) -> list[str]:
+    """One PNG per x axis: a line per variant (mean over seeds), shaded +- std."""
+    paths = []
+    for x_key, label in X_AXES.items():
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for variant, records in curves.items():
+            updates = sorted({r["update"] for r in records})
+            x = [next(r[x_key] for r in records if r["update"] == u) for u in updates]
+            y = np.array([[r["eval_return"] for r in records if r["update"] == u] for u in updates])
+            ax.plot(x, y.mean(1), label=variant)
+            ax.fill_between(x, y.mean(1) - y.std(1), y.mean(1) + y.std(1), alpha=0.2)
+        ax.set(xlabel=label, ylabel="evaluation return (alone)", title=task)
+        ax.legend()
+        fig.tight_layout()
+        path = os.path.join(out, f"curves_{task}_{x_key}.png")
+        fig.savefig(path + ".tmp.png", dpi=100)
+        plt.close(fig)
+        os.replace(path + ".tmp.png", path)
+        paths.append(path)
+    return paths
+
+
+def write_report(out: str, grid_name: str, finals: list[dict]) -> dict:
+    """Writes every output of the grid; returns their paths."""
+    write_summary(out, finals)
+    table = table_markdown(finals)
+    write_atomic(os.path.join(out, "table.md"), table + "\n")
+    plots = []
+    for task in dict.fromkeys(f["task"] for f in finals):
+        curves = {}
+        for f in finals:
+            if f["task"] == task:
+                with open(os.path.join(out, f"{task}__{f['variant']}", "metrics.jsonl")) as fh:
+                    curves[f["variant"]] = [json.loads(line) for line in fh]
+        plots += plot_curves(out, task, curves)
+    links = "\n".join(f"![{os.path.basename(p)}]({os.path.basename(p)})" for p in plots)
+    report = (f"# Grid `{grid_name}`\n\nFinal deterministic evaluation return, alone (rivals' part "
+              f"zero), mean ± std over seeds. [summary.csv](summary.csv)\n\n{table}\n\n"
+              f"## Learning curves\n\n{links}\n")
+    write_atomic(os.path.join(out, "report.md"), report)
+    return {"table": os.path.join(out, "table.md"), "report": os.path.join(out, "report.md"),
+            "plots": plots}
