@@ -36,7 +36,8 @@ def ours(num_racers: int, worlds: int, rollout: int, updates: int) -> tuple[floa
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     mesh = Mesh(np.array(jax.devices()), ("worlds",))
     shard = NamedSharding(mesh, PartitionSpec("worlds"))
-    state = state.replace(env_state=jax.device_put(state.env_state, shard))
+    state = jax.device_put(state, NamedSharding(mesh, PartitionSpec()))  # parameters: replicated
+    state = state.replace(env_state=jax.device_put(state.env_state, shard))  # worlds: sharded
     shardings = jax.tree.map(lambda x: x.sharding, state)
     start = time.perf_counter()
     compiled = jax.jit(trainer.update, out_shardings=(shardings, None)).lower(state).compile()
@@ -70,6 +71,7 @@ def main():
     parser.add_argument("--sb3-steps", type=int, default=8192)
     args = parser.parse_args()
     base = sb3(args.sb3_steps)
+    print(f"SB3 PPO on Walker2d-v5: {base:,.0f} env steps/s" if base else "SB3 not installed", flush=True)
     rows = []
     for n in (1, 3):
         rate, compile_s = ours(n, args.worlds, args.rollout, args.updates)

@@ -231,7 +231,8 @@ class Trainer:
 
     def _metrics(self, state, out, batch: Batch, info: dict) -> dict:
         c, n = self.cfg, self.env.num_racers
-        ended = (out["done"] & (out["terminated"] | out["truncated"] | out["active"])).astype(jnp.float32)
+        # a racer's episode ends where it falls, is truncated, or its world resets under it
+        ended = ((out["terminated"] | out["truncated"] | out["done"]) & out["active"]).astype(jnp.float32)
         var_t = jnp.var(batch.target, where=batch.weight > 0)
         explained = 1 - jnp.var(batch.target - batch.value, where=batch.weight > 0) / (var_t + 1e-8)
         updates_done = (state.update + 1).astype(jnp.float32)

@@ -171,6 +171,9 @@ def test_a_short_run_learns(distribution):
     assert float(before["eval_return"]) < 5.0
     assert float(after["eval_return"]) > 20.0, (before, after)
     assert np.all(np.isfinite(np.asarray(metrics["value_loss"])))
+    # every racer's episode is counted once where it ends; the last ones approach the evaluation
+    assert float(metrics["episodes"].sum()) >= cfg.num_updates * cfg.num_worlds * 2 * 0.9
+    assert float(metrics["episode_return"][-1]) > 10.0
     race = ppo.evaluate(t, final, jax.random.PRNGKey(1), solo=False)
     assert float(race["eval_return"]) > 20.0
 
