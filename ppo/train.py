@@ -88,6 +88,13 @@ class Trainer:
         axis = [x.ndim + racer_axis if racer_axis < 0 else racer_axis for x in xs]
         return jax.vmap(f, in_axes=(0, *axis), out_axes=min(axis))(tree, *xs)
 
+    def agent_major(self, x: jax.Array) -> jax.Array:
+        """Rollout [T, W, N, ...] -> each agent's flat batch: [N, T * W, ...] when `separate`,
+        [T * W * N, ...] when `shared`."""
+        if self.separate:
+            return jnp.moveaxis(x, 2, 0).reshape((x.shape[2], -1) + x.shape[3:])
+        return x.reshape((-1,) + x.shape[3:])
+
     def critic_obs(self, obs: jax.Array) -> jax.Array:
         """[..., N, D] -> the critic's input: own obs, or own then rivals' ([..., N, N * D])."""
         if self.cfg.critic_input == "local":
@@ -209,12 +216,8 @@ class Trainer:
         env_state, key, out = self._rollout(state)
         batch = self._batch(state, out)
         key, fit_key = jax.random.split(key)
-        if self.separate:  # [T, W, N, ...] -> [N, T * W, ...]
-            flat = jax.tree.map(lambda x: jnp.moveaxis(x, 2, 0).reshape((x.shape[2], -1) + x.shape[3:]), batch)
-            fit = jax.vmap(self._fit, in_axes=(0, 0, 0, 0, None))
-        else:
-            flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[3:]), batch)
-            fit = self._fit
+        flat = jax.tree.map(self.agent_major, batch)
+        fit = jax.vmap(self._fit, in_axes=(0, 0, 0, 0, None)) if self.separate else self._fit
         actor, critic, opt_state, info = fit(state.actor, state.critic, state.opt_state, flat, fit_key)
         normalizer = self._update_normalizer(state.normalizer, out)
         new = TrainState(actor, critic, opt_state, normalizer, env_state, key, state.update + 1)
@@ -223,11 +226,11 @@ class Trainer:
     def _update_normalizer(self, normalizer, out):
         if not self.cfg.normalize_obs:
             return normalizer
-        obs, w = out["raw_obs"], out["active"].astype(jnp.float32)
-        if self.separate:  # [T, W, N, D] -> per racer [N, T * W, D]
-            obs = jnp.moveaxis(obs, 2, 0).reshape(obs.shape[2], -1, obs.shape[-1])
-            return jax.vmap(lambda nz, o, ww: nz.update(o, ww))(normalizer, obs, jnp.moveaxis(w, 2, 0).reshape(w.shape[2], -1))
-        return normalizer.update(obs.reshape(-1, obs.shape[-1]), w.reshape(-1))
+        obs = self.agent_major(out["raw_obs"])
+        weight = self.agent_major(out["active"].astype(jnp.float32))
+        if self.separate:
+            return jax.vmap(networks.Normalizer.update)(normalizer, obs, weight)
+        return normalizer.update(obs, weight)
 
     def _metrics(self, state, out, batch: Batch, info: dict) -> dict:
         c, n = self.cfg, self.env.num_racers

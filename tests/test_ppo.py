@@ -136,12 +136,18 @@ def test_separate_policies_do_not_leak():
     env_state, key, out = t._rollout(start)
     batch = t._batch(start, out)
     batch = batch.replace(weight=batch.weight.at[:, :, 1].set(0.0))
-    flat = jax.tree.map(lambda x: jnp.moveaxis(x, 2, 0).reshape((2, -1) + x.shape[3:]), batch)
+    flat = jax.tree.map(t.agent_major, batch)
+    assert flat.weight.shape == (2, cfg.rollout_length * cfg.num_worlds)
     actor, _, _, _ = jax.vmap(t._fit, in_axes=(0, 0, 0, 0, None))(
         start.actor, start.critic, start.opt_state, flat, key)
     before, after = _leaves(start.actor), _leaves(actor)
     assert all(np.array_equal(a[1], b[1]) for a, b in zip(before, after))
     assert any(not np.array_equal(a[0], b[0]) for a, b in zip(before, after))
+    # a whole update keeps the racer axis on parameters, optimiser and per-racer normalisers
+    updated, metrics = t.run(start, 1)
+    assert updated.normalizer.mean.shape == (2, t.env.obs_size)
+    assert not np.allclose(updated.normalizer.mean[0], updated.normalizer.mean[1])
+    assert np.isfinite(float(metrics["policy_loss"][0]))
 
 
 def test_bad_configs_name_the_field():
