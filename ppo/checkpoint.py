@@ -24,11 +24,16 @@ def save(directory: str, state: TrainState, cfg: PPOConfig, extra: dict | None =
     with ocp.StandardCheckpointer() as ckpt:
         ckpt.save(path, _payload(state), force=True)
     meta = {"config": dataclasses.asdict(cfg), "update": step, **(extra or {})}
-    tmp = os.path.join(path, CONFIG_FILE + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(meta, f, indent=1)
-    os.replace(tmp, os.path.join(path, CONFIG_FILE))
+    write_atomic(os.path.join(path, CONFIG_FILE), json.dumps(meta, indent=1))
     return path
+
+
+def write_atomic(path: str, text: str) -> None:
+    """Writes `text` to a temporary name, then renames it: readers see the old file or the new."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
 
 
 def latest(directory: str) -> str | None:

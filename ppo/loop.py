@@ -45,7 +45,8 @@ def fit(
         state, metrics = jax.block_until_ready(trainer.run(state, k))
         seconds = time.perf_counter() - start
         record = {name: float(np.asarray(v)[-1]) for name, v in metrics.items()}
-        record.update({n: float(v) for n, v in evaluate(trainer, state, jax.random.fold_in(eval_key, int(state.update))).items()})
+        evaluation = evaluate(trainer, state, jax.random.fold_in(eval_key, int(state.update)))
+        record.update({name: float(v) for name, v in evaluation.items()})
         record.update(update=int(state.update), steps_per_second=k * cfg.env_steps_per_update / seconds)
         records.append(record)
         if ckpt_dir:

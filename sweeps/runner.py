@@ -19,6 +19,7 @@ from tqdm.auto import tqdm
 import mjx_race
 import ppo
 from ppo import checkpoint
+from ppo.checkpoint import write_atomic
 from sweeps.grids import BETA_TASKS, Budget
 from sweeps.variants import Variant
 
@@ -44,13 +45,6 @@ def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, paper: bo
         distribution="beta" if task in BETA_TASKS else "gaussian",
     )
     return Cell(task, variant, seeds, cfg, budget.chunk)
-
-
-def write_atomic(path: str, text: str) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def _read_records(path: str, upto: int) -> list[dict]:
@@ -89,10 +83,10 @@ def run_cell(cell: Cell, folder: str, progress: bool = True) -> dict:
         k = min(cell.chunk, cell.cfg.num_updates - done)
         t0 = time.perf_counter()
         state, metrics = jax.block_until_ready(run(state, k))
-        seconds = time.perf_counter() - t0
+        rate = cell.seeds * k * cell.cfg.env_steps_per_update / (time.perf_counter() - t0)
         done = int(state.update[0])
         ev = evaluate(state, jax.vmap(lambda k_: jax.random.fold_in(k_, done))(keys))
-        new = _chunk_records(metrics, ev, done, cell, seconds, wall + time.perf_counter() - start)
+        new = _chunk_records(metrics, ev, done, cell.seeds, rate, wall + time.perf_counter() - start)
         records += new
         checkpoint.save(ckpt_dir, state, cell.cfg)
         write_atomic(metrics_path, "".join(json.dumps(r) + "\n" for r in records))
@@ -105,14 +99,13 @@ def run_cell(cell: Cell, folder: str, progress: bool = True) -> dict:
     return final
 
 
-def _chunk_records(metrics, ev, update, cell, seconds, wall) -> list[dict]:
+def _chunk_records(metrics, ev, update, seeds, rate, wall) -> list[dict]:
     """One record per seed: the chunk's last-update metrics and this evaluation."""
     out = []
-    for seed in range(cell.seeds):
+    for seed in range(seeds):
         rec = {name: float(np.asarray(v)[seed, -1]) for name, v in metrics.items()}
         rec.update({name: float(np.asarray(v)[seed]) for name, v in ev.items()})
-        rec.update(seed=seed, update=update, wall_s=wall,
-                   steps_per_second=cell.seeds * (metrics["env_steps"].shape[1] * cell.cfg.env_steps_per_update) / seconds)
+        rec.update(seed=seed, update=update, wall_s=wall, steps_per_second=rate)
         out.append(rec)
     return out
 
