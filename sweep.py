@@ -1,6 +1,17 @@
-"""Entry point of `python -m sweep` (the machinery lives in `sweeps/`)."""
+"""Entry point of `python -m sweep` (the machinery lives in `sweeps/`).
 
-from sweeps.cli import main
+On a CPU, JAX shows one device unless told otherwise; a sweep shards its seeds and worlds over
+devices, so before JAX is imported this asks for one host device per core (a GPU or TPU machine
+uses its accelerators instead; an XLA_FLAGS that sets the count itself is left alone).
+"""
+
+import os
+
+HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
+if HOST_DEVICES_FLAG not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {HOST_DEVICES_FLAG}={os.cpu_count()}".strip()
+
+from sweeps.cli import main  # noqa: E402
 
 if __name__ == "__main__":
     main()

@@ -68,6 +68,7 @@ class RaceState:
     x_start: jax.Array  # [N] forward position at the episode's start
     held_qpos: jax.Array  # [N, nq] where a fallen racer is held
     step_count: jax.Array  # [] int32, steps of the current episode
+    competition: jax.Array  # [] int32, index in COMPETITION_MODES of what the competitive part holds
     terms: RewardTerms
     episode: EpisodeStats
     key: jax.Array
@@ -111,6 +112,16 @@ class RaceEnv:
     def obs_size(self) -> int:
         return self.proprio_size + PAIR_SIZE * self.obs_slots
 
+    def spec(self) -> dict:
+        """What `mjx_race.make(**spec)` needs to build this env again (JSON-ready)."""
+        base = TASKS[self.task_name]
+        overrides = {f.name: getattr(self.task, f.name) for f in dataclasses.fields(base)
+                     if f.name != "physics" and getattr(self.task, f.name) != getattr(base, f.name)}
+        overrides.update({f.name: getattr(self.task.physics, f.name) for f in dataclasses.fields(base.physics)
+                          if getattr(self.task.physics, f.name) != getattr(base.physics, f.name)})
+        return dict(task=self.task_name, num_racers=self.num_racers, competition=self.competition,
+                    layout=self.layout, noise_scale=self.noise_scale, **overrides)
+
     def eval_env(self) -> "RaceEnv":
         """The one-racer environment of the paper's evaluation: obs [s, zeros(2 N_train)]."""
         return RaceEnv(
@@ -119,15 +130,21 @@ class RaceEnv:
 
     # ---------------------------------------------------------------- reset
 
-    def reset(self, key: jax.Array) -> RaceState:
-        """A new world: every racer at x = 0 of its lane with Gymnasium's reset noise."""
+    def reset(self, key: jax.Array, competition: jax.Array | int | None = None) -> RaceState:
+        """A new world: every racer at x = 0 of its lane with Gymnasium's reset noise.
+
+        `competition` (an index in COMPETITION_MODES, default this env's mode) is data, carried in
+        the state: one compiled program serves every mode, so cells of a sweep that differ only in
+        it (3A-Sh-Decent, -Noi, -Comp) share their compilation.
+        """
         key, world_key, obs_key = jax.random.split(key, 3)
+        mode = jnp.asarray(self.competition_index if competition is None else competition, jnp.int32)
         data = self._fresh_data(world_key)
         view = self.physics.view(data)
         x = forward_position(self.task, view, self._body_mass)
         zeros = jnp.zeros(self.num_racers)
         racing = jnp.ones(self.num_racers, bool)
-        obs = self._observe(view, x, zeros, obs_key)
+        obs = self._observe(view, x, zeros, obs_key, mode)
         return RaceState(
             data=data,
             obs=obs,
@@ -143,6 +160,7 @@ class RaceEnv:
             x_start=x,
             held_qpos=view.qpos,
             step_count=jnp.array(0, jnp.int32),
+            competition=mode,
             terms=RewardTerms(zeros, zeros, zeros, zeros),
             episode=EpisodeStats(zeros, jnp.zeros(self.num_racers, jnp.int32), zeros),
             key=key,
@@ -181,7 +199,7 @@ class RaceEnv:
         x = jnp.where(racing, x_now, state.x)
         v = jnp.where(racing_next, velocity, 0.0)
         key, obs_key, reset_key = jax.random.split(state.key, 3)
-        obs = jnp.where(racing[:, None], self._observe(view, x, v, obs_key), state.obs)
+        obs = jnp.where(racing[:, None], self._observe(view, x, v, obs_key, state.competition), state.obs)
         held_qpos = jnp.where(racing[:, None] & _finite_rows(view.qpos), view.qpos, state.held_qpos)
         data = self.physics.set_state(
             data,
@@ -199,7 +217,7 @@ class RaceEnv:
 
     def _auto_reset(self, state: RaceState, key: jax.Array) -> RaceState:
         """Where the world is done, swaps in a new world, keeping this step's outcome fields."""
-        fresh = self.reset(key)
+        fresh = self.reset(key, state.competition)
         keep = dict(
             final_obs=state.final_obs, reward=state.reward, terminated=state.terminated,
             truncated=state.truncated, active=state.active, done=state.done, terms=state.terms,
@@ -210,19 +228,28 @@ class RaceEnv:
 
     # ---------------------------------------------------------------- observation
 
-    def _observe(self, view: RacerView, x: jax.Array, v: jax.Array, key: jax.Array) -> jax.Array:
+    def _observe(self, view: RacerView, x: jax.Array, v: jax.Array, key: jax.Array,
+                 mode: jax.Array) -> jax.Array:
         """[N, obs_size]: each racer's proprioceptive state, then its competitive part."""
         proprio = jax.vmap(proprio_obs, (None, 0))(self.task, view)
-        return jnp.concatenate([proprio, self._competitive(x, v, key)], axis=-1)
+        return jnp.concatenate([proprio, self._competitive(x, v, key, mode)], axis=-1)
 
-    def _competitive(self, x: jax.Array, v: jax.Array, key: jax.Array) -> jax.Array:
-        """[N, 2 * obs_slots] competitive observation o_i = [x_j - x_i, v_j - v_i for all j]."""
+    @property
+    def competition_index(self) -> int:
+        return COMPETITION_MODES.index(self.competition)
+
+    def _competitive(self, x: jax.Array, v: jax.Array, key: jax.Array, mode=None) -> jax.Array:
+        """[N, 2 * obs_slots] competitive observation o_i = [x_j - x_i, v_j - v_i for all j], zeros,
+        or noise, by `mode` (an index in COMPETITION_MODES; default this env's)."""
+        mode = self.competition_index if mode is None else mode
         shape = (self.num_racers, PAIR_SIZE * self.obs_slots)
-        if self.competition == "none":
-            return jnp.zeros(shape)
-        if self.competition == "noise":
-            return self.noise_scale * jax.random.normal(key, shape)
-        return competitive_obs(x, v)
+        zeros = jnp.zeros(shape)
+        # the evaluation env pads a lone racer to the training race's size: nothing to compare
+        relative = competitive_obs(x, v) if self.obs_slots == self.num_racers else zeros
+        noise = self.noise_scale * jax.random.normal(key, shape)
+        modes = {"relative": relative, "none": zeros, "noise": noise}
+        return jnp.select([mode == i for i in range(len(COMPETITION_MODES))],
+                          [modes[m] for m in COMPETITION_MODES])
 
 
 def _rest_view(model: mujoco.MjModel) -> RacerView:
@@ -361,3 +388,9 @@ def make(task: str, num_racers: int = 3, competition: str = "relative", **overri
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; allowed: {list(LAYOUTS)}")
     return RaceEnv(task, config, int(num_racers), competition, layout, options.get("noise_scale", 1.0))
+
+
+def from_spec(spec: dict) -> RaceEnv:
+    """`make` from `RaceEnv.spec()`, also after a JSON round trip (lists back to tuples)."""
+    spec = {k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()}
+    return make(**spec)

@@ -117,6 +117,22 @@ def _multi_step(model: mjx.Model, data: mjx.Data, ctrl: jax.Array, frame_skip: i
     return mjx.rne_postconstraint(model, data) if post else data
 
 
+@functools.cache
+def _programs(task: TaskConfig, shared_racers: int | None, post: bool):
+    """(MjModel, mjx model, jitted fresh-data, jitted multi-step) of the single-robot model
+    (shared_racers None) or of the shared model of that many racers, built once per process.
+
+    Tracing MJX dominates the time to compile a world; the jitted pieces are traced once and their
+    jaxprs reused wherever they are called (training rollouts, auto-resets, evaluation, every N),
+    each call site only re-batching the cached jaxpr.
+    """
+    mj_model = single_model(task) if shared_racers is None else shared_model(task, shared_racers)
+    model = mjx.put_model(mj_model)
+    fresh = jax.jit(functools.partial(_fresh, model))
+    step = jax.jit(functools.partial(_multi_step, model, frame_skip=task.frame_skip, post=post))
+    return mj_model, model, fresh, step
+
+
 class VmapPhysics:
     """N single-robot MJX models stepped under `vmap` over the racer axis."""
 
@@ -126,20 +142,15 @@ class VmapPhysics:
         self.num_racers = num_racers
         self.frame_skip = task.frame_skip
         self.needs_cfrc = needs_cfrc
-        self.mj_model = single_model(task)
-        self.model = mjx.put_model(self.mj_model)
+        self.mj_model, self.model, self._fresh, self._step = _programs(task, None, needs_cfrc)
 
     def init(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
         """Fresh data of the world with racer states qpos [N, nq], qvel [N, nv] (see `_fresh`)."""
-
-        return jax.vmap(functools.partial(_fresh, self.model))(qpos, qvel)
+        return jax.vmap(self._fresh)(qpos, qvel)
 
     def step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
         """One environment step of every racer under ctrl [N, nu]."""
-        step = functools.partial(
-            _multi_step, self.model, frame_skip=self.frame_skip, post=self.needs_cfrc
-        )
-        return jax.vmap(step)(data, ctrl)
+        return jax.vmap(self._step)(data, ctrl)
 
     def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
         return data.replace(qpos=qpos, qvel=qvel)
@@ -168,8 +179,8 @@ class SharedPhysics:
         self.needs_cfrc = needs_cfrc
         single = mujoco.MjModel.from_xml_path(task.xml_path)
         self.nq, self.nv, self.nu, self.nbody = single.nq, single.nv, single.nu, single.nbody
-        self.mj_model = shared_model(task, num_racers)
-        self.model = mjx.put_model(self.mj_model)
+        self.mj_model, self.model, self._fresh, self._step = _programs(
+            task, num_racers, needs_cfrc)
         # Free joints store world positions, so the lane offset shows in qpos; racers see their own.
         self.qpos_offset = jnp.asarray(
             self.mj_model.qpos0.reshape(num_racers, self.nq) - single.qpos0, jnp.float32
@@ -190,10 +201,10 @@ class SharedPhysics:
         return jnp.concatenate([world, self._racers(x[1:])], axis=1)
 
     def init(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
-        return _fresh(self.model, (qpos + self.qpos_offset).reshape(-1), qvel.reshape(-1))
+        return self._fresh((qpos + self.qpos_offset).reshape(-1), qvel.reshape(-1))
 
     def step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
-        return _multi_step(self.model, data, ctrl.reshape(-1), self.frame_skip, self.needs_cfrc)
+        return self._step(data, ctrl.reshape(-1))
 
     def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
         return data.replace(qpos=(qpos + self.qpos_offset).reshape(-1), qvel=qvel.reshape(-1))

@@ -11,6 +11,18 @@ from ppo import networks
 from ppo.train import Trainer, TrainState
 
 
+def policy_action(trainer: Trainer, state: TrainState, obs: jax.Array, first_only: bool = False):
+    """The deterministic action (the distribution's mode) for obs [..., N, D] -> [..., N, A].
+
+    With `separate` policies racer i's parameters act for racer i; `first_only` keeps racer 0's
+    (a lone racer, as in the solo evaluation).
+    """
+    pick = (lambda t: jax.tree.map(lambda x: x[:1], t)) if first_only and trainer.separate else (lambda t: t)
+    actor, normalizer = pick(state.actor), pick(state.normalizer)
+    head = trainer.per_racer(trainer.actor_net.apply, actor, trainer._normalize(normalizer, obs))
+    return networks.mode(trainer.cfg.distribution, head, trainer.env.action_low, trainer.env.action_high)
+
+
 @functools.partial(jax.jit, static_argnames=("trainer", "solo"))
 def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = True) -> dict:
     """Mean return, length and forward distance over `cfg.eval_episodes` first episodes.
@@ -21,13 +33,7 @@ def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = T
     """
     env = trainer.env.eval_env() if solo else trainer.env
     cfg = trainer.cfg
-    take_first = solo and trainer.separate
-    pick = (lambda t: jax.tree.map(lambda x: x[:1], t)) if take_first else (lambda t: t)
-    actor, normalizer = pick(state.actor), pick(state.normalizer)
-
-    def act(obs):  # [E, N, D] -> [E, N, A]
-        head = trainer.per_racer(trainer.actor_net.apply, actor, trainer._normalize(normalizer, obs))
-        return networks.mode(cfg.distribution, head, env.action_low, env.action_high)
+    act = functools.partial(policy_action, trainer, state, first_only=solo)
 
     def step(carry, _):
         env_state, finished, ret, length, dist = carry
@@ -39,7 +45,8 @@ def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = T
         return (nxt, finished | nxt.done, ret, length, dist), None
 
     e, n = cfg.eval_episodes, env.num_racers
-    start = jax.vmap(env.reset)(jax.random.split(key, e))
+    mode = None if solo else state.env_state.competition[0]  # the race's own mode
+    start = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, e), mode)
     zeros = jnp.zeros((e, n))
     carry = (start, jnp.zeros(e, bool), zeros, jnp.zeros((e, n), jnp.int32), zeros)
     (_, _, ret, length, dist), _ = jax.lax.scan(step, carry, None, length=env.task.episode_length)

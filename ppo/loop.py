@@ -1,20 +1,168 @@
 """The thin host loop: jitted chunks of updates, then evaluation, logging, checkpoints, progress.
 
-Numbers do not depend on the chunk size (`Trainer.run(state, k)` scans the same update), so a
-run cut off and resumed from its latest checkpoint ends where an uninterrupted one would.
+Seeds are a leading axis S of every state leaf (`jax.vmap` over `Trainer.init`/`run`), sharded
+over devices with `jax.sharding`: over seeds when S divides evenly among the devices, else over
+worlds, else replicated. Numbers do not depend on the chunk size (`Trainer.run(state, k)` scans
+the same update), so a run cut off and resumed from its latest checkpoint ends where an
+uninterrupted one would.
 """
 
 from __future__ import annotations
 
+import functools
 import time
+from collections.abc import Callable, Sequence
 
 import jax
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
+from mjx_race import COMPETITION_MODES
 from ppo import checkpoint
 from ppo.evaluate import evaluate
 from ppo.train import Trainer, TrainState
+
+AXIS = "devices"
+
+
+def seed_keys(seed: int, num_seeds: int) -> jax.Array:
+    """[S] keys; seed s's key does not depend on S, so 3 seeds are the first 3 of 10."""
+    return jax.vmap(lambda s: jax.random.fold_in(jax.random.PRNGKey(seed), s))(np.arange(num_seeds))
+
+
+def state_sharding(abstract: TrainState, mesh: Mesh, num_seeds: int, num_worlds: int):
+    """Per-leaf NamedShardings of a seed-batched state: seeds [S, ...] split over the mesh when
+    S divides evenly, else the worlds axis of the environment state [S, W, ...], else none."""
+    d = mesh.size
+    spec = lambda *axes: NamedSharding(mesh, PartitionSpec(*axes))  # noqa: E731
+    if num_seeds % d == 0:
+        return jax.tree.map(lambda _: spec(AXIS), abstract)
+    if num_worlds % d == 0:
+        rest = jax.tree.map(lambda _: spec(), abstract.replace(env_state=None))
+        return rest.replace(env_state=jax.tree.map(lambda _: spec(None, AXIS), abstract.env_state))
+    return jax.tree.map(lambda _: spec(), abstract)
+
+
+class SeedPrograms:
+    """`trainer`'s init, run (k updates) and evaluation over S seeds, sharded over `devices`, each
+    compiled ahead of time on first use; `compile_seconds` adds up the compilation done so far."""
+
+    def __init__(self, trainer: Trainer, num_seeds: int, devices: Sequence[jax.Device]):
+        self.trainer, self.num_seeds = trainer, num_seeds
+        self.mesh = Mesh(np.asarray(devices), (AXIS,))
+        self._init_fn = jax.vmap(trainer.init, in_axes=(0, None))
+        abstract = jax.eval_shape(self._init_fn, jax.ShapeDtypeStruct((num_seeds, 2), np.uint32), 0)
+        self.sharding = state_sharding(abstract, self.mesh, num_seeds, trainer.cfg.num_worlds)
+        self.replicated = NamedSharding(self.mesh, PartitionSpec())  # small outputs, readable anywhere
+        self._keys = jax.ShapeDtypeStruct((num_seeds, 2), np.uint32, sharding=self.replicated)
+        self._abstract = jax.tree.map(
+            lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), abstract, self.sharding)
+        self.compile_seconds = 0.0
+        self._compiled = {}
+
+    def _program(self, name, build, *abstract_args):
+        """The compiled program `name`, built by `build()` (a jitted function) on first use."""
+        if name not in self._compiled:
+            start = time.perf_counter()
+            self._compiled[name] = build().lower(*abstract_args).compile()
+            self.compile_seconds += time.perf_counter() - start
+        return self._compiled[name]
+
+    def _put(self, x):
+        return jax.device_put(x, self.replicated)
+
+    def init(self, keys: jax.Array, competition: int) -> TrainState:
+        """[S] fresh states; `competition` indexes `mjx_race.COMPETITION_MODES` (data, not shape)."""
+        mode = jax.ShapeDtypeStruct((), np.int32, sharding=self.replicated)
+        init = self._program(
+            "init", lambda: jax.jit(self._init_fn, out_shardings=self.sharding), self._keys, mode)
+        return init(self._put(keys), self._put(np.int32(competition)))
+
+    def prepare(self, num_updates: int):
+        """The compiled program of `num_updates` updates (compiled now unless done already)."""
+        run = jax.vmap(self.trainer.run, in_axes=(0, None))
+        return self._program(("run", num_updates), lambda: jax.jit(
+            run, static_argnums=1, out_shardings=(self.sharding, self.replicated)),
+            self._abstract, num_updates)
+
+    def run(self, state: TrainState, num_updates: int) -> tuple[TrainState, dict]:
+        """(state, metrics [S, num_updates]) after `num_updates` more updates."""
+        return self.prepare(num_updates)(state)  # a compiled program takes no static argument
+
+    def evaluate(self, state: TrainState, keys: jax.Array) -> dict:
+        """{eval_return, eval_length, eval_distance: [S]} (`ppo.evaluate` of each seed)."""
+        evaluate_all = jax.vmap(functools.partial(evaluate, self.trainer))
+        program = self._program("evaluate", lambda: jax.jit(evaluate_all, out_shardings=self.replicated),
+                                self._abstract, self._keys)
+        return program(state, self._put(keys))
+
+
+@functools.cache
+def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None) -> SeedPrograms:
+    """One SeedPrograms per (trainer, S, devices) in this process: a rerun compiles nothing."""
+    return SeedPrograms(trainer, num_seeds, devices or tuple(jax.devices()))
+
+
+def fit_seeds(
+    trainer: Trainer,
+    keys: jax.Array,
+    chunk: int = 10,
+    ckpt_dir: str | None = None,
+    on_chunk: Callable[[dict], None] | None = None,
+    progress: bool = True,
+    devices: tuple | None = None,
+    desc: str | None = None,
+    competition: str | None = None,
+) -> tuple[TrainState, list[dict]]:
+    """Trains S = len(keys) seeds to `cfg.num_updates`, evaluating after every chunk of updates.
+
+    Resumes from the newest checkpoint in `ckpt_dir` (if any) and saves one after every chunk.
+    Each chunk gives a record: `update` (updates done), `metrics` {name: [S, k]} (every update of
+    the chunk), `evaluation` {name: [S]}, `steps_per_second` (env steps of all seeds over the
+    chunk's run time, compilation excluded) and `compile_seconds`, what this call spent compiling.
+    `on_chunk(record)` sees it before its checkpoint is written, so what it logs is never ahead of what a resume finds.
+    `competition` (default the env's) sets the race's mode as data: trainers of one env serve
+    every mode with the same compiled programs. Returns the final state [S] and this call's records.
+    """
+    cfg = trainer.cfg
+    programs = seed_programs(trainer, len(keys), devices)
+    compiled_before = programs.compile_seconds
+    init_keys, eval_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
+    competition = competition or trainer.env.competition
+    state = programs.init(init_keys, COMPETITION_MODES.index(competition))
+    env_spec = {**trainer.env.spec(), "competition": competition}
+    path = checkpoint.latest(ckpt_dir) if ckpt_dir else None
+    done = checkpoint.update_of(path) if path else 0
+    if path:
+        state = checkpoint.restore(path, state)
+    records = []
+    bar = tqdm(total=cfg.num_updates, initial=done, unit="update", desc=desc, leave=desc is None,
+               disable=not progress)
+    while done < cfg.num_updates:
+        k = min(chunk, cfg.num_updates - done)
+        programs.prepare(k)  # compile outside the timed run
+        start = time.perf_counter()
+        state, metrics = jax.block_until_ready(programs.run(state, k))
+        seconds = time.perf_counter() - start
+        done += k
+        fold = jax.vmap(jax.random.fold_in, in_axes=(0, None))
+        evaluation = programs.evaluate(state, fold(eval_keys, done))
+        record = dict(update=done, metrics=jax.tree.map(np.asarray, metrics),
+                      evaluation=jax.tree.map(np.asarray, evaluation),
+                      steps_per_second=len(keys) * k * cfg.env_steps_per_update / seconds,
+                      compile_seconds=programs.compile_seconds - compiled_before)
+        records.append(record)
+        if on_chunk:  # before the checkpoint: a crash between them recomputes, never loses, a record
+            on_chunk(record)
+        if ckpt_dir:
+            checkpoint.save(ckpt_dir, state, cfg, step=done,
+                            extra={"env": env_spec, "seeds": len(keys)})
+        bar.update(k)
+        bar.set_postfix(sps=f"{record['steps_per_second']:,.0f}",
+                        eval=f"{np.mean(record['evaluation']['eval_return']):.1f}")
+    bar.close()
+    return state, records
 
 
 def fit(
@@ -22,38 +170,20 @@ def fit(
     key: jax.Array,
     chunk: int = 10,
     ckpt_dir: str | None = None,
-    log=None,
+    log: Callable[[dict], None] | None = None,
     progress: bool = True,
 ) -> tuple[TrainState, list[dict]]:
-    """Trains to `cfg.num_updates`, evaluating after every chunk of `chunk` updates.
+    """One seed of `fit_seeds`: (final state, records), each record flat: the chunk's last-update
+    metrics, the evaluation, `update` and `steps_per_second`; `log(record)` sees each."""
+    flat_records = []
 
-    Resumes from the newest checkpoint in `ckpt_dir` (if any) and saves one after every chunk.
-    `log(record)` receives each chunk's record: the last update's metrics, the evaluation and
-    `steps_per_second`. Returns the final state and all records of this call.
-    """
-    cfg = trainer.cfg
-    init_key, eval_key = jax.random.split(key)
-    state = jax.jit(trainer.init)(init_key)
-    path = checkpoint.latest(ckpt_dir) if ckpt_dir else None
-    if path:
-        state = checkpoint.restore(path, state)
-    records = []
-    bar = tqdm(total=cfg.num_updates, initial=int(state.update), unit="update", disable=not progress)
-    while int(state.update) < cfg.num_updates:
-        k = min(chunk, cfg.num_updates - int(state.update))
-        start = time.perf_counter()
-        state, metrics = jax.block_until_ready(trainer.run(state, k))
-        seconds = time.perf_counter() - start
-        record = {name: float(np.asarray(v)[-1]) for name, v in metrics.items()}
-        evaluation = evaluate(trainer, state, jax.random.fold_in(eval_key, int(state.update)))
-        record.update({name: float(v) for name, v in evaluation.items()})
-        record.update(update=int(state.update), steps_per_second=k * cfg.env_steps_per_update / seconds)
-        records.append(record)
-        if ckpt_dir:
-            checkpoint.save(ckpt_dir, state, cfg)
+    def flatten(record):
+        flat = {name: float(v[0, -1]) for name, v in record["metrics"].items()}
+        flat.update({name: float(v[0]) for name, v in record["evaluation"].items()})
+        flat.update(update=record["update"], steps_per_second=record["steps_per_second"])
+        flat_records.append(flat)
         if log:
-            log(record)
-        bar.update(k)
-        bar.set_postfix(sps=f"{record['steps_per_second']:,.0f}", eval=f"{record['eval_return']:.1f}")
-    bar.close()
-    return state, records
+            log(flat)
+
+    state, _ = fit_seeds(trainer, key[None], chunk, ckpt_dir, flatten, progress)
+    return jax.tree.map(lambda x: x[0], state), flat_records

@@ -119,10 +119,13 @@ class Trainer:
 
     # ------------------------------------------------------------ init
 
-    def init(self, key: jax.Array) -> TrainState:
+    def init(self, key: jax.Array, competition: jax.Array | int | None = None) -> TrainState:
+        """A fresh state; `competition` (index in `mjx_race.COMPETITION_MODES`, default the env's)
+        is data, so that one compiled program serves every competition mode."""
         env, n = self.env, self.env.num_racers
         key, env_key, actor_key, critic_key = jax.random.split(key, 4)
-        env_state = jax.vmap(env.reset)(jax.random.split(env_key, self.cfg.num_worlds))
+        worlds = jax.random.split(env_key, self.cfg.num_worlds)
+        env_state = jax.vmap(env.reset, in_axes=(0, None))(worlds, competition)
         obs = jnp.zeros((env.obs_size,))
         critic_in = self.critic_obs(jnp.zeros((n, env.obs_size)))[0]
 

@@ -1,4 +1,8 @@
-"""`python -m sweep [GRID] [--budget cpu|paper] [--seeds K] [--out DIR] [--only PATTERN]`."""
+"""`python -m sweep [GRID] [--budget cpu|paper] [--seeds K] [--out DIR] [--only PATTERN]`.
+
+Runs every cell of a grid (finished cells are read back, an interrupted one resumes from its
+checkpoint), then writes the grid's summary, table, curves and report and prints the table.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +10,15 @@ import argparse
 import fnmatch
 import os
 
+import jax
 from tqdm.auto import tqdm
 
 from sweeps import report
 from sweeps.grids import GRIDS
 from sweeps.runner import make_cell, run_cell
 from sweeps.variants import parse
+
+COMPILE_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "mjx_race", "xla")
 
 
 def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None):
@@ -31,22 +38,52 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None):
     return cells
 
 
-def main(argv=None) -> dict:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sweep", description=__doc__)
     parser.add_argument("grid", nargs="?", default="quick", help=f"one of {sorted(GRIDS)}")
     parser.add_argument("--budget", default="cpu", help="cpu (minutes-hours here) or paper (30M/50M steps)")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the grid's)")
     parser.add_argument("--out", default="results", help="results root; the grid writes to OUT/GRID")
     parser.add_argument("--only", default=None, help="glob on cell names, e.g. 'MultiHopper__SA'")
+    parser.add_argument("--devices", type=int, default=None,
+                        help="shard over the first K devices (default: all of them)")
+    parser.add_argument("--distributed", action="store_true",
+                        help="multi-host: jax.distributed.initialize() first (auto-detected on Slurm, "
+                             "Open MPI and TPU pods; else give the three options below; see README)")
+    parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
+    parser.add_argument("--num-processes", type=int, default=None, help="with --distributed")
+    parser.add_argument("--process-id", type=int, default=None, help="with --distributed")
+    parser.add_argument("--no-video", action="store_true", help="no race GIF in the report")
     parser.add_argument("--no-progress", action="store_true")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def _setup(args) -> tuple:
+    """Multi-host start, the persistent compilation cache, and the devices to shard over."""
+    if args.distributed:
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+    if not jax.config.jax_compilation_cache_dir:  # JAX_COMPILATION_CACHE_DIR wins where set
+        jax.config.update("jax_compilation_cache_dir", COMPILE_CACHE)
+    devices = jax.devices()
+    if args.devices is not None and not 1 <= args.devices <= len(devices):
+        raise SystemExit(f"--devices must be in 1..{len(devices)} (the devices JAX sees), got {args.devices}")
+    return tuple(devices[: args.devices or len(devices)])
+
+
+def main(argv=None) -> dict:
+    args = _parser().parse_args(argv)
     cells = cells_of(args.grid, args.budget, args.seeds, args.only)
+    devices = _setup(args)
     out = os.path.join(args.out, args.grid)
     os.makedirs(out, exist_ok=True)
-    finals = []
-    for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=args.no_progress):
-        finals.append(run_cell(cell, os.path.join(out, cell.name), progress=not args.no_progress))
-    paths = report.write_report(out, args.grid, finals)
+    show = not args.no_progress and jax.process_index() == 0
+    finals = [run_cell(cell, os.path.join(out, cell.name), show, devices)
+              for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=not show)]
+    if jax.process_index() != 0:
+        return {}
+    paths = report.write_report(out, args.grid, finals, videos=not args.no_video)
     print(report.table_markdown(finals))
     print(f"\nreport: {paths['report']}\nplots: {', '.join(paths['plots'])}")
+    if paths["videos"]:
+        print(f"races: {', '.join(paths['videos'])}")
     return paths

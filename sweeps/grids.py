@@ -48,9 +48,9 @@ _TABLE_VARIANTS = ("SA",) + tuple(f"{x}A-Sh-Decent" for x in range(2, 6)) + ("3A
 
 GRIDS = {
     "smoke": Grid(
-        "smoke", ("MultiHopper",), ("SA", "2A-Sh-Decent-Comp"), 2,
+        "smoke", ("MultiHopper",), ("2A-Sh-Decent", "2A-Sh-Decent-Comp"), 2,
         {"cpu": Budget(2 * 16 * 8, 16, 8, 1, num_epochs=2), "paper": _PAPER},
-        "seconds: the tests' grid"),
+        "the tests' grid: two cells of one compiled program (competition is data)"),
     "quick": Grid(
         "quick", ("MultiHopper",), ("SA", "2A-Sh-Decent-Comp"), 2,
         {"cpu": Budget(100_000, 128, 16, 10, num_epochs=10), "paper": _PAPER},

@@ -18,7 +18,7 @@ from ppo.checkpoint import write_atomic  # noqa: E402
 
 PAPER_TABLE = os.path.join(os.path.dirname(__file__), "paper_table.csv")
 SUMMARY_FIELDS = ("task", "variant", "num_racers", "seeds", "eval_return_mean", "eval_return_std",
-                  "env_steps", "robot_samples", "wall_s")
+                  "env_steps", "robot_samples", "wall_s", "compile_s", "steps_per_second")
 X_AXES = {"env_steps": "environment steps", "robot_samples": "robot samples"}
 
 
@@ -79,7 +79,36 @@ def plot_curves(out: str, task: str, curves: dict) -> list[str]:
     return paths
 
 
-def write_report(out: str, grid_name: str, finals: list[dict]) -> dict:
+VIDEO_STEPS = 300  # a short race per task in the report
+VIDEO_SIZE = (320, 180)
+
+
+def proposed_cell(finals: list[dict], task: str) -> dict | None:
+    """The task's cell of the paper's method (shared policy, local critic, relative competition)
+    with the best final evaluation, or None if the grid has none."""
+    from sweeps.variants import parse
+
+    cells = [f for f in finals if f["task"] == task and parse(f["variant"]).competition == "relative"
+             and parse(f["variant"]).policy_sharing == "shared" and parse(f["variant"]).critic_input == "local"]
+    return max(cells, key=lambda f: f["eval_return_mean"]) if cells else None
+
+
+def race_gif(out: str, final: dict) -> str:
+    """A GIF of the best seed of `final`'s cell racing its rivals: its path, or why there is none."""
+    from mjx_race import render
+
+    path = os.path.join(out, f"race_{final['task']}__{final['variant']}.gif")
+    if os.path.exists(path):
+        return path
+    try:
+        render.render_race(os.path.join(out, f"{final['task']}__{final['variant']}"), steps=VIDEO_STEPS,
+                           out=path, gif=False, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
+    except RuntimeError as err:  # no OpenGL here: the report says so instead of failing the grid
+        return f"no video: {err}"
+    return path
+
+
+def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = True) -> dict:
     """Writes every output of the grid; returns their paths."""
     write_summary(out, finals)
     table = table_markdown(finals)
@@ -89,13 +118,23 @@ def write_report(out: str, grid_name: str, finals: list[dict]) -> dict:
         curves = {}
         for f in finals:
             if f["task"] == task:
-                with open(os.path.join(out, f"{task}__{f['variant']}", "metrics.jsonl")) as fh:
+                with open(os.path.join(out, f"{task}__{f['variant']}", "evals.jsonl")) as fh:
                     curves[f["variant"]] = [json.loads(line) for line in fh]
         plots += plot_curves(out, task, curves)
     links = "\n".join(f"![{os.path.basename(p)}]({os.path.basename(p)})" for p in plots)
+    gifs, races = [], []
+    for task in dict.fromkeys(f["task"] for f in finals):
+        cell = proposed_cell(finals, task) if videos else None
+        if cell:
+            gif = race_gif(out, cell)
+            ok = gif.endswith(".gif")
+            gifs += [gif] if ok else []
+            shown = f"![race]({os.path.basename(gif)})" if ok else gif
+            races.append(f"**{task}, {cell['variant']}** (best seed, first {VIDEO_STEPS} steps):\n\n{shown}\n")
+    race_md = "\n## Races\n\n" + "\n".join(races) if races else ""
     report = (f"# Grid `{grid_name}`\n\nFinal deterministic evaluation return, alone (rivals' part "
               f"zero), mean ± std over seeds. [summary.csv](summary.csv)\n\n{table}\n\n"
-              f"## Learning curves\n\n{links}\n")
+              f"## Learning curves\n\n{links}\n{race_md}")
     write_atomic(os.path.join(out, "report.md"), report)
     return {"table": os.path.join(out, "table.md"), "report": os.path.join(out, "report.md"),
-            "plots": plots}
+            "plots": plots, "videos": gifs}

@@ -1,20 +1,22 @@
 """Running one cell of a grid: its seeds vmapped in one compiled program, resumable.
 
-A cell's folder holds `metrics.jsonl` (one record per chunk and seed), `ckpt/` (orbax, the
-seed-batched TrainState after the latest chunk) and, once done, `final.json`. Files are written
-to a temporary name and renamed, so a crash leaves the last complete version.
+A cell's folder holds `metrics.jsonl` (one record per update and seed), `evals.jsonl` (one per
+evaluation and seed), `ckpt/` (orbax, the seed-batched TrainState after the latest chunks) and,
+once done, `final.json`. Files are written to a temporary name and renamed, so a crash leaves the
+last complete version; records are written before the checkpoint they lead to, and a resume
+drops those past it, so a rerun after a crash repeats the lost chunk and loses nothing.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
 
 import jax
 import numpy as np
-from tqdm.auto import tqdm
 
 import mjx_race
 import ppo
@@ -47,6 +49,13 @@ def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, paper: bo
     return Cell(task, variant, seeds, cfg, budget.chunk)
 
 
+@functools.cache
+def trainer_for(task: str, num_racers: int, cfg: ppo.PPOConfig) -> ppo.Trainer:
+    """One Trainer per (task, N, config) in this process. The competition mode is data (see
+    `ppo.fit_seeds`), so cells that differ only in it, and reruns, reuse compiled programs."""
+    return ppo.make_train(mjx_race.make(task, num_racers), cfg)
+
+
 def _read_records(path: str, upto: int) -> list[dict]:
     if not os.path.exists(path):
         return []
@@ -54,69 +63,78 @@ def _read_records(path: str, upto: int) -> list[dict]:
         return [r for r in map(json.loads, f) if r["update"] <= upto]
 
 
-def run_cell(cell: Cell, folder: str, progress: bool = True) -> dict:
-    """Trains (or resumes) `cell` into `folder`; returns its final record."""
+def _write_records(path: str, records: list[dict]) -> None:
+    write_atomic(path, "".join(json.dumps(r) + "\n" for r in records))
+
+
+def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | None = None) -> dict:
+    """Trains (or resumes) `cell` into `folder`; returns its final record.
+
+    `metrics.jsonl`: every update's training metrics per seed; `evals.jsonl`: every evaluation
+    per seed, with env steps, robot samples, wall time and steps per second (compilation excluded).
+    """
     final_path = os.path.join(folder, "final.json")
     if os.path.exists(final_path):
         with open(final_path) as f:
             return json.load(f)
     os.makedirs(folder, exist_ok=True)
-    env = mjx_race.make(cell.task, cell.variant.num_racers, cell.variant.competition)
-    trainer = ppo.make_train(env, cell.cfg)
-    keys = jax.random.split(jax.random.PRNGKey(0), cell.seeds)
-    init = jax.jit(jax.vmap(trainer.init))
-    run = jax.jit(jax.vmap(trainer.run, in_axes=(0, None)), static_argnums=1)
-    evaluate = jax.jit(jax.vmap(lambda s, k: ppo.evaluate(trainer, s, k)))
-    state = init(keys)
     ckpt_dir = os.path.join(folder, "ckpt")
-    path = checkpoint.latest(ckpt_dir)
-    if path:
-        state = checkpoint.restore(path, state)
-    done = int(state.update[0])
-    metrics_path = os.path.join(folder, "metrics.jsonl")
-    records = _read_records(metrics_path, done)
+    latest = checkpoint.latest(ckpt_dir)
+    done = checkpoint.update_of(latest) if latest else 0
+    paths = {name: os.path.join(folder, f"{name}.jsonl") for name in ("metrics", "evals")}
+    records = {name: _read_records(path, done) for name, path in paths.items()}
+    wall0 = records["evals"][-1]["wall_s"] if records["evals"] else 0.0
     start = time.perf_counter()
-    wall = records[-1]["wall_s"] if records else 0.0
-    bar = tqdm(total=cell.cfg.num_updates, initial=done, desc=cell.name, unit="upd", leave=False,
-               disable=not progress)
-    while done < cell.cfg.num_updates:
-        k = min(cell.chunk, cell.cfg.num_updates - done)
-        t0 = time.perf_counter()
-        state, metrics = jax.block_until_ready(run(state, k))
-        rate = cell.seeds * k * cell.cfg.env_steps_per_update / (time.perf_counter() - t0)
-        done = int(state.update[0])
-        ev = evaluate(state, jax.vmap(lambda k_: jax.random.fold_in(k_, done))(keys))
-        new = _chunk_records(metrics, ev, done, cell.seeds, rate, wall + time.perf_counter() - start)
-        records += new
-        checkpoint.save(ckpt_dir, state, cell.cfg)
-        write_atomic(metrics_path, "".join(json.dumps(r) + "\n" for r in records))
-        bar.update(k)
-        bar.set_postfix(sps=f"{new[0]['steps_per_second']:,.0f}",
-                        eval=f"{np.mean([r['eval_return'] for r in new]):.1f}")
-    bar.close()
-    final = _final_record(cell, records)
-    write_atomic(final_path, json.dumps(final, indent=1))
+    compile_s = []
+
+    def on_chunk(chunk: dict) -> None:
+        records["metrics"] += _update_records(chunk)
+        records["evals"] += _eval_records(chunk, cell, wall0 + time.perf_counter() - start)
+        compile_s.append(chunk["compile_seconds"])
+        if jax.process_index() == 0:
+            for name, path in paths.items():
+                _write_records(path, records[name])
+
+    trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg)
+    ppo.fit_seeds(trainer, ppo.seed_keys(0, cell.seeds), cell.chunk, ckpt_dir, on_chunk, progress,
+                  devices, desc=cell.name, competition=cell.variant.competition)
+    final = _final_record(cell, records["evals"], compile_s[-1] if compile_s else 0.0)
+    if jax.process_index() == 0:
+        write_atomic(final_path, json.dumps(final, indent=1))
     return final
 
 
-def _chunk_records(metrics, ev, update, seeds, rate, wall) -> list[dict]:
-    """One record per seed: the chunk's last-update metrics and this evaluation."""
+def _update_records(chunk: dict) -> list[dict]:
+    """One record per update of the chunk and seed."""
+    metrics = chunk["metrics"]
+    seeds, k = next(iter(metrics.values())).shape
+    first = chunk["update"] - k + 1
+    return [{"update": first + i, "seed": s, **{n: float(v[s, i]) for n, v in metrics.items()}}
+            for i in range(k) for s in range(seeds)]
+
+
+def _eval_records(chunk: dict, cell: Cell, wall: float) -> list[dict]:
+    """One record per seed: this evaluation, where it happened, and the chunk's speed."""
+    u = chunk["update"]
     out = []
-    for seed in range(seeds):
-        rec = {name: float(np.asarray(v)[seed, -1]) for name, v in metrics.items()}
-        rec.update({name: float(np.asarray(v)[seed]) for name, v in ev.items()})
-        rec.update(seed=seed, update=update, wall_s=wall, steps_per_second=rate)
+    for s in range(cell.seeds):
+        rec = {"update": u, "seed": s, "env_steps": u * cell.cfg.env_steps_per_update,
+               "robot_samples": u * cell.cfg.env_steps_per_update * cell.variant.num_racers}
+        rec.update({n: float(v[s]) for n, v in chunk["evaluation"].items()})
+        rec.update(wall_s=wall, steps_per_second=chunk["steps_per_second"])
         out.append(rec)
     return out
 
 
-def _final_record(cell: Cell, records: list[dict]) -> dict:
-    last = max(r["update"] for r in records)
-    finals = [r["eval_return"] for r in records if r["update"] == last]
+def _final_record(cell: Cell, evals: list[dict], compile_s: float) -> dict:
+    last = max(r["update"] for r in evals)
+    finals = [r["eval_return"] for r in evals if r["update"] == last]
+    rates = [r["steps_per_second"] for r in evals if r["seed"] == 0]
     return {
         "task": cell.task, "variant": cell.variant.name, "num_racers": cell.variant.num_racers,
         "seeds": cell.seeds, "eval_return_mean": float(np.mean(finals)),
         "eval_return_std": float(np.std(finals)), "env_steps": last * cell.cfg.env_steps_per_update,
         "robot_samples": last * cell.cfg.env_steps_per_update * cell.variant.num_racers,
-        "wall_s": max(r["wall_s"] for r in records), "config": dataclasses.asdict(cell.cfg),
+        "wall_s": max(r["wall_s"] for r in evals), "compile_s": compile_s,
+        "steps_per_second": float(np.median(rates)), "config": dataclasses.asdict(cell.cfg),
     }

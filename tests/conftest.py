@@ -1,4 +1,4 @@
-"""Shared fixtures: one jitted (reset, step) pair per (task, N, competition), built once per worker.
+"""Shared fixtures: one jitted (reset, step) pair per (task, N), built once per worker.
 
 Compiling an MJX world dominates the suite's time (20-90 s per program on 2 cores), so every test
 of an env goes through the same two compiled functions; tests of one env share an xdist group.
@@ -8,21 +8,35 @@ of an env goes through the same two compiled functions; tests of one env share a
 from __future__ import annotations
 
 import functools
+import os
 
-import jax
-import jax.numpy as jnp
-import pytest
+# Two host devices, as `python -m sweep` shards over on a 2-core machine (set before JAX starts);
+# programs not sharded on purpose run on the first.
+os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
+# XLA's persistent cache: a second run of the suite on one machine skips XLA compilation (CI,
+# from a clean clone, starts empty; keys include the program and the jax version).
+os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".pytest_cache", "xla"))
 
-import mjx_race
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import pytest  # noqa: E402
+
+import mjx_race  # noqa: E402
 
 STEPS = 50  # T of every compiled rollout
 
 
 class Compiled:
-    def __init__(self, env: mjx_race.RaceEnv):
-        self.env = env
-        self.reset = jax.jit(env.reset)
-        self.step = jax.jit(env.step)
+    """Jitted reset and step of one (task, N) world; the competition mode is data (env.reset's
+    argument), so every mode runs the same two programs."""
+
+    def __init__(self, env: mjx_race.RaceEnv, competition: str, programs=None):
+        self.env, self.mode = env, mjx_race.COMPETITION_MODES.index(competition)
+        self.reset_fn, self.step = programs or (jax.jit(env.reset), jax.jit(env.step))
+
+    def reset(self, key):
+        return self.reset_fn(key, self.mode)
 
     def rollout(self, key, actions=None, state=None):
         """(start state, states [T]) from a reset by `key`, or from `state` when given."""
@@ -41,13 +55,13 @@ class Compiled:
 
 
 def compiled(task: str, num_racers: int, competition: str = "relative") -> Compiled:
-    return _compiled(task, num_racers, competition)
+    base = _compiled(task, num_racers)
+    return Compiled(base.env, competition, (base.reset_fn, base.step))
 
 
 @functools.cache
-def _compiled(task: str, num_racers: int, competition: str) -> Compiled:
-    # cached on normalised arguments: f(t, 1) and f(t, 1, "relative") are one entry
-    return Compiled(mjx_race.make(task, num_racers, competition))
+def _compiled(task: str, num_racers: int) -> Compiled:
+    return Compiled(mjx_race.make(task, num_racers), "relative")
 
 
 @pytest.fixture(scope="session")

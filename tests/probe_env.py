@@ -10,7 +10,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mjx_race.env import PAIR_SIZE, EpisodeStats, RaceState, RewardTerms, competitive_obs
+from mjx_race.env import COMPETITION_MODES, PAIR_SIZE, EpisodeStats, RaceState, RewardTerms, competitive_obs
+
+RELATIVE = COMPETITION_MODES.index("relative")
 
 DT = 0.1
 DAMPING = 0.5
@@ -41,21 +43,27 @@ class PointRace:
     def eval_env(self):
         return PointRace(1, "none", self.obs_slots)
 
-    def _obs(self, x, v):
-        comp = competitive_obs(x, v) if self.competition == "relative" else jnp.zeros(
-            (self.num_racers, PAIR_SIZE * self.obs_slots))
+    def spec(self):
+        return dict(task=self.task_name, num_racers=self.num_racers, competition=self.competition)
+
+    def _obs(self, x, v, mode):
+        zeros = jnp.zeros((self.num_racers, PAIR_SIZE * self.obs_slots))
+        relative = competitive_obs(x, v) if self.obs_slots == self.num_racers else zeros
+        comp = jnp.where(mode == RELATIVE, relative, zeros)  # noise: not needed by the PPO tests
         return jnp.concatenate([jnp.stack([v, jnp.sin(x)], -1), comp], -1)
 
-    def reset(self, key):
+    def reset(self, key, competition=None):
         key, sub = jax.random.split(key)
         n = self.num_racers
+        mode = jnp.asarray(COMPETITION_MODES.index(self.competition) if competition is None else competition,
+                           jnp.int32)
         x = 0.05 * jax.random.normal(sub, (n,))
         v, zeros, on = jnp.zeros(n), jnp.zeros(n), jnp.ones(n, bool)
-        obs = self._obs(x, v)
+        obs = self._obs(x, v, mode)
         return RaceState(
             data=jnp.stack([x, v], -1), obs=obs, final_obs=obs, reward=zeros, terminated=~on,
             truncated=~on, active=on, racing=on, done=jnp.array(False), x=x, v=v, x_start=x,
-            held_qpos=x[:, None], step_count=jnp.array(0, jnp.int32),
+            held_qpos=x[:, None], step_count=jnp.array(0, jnp.int32), competition=mode,
             terms=RewardTerms(zeros, zeros, zeros, zeros),
             episode=EpisodeStats(zeros, jnp.zeros(n, jnp.int32), zeros), key=key)
 
@@ -71,14 +79,14 @@ class PointRace:
         done = time_up | ~jnp.any(racing)
         prev = jax.tree.map(lambda s: jnp.where(state.done, 0 * s, s), state.episode)
         episode = EpisodeStats(prev.episode_return + reward, prev.length + state.racing, x - state.x_start)
-        obs = self._obs(x, jnp.where(racing, v, 0.0))
+        obs = self._obs(x, jnp.where(racing, v, 0.0), state.competition)
         out = state.replace(
             data=jnp.stack([x, v], -1), obs=obs, final_obs=obs, reward=reward, terminated=fell,
             truncated=racing & time_up, active=state.racing, racing=racing, done=done, x=x,
             v=jnp.where(racing, v, 0.0), step_count=count, episode=episode,
             terms=RewardTerms(v, -CTRL_WEIGHT * a**2, 0 * v, 0 * v))
         key, sub = jax.random.split(state.key)
-        fresh = self.reset(sub).replace(
+        fresh = self.reset(sub, state.competition).replace(
             final_obs=out.final_obs, reward=out.reward, terminated=out.terminated,
             truncated=out.truncated, active=out.active, done=out.done, terms=out.terms,
             episode=out.episode)

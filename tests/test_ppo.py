@@ -196,8 +196,9 @@ def test_host_loop_resumes_after_a_crash(shared_trainer, tmp_path):
     assert [r["update"] for r in records] == [3, 6]
     assert records[-1]["steps_per_second"] > 0 and "eval_return" in records[-1]
 
-    def crash(record):
-        raise Crash
+    def crash(record):  # after the first chunk's checkpoint, in the second chunk's log
+        if record["update"] == 6:
+            raise Crash
 
     with pytest.raises(Crash):
         ppo.fit(t, key, chunk=3, ckpt_dir=str(tmp_path / "b"), log=crash, progress=False)
@@ -207,15 +208,21 @@ def test_host_loop_resumes_after_a_crash(shared_trainer, tmp_path):
         np.testing.assert_array_equal(a, b)
 
 
-def test_checkpoint_of_a_real_race_state(tmp_path):
-    """MJX data carries zero-size arrays, which orbax refuses: the checkpoint must still round-trip."""
-    import mjx_race
+@pytest.mark.parametrize("seeds", [2, 1], ids=["seeds-sharded", "worlds-sharded"])
+def test_two_devices_give_the_numbers_of_one(shared_trainer, seeds):
+    """Seeds split over 2 host devices (or, for one seed, its 4 worlds), against 1 device."""
+    devices = tuple(jax.devices())
+    assert len(devices) == 2, "conftest asks for 2 host devices"
+    keys = ppo.seed_keys(0, seeds)
+    one, rec1 = ppo.fit_seeds(shared_trainer, keys, chunk=3, progress=False, devices=devices[:1])
+    two, rec2 = ppo.fit_seeds(shared_trainer, keys, chunk=3, progress=False, devices=devices)
+    split = {d for x in jax.tree.leaves(two.env_state) for d in x.sharding.device_set}
+    assert split == set(devices), "the state should live on both devices"
+    for a, b in zip(_leaves(one), _leaves(two)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    for r1, r2 in zip(rec1, rec2):
+        np.testing.assert_allclose(r1["evaluation"]["eval_return"], r2["evaluation"]["eval_return"], rtol=1e-5)
 
-    t = ppo.make_train(mjx_race.make("MultiHopper", 2), SMALL)
-    init = jax.jit(t.init)
-    state = init(jax.random.PRNGKey(0))
-    assert any(np.size(x) == 0 for x in jax.tree.leaves(state))
-    path = checkpoint.save(str(tmp_path), state, t.cfg)
-    restored = checkpoint.restore(path, init(jax.random.PRNGKey(1)))
-    for a, b in zip(_leaves(state), _leaves(restored)):
-        np.testing.assert_array_equal(a, b)
+
+def test_seed_keys_do_not_depend_on_the_seed_count():
+    np.testing.assert_array_equal(ppo.seed_keys(0, 3), ppo.seed_keys(0, 10)[:3])

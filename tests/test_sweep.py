@@ -6,6 +6,7 @@ import csv
 import json
 import os
 
+import numpy as np
 import pytest
 
 from sweeps import cli, grids, report
@@ -55,3 +56,96 @@ def test_cli_errors_name_the_allowed_values():
         cli.cells_of("quick", "gpu", None, None)
     with pytest.raises(SystemExit, match="--only 'Nope' matches no cell"):
         cli.cells_of("quick", "cpu", None, "Nope")
+
+
+# ---------------------------------------------------------------- the smoke grid, end to end
+
+SWEEP = pytest.mark.xdist_group("sweep")
+VOLATILE = ("wall_s", "compile_s", "steps_per_second")  # timings: differ between any two runs
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """`python -m sweep smoke` once (its cells sharded over the suite's 2 host devices)."""
+    import jax
+
+    assert len(jax.devices()) == 2, "conftest asks for 2 host devices"
+    out = tmp_path_factory.mktemp("results")
+    paths = cli.main(["smoke", "--out", str(out), "--no-progress"])
+    return out / "smoke", paths
+
+
+def _jsonl(path):
+    with open(path) as f:
+        return [json.loads(line) for line in f]
+
+
+def _stable(records):
+    return [{k: v for k, v in r.items() if k not in VOLATILE} for r in records]
+
+
+@SWEEP
+def test_smoke_grid_writes_every_output(smoke):
+    from PIL import Image
+
+    folder, paths = smoke
+    cells = cli.cells_of("smoke", "cpu", None, None)
+    with open(folder / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["task"], r["variant"]) for r in rows] == [(c.task, c.variant.name) for c in cells]
+    table = (folder / "table.md").read_text().strip().splitlines()
+    assert len(table) == 2 + len(cells) and "paper" in table[0]
+    for cell, row in zip(cells, rows):
+        d = folder / cell.name
+        final = json.loads((d / "final.json").read_text())
+        assert final["env_steps"] == cell.cfg.num_updates * cell.cfg.env_steps_per_update
+        assert final["robot_samples"] == final["env_steps"] * cell.variant.num_racers
+        assert float(row["eval_return_mean"]) == pytest.approx(final["eval_return_mean"])
+        assert float(row["steps_per_second"]) > 0
+        metrics, evals = _jsonl(d / "metrics.jsonl"), _jsonl(d / "evals.jsonl")
+        assert len(metrics) == cell.cfg.num_updates * cell.seeds  # every update, every seed
+        assert len(evals) == cell.cfg.num_updates // cell.chunk * cell.seeds
+        assert all(np.isfinite(r["policy_loss"]) for r in metrics)
+        assert all(np.isfinite(r["eval_return"]) for r in evals)
+    for path in paths["plots"]:
+        with Image.open(path) as image:
+            image.verify()
+        with Image.open(path) as image:
+            assert image.size[0] > 100 and np.asarray(image.convert("L")).std() > 1.0
+    finals = [json.loads((folder / c.name / "final.json").read_text()) for c in cells]
+    assert finals[1]["compile_s"] < 0.2 * finals[0]["compile_s"], "cells of one shape share programs"
+    report_md = (folder / "report.md").read_text()
+    assert all(os.path.basename(p) in report_md for p in paths["plots"])
+    assert [os.path.basename(p) for p in paths["videos"]] == ["race_MultiHopper__2A-Sh-Decent-Comp.gif"]
+    assert "race_MultiHopper__2A-Sh-Decent-Comp.gif" in report_md
+    with Image.open(paths["videos"][0]) as gif:
+        assert gif.n_frames > 1 and gif.size == report.VIDEO_SIZE
+
+
+@SWEEP
+def test_finished_cells_are_not_recomputed(smoke):
+    folder, _ = smoke
+    before = {p: p.stat().st_mtime_ns for p in folder.rglob("*.json*")}
+    cli.main(["smoke", "--out", str(folder.parent), "--no-progress"])
+    assert {p: p.stat().st_mtime_ns for p in folder.rglob("*.json*")} == before
+
+
+@SWEEP
+def test_a_cell_killed_mid_run_resumes_to_the_same_numbers(smoke, tmp_path):
+    """Crash state after the first chunk: records of the second chunk written, its checkpoint not
+    (the worst moment), no final record. The rerun must equal the uninterrupted run."""
+    import shutil
+
+    folder, _ = smoke
+    cell = cli.cells_of("smoke", "cpu", None, None)[-1]
+    crashed = tmp_path / "smoke" / cell.name
+    shutil.copytree(folder / cell.name, crashed)
+    (crashed / "final.json").unlink()
+    ckpts = sorted((crashed / "ckpt").iterdir())
+    assert len(ckpts) == 2, "the cell must keep a checkpoint from before its last chunk"
+    shutil.rmtree(ckpts[-1])
+    cli.main(["smoke", "--out", str(tmp_path), "--only", cell.name, "--no-progress"])
+    for name in ("metrics.jsonl", "evals.jsonl"):
+        assert _stable(_jsonl(crashed / name)) == _stable(_jsonl(folder / cell.name / name))
+    ours, whole = (json.loads((d / "final.json").read_text()) for d in (crashed, folder / cell.name))
+    assert _stable([ours]) == _stable([whole])

@@ -1,0 +1,308 @@
+"""Race videos: `python -m mjx_race.render [CHECKPOINT_OR_RUN_DIR] [--task T] [--racers N] [--steps 1000]
+[--out race.mp4]`.
+
+Rolls out a trained policy (or random actions, without a checkpoint) in the N-racer world, then
+draws every racer in its lane of one scene (the `shared` layout's model), each robot in its own
+colour, the camera following the leader, each racer's rank and distance written in, to MP4 and
+GIF. Headless: MuJoCo's EGL backend (a GPU, or Mesa's software EGL on a CPU) unless MUJOCO_GL
+names another (`osmesa`, with Debian's libosmesa6); `mjx_race/__init__.py` sets the default
+before MuJoCo is imported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import warnings
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from mjx_race import env as env_lib
+from mjx_race import physics
+
+LANE_COLORS = (  # RGBA of racer k, chosen apart from the floor's blue-grey and the sky
+    (0.90, 0.15, 0.15, 1.0), (0.15, 0.75, 0.20, 1.0), (0.95, 0.60, 0.05, 1.0), (0.70, 0.20, 0.85, 1.0),
+    (0.10, 0.80, 0.85, 1.0), (0.95, 0.90, 0.15, 1.0), (0.55, 0.35, 0.15, 1.0), (0.95, 0.45, 0.70, 1.0),
+)
+MAX_FPS = 50  # frames per second of the video; steps are skipped to play about in real time
+CAMERA_ELEVATION = -25.0
+CAMERA_AZIMUTH = 60.0  # obliquely across the lanes, so that they spread; +x (the race) to the right
+CAMERA_MIN_DISTANCE = 4.0
+GIF_WIDTH = 320  # the GIF is a lighter copy for reports
+GIF_MAX_FRAMES = 150
+FONT_SIZE = 14
+GL_HELP = ("headless rendering needs EGL (Debian: libegl1 and libegl-mesa0, or a GPU driver) or "
+           "OSMesa (Debian: libosmesa6, then MUJOCO_GL=osmesa)")
+
+
+@dataclasses.dataclass
+class Trajectory:
+    """A rollout of one world, up to its first end: qpos [T, N, nq], x [T, N], active [T, N]."""
+
+    qpos: np.ndarray
+    x: np.ndarray
+    active: np.ndarray
+    dt: float
+
+
+def rollout(env: env_lib.RaceEnv, key: jax.Array, steps: int, policy=None) -> Trajectory:
+    """`steps` steps from a reset by `key` (cut where the world ends); `policy(obs [N, D]) ->
+    action [N, A]` (jittable), or uniform random actions over the control range when None.
+
+    A host loop over the jitted `env.reset` and `env.step` (the programs every user of the env
+    compiles, so XLA's persistent cache usually has them) rather than one fused scan.
+    """
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    act = jax.jit(policy) if policy is not None else None
+    low, high = np.asarray(env.action_low), np.asarray(env.action_high)
+    reset_key, action_key = jax.random.split(key)
+    rng = np.random.default_rng(np.asarray(jax.random.randint(action_key, (4,), 0, 2**31 - 1)))
+    state = reset(reset_key)
+    qpos, x, racing = [], [], []
+    for _ in range(steps):
+        qpos.append(np.asarray(env.physics.view(state.data).qpos))
+        x.append(np.asarray(state.x))
+        racing.append(np.asarray(state.racing))
+        action = act(state.obs) if act else rng.uniform(low, high, (env.num_racers, env.action_size))
+        state = step(state, jnp.asarray(action, jnp.float32))
+        if bool(state.done):  # the next frame would show a new world
+            break
+    return Trajectory(np.stack(qpos), np.stack(x), np.stack(racing), env.dt)
+
+
+def race_scene(task: env_lib.TaskConfig, num_racers: int) -> mujoco.MjModel:
+    """The `shared` layout's model of N robots in lanes, racer k painted LANE_COLORS[k]."""
+    model = physics.shared_model(task, num_racers)
+    for g in range(model.ngeom):
+        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or ""
+        if body.startswith("racer"):
+            lane = int(body[len("racer"):].split("/")[0])
+            model.geom_matid[g] = -1  # a material would override the colour
+            model.geom_rgba[g] = LANE_COLORS[lane % len(LANE_COLORS)]
+    return model
+
+
+def racer_of_geom(model: mujoco.MjModel) -> np.ndarray:
+    """[ngeom] the lane of each geom's robot, -1 for the scene's own geoms (floor)."""
+    out = np.full(model.ngeom, -1)
+    for g in range(model.ngeom):
+        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or ""
+        if body.startswith("racer"):
+            out[g] = int(body[len("racer"):].split("/")[0])
+    return out
+
+
+class RaceRenderer:
+    """Frames of a Trajectory in the race scene; the camera follows the leader."""
+
+    def __init__(self, task: env_lib.TaskConfig, num_racers: int, width: int, height: int):
+        if width % 2 or height % 2:
+            raise ValueError(f"width and height must be even (H.264), got {width}x{height}")
+        self.task, self.num_racers = task, num_racers
+        self.model = race_scene(task, num_racers)
+        self.data = mujoco.MjData(self.model)
+        single = physics.single_model(task)
+        self.qpos_offset = self.model.qpos0.reshape(num_racers, single.nq) - single.qpos0
+        self.torso = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f"racer{k}/torso")
+                      for k in range(num_racers)]
+        self.model.vis.global_.offwidth = max(width, self.model.vis.global_.offwidth)
+        self.model.vis.global_.offheight = max(height, self.model.vis.global_.offheight)
+        try:
+            self.renderer = mujoco.Renderer(self.model, height, width)
+        except Exception as err:  # the backend's own error names its library, not what to install
+            raise RuntimeError(f"MuJoCo could not open an OpenGL context "
+                               f"(MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}): {err}; {GL_HELP}") from err
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self.camera.elevation, self.camera.azimuth = CAMERA_ELEVATION, CAMERA_AZIMUTH
+        lanes = (num_racers - 1) * task.lane_spacing
+        self.camera.distance = max(CAMERA_MIN_DISTANCE, 0.9 * lanes + 3.0)
+        self.lane_center = lanes / 2
+
+    def pose(self, qpos: np.ndarray) -> None:
+        """Puts racers at qpos [N, nq] (each in its own lane's coordinates)."""
+        self.data.qpos[:] = (qpos + self.qpos_offset).reshape(-1)
+        mujoco.mj_forward(self.model, self.data)
+        leader_x = max(self.data.xpos[b, 0] for b in self.torso)
+        self.camera.lookat[:] = [leader_x, self.lane_center, 0.5]
+
+    def frame(self, qpos: np.ndarray) -> np.ndarray:
+        """[H, W, 3] uint8 image of the racers at qpos [N, nq]."""
+        self.pose(qpos)
+        self.renderer.update_scene(self.data, self.camera)
+        return self.renderer.render()
+
+    def segmentation(self, qpos: np.ndarray) -> np.ndarray:
+        """[H, W] the lane of the robot seen at each pixel, -1 where none is."""
+        self.pose(qpos)
+        self.renderer.enable_segmentation_rendering()
+        try:
+            self.renderer.update_scene(self.data, self.camera)
+            seg = self.renderer.render()
+        finally:
+            self.renderer.disable_segmentation_rendering()
+        ids, types = seg[..., 0], seg[..., 1]
+        lanes = racer_of_geom(self.model)
+        is_geom = (types == mujoco.mjtObj.mjOBJ_GEOM) & (ids >= 0)
+        return np.where(is_geom, lanes[np.clip(ids, 0, len(lanes) - 1)], -1)
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def annotate(frame: np.ndarray, x: np.ndarray, start: np.ndarray, active: np.ndarray, title: str):
+    """Writes the title and each racer's rank, colour and distance (metres from its start)."""
+    image = Image.fromarray(frame)
+    font = ImageFont.load_default(size=FONT_SIZE)
+    panel = Image.new("RGBA", image.size, (0, 0, 0, 0))
+    ImageDraw.Draw(panel).rectangle((0, 0, 250, 14 + (len(x) + 1) * (FONT_SIZE + 4)), fill=(0, 0, 0, 150))
+    image = Image.alpha_composite(image.convert("RGBA"), panel).convert("RGB")  # text stays legible
+    draw = ImageDraw.Draw(image)
+    draw.text((8, 6), title, fill=(255, 255, 255), font=font)
+    for rank, k in enumerate(np.argsort(-x), start=1):
+        y = 8 + FONT_SIZE + rank * (FONT_SIZE + 4)
+        color = tuple(int(255 * c) for c in LANE_COLORS[k % len(LANE_COLORS)][:3])
+        draw.rectangle((8, y + 2, 8 + FONT_SIZE - 4, y + FONT_SIZE - 2), fill=color)
+        status = "" if active[k] else " (out)"
+        draw.text((8 + FONT_SIZE, y), f"{rank}. racer {k}  {x[k] - start[k]:+.2f} m{status}",
+                  fill=(255, 255, 255), font=font)
+    return np.asarray(image)
+
+
+def write_videos(frames, paths: list[str], fps: float) -> None:
+    """Streams frames [H, W, 3] to each path (.mp4: H.264; .gif: a smaller, shorter copy),
+    each written to a temporary name first and renamed when complete."""
+    import imageio.v2 as imageio
+
+    writers, gif_frames = {}, []
+    for path in paths:
+        if path.endswith(".mp4"):
+            writers[path] = imageio.get_writer(_tmp(path), fps=fps, codec="libx264",
+                                               macro_block_size=2, ffmpeg_log_level="error")
+    for frame in frames:
+        for writer in writers.values():
+            with warnings.catch_warnings():  # the first frame starts ffmpeg by fork + exec: safe
+                warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
+                writer.append_data(frame)
+        if len(gif_frames) < GIF_MAX_FRAMES:
+            gif_frames.append(frame)
+    for path, writer in writers.items():
+        writer.close()
+        os.replace(_tmp(path), path)
+    for path in paths:
+        if path.endswith(".gif"):
+            w = min(GIF_WIDTH, gif_frames[0].shape[1])
+            small = [Image.fromarray(f).resize((w, w * f.shape[0] // f.shape[1])) for f in gif_frames]
+            small[0].save(_tmp(path), save_all=True, append_images=small[1:], duration=int(1000 / fps), loop=0)
+            os.replace(_tmp(path), path)
+    unknown = [p for p in paths if not p.endswith((".mp4", ".gif"))]
+    if unknown:
+        raise ValueError(f"unknown video format of {unknown}; allowed: .mp4, .gif")
+
+
+def _tmp(path: str) -> str:
+    stem, ext = os.path.splitext(path)
+    return f"{stem}.tmp{ext}"
+
+
+def render_trajectory(traj: Trajectory, task: env_lib.TaskConfig, paths: list[str], width: int = 640,
+                      height: int = 360, title: str = "") -> dict:
+    """Renders `traj` to `paths`; returns {frames, fps, num_racers, size}."""
+    num_racers = traj.qpos.shape[1]
+    stride = max(1, math.ceil(1.0 / (traj.dt * MAX_FPS)))
+    fps = 1.0 / (traj.dt * stride)
+    renderer = RaceRenderer(task, num_racers, width, height)
+    times = range(0, len(traj.qpos), stride)
+
+    def frames():
+        for t in times:
+            label = f"{title}  t = {t * traj.dt:.2f} s"
+            yield annotate(renderer.frame(traj.qpos[t]), traj.x[t], traj.x[0], traj.active[t], label)
+
+    try:
+        write_videos(frames(), paths, fps)
+    finally:
+        renderer.close()
+    return dict(frames=len(times), fps=fps, num_racers=num_racers, size=(width, height))
+
+
+def load_policy(source: str, seed_index: int | None = None):
+    """(env, policy, description) of a checkpoint, a checkpoint folder or a sweep cell's folder;
+    the seed is `seed_index`, else the best final evaluation in the cell's evals.jsonl, else 0."""
+    from ppo import checkpoint
+    from ppo.evaluate import policy_action
+
+    trainer, state, meta = checkpoint.load(source)
+    if "seeds" in meta:
+        index = _best_seed(source) if seed_index is None else seed_index
+        if not 0 <= index < meta["seeds"]:
+            raise ValueError(f"seed index {index} out of range: the checkpoint holds {meta['seeds']} seeds")
+        state = jax.tree.map(lambda x: x[index], state)
+        label = f"seed {index}"
+    else:
+        label = "single run"
+    policy = lambda obs: policy_action(trainer, state, obs)  # noqa: E731
+    return trainer.env, policy, f"{meta['env']['task']} {meta['env']['competition']} ({label}, update {meta['update']})"
+
+
+def _best_seed(source: str) -> int:
+    evals = os.path.join(source, "evals.jsonl")
+    if not os.path.exists(evals):
+        return 0
+    with open(evals) as f:
+        records = [json.loads(line) for line in f]
+    last = max(r["update"] for r in records)
+    return max((r for r in records if r["update"] == last), key=lambda r: r["eval_return"])["seed"]
+
+
+def render_race(source: str | None = None, task: str | None = None, num_racers: int | None = None,
+                steps: int = 1000, out: str = "race.mp4", gif: bool = True, width: int = 640,
+                height: int = 360, seed: int = 0, seed_index: int | None = None) -> dict:
+    """Rolls out and renders a race; returns the paths written and the render's numbers."""
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    if source is None:
+        env, policy = env_lib.make(task or "MultiHopper", 3 if num_racers is None else num_racers), None
+        title = f"{env.task_name} random actions"
+    else:
+        env, policy, title = load_policy(source, seed_index)
+        for name, asked, have in (("task", task, env.task_name), ("racers", num_racers, env.num_racers)):
+            if asked is not None and asked != have:
+                raise ValueError(f"--{name} {asked!r} does not match the checkpoint's {have!r}")
+    traj = rollout(env, jax.random.PRNGKey(seed), steps, policy)
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    paths = [out] + ([os.path.splitext(out)[0] + ".gif"] if gif and not out.endswith(".gif") else [])
+    info = render_trajectory(traj, env.task, paths, width, height, title)
+    return dict(info, paths=paths, steps=len(traj.qpos))
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(prog="python -m mjx_race.render", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("source", nargs="?", default=None,
+                        help="checkpoint, checkpoint folder or sweep cell folder; random actions if omitted")
+    parser.add_argument("--task", default=None, help="task of a random race (default MultiHopper)")
+    parser.add_argument("--racers", type=int, default=None, help="racers of a random race (default 3)")
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--out", default="race.mp4", help=".mp4 (a .gif is written beside it) or .gif")
+    parser.add_argument("--no-gif", action="store_true")
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=360)
+    parser.add_argument("--seed", type=int, default=0, help="key of the rollout")
+    parser.add_argument("--seed-index", type=int, default=None, help="which trained seed (default: best)")
+    args = parser.parse_args(argv)
+    info = render_race(args.source, args.task, args.racers, args.steps, args.out, not args.no_gif,
+                       args.width, args.height, args.seed, args.seed_index)
+    print(f"{info['steps']} steps, {info['frames']} frames at {info['fps']:.0f} fps: {', '.join(info['paths'])}")
+    return info
+
+
+if __name__ == "__main__":
+    main()
