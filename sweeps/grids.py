@@ -21,7 +21,8 @@ class Budget:
     num_worlds: int
     """Worlds per seed."""
     chunk: int
-    """Updates per compiled chunk (between evaluations and checkpoints)."""
+    """Updates per compiled chunk (between evaluations and checkpoints). A last, shorter chunk is
+    another program to compile, so `cpu` budgets come in whole chunks."""
     num_epochs: int = 15
     """PPO epochs per update."""
 
@@ -53,15 +54,15 @@ GRIDS = {
         "the tests' grid: two cells of one compiled program (competition is data)"),
     "quick": Grid(
         "quick", ("MultiHopper",), ("SA", "2A-Sh-Decent-Comp"), 2,
-        {"cpu": Budget(100_000, 128, 16, 10, num_epochs=10), "paper": _PAPER},
+        {"cpu": Budget(102_400, 128, 16, 10, num_epochs=10), "paper": _PAPER},
         "minutes on 2 cores: the default of `python -m sweep`"),
     "table": Grid(
         "table", PAPER_TABLE_TASKS, _TABLE_VARIANTS, 10,
-        {"cpu": Budget(1_000_000, 256, 16, 10), "paper": _PAPER},
+        {"cpu": Budget(1_024_000, 256, 16, 10), "paper": _PAPER},
         "the paper's table"),
     "ablation": Grid(
         "ablation", PAPER_TABLE_TASKS,
         ("3A-Sh-Decent", "3A-Sh-Cent", "3A-Sh-Cent-Comp", "3A-Sp-Decent-Comp", "3A-Sh-Decent-Comp"), 10,
-        {"cpu": Budget(1_000_000, 256, 16, 10), "paper": _PAPER},
+        {"cpu": Budget(1_024_000, 256, 16, 10), "paper": _PAPER},
         "the paper's ablation of sharing, critic input and competition"),
 }

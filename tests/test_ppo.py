@@ -89,39 +89,95 @@ def shared_trainer():
     return ppo.make_train(PointRace(3), SMALL)
 
 
-def _leaves(tree):
-    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+@pytest.fixture(scope="module")
+def runs(shared_trainer):
+    """The host loop's runs that the tests below compare, each one compiled program set:
+    2 seeds over 2 devices (seed-sharded), the same on 1 device, and 1 seed over 2 devices
+    (world-sharded, what `ppo.fit` runs)."""
+    devices = tuple(jax.devices())
+    assert len(devices) == 2, "conftest asks for 2 host devices"
+    fit = lambda keys, devs, chunk=3: ppo.fit_seeds(shared_trainer, keys, chunk, progress=False, devices=devs)  # noqa: E731
+    return dict(two=fit(ppo.seed_keys(0, 2), devices), one=fit(ppo.seed_keys(0, 2), devices[:1]),
+                single=fit(ppo.seed_keys(0, 1), devices), devices=devices, fit=fit)
 
 
-def test_same_key_same_params_and_vmapped_seeds_equal_single_runs(shared_trainer):
-    train = jax.jit(shared_trainer.train)
-    keys = jax.random.split(jax.random.PRNGKey(0), 2)
-    batched, metrics = jax.jit(jax.vmap(shared_trainer.train))(keys)
-    for i in range(2):
-        single, _ = train(keys[i])
-        for a, b in zip(_leaves(single.actor), _leaves(jax.tree.map(lambda x: x[i], batched.actor))):
-            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
-    again, _ = train(keys[0])
-    for a, b in zip(_leaves(again.actor), _leaves(train(keys[0])[0].actor)):
+def _seed(tree, i):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def test_same_key_same_numbers_and_seeds_differ(runs):
+    again, _ = runs["fit"](ppo.seed_keys(0, 2), runs["devices"])
+    for a, b in zip(_leaves(runs["two"][0]), _leaves(again)):
         np.testing.assert_array_equal(a, b)
-    assert metrics["policy_loss"].shape == (2, SMALL.num_updates)
-    assert not np.allclose(_leaves(batched.actor)[0][0], _leaves(batched.actor)[0][1])
+    kernel = _leaves(runs["two"][0].actor)[0]
+    assert not np.allclose(kernel[0], kernel[1])
+    assert runs["two"][1][-1]["metrics"]["policy_loss"].shape == (2, 3)  # [S, updates of the chunk]
 
 
-def test_chunks_and_checkpoint_resume_equal_an_uninterrupted_run(shared_trainer, tmp_path):
-    t = shared_trainer
-    start = t.init(jax.random.PRNGKey(3))
-    whole, _ = t.run(t.run(start, 3)[0], 3)
-    half, _ = t.run(start, 3)
-    path = checkpoint.save(str(tmp_path), half, t.cfg)
-    assert checkpoint.latest(str(tmp_path)) == path
-    restored = checkpoint.restore(path, t.init(jax.random.PRNGKey(99)))
-    assert int(restored.update) == 3 and checkpoint.load_config(path) == t.cfg
-    resumed, _ = t.run(restored, 3)
+def test_a_vmapped_seed_equals_its_single_run(runs):
+    """Seed 0 of 2 (vmapped, seed-sharded) against seed 0 alone (world-sharded); the key of seed s
+    does not depend on the number of seeds."""
+    np.testing.assert_array_equal(ppo.seed_keys(0, 3), ppo.seed_keys(0, 10)[:3])
+    for a, b in zip(_leaves(_seed(runs["two"][0], 0)), _leaves(_seed(runs["single"][0], 0))):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_two_devices_give_the_numbers_of_one(runs):
+    devices = set(runs["devices"])
+    for name in ("two", "single"):  # seeds split over the devices; one seed's worlds split
+        state = runs[name][0]
+        assert {d for x in jax.tree.leaves(state.env_state) for d in x.sharding.device_set} == devices
+    for a, b in zip(_leaves(runs["one"][0]), _leaves(runs["two"][0])):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    for r1, r2 in zip(runs["one"][1], runs["two"][1]):
+        np.testing.assert_allclose(r1["evaluation"]["eval_return"], r2["evaluation"]["eval_return"], rtol=1e-5)
+
+
+def test_chunking_does_not_change_the_numbers_and_train_is_the_whole_run(runs, shared_trainer):
+    by_two, records = runs["fit"](ppo.seed_keys(0, 2), runs["devices"], chunk=2)
+    assert [r["update"] for r in records] == [2, 4, 6]
+    init_keys = jax.vmap(jax.random.split)(ppo.seed_keys(0, 2))[:, 0]  # fit_seeds' first split
+    whole, metrics = jax.jit(jax.vmap(shared_trainer.train))(init_keys)
+    for a, b, c in zip(_leaves(runs["two"][0]), _leaves(by_two), _leaves(whole)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(a, c, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(metrics["policy_loss"][:, -3:], runs["two"][1][-1]["metrics"]["policy_loss"],
+                               rtol=1e-4, atol=1e-6)
+
+
+class Crash(Exception):
+    pass
+
+
+def test_host_loop_resumes_after_a_crash(shared_trainer, runs, tmp_path):
+    """A run killed in its second chunk (the first chunk's checkpoint written) and started again
+    ends with the state of a run never interrupted; records carry steps/s and evaluation."""
+    t, key = shared_trainer, ppo.seed_keys(0, 1)[0]  # the `single` run's seed: its programs
+    whole, records = ppo.fit(t, key, chunk=3, ckpt_dir=str(tmp_path / "a"), progress=False)
+    assert [r["update"] for r in records] == [3, 6]
+    assert records[-1]["steps_per_second"] > 0 and "eval_return" in records[-1]
+
+    def crash(record):
+        if record["update"] == 6:
+            raise Crash
+
+    with pytest.raises(Crash):
+        ppo.fit(t, key, chunk=3, ckpt_dir=str(tmp_path / "b"), log=crash, progress=False)
+    assert checkpoint.update_of(checkpoint.latest(str(tmp_path / "b"))) == 3
+    resumed, records = ppo.fit(t, key, chunk=3, ckpt_dir=str(tmp_path / "b"), progress=False)
+    assert [r["update"] for r in records] == [6]
     for a, b in zip(_leaves(whole), _leaves(resumed)):
         np.testing.assert_array_equal(a, b)
+    for a, b in zip(_leaves(whole), _leaves(_seed(runs["single"][0], 0))):
+        np.testing.assert_array_equal(a, b)
+    restored = checkpoint.restore(checkpoint.latest(str(tmp_path / "a")), runs["single"][0])
+    assert int(restored.update[0]) == 6 and checkpoint.load_config(checkpoint.latest(str(tmp_path / "a"))) == t.cfg
     with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
-        checkpoint.restore(str(tmp_path / "nowhere"), start)
+        checkpoint.restore(str(tmp_path / "nowhere"), runs["single"][0])
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
 
 
 def test_separate_policies_do_not_leak():
@@ -182,47 +238,3 @@ def test_a_short_run_learns(distribution):
     assert float(metrics["episode_return"][-1]) > 10.0
     race = ppo.evaluate(t, final, jax.random.PRNGKey(1), solo=False)
     assert float(race["eval_return"]) > 20.0
-
-
-class Crash(Exception):
-    pass
-
-
-def test_host_loop_resumes_after_a_crash(shared_trainer, tmp_path):
-    """A run killed after its first chunk (its checkpoint written) and started again ends with the
-    same parameters as a run never interrupted; metrics carry steps per second and evaluation."""
-    t, key = shared_trainer, jax.random.PRNGKey(5)
-    whole, records = ppo.fit(t, key, chunk=3, ckpt_dir=str(tmp_path / "a"), progress=False)
-    assert [r["update"] for r in records] == [3, 6]
-    assert records[-1]["steps_per_second"] > 0 and "eval_return" in records[-1]
-
-    def crash(record):  # after the first chunk's checkpoint, in the second chunk's log
-        if record["update"] == 6:
-            raise Crash
-
-    with pytest.raises(Crash):
-        ppo.fit(t, key, chunk=3, ckpt_dir=str(tmp_path / "b"), log=crash, progress=False)
-    resumed, records = ppo.fit(t, key, chunk=3, ckpt_dir=str(tmp_path / "b"), progress=False)
-    assert [r["update"] for r in records] == [6]
-    for a, b in zip(_leaves(whole.actor), _leaves(resumed.actor)):
-        np.testing.assert_array_equal(a, b)
-
-
-@pytest.mark.parametrize("seeds", [2, 1], ids=["seeds-sharded", "worlds-sharded"])
-def test_two_devices_give_the_numbers_of_one(shared_trainer, seeds):
-    """Seeds split over 2 host devices (or, for one seed, its 4 worlds), against 1 device."""
-    devices = tuple(jax.devices())
-    assert len(devices) == 2, "conftest asks for 2 host devices"
-    keys = ppo.seed_keys(0, seeds)
-    one, rec1 = ppo.fit_seeds(shared_trainer, keys, chunk=3, progress=False, devices=devices[:1])
-    two, rec2 = ppo.fit_seeds(shared_trainer, keys, chunk=3, progress=False, devices=devices)
-    split = {d for x in jax.tree.leaves(two.env_state) for d in x.sharding.device_set}
-    assert split == set(devices), "the state should live on both devices"
-    for a, b in zip(_leaves(one), _leaves(two)):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
-    for r1, r2 in zip(rec1, rec2):
-        np.testing.assert_allclose(r1["evaluation"]["eval_return"], r2["evaluation"]["eval_return"], rtol=1e-5)
-
-
-def test_seed_keys_do_not_depend_on_the_seed_count():
-    np.testing.assert_array_equal(ppo.seed_keys(0, 3), ppo.seed_keys(0, 10)[:3])

@@ -47,6 +47,9 @@ def test_grids_parse_and_table_grid_is_the_papers():
     assert grids.GRIDS["table"].budgets["paper"].steps_for("MultiWalker2d", True) == 50_000_000
     assert report.paper_setting("3A-Sh-Decent-Comp") == "Sh-Decent-Comp"
     assert report.paper_numbers()[("Hopper", "Sh-Decent-Comp", 3)] == ("3688", "173")
+    for grid in grids.GRIDS.values():  # whole chunks: no second program for a remainder
+        for cell in cli.cells_of(grid.name, "cpu", 1, None):
+            assert cell.cfg.num_updates % cell.chunk == 0, cell.name
 
 
 def test_cli_errors_name_the_allowed_values():
