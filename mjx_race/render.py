@@ -37,7 +37,8 @@ CAMERA_AZIMUTH = 60.0  # obliquely across the lanes, so that they spread; +x (th
 CAMERA_MIN_DISTANCE = 4.0
 GIF_WIDTH = 320  # the GIF is a lighter copy for reports
 GIF_MAX_FRAMES = 150
-FONT_SIZE = 14
+FONT_LINES = 24  # the legend's font is 1/FONT_LINES of the frame's height (at least MIN_FONT px)
+MIN_FONT = 10
 GL_HELP = ("headless rendering needs EGL (Debian: libegl1 and libegl-mesa0, or a GPU driver) or "
            "OSMesa (Debian: libosmesa6, then MUJOCO_GL=osmesa)")
 
@@ -159,19 +160,20 @@ class RaceRenderer:
 
 def annotate(frame: np.ndarray, x: np.ndarray, start: np.ndarray, active: np.ndarray, title: str):
     """Writes the title and each racer's rank, colour and distance (metres from its start)."""
-    image = Image.fromarray(frame)
-    font = ImageFont.load_default(size=FONT_SIZE)
-    panel = Image.new("RGBA", image.size, (0, 0, 0, 0))
-    ImageDraw.Draw(panel).rectangle((0, 0, 250, 14 + (len(x) + 1) * (FONT_SIZE + 4)), fill=(0, 0, 0, 150))
-    image = Image.alpha_composite(image.convert("RGBA"), panel).convert("RGB")  # text stays legible
-    draw = ImageDraw.Draw(image)
-    draw.text((8, 6), title, fill=(255, 255, 255), font=font)
+    size = max(MIN_FONT, frame.shape[0] // FONT_LINES)
+    font = ImageFont.load_default(size=size)
+    line = size + size // 3
+    panel = Image.new("RGBA", (frame.shape[1], frame.shape[0]), (0, 0, 0, 0))
+    ImageDraw.Draw(panel).rectangle((0, 0, 18 * size, size + (len(x) + 1) * line), fill=(0, 0, 0, 150))
+    image = Image.alpha_composite(Image.fromarray(frame).convert("RGBA"), panel).convert("RGB")
+    draw = ImageDraw.Draw(image)  # on a darkened panel, so that text stays legible on any floor
+    draw.text((size // 2, size // 3), title, fill=(255, 255, 255), font=font)
     for rank, k in enumerate(np.argsort(-x), start=1):
-        y = 8 + FONT_SIZE + rank * (FONT_SIZE + 4)
+        y = size // 3 + rank * line
         color = tuple(int(255 * c) for c in LANE_COLORS[k % len(LANE_COLORS)][:3])
-        draw.rectangle((8, y + 2, 8 + FONT_SIZE - 4, y + FONT_SIZE - 2), fill=color)
+        draw.rectangle((size // 2, y + 2, size // 2 + size - 4, y + size - 2), fill=color)
         status = "" if active[k] else " (out)"
-        draw.text((8 + FONT_SIZE, y), f"{rank}. racer {k}  {x[k] - start[k]:+.2f} m{status}",
+        draw.text((size // 2 + size + 2, y), f"{rank}. racer {k}  {x[k] - start[k]:+.2f} m{status}",
                   fill=(255, 255, 255), font=font)
     return np.asarray(image)
 
@@ -179,6 +181,12 @@ def annotate(frame: np.ndarray, x: np.ndarray, start: np.ndarray, active: np.nda
 def write_videos(frames, paths: list[str], fps: float) -> None:
     """Streams frames [H, W, 3] to each path (.mp4: H.264; .gif: a smaller, shorter copy),
     each written to a temporary name first and renamed when complete."""
+    with warnings.catch_warnings():  # imageio starts ffmpeg by fork + exec, which JAX warns of:
+        warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)  # nothing runs between them
+        _write_videos(frames, paths, fps)
+
+
+def _write_videos(frames, paths: list[str], fps: float) -> None:
     import imageio.v2 as imageio
 
     writers, gif_frames = {}, []
@@ -188,9 +196,7 @@ def write_videos(frames, paths: list[str], fps: float) -> None:
                                                macro_block_size=2, ffmpeg_log_level="error")
     for frame in frames:
         for writer in writers.values():
-            with warnings.catch_warnings():  # the first frame starts ffmpeg by fork + exec: safe
-                warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
-                writer.append_data(frame)
+            writer.append_data(frame)
         if len(gif_frames) < GIF_MAX_FRAMES:
             gif_frames.append(frame)
     for path, writer in writers.items():
@@ -249,7 +255,8 @@ def load_policy(source: str, seed_index: int | None = None):
     else:
         label = "single run"
     policy = lambda obs: policy_action(trainer, state, obs)  # noqa: E731
-    return trainer.env, policy, f"{meta['env']['task']} {meta['env']['competition']} ({label}, update {meta['update']})"
+    env = meta["env"]
+    return trainer.env, policy, f"{env['task']} {env['competition']}, {label}, update {meta['update']}"
 
 
 def _best_seed(source: str) -> int:

@@ -70,9 +70,12 @@ def restore(path: str, like: TrainState) -> TrainState:
     """The TrainState saved at `path`, with the structure and shardings of `like`."""
     if not os.path.exists(os.path.join(path, CONFIG_FILE)):
         raise FileNotFoundError(f"no complete checkpoint at {path!r} (missing {CONFIG_FILE})")
-    abstract = jax.tree.map(
-        lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=getattr(x, "sharding", None)),
-        _payload(like))
+    here = jax.sharding.SingleDeviceSharding(jax.devices()[0])  # for `like` leaves on the host
+
+    def target(x):  # the shardings of `like`, whatever devices the checkpoint was written from
+        return jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=getattr(x, "sharding", here))
+
+    abstract = jax.tree.map(target, _payload(like))
     with ocp.StandardCheckpointer() as ckpt:
         saved = ckpt.restore(os.path.abspath(path), abstract)
     leaves, treedef = jax.tree.flatten(like)

@@ -130,10 +130,12 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
             ok = gif.endswith(".gif")
             gifs += [gif] if ok else []
             shown = f"![race]({os.path.basename(gif)})" if ok else gif
-            races.append(f"**{task}, {cell['variant']}** (best seed, first {VIDEO_STEPS} steps):\n\n{shown}\n")
+            races.append(f"**{task}, {cell['variant']}** (best seed; until every racer is out, "
+                         f"at most {VIDEO_STEPS} steps):\n\n{shown}\n")
     race_md = "\n## Races\n\n" + "\n".join(races) if races else ""
     report = (f"# Grid `{grid_name}`\n\nFinal deterministic evaluation return, alone (rivals' part "
-              f"zero), mean ± std over seeds. [summary.csv](summary.csv)\n\n{table}\n\n"
+              f"zero), mean ± std over seeds, after the env steps shown; the paper's numbers are "
+              f"after 30M env steps (50M for Walker2d). [summary.csv](summary.csv)\n\n{table}\n\n"
               f"## Learning curves\n\n{links}\n{race_md}")
     write_atomic(os.path.join(out, "report.md"), report)
     return {"table": os.path.join(out, "table.md"), "report": os.path.join(out, "report.md"),

@@ -1,0 +1,86 @@
+"""Seconds to trace, lower and compile each program of sweep cells, and what a second cell reuses.
+
+    python benchmarks/compile_time.py [--task MultiHopper] [--variants 2A-Sh-Decent 2A-Sh-Decent-Comp]
+                                      [--grid smoke] [--seeds 2]
+
+For each cell in turn (the sweep's own `trainer_for` and `SeedPrograms`, sharded over one host
+device per core), the init, one chunk of updates and the evaluation are traced, lowered and
+compiled with JAX's ahead-of-time stages; a cell whose programs were built by an earlier cell
+reports the time it actually spent (near zero). XLA's persistent cache is off unless
+JAX_COMPILATION_CACHE_DIR is set, so these are cold numbers.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
+
+import argparse  # noqa: E402
+import functools  # noqa: E402
+import time  # noqa: E402
+
+import jax  # noqa: E402
+from tabulate import tabulate  # noqa: E402
+
+import ppo  # noqa: E402
+from ppo.evaluate import evaluate  # noqa: E402
+from sweeps import grids  # noqa: E402
+from sweeps.runner import make_cell, trainer_for  # noqa: E402
+from sweeps.variants import parse  # noqa: E402
+
+
+def stages(jitted, *args):
+    """(trace, lower, compile) seconds of `jitted` on abstract args, and the compiled program."""
+    t0 = time.perf_counter()
+    traced = jitted.trace(*args)
+    t1 = time.perf_counter()
+    lowered = traced.lower()
+    t2 = time.perf_counter()
+    compiled = lowered.compile()
+    return (t1 - t0, t2 - t1, time.perf_counter() - t2), compiled
+
+
+def cell_rows(cell, seen: set) -> list[list]:
+    trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg)
+    programs = ppo.seed_programs(trainer, cell.seeds, tuple(jax.devices()))
+    if id(programs) in seen:  # what the sweep spends on this cell: its programs are built
+        before = programs.compile_seconds
+        programs.prepare(cell.chunk)
+        spent = programs.compile_seconds - before
+        return [[cell.name, "all three (shared with an earlier cell)", "-", "-", f"{spent:.2f}"]]
+    seen.add(id(programs))
+    keys, state = programs._keys, programs._abstract
+    mode = jax.ShapeDtypeStruct((), "int32", sharding=programs.replicated)
+    jobs = {  # name in SeedPrograms' cache: (label, jitted, abstract args)
+        "init": ("init", jax.jit(programs._init_fn, out_shardings=programs.sharding), keys, mode),
+        ("run", cell.chunk): (f"run ({cell.chunk} updates)", jax.jit(jax.vmap(trainer.run, in_axes=(0, None)), static_argnums=1,
+                                                out_shardings=(programs.sharding, programs.replicated)),
+                                        state, cell.chunk),
+        "evaluate": ("evaluate", jax.jit(jax.vmap(functools.partial(evaluate, trainer)), out_shardings=programs.replicated),
+                     state, keys),
+    }
+    rows = []
+    for name, (label, jitted, *args) in jobs.items():
+        (trace, lower, compile_), programs._compiled[name] = stages(jitted, *args)
+        rows.append([cell.name, label, f"{trace:.1f}", f"{lower:.1f}", f"{compile_:.1f}"])
+    return rows
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="MultiHopper")
+    parser.add_argument("--variants", nargs="+", default=["2A-Sh-Decent", "2A-Sh-Decent-Comp", "SA"])
+    parser.add_argument("--grid", default="smoke", help="whose cpu budget sets the batch shapes")
+    parser.add_argument("--seeds", type=int, default=2)
+    args = parser.parse_args()
+    budget = grids.GRIDS[args.grid].budgets["cpu"]
+    seen, rows = set(), []
+    for v in args.variants:
+        rows += cell_rows(make_cell(args.task, parse(v), args.seeds, budget, False), seen)
+    print(f"{len(jax.devices())} devices, {args.seeds} seeds, {args.grid} budget shapes")
+    print(tabulate(rows, ["cell", "program", "trace s", "lower s", "compile s"], tablefmt="github"))
+
+
+if __name__ == "__main__":
+    main()
