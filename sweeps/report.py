@@ -98,10 +98,11 @@ def race_gif(out: str, final: dict) -> str:
     from mjx_race import render
 
     path = os.path.join(out, f"race_{final['task']}__{final['variant']}.gif")
-    if os.path.exists(path):
-        return path
+    cell = os.path.join(out, f"{final['task']}__{final['variant']}")
+    if os.path.exists(path) and os.path.getmtime(path) >= os.path.getmtime(os.path.join(cell, "final.json")):
+        return path  # made from this very run of the cell
     try:
-        render.render_race(os.path.join(out, f"{final['task']}__{final['variant']}"), steps=VIDEO_STEPS,
+        render.render_race(cell, steps=VIDEO_STEPS,
                            out=path, gif=False, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
     except RuntimeError as err:  # no OpenGL here: the report says so instead of failing the grid
         return f"no video: {err}"
