@@ -305,8 +305,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--seed", type=int, default=0, help="key of the rollout")
     parser.add_argument("--seed-index", type=int, default=None, help="which trained seed (default: best)")
     args = parser.parse_args(argv)
-    info = render_race(args.source, args.task, args.racers, args.steps, args.out, not args.no_gif,
-                       args.width, args.height, args.seed, args.seed_index)
+    try:
+        info = render_race(args.source, args.task, args.racers, args.steps, args.out, not args.no_gif,
+                           args.width, args.height, args.seed, args.seed_index)
+    except (FileNotFoundError, ValueError, RuntimeError) as err:  # a bad argument or no OpenGL
+        raise SystemExit(f"python -m mjx_race.render: {err}") from err
     print(f"{info['steps']} steps, {info['frames']} frames at {info['fps']:.0f} fps: {', '.join(info['paths'])}")
     return info
 
