@@ -121,21 +121,18 @@ def fit_seeds(
     Each chunk gives a record: `update` (updates done), `metrics` {name: [S, k]} (every update of
     the chunk), `evaluation` {name: [S]}, `steps_per_second` (env steps of all seeds over the
     chunk's run time, compilation excluded) and `compile_seconds`, what this call spent compiling.
-    `on_chunk(record)` sees it before its checkpoint is written, so what it logs is never ahead of what a resume finds.
-    `competition` (default the env's) sets the race's mode as data: trainers of one env serve
-    every mode with the same compiled programs. Returns the final state [S] and this call's records.
+    `on_chunk(record)` sees it before its checkpoint is written, so what it logs is never ahead
+    of what a resume finds. `competition` (default the env's) sets the race's mode as data:
+    trainers of one env serve every mode with the same compiled programs. Returns the final state
+    [S] and this call's records.
     """
     cfg = trainer.cfg
     programs = seed_programs(trainer, len(keys), devices)
     compiled_before = programs.compile_seconds
-    init_keys, eval_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
     competition = competition or trainer.env.competition
-    state = programs.init(init_keys, COMPETITION_MODES.index(competition))
-    env_spec = {**trainer.env.spec(), "competition": competition}
-    path = checkpoint.latest(ckpt_dir) if ckpt_dir else None
-    done = checkpoint.update_of(path) if path else 0
-    if path:
-        state = checkpoint.restore(path, state)
+    state, done, eval_keys = _start(programs, keys, competition, ckpt_dir)
+    meta = {"env": {**trainer.env.spec(), "competition": competition}, "seeds": len(keys)}
+    fold = jax.vmap(jax.random.fold_in, in_axes=(0, None))
     records = []
     bar = tqdm(total=cfg.num_updates, initial=done, unit="update", desc=desc, leave=desc is None,
                disable=not progress)
@@ -146,7 +143,6 @@ def fit_seeds(
         state, metrics = jax.block_until_ready(programs.run(state, k))
         seconds = time.perf_counter() - start
         done += k
-        fold = jax.vmap(jax.random.fold_in, in_axes=(0, None))
         evaluation = programs.evaluate(state, fold(eval_keys, done))
         record = dict(update=done, metrics=jax.tree.map(np.asarray, metrics),
                       evaluation=jax.tree.map(np.asarray, evaluation),
@@ -156,13 +152,22 @@ def fit_seeds(
         if on_chunk:  # before the checkpoint: a crash between them recomputes, never loses, a record
             on_chunk(record)
         if ckpt_dir:
-            checkpoint.save(ckpt_dir, state, cfg, step=done,
-                            extra={"env": env_spec, "seeds": len(keys)})
+            checkpoint.save(ckpt_dir, state, cfg, step=done, extra=meta)
         bar.update(k)
         bar.set_postfix(sps=f"{record['steps_per_second']:,.0f}",
                         eval=f"{np.mean(record['evaluation']['eval_return']):.1f}")
     bar.close()
     return state, records
+
+
+def _start(programs: SeedPrograms, keys: jax.Array, competition: str, ckpt_dir: str | None):
+    """(state [S], updates done, evaluation keys [S]): fresh, or the newest checkpoint's."""
+    init_keys, eval_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
+    state = programs.init(init_keys, COMPETITION_MODES.index(competition))
+    path = checkpoint.latest(ckpt_dir) if ckpt_dir else None
+    if not path:
+        return state, 0, eval_keys
+    return checkpoint.restore(path, state), checkpoint.update_of(path), eval_keys
 
 
 def fit(
