@@ -24,6 +24,7 @@ from mjx_race.tasks import INTEGRATORS, SOLVERS, PhysicsProfile, TaskConfig
 MAX_SHARED_RACERS = 31
 ROBOT_ROOT_BODY = "torso"
 FLOOR_GEOM = "floor"
+LANE_PREFIX = "racer"  # racer k's bodies in the shared model are named f"racer{k}/<body>"
 
 
 @struct.dataclass
@@ -88,13 +89,24 @@ def shared_model(task: TaskConfig, num_racers: int) -> mujoco.MjModel:
         geom.conaffinity = every_lane if geom.conaffinity else 0
     for lane in range(num_racers):
         frame = scene.worldbody.add_frame(pos=[0.0, lane * task.lane_spacing, 0.0])
-        frame.attach_body(_robot_spec(task, lane).body(ROBOT_ROOT_BODY), f"racer{lane}/", "")
+        frame.attach_body(_robot_spec(task, lane).body(ROBOT_ROOT_BODY), f"{LANE_PREFIX}{lane}/", "")
     model = scene.compile()
     single = mujoco.MjModel.from_xml_path(task.xml_path)
     model.body_mass[1:] = np.tile(single.body_mass[1:], num_racers)
     model.body_inertia[1:] = np.tile(single.body_inertia[1:], (num_racers, 1))
     mujoco.mj_setConst(model, mujoco.MjData(model))
     return apply_profile(model, task.physics)
+
+
+def lane_of_body(name: str) -> int | None:
+    """The racer (lane) a body of the shared model belongs to, None for the scene's own."""
+    return int(name[len(LANE_PREFIX):].split("/")[0]) if name.startswith(LANE_PREFIX) else None
+
+
+def lane_qpos_offset(shared: mujoco.MjModel, single: mujoco.MjModel, num_racers: int) -> np.ndarray:
+    """[N, nq] what racer k's qpos in the shared model adds to its own: free joints store world
+    positions, so the lane offset shows in qpos (hinge and slide joints: zeros)."""
+    return shared.qpos0.reshape(num_racers, single.nq) - single.qpos0
 
 
 def _fresh(model: mjx.Model, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
@@ -140,8 +152,6 @@ class VmapPhysics:
 
     def __init__(self, task: TaskConfig, num_racers: int, needs_cfrc: bool):
         self.num_racers = num_racers
-        self.frame_skip = task.frame_skip
-        self.needs_cfrc = needs_cfrc
         self.mj_model, self.model, self._fresh, self._step = _programs(task, None, needs_cfrc)
 
     def init(self, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
@@ -175,16 +185,12 @@ class SharedPhysics:
 
     def __init__(self, task: TaskConfig, num_racers: int, needs_cfrc: bool):
         self.num_racers = num_racers
-        self.frame_skip = task.frame_skip
-        self.needs_cfrc = needs_cfrc
         single = mujoco.MjModel.from_xml_path(task.xml_path)
         self.nq, self.nv, self.nu, self.nbody = single.nq, single.nv, single.nu, single.nbody
         self.mj_model, self.model, self._fresh, self._step = _programs(
             task, num_racers, needs_cfrc)
-        # Free joints store world positions, so the lane offset shows in qpos; racers see their own.
-        self.qpos_offset = jnp.asarray(
-            self.mj_model.qpos0.reshape(num_racers, self.nq) - single.qpos0, jnp.float32
-        )
+        # racers see their own qpos, as in the single-robot model
+        self.qpos_offset = jnp.asarray(lane_qpos_offset(self.mj_model, single, num_racers), jnp.float32)
         lanes = np.arange(num_racers) * task.lane_spacing
         # [N, nbody, 3]: the y offset of each racer's lane, zero on the world body's row.
         shift = np.zeros((num_racers, self.nbody, 3), np.float32)

@@ -81,10 +81,8 @@ def rollout(env: env_lib.RaceEnv, key: jax.Array, steps: int, policy=None) -> Tr
 def race_scene(task: env_lib.TaskConfig, num_racers: int) -> mujoco.MjModel:
     """The `shared` layout's model of N robots in lanes, racer k painted LANE_COLORS[k]."""
     model = physics.shared_model(task, num_racers)
-    for g in range(model.ngeom):
-        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or ""
-        if body.startswith("racer"):
-            lane = int(body[len("racer"):].split("/")[0])
+    for g, lane in enumerate(racer_of_geom(model)):
+        if lane >= 0:
             model.geom_matid[g] = -1  # a material would override the colour
             model.geom_rgba[g] = LANE_COLORS[lane % len(LANE_COLORS)]
     return model
@@ -92,12 +90,8 @@ def race_scene(task: env_lib.TaskConfig, num_racers: int) -> mujoco.MjModel:
 
 def racer_of_geom(model: mujoco.MjModel) -> np.ndarray:
     """[ngeom] the lane of each geom's robot, -1 for the scene's own geoms (floor)."""
-    out = np.full(model.ngeom, -1)
-    for g in range(model.ngeom):
-        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) or ""
-        if body.startswith("racer"):
-            out[g] = int(body[len("racer"):].split("/")[0])
-    return out
+    names = (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or "" for b in model.geom_bodyid)
+    return np.array([-1 if (lane := physics.lane_of_body(n)) is None else lane for n in names], int)
 
 
 class RaceRenderer:
@@ -109,9 +103,9 @@ class RaceRenderer:
         self.task, self.num_racers = task, num_racers
         self.model = race_scene(task, num_racers)
         self.data = mujoco.MjData(self.model)
-        single = physics.single_model(task)
-        self.qpos_offset = self.model.qpos0.reshape(num_racers, single.nq) - single.qpos0
-        self.torso = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f"racer{k}/torso")
+        self.qpos_offset = physics.lane_qpos_offset(self.model, physics.single_model(task), num_racers)
+        self.torso = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY,
+                                        f"{physics.LANE_PREFIX}{k}/{physics.ROBOT_ROOT_BODY}")
                       for k in range(num_racers)]
         self.model.vis.global_.offwidth = max(width, self.model.vis.global_.offwidth)
         self.model.vis.global_.offheight = max(height, self.model.vis.global_.offheight)

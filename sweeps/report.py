@@ -88,8 +88,11 @@ def proposed_cell(finals: list[dict], task: str) -> dict | None:
     with the best final evaluation, or None if the grid has none."""
     from sweeps.variants import parse
 
-    cells = [f for f in finals if f["task"] == task and parse(f["variant"]).competition == "relative"
-             and parse(f["variant"]).policy_sharing == "shared" and parse(f["variant"]).critic_input == "local"]
+    def is_method(name: str) -> bool:
+        v = parse(name)
+        return (v.competition, v.policy_sharing, v.critic_input) == ("relative", "shared", "local")
+
+    cells = [f for f in finals if f["task"] == task and is_method(f["variant"])]
     return max(cells, key=lambda f: f["eval_return_mean"]) if cells else None
 
 
