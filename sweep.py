@@ -15,7 +15,13 @@ if HOST_DEVICES_FLAG not in os.environ.get("XLA_FLAGS", ""):
 # they would scroll the progress bars away (errors still print). TF_CPP_MIN_LOG_LEVEL=0 shows them.
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
+from mjx_race import xla_log  # noqa: E402
 from sweeps.cli import main  # noqa: E402
 
 if __name__ == "__main__":
+    # Reruns load their programs from the persistent compilation cache, and on an AVX-512 CPU XLA
+    # logs a false "SIGILL" ERROR per loaded program (mjx_race/xla_log.py says why); this drops
+    # just those lines. In the entry point, not in sweeps/cli.py, because tests call cli.main
+    # under pytest, whose capture owns file descriptor 2.
+    xla_log.drop_cache_false_alarms()
     main()

@@ -28,6 +28,7 @@ from mujoco import rollout  # noqa: E402
 from tabulate import tabulate  # noqa: E402
 
 import mjx_race  # noqa: E402
+from mjx_race.env import SHARED_MIN_ITERATIONS  # noqa: E402
 
 
 def mjx_rate(env, worlds: int, steps: int) -> tuple[float, float]:
@@ -85,7 +86,9 @@ def main():
     for task in args.tasks:
         for n in args.racers:
             for layout in args.layouts:
-                env = mjx_race.make(task, n, layout=layout)
+                # `shared` needs a converged solver (mjx_race.make says why)
+                converged = dict(iterations=SHARED_MIN_ITERATIONS, ls_iterations=SHARED_MIN_ITERATIONS)
+                env = mjx_race.make(task, n, layout=layout, **(converged if layout == "shared" else {}))
                 rate, compile_s = mjx_rate(env, args.worlds, args.steps)
                 robots = 1 if layout == "vmap" else n
                 c = c_rate(env.physics.mj_model, robots, env.task.frame_skip,

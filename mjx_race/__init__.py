@@ -1,14 +1,9 @@
 """Multi-robot races of Gymnasium's MuJoCo robots in MJX (see README.md)."""
 
-import os as _os
-import sys as _sys
+# Before MuJoCo and MJX are imported: the OpenGL backend, a missing OSMesa, Warp's import lines.
+from mjx_race._startup import GL_BACKEND_ERROR  # noqa: I001
 
-# MuJoCo picks its OpenGL backend when imported: headless Linux renders with EGL (a GPU's, or
-# Mesa's software one); MUJOCO_GL set by the user (osmesa, glfw, ...) wins.
-if _sys.platform.startswith("linux") and not _os.environ.get("DISPLAY"):
-    _os.environ.setdefault("MUJOCO_GL", "egl")
-
-from mjx_race.env import (
+from mjx_race.env import (  # noqa: E402
     COMPETITION_MODES,
     LAYOUTS,
     EpisodeStats,
@@ -19,8 +14,8 @@ from mjx_race.env import (
     from_spec,
     make,
 )
-from mjx_race.tasks import TASKS as _TASK_CONFIGS
-from mjx_race.tasks import PhysicsProfile, TaskConfig
+from mjx_race.tasks import TASKS as _TASK_CONFIGS  # noqa: E402
+from mjx_race.tasks import PhysicsProfile, TaskConfig  # noqa: E402
 
 TASKS: tuple[str, ...] = tuple(_TASK_CONFIGS)
 

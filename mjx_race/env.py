@@ -8,6 +8,7 @@ racer axis N.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -23,9 +24,15 @@ from mjx_race.tasks import TASKS, PhysicsProfile, TaskConfig
 COMPETITION_MODES = ("relative", "none", "noise")
 LAYOUTS = ("vmap", "shared")
 DEFAULT_LAYOUT = "vmap"  # about 2x faster than `shared` at N = 5 on CPU (SPEC.md, benchmark)
+# `shared` needs a solver that stops at its tolerance, not at its iteration cap: at 30 / 30 its
+# racers step as the `vmap` layout's do (tests/test_env_semantics.py, to 1e-4 over 5 steps).
+SHARED_MIN_ITERATIONS = 30
 PAIR_SIZE = 2  # [x_j - x_i, v_j - v_i]
 ACTUATOR_QFRC_SKIP = 6  # Humanoid's observation drops the free joint's 6 actuator-force dofs
-ENV_OPTIONS = ("layout", "noise_scale")
+ENV_OPTIONS = ("layout", "noise_scale", "obs_slots")
+# MuJoCo's own bound on a sane simulation value (mjMAXVAL, what mj_checkPos/Vel/Acc test): a racer
+# whose qpos or qvel leaves it has diverged, even while still finite in float32.
+MAX_PHYSICS_VALUE = 1e10
 
 
 @struct.dataclass
@@ -62,6 +69,8 @@ class RaceState:
     truncated: jax.Array  # [N] bool, the time limit cut the racer's episode at this step
     active: jax.Array  # [N] bool, the racer raced during this step: its transition counts
     racing: jax.Array  # [N] bool, the racer takes part in the next step
+    nonfinite: jax.Array  # [N] bool, the racer went out at this step: its action, physics state or
+    # observation was non-finite (or diverged past MAX_PHYSICS_VALUE)
     done: jax.Array  # [] bool, the world was reset at the end of this step
     x: jax.Array  # [N] forward position (held where the racer fell)
     v: jax.Array  # [N] forward velocity (zero once fallen)
@@ -120,7 +129,8 @@ class RaceEnv:
         overrides.update({f.name: getattr(self.task.physics, f.name) for f in dataclasses.fields(base.physics)
                           if getattr(self.task.physics, f.name) != getattr(base.physics, f.name)})
         return dict(task=self.task_name, num_racers=self.num_racers, competition=self.competition,
-                    layout=self.layout, noise_scale=self.noise_scale, **overrides)
+                    layout=self.layout, noise_scale=self.noise_scale, obs_slots=self.obs_slots,
+                    **overrides)
 
     def eval_env(self) -> "RaceEnv":
         """The one-racer environment of the paper's evaluation: obs [s, zeros(2 N_train)]."""
@@ -154,6 +164,7 @@ class RaceEnv:
             truncated=~racing,
             active=racing,
             racing=racing,
+            nonfinite=~racing,
             done=jnp.array(False),
             x=x,
             v=zeros,
@@ -179,48 +190,64 @@ class RaceEnv:
     # ---------------------------------------------------------------- step
 
     def step(self, state: RaceState, action: jax.Array) -> RaceState:
-        """Advances every racer by one environment step under action [N, action_size]."""
+        """Advances every racer by one environment step under action [N, action_size].
+
+        A racer whose action, physics state or observation is non-finite (a NaN action, a diverged
+        physics step) is out at this step, like a fall: terminated, reward 0, held at its last
+        finite state, seen by its rivals there with zero velocity, its observation row its last
+        finite one; `nonfinite` marks it.
+        """
         expected = (self.num_racers, self.action_size)
         if tuple(action.shape) != expected:
             raise ValueError(f"action must have shape {expected}, got {tuple(action.shape)}")
         racing = state.racing
-        action = jnp.where(racing[:, None], jnp.clip(action, self.action_low, self.action_high), 0.0)
+        sane_action = jnp.all(jnp.isfinite(action), axis=-1)
+        action = jnp.where(racing[:, None] & sane_action[:, None],
+                           jnp.clip(action, self.action_low, self.action_high), 0.0)
         data = self.physics.step(state.data, action)
         view = self.physics.view(data)
+        key, obs_key, reset_key = jax.random.split(state.key, 3)
         x_now = forward_position(self.task, view, self._body_mass)
+        proprio = jax.vmap(proprio_obs, (None, 0))(self.task, view)
+        sane = sane_action & _sane_rows(view.qpos, view.qvel, x_now[:, None], proprio)
+        stepped = racing & sane  # raced this step and came out finite
         velocity = (x_now - state.x) / self.dt
-        healthy = jax.vmap(is_healthy, (None, 0))(self.task, view)
+        healthy = jax.vmap(is_healthy, (None, 0))(self.task, view) & sane
         terms = jax.tree.map(
-            lambda t: jnp.where(racing, t, 0.0), reward_terms(self.task, view, action, velocity, healthy)
+            lambda t: jnp.where(stepped, t, 0.0), reward_terms(self.task, view, action, velocity, healthy)
         )
         racing_next = racing & healthy
+        x = jnp.where(stepped, x_now, state.x)
+        v = jnp.where(racing_next, velocity, 0.0)
+        competitive = self._competitive(x, v, obs_key, state.competition)
+        obs = jnp.where(stepped[:, None], jnp.concatenate([proprio, competitive], -1), state.obs)
+        held_qpos = jnp.where(stepped[:, None], view.qpos, state.held_qpos)
+        data = self.physics.set_state(
+            data, jnp.where(racing_next[:, None], view.qpos, held_qpos),
+            jnp.where(racing_next[:, None], view.qvel, 0.0), clear_warmstart=~sane)
+        return self._auto_reset(self._stepped(
+            state, data, obs, terms, racing, racing_next, healthy, sane, x, v, held_qpos, key), reset_key)
+
+    def _stepped(self, state, data, obs, terms, racing, racing_next, healthy, sane, x, v, held_qpos,
+                 key) -> RaceState:
+        """The state after a step, before any auto-reset."""
         step_count = state.step_count + 1
         time_up = step_count >= self.task.episode_length
-        x = jnp.where(racing, x_now, state.x)
-        v = jnp.where(racing_next, velocity, 0.0)
-        key, obs_key, reset_key = jax.random.split(state.key, 3)
-        obs = jnp.where(racing[:, None], self._observe(view, x, v, obs_key, state.competition), state.obs)
-        held_qpos = jnp.where(racing[:, None] & _finite_rows(view.qpos), view.qpos, state.held_qpos)
-        data = self.physics.set_state(
-            data,
-            jnp.where(racing_next[:, None], view.qpos, held_qpos),
-            jnp.where(racing_next[:, None], view.qvel, 0.0),
-        )
-        episode = _accumulate(state, terms.total(), racing, x)
-        stepped = state.replace(
+        return state.replace(
             data=data, obs=obs, final_obs=obs, reward=terms.total(), terminated=racing & ~healthy,
             truncated=racing_next & time_up, active=racing, racing=racing_next,
-            done=time_up | ~jnp.any(racing_next), x=x, v=v, held_qpos=held_qpos,
-            step_count=step_count, terms=terms, episode=episode, key=key,
+            nonfinite=racing & ~sane, done=time_up | ~jnp.any(racing_next), x=x, v=v,
+            held_qpos=held_qpos, step_count=step_count, terms=terms,
+            episode=_accumulate(state, terms.total(), racing, x), key=key,
         )
-        return self._auto_reset(stepped, reset_key)
 
     def _auto_reset(self, state: RaceState, key: jax.Array) -> RaceState:
         """Where the world is done, swaps in a new world, keeping this step's outcome fields."""
         fresh = self.reset(key, state.competition)
         keep = dict(
             final_obs=state.final_obs, reward=state.reward, terminated=state.terminated,
-            truncated=state.truncated, active=state.active, done=state.done, terms=state.terms,
+            truncated=state.truncated, active=state.active, nonfinite=state.nonfinite,
+            done=state.done, terms=state.terms,
             episode=state.episode, key=state.key,
         )
         fresh = fresh.replace(**keep)
@@ -263,9 +290,10 @@ def _rest_view(model: mujoco.MjModel) -> RacerView:
     )
 
 
-def _finite_rows(x: jax.Array) -> jax.Array:
-    """[N, 1] whether every entry of each racer's row is finite."""
-    return jnp.all(jnp.isfinite(x), axis=-1, keepdims=True)
+def _sane_rows(*rows: jax.Array) -> jax.Array:
+    """[N] whether every entry of each racer's rows [N, ...] is finite and within MAX_PHYSICS_VALUE."""
+    ok = [jnp.all(jnp.isfinite(r) & (jnp.abs(r) < MAX_PHYSICS_VALUE), axis=-1) for r in rows]
+    return functools.reduce(jnp.logical_and, ok)
 
 
 def _accumulate(state: RaceState, reward: jax.Array, racing: jax.Array, x: jax.Array) -> EpisodeStats:
@@ -366,6 +394,17 @@ def _split_overrides(task: TaskConfig, overrides: dict) -> tuple[TaskConfig, dic
     return task, {k: v for k, v in overrides.items() if k in ENV_OPTIONS}
 
 
+def _check_converged(profile: PhysicsProfile) -> None:
+    """`shared` steps all racers in one solver (one line search, one convergence test for all
+    dofs): unless it converges, racer i's step depends on racer j's contacts."""
+    if profile.iterations < SHARED_MIN_ITERATIONS or profile.ls_iterations < SHARED_MIN_ITERATIONS:
+        raise ValueError(
+            f"layout='shared' couples the racers through one constraint solver, so it needs a "
+            f"converged one: iterations={profile.iterations}, ls_iterations={profile.ls_iterations} "
+            f"are below {SHARED_MIN_ITERATIONS}; pass iterations={SHARED_MIN_ITERATIONS}, "
+            f"ls_iterations={SHARED_MIN_ITERATIONS} (or more), or use layout='vmap'")
+
+
 def make(task: str, num_racers: int = 3, competition: str = "relative", **overrides) -> RaceEnv:
     """Builds the race of `num_racers` copies of `task`'s robot.
 
@@ -375,7 +414,9 @@ def make(task: str, num_racers: int = 3, competition: str = "relative", **overri
       competition: `relative` ([x_j - x_i, v_j - v_i]), `none` (zeros) or `noise` (N(0, 1) noise).
       **overrides: any `TaskConfig` field (`ctrl_cost_weight=...`, `episode_length=...`), any
         `PhysicsProfile` field (`integrator=`, `solver=`, `iterations=`, `ls_iterations=`),
-        `layout` (`vmap` | `shared`) or `noise_scale`.
+        `layout` (`vmap` | `shared`; `shared` needs iterations and ls_iterations >=
+        SHARED_MIN_ITERATIONS), `noise_scale`, or `obs_slots` (racers the competitive part
+        describes, default N; more pads it with zeros, as `eval_env()` does).
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; known tasks: {sorted(TASKS)}")
@@ -387,7 +428,13 @@ def make(task: str, num_racers: int = 3, competition: str = "relative", **overri
     layout = options.get("layout", DEFAULT_LAYOUT)
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; allowed: {list(LAYOUTS)}")
-    return RaceEnv(task, config, int(num_racers), competition, layout, options.get("noise_scale", 1.0))
+    if layout == "shared":
+        _check_converged(config.physics)
+    obs_slots = options.get("obs_slots", num_racers)
+    if not isinstance(obs_slots, (int, np.integer)) or obs_slots < num_racers:
+        raise ValueError(f"obs_slots must be an integer >= num_racers={num_racers}, got {obs_slots!r}")
+    return RaceEnv(task, config, int(num_racers), competition, layout, options.get("noise_scale", 1.0),
+                   int(obs_slots))
 
 
 def from_spec(spec: dict) -> RaceEnv:

@@ -162,8 +162,14 @@ class VmapPhysics:
         """One environment step of every racer under ctrl [N, nu]."""
         return jax.vmap(self._step)(data, ctrl)
 
-    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
-        return data.replace(qpos=qpos, qvel=qvel)
+    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array,
+                  clear_warmstart: jax.Array | None = None) -> mjx.Data:
+        """Racer states qpos [N, nq], qvel [N, nv]; the solver's warm start is zeroed for racers
+        where `clear_warmstart` [N] (a diverged step's would poison the next one)."""
+        data = data.replace(qpos=qpos, qvel=qvel)
+        if clear_warmstart is None:
+            return data
+        return data.replace(qacc_warmstart=jnp.where(clear_warmstart[:, None], 0.0, data.qacc_warmstart))
 
     def view(self, data: mjx.Data) -> RacerView:
         return RacerView(
@@ -212,8 +218,13 @@ class SharedPhysics:
     def step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
         return self._step(data, ctrl.reshape(-1))
 
-    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
-        return data.replace(qpos=(qpos + self.qpos_offset).reshape(-1), qvel=qvel.reshape(-1))
+    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array,
+                  clear_warmstart: jax.Array | None = None) -> mjx.Data:
+        data = data.replace(qpos=(qpos + self.qpos_offset).reshape(-1), qvel=qvel.reshape(-1))
+        if clear_warmstart is None:
+            return data
+        warm = jnp.where(clear_warmstart[:, None], 0.0, self._racers(data.qacc_warmstart))
+        return data.replace(qacc_warmstart=warm.reshape(-1))
 
     def view(self, data: mjx.Data) -> RacerView:
         return RacerView(

@@ -24,8 +24,9 @@ import mujoco
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+import mjx_race
 from mjx_race import env as env_lib
-from mjx_race import physics
+from mjx_race import physics, xla_log
 
 LANE_COLORS = (  # RGBA of racer k, chosen apart from the floor's blue-grey and the sky
     (0.90, 0.15, 0.15, 1.0), (0.15, 0.75, 0.20, 1.0), (0.95, 0.60, 0.05, 1.0), (0.70, 0.20, 0.85, 1.0),
@@ -41,6 +42,13 @@ FONT_LINES = 24  # the legend's font is 1/FONT_LINES of the frame's height (at l
 MIN_FONT = 10
 GL_HELP = ("headless rendering needs EGL (Debian: libegl1 and libegl-mesa0, or a GPU driver) or "
            "OSMesa (Debian: libosmesa6, then MUJOCO_GL=osmesa)")
+
+
+def require_gl_backend() -> None:
+    """Raises the one-line RuntimeError of a GL backend known missing since `import mjx_race`
+    (MUJOCO_GL=osmesa without libOSMesa), before a rollout spends minutes compiling."""
+    if mjx_race.GL_BACKEND_ERROR:
+        raise RuntimeError(f"{mjx_race.GL_BACKEND_ERROR}; {GL_HELP}")
 
 
 @dataclasses.dataclass
@@ -109,6 +117,7 @@ class RaceRenderer:
                       for k in range(num_racers)]
         self.model.vis.global_.offwidth = max(width, self.model.vis.global_.offwidth)
         self.model.vis.global_.offheight = max(height, self.model.vis.global_.offheight)
+        require_gl_backend()
         try:
             self.renderer = mujoco.Renderer(self.model, height, width)
         except Exception as err:  # the backend's own error names its library, not what to install
@@ -269,6 +278,7 @@ def render_race(source: str | None = None, task: str | None = None, num_racers: 
     """Rolls out and renders a race; returns the paths written and the render's numbers."""
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
+    require_gl_backend()
     if source is None:
         env, policy = env_lib.make(task or "MultiHopper", 3 if num_racers is None else num_racers), None
         title = f"{env.task_name} random actions"
@@ -309,4 +319,5 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
+    xla_log.drop_cache_false_alarms()  # with JAX_COMPILATION_CACHE_DIR set, as for `python -m sweep`
     main()

@@ -117,11 +117,15 @@ class TaskConfig:
 
 # Physics profiles. Euler is about 3.5x cheaper than RK4 in MJX (SPEC.md); solver iterations are
 # the biggest lever on speed, so each task takes the fewest at which one MJX step in contact
-# still matches C MuJoCo's step with the same options (tests/test_env_tasks.py).
+# still matches C MuJoCo's step with the same options (tests/test_env_tasks.py) AND the robot
+# stays finite under bang-bang and uniform controls, 256 worlds x 1000 steps, in MJX and in C
+# (mjx_race.stability, tests/test_stability.py, README's stability table).
 _FAST = PhysicsProfile("euler", "newton", 1, 4)
-# Ant's four pyramidal-friction feet need more solver work: at 1 / 4 iterations one contact step
-# of MJX and C MuJoCo disagree by up to 0.5 in joint velocity, at 4 / 8 by < 1e-4.
-_ANT = PhysicsProfile("euler", "newton", 4, 8)
+# At 1 / 4 HalfCheetah (MJX: 11 of 64 worlds non-finite under bang-bang, |qvel| 2e20), Walker2d
+# and Humanoid (C: |qvel| 1e10 and 5e11) diverge under bang-bang controls; at 4 / 8 they stay
+# below 130. Ant's four pyramidal-friction feet need it too: at 1 / 4 one contact step of MJX and
+# C MuJoCo disagree by up to 0.5 in joint velocity, at 4 / 8 by < 1e-4.
+_STABLE = PhysicsProfile("euler", "newton", 4, 8)
 _RK4_GYM = PhysicsProfile("rk4", "newton", 100, 50)
 
 TASKS: dict[str, TaskConfig] = {
@@ -155,7 +159,7 @@ TASKS: dict[str, TaskConfig] = {
         reset_noise_scale=5e-3,
         excluded_qpos=1,
         clip_qvel=10.0,
-        physics=_FAST,
+        physics=_STABLE,
         gymnasium_physics=_RK4_GYM,
     ),
     "MultiHalfCheetah": TaskConfig(
@@ -168,7 +172,7 @@ TASKS: dict[str, TaskConfig] = {
         reset_noise_scale=0.1,
         qvel_noise="normal",
         excluded_qpos=1,
-        physics=_FAST,
+        physics=_STABLE,
         gymnasium_physics=PhysicsProfile("euler", "newton", 100, 50),
     ),
     "MultiSwimmer": TaskConfig(
@@ -199,7 +203,7 @@ TASKS: dict[str, TaskConfig] = {
         excluded_qpos=2,
         obs_extras=("cfrc_ext_clipped",),
         forward_measure="main_body_x",
-        physics=_ANT,
+        physics=_STABLE,
         gymnasium_physics=_RK4_GYM,
         lane_spacing=4.0,
     ),
@@ -218,7 +222,7 @@ TASKS: dict[str, TaskConfig] = {
         excluded_qpos=2,
         obs_extras=("cinert", "cvel", "qfrc_actuator", "cfrc_ext"),
         forward_measure="mass_center_x",
-        physics=_FAST,
+        physics=_STABLE,
         gymnasium_physics=PhysicsProfile("rk4", "pgs", 50, 50),
         lane_spacing=3.0,
     ),

@@ -1,12 +1,21 @@
 """Checkpoints of a whole `TrainState` (parameters, optimiser, normaliser, worlds, key, update
-count) with orbax, plus the run's config as JSON beside it."""
+count) with orbax, plus the run's config as JSON beside it.
+
+Leaves are stored under their tree path (`actor.params.MLP_0.Dense_0.kernel`), so a restore into a
+state of another structure names the leaves that differ instead of misassigning them. A resume
+(`restore_latest`) falls back on the previous checkpoint where the newest does not read back.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
+import re
 import shutil
+import sys
+import traceback
 
 import jax
 import numpy as np
@@ -17,6 +26,16 @@ from ppo.train import TrainState
 
 CONFIG_FILE = "ppo_config.json"
 KEEP = 2  # newest checkpoints kept per directory: the latest, and one to fall back on
+NAMES_SHOWN = 6  # leaf names an error lists before "... (n in all)"
+REASON_CHARS = 240  # of a damaged checkpoint's error, in the one line that reports it
+# where orbax's and tensorstore's read errors go on with a (many-line) TensorStore spec
+TENSORSTORE_TAILS = (" [tensorstore_spec=", " See full TensorStore details")
+TENSORSTORE_LEAF = r"""['"]path['"]: ?['"]([^'"/]+)/['"]"""  # a spec's leaf key ('path': 'update/')
+CLOSED_LOOP_MESSAGE = "Event loop is closed"  # asyncio's, see `_drop_restore_aftermath`
+ORBAX_DIR = os.path.dirname(ocp.__file__) + os.sep
+ABSL_LOGGER = "absl"  # orbax logs through absl, whose Python logger this is
+ORBAX_NO_METADATA = "Failed to get item metadata"  # orbax's warning where it cannot read them
+ROOT_KEY = "root"  # the key of a state that is a single leaf (an empty tree path)
 
 
 def save(directory: str, state: TrainState, cfg: PPOConfig, step: int | None = None,
@@ -67,25 +86,180 @@ def update_of(path: str) -> int:
 
 
 def restore(path: str, like: TrainState) -> TrainState:
-    """The TrainState saved at `path`, with the structure and shardings of `like`."""
+    """The TrainState saved at `path`, with the structure and shardings of `like`.
+
+    Leaves are matched by tree path; a checkpoint whose leaves (names or shapes) differ from
+    `like`'s raises CheckpointMismatch naming them. `like` leaves without a sharding (numpy arrays
+    on the host) land on this process's first device. Damaged files raise what orbax raises.
+    """
     if not os.path.exists(os.path.join(path, CONFIG_FILE)):
         raise FileNotFoundError(f"no complete checkpoint at {path!r} (missing {CONFIG_FILE})")
-    here = jax.sharding.SingleDeviceSharding(jax.devices()[0])  # for `like` leaves on the host
+    here = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])  # device 0 may be another process's
 
     def target(x):  # the shardings of `like`, whatever devices the checkpoint was written from
         return jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=getattr(x, "sharding", here))
 
-    abstract = jax.tree.map(target, _payload(like))
+    payload, where = _payload(like), os.path.abspath(path)
+    _drop_restore_aftermath()  # before reading: a failed read's aftermath can come before its error
     with ocp.StandardCheckpointer() as ckpt:
-        saved = ckpt.restore(os.path.abspath(path), abstract)
-    leaves, treedef = jax.tree.flatten(like)
-    return jax.tree.unflatten(treedef, [saved.get(str(i), x) for i, x in enumerate(leaves)])
+        _check_leaves(path, _saved_shapes(ckpt, where), payload)
+        saved = ckpt.restore(where, jax.tree.map(target, payload))
+    flat, treedef = jax.tree_util.tree_flatten_with_path(like)
+    return jax.tree.unflatten(treedef, [saved.get(_key(p), x) for p, x in flat])
+
+
+class CheckpointMismatch(ValueError):
+    """A checkpoint's leaves are not those of the state restored into (another config or code)."""
+
+
+class CheckpointUnreadable(RuntimeError):
+    """No complete checkpoint of a folder could be read back (damaged files)."""
+
+
+def _saved_shapes(ckpt: ocp.StandardCheckpointer, path: str) -> dict[str, tuple]:
+    """{key: shape} of the arrays saved at `path`. Where orbax cannot read them it logs a warning
+    and returns None: here that is an OSError instead (the caller reports it), not a log line."""
+    logger = logging.getLogger(ABSL_LOGGER)
+    quiet = _DropLog(ORBAX_NO_METADATA)
+    logger.addFilter(quiet)
+    try:
+        saved = ckpt.metadata(path).item_metadata
+    finally:
+        logger.removeFilter(quiet)
+    if saved is None:
+        raise OSError("orbax could not read the checkpoint's array metadata (damaged or missing files)")
+    return {k: tuple(m.shape) for k, m in saved.items()}
+
+
+class _DropLog(logging.Filter):
+    """Drops the log records whose message starts with `prefix`."""
+
+    def __init__(self, prefix: str):
+        super().__init__()
+        self.prefix = prefix
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith(self.prefix)
+
+
+def _check_leaves(path: str, shapes: dict[str, tuple], payload: dict) -> None:
+    """Raises CheckpointMismatch unless the saved {key: shape} are exactly the keys and shapes of
+    `payload` (the state restored into, as `_payload` keys it)."""
+    missing, extra = sorted(set(payload) - set(shapes)), sorted(set(shapes) - set(payload))
+    wrong = [f"{k} {shapes[k]} saved, {np.shape(x)} expected" for k, x in sorted(payload.items())
+             if k in shapes and shapes[k] != np.shape(x)]
+    problems = [f"{what}: {_listed(names)}" for what, names in (
+        ("missing from the checkpoint", missing), ("in the checkpoint only", extra),
+        ("shape differs", wrong)) if names]
+    if not problems:
+        return
+    by_index = bool(extra) and all(k.isdigit() for k in extra)
+    legacy = " (its leaves are keyed by index: saved before checkpoints keyed them by tree path)"
+    raise CheckpointMismatch(f"checkpoint {path!r} does not match the state to restore into"
+                             f"{legacy if by_index else ''}; " + "; ".join(problems))
+
+
+def _listed(names: list[str]) -> str:
+    shown = ", ".join(names[:NAMES_SHOWN])
+    return shown + (f", ... ({len(names)} in all)" if len(names) > NAMES_SHOWN else "")
+
+
+def restore_latest(directory: str, like: TrainState) -> tuple[TrainState, int] | None:
+    """(state, updates done) of the newest complete checkpoint in `directory` that reads back, or
+    None where there is none.
+
+    A damaged checkpoint (files truncated or missing) is skipped with one line on stderr naming it
+    and the one used instead (`save` keeps KEEP for this), so the update returned can be older
+    than `latest`'s. Where none reads back, raises CheckpointUnreadable, one line naming the folder
+    and what to delete. CheckpointMismatch (the wrong `like`) is raised at once: an older
+    checkpoint would not match either.
+    """
+    failed = []  # "path (why)" of each checkpoint that did not read back, newest first
+    for name in reversed(_complete(directory)):
+        path = os.path.join(directory, name)
+        try:
+            state, update = restore(path, like), update_of(path)
+        except CheckpointMismatch:
+            raise
+        except Exception as err:  # noqa: BLE001 - any failure to read it back means damage
+            failed.append(f"{path} ({_reason(err)})")
+            continue
+        if failed:
+            print(f"could not read checkpoint {'; nor '.join(failed)}; resuming from {path} (update "
+                  f"{update}) instead", file=sys.stderr, flush=True)
+        return state, update
+    if failed:
+        names = ", ".join(reversed(_complete(directory)))
+        raise CheckpointUnreadable(
+            f"no checkpoint in {directory!r} could be read: {'; '.join(failed)}. To start this run "
+            f"over, delete those damaged folders ({names}) or the whole folder {directory!r}") from None
+    return None
+
+
+def _reason(err: Exception) -> str:
+    """`err` in one short line: tensorstore's messages run on with their spec (dropped here, less
+    the leaf it names) and nest the cause last, so a long one keeps its head and tail."""
+    full = text = str(err)
+    for tail in TENSORSTORE_TAILS:
+        text = text.split(tail)[0]
+    text = " ".join(text.split()) or "no message"
+    if len(text) > REASON_CHARS:
+        text = f"{text[:REASON_CHARS // 2]} ... {text[-REASON_CHARS // 2:]}"
+    leaves = re.findall(TENSORSTORE_LEAF, full)
+    return f"{type(err).__name__}: {text}" + (f" (leaf {leaves[-1]})" if leaves else "")
+
+
+def _drop_restore_aftermath() -> None:
+    """Silences what a failed orbax read leaves behind. Orbax closes its event loop on the first
+    error; each tensorstore read still in flight then fails to call back into it (an unraisable
+    RuntimeError 'Event loop is closed') and each read coroutine dies with its own copy of the
+    error, each with a traceback: hundreds of lines, from other threads, some before the error
+    reaches `restore` and some after. Installs (once per process) a `sys.unraisablehook` that
+    drops exactly those; any other unraisable exception goes to the hook there was before. The
+    read's own error is raised as usual (and `restore_latest` reports it in one line)."""
+    previous = sys.unraisablehook
+    if getattr(previous, "drops_restore_aftermath", False):
+        return
+
+    def hook(unraisable):
+        if not _restore_aftermath(unraisable):
+            previous(unraisable)
+
+    hook.drops_restore_aftermath = True
+    sys.unraisablehook = hook
+
+
+def _restore_aftermath(unraisable) -> bool:
+    """An unraisable exception asyncio's closed loop raised, or one raised in orbax's own code."""
+    err = unraisable.exc_value
+    if isinstance(err, RuntimeError) and str(err) == CLOSED_LOOP_MESSAGE:
+        return True
+    return any(f.filename.startswith(ORBAX_DIR) for f in traceback.extract_tb(unraisable.exc_traceback))
 
 
 def _payload(state: TrainState) -> dict:
-    """The state's leaves by index, less the zero-size ones (MJX data has some; orbax refuses
-    them, and `restore` takes them from its `like`)."""
-    return {str(i): x for i, x in enumerate(jax.tree.leaves(state)) if np.size(x) > 0}
+    """The state's leaves by tree path (see `_key`), less the zero-size ones (MJX data has some;
+    orbax refuses them, and `restore` takes them from its `like`)."""
+    return {k: x for k, x in _keyed(state).items() if np.size(x) > 0}
+
+
+def _keyed(state) -> dict:
+    """{key of the leaf's tree path: leaf} of every leaf; two paths with one key are an error."""
+    out, paths = {}, {}
+    for path, x in jax.tree_util.tree_flatten_with_path(state)[0]:
+        key = _key(path)
+        if key in out:
+            raise ValueError(f"leaves {paths[key]} and {jax.tree_util.keystr(path)} both map to "
+                             f"checkpoint key {key!r}; rename one")
+        out[key], paths[key] = x, jax.tree_util.keystr(path)
+    return out
+
+
+def _key(path) -> str:
+    """A tree path as an orbax dict key: `.actor['params']['MLP_0']` -> `actor.params.MLP_0`, any
+    character but letters, digits, `_` and `.` made `_` (orbax names files after keys)."""
+    simple = jax.tree_util.keystr(path, simple=True, separator=".")
+    return re.sub(r"[^A-Za-z0-9_.]", "_", simple) or ROOT_KEY
 
 
 def load_config(path: str) -> PPOConfig:

@@ -62,10 +62,28 @@ class PPOConfig:
 
     @property
     def num_updates(self) -> int:
-        return max(1, self.total_env_steps // self.env_steps_per_update)
+        """Updates of a run: total_env_steps / env_steps_per_update, a whole number (else an error,
+        never a silent floor that would train on fewer steps than asked)."""
+        self._check_total()
+        return self.total_env_steps // self.env_steps_per_update
+
+    def _check_total(self) -> None:
+        """Raises ValueError unless total_env_steps is a positive multiple of env_steps_per_update,
+        naming both and the nearest valid totals."""
+        total, per_update = self.total_env_steps, self.env_steps_per_update
+        if total >= per_update and total % per_update == 0:
+            return
+        below = max(1, total // per_update) * per_update
+        nearest = sorted({below, below + per_update} if total > below else {below})
+        options = " or ".join(f"{t:_} ({t // per_update} update{'s' * (t > per_update)})" for t in nearest)
+        raise ValueError(
+            f"total_env_steps={total:_} is not a whole number of updates of env_steps_per_update="
+            f"{per_update:_} (rollout_length={self.rollout_length} x num_worlds={self.num_worlds}); "
+            f"nearest valid total_env_steps: {options}")
 
     def validate(self, num_racers: int) -> None:
-        """Raises ValueError naming a field whose value cannot work."""
+        """Raises ValueError naming a field whose value cannot work (total_env_steps included: it
+        must be a whole number of updates)."""
         choices = {
             "policy_sharing": POLICY_SHARING,
             "critic_input": CRITIC_INPUTS,
@@ -83,6 +101,7 @@ class PPOConfig:
                 f"num_minibatches={self.num_minibatches} does not divide the batch of {samples} "
                 f"samples (rollout_length x num_worlds x racers per agent)"
             )
+        self._check_total()
 
     def replace(self, **changes) -> "PPOConfig":
         """A copy with `changes`; an unknown field is an error listing the fields."""

@@ -25,7 +25,8 @@ def policy_action(trainer: Trainer, state: TrainState, obs: jax.Array, first_onl
 
 @functools.partial(jax.jit, static_argnames=("trainer", "solo"))
 def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = True) -> dict:
-    """Mean return, length and forward distance over `cfg.eval_episodes` first episodes.
+    """Mean return, length and forward distance over `cfg.eval_episodes` first episodes, and
+    `eval_nonfinite`, the racers that a non-finite step put out during them.
 
     solo=True runs `env.eval_env()` (one racer, competitive part zero: the paper's number); with
     `separate` policies racer 0's parameters drive it. solo=False runs the training race and
@@ -36,18 +37,20 @@ def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = T
     act = functools.partial(policy_action, trainer, state, first_only=solo)
 
     def step(carry, _):
-        env_state, finished, ret, length, dist = carry
+        env_state, finished, ret, length, dist, bad = carry
         nxt = jax.vmap(env.step)(env_state, act(env_state.obs))
         live = ~finished[:, None] & nxt.active
         ret = ret + jnp.where(live, nxt.reward, 0.0)
         length = length + live.astype(jnp.int32)
         dist = jnp.where(live, nxt.episode.distance, dist)
-        return (nxt, finished | nxt.done, ret, length, dist), None
+        bad = bad + jnp.sum(live & nxt.nonfinite)
+        return (nxt, finished | nxt.done, ret, length, dist, bad), None
 
     e, n = cfg.eval_episodes, env.num_racers
     mode = None if solo else state.env_state.competition[0]  # the race's own mode
     start = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, e), mode)
     zeros = jnp.zeros((e, n))
-    carry = (start, jnp.zeros(e, bool), zeros, jnp.zeros((e, n), jnp.int32), zeros)
-    (_, _, ret, length, dist), _ = jax.lax.scan(step, carry, None, length=env.task.episode_length)
-    return dict(eval_return=ret.mean(), eval_length=length.mean(), eval_distance=dist.mean())
+    carry = (start, jnp.zeros(e, bool), zeros, jnp.zeros((e, n), jnp.int32), zeros, jnp.int32(0))
+    (_, _, ret, length, dist, bad), _ = jax.lax.scan(step, carry, None, length=env.task.episode_length)
+    return dict(eval_return=ret.mean(), eval_length=length.mean(), eval_distance=dist.mean(),
+                eval_nonfinite=bad.astype(jnp.float32))

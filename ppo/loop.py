@@ -161,13 +161,16 @@ def fit_seeds(
 
 
 def _start(programs: SeedPrograms, keys: jax.Array, competition: str, ckpt_dir: str | None):
-    """(state [S], updates done, evaluation keys [S]): fresh, or the newest checkpoint's."""
+    """(state [S], updates done, evaluation keys [S]): fresh, or the newest checkpoint's that reads
+    back (`checkpoint.restore_latest`: a damaged one is reported in one line and the one before
+    it used; the first record's `update - k` is then older than `checkpoint.latest`)."""
     init_keys, eval_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
     state = programs.init(init_keys, COMPETITION_MODES.index(competition))
-    path = checkpoint.latest(ckpt_dir) if ckpt_dir else None
-    if not path:
+    found = checkpoint.restore_latest(ckpt_dir, state) if ckpt_dir else None
+    if found is None:
         return state, 0, eval_keys
-    return checkpoint.restore(path, state), checkpoint.update_of(path), eval_keys
+    restored, done = found
+    return restored, done, eval_keys
 
 
 def fit(

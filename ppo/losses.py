@@ -6,8 +6,13 @@ import jax
 import jax.numpy as jnp
 
 
+def masked(x: jax.Array, weight: jax.Array) -> jax.Array:
+    """x * weight where weight > 0, else 0: a row of weight 0 never injects NaN (NaN * 0 is NaN)."""
+    return jnp.where(weight > 0, x * weight, 0.0)
+
+
 def weighted_mean(x: jax.Array, weight: jax.Array) -> jax.Array:
-    return jnp.sum(x * weight) / jnp.maximum(jnp.sum(weight), 1.0)
+    return jnp.sum(masked(x, weight)) / jnp.maximum(jnp.sum(weight), 1.0)
 
 
 def policy_loss(

@@ -12,6 +12,9 @@ import numpy as np
 from flax import struct
 
 BETA_OFFSET = 1.0  # alpha, beta = 1 + softplus(.) keeps the Beta unimodal (Chou et al., 2017)
+# A float32 Beta sample can round to exactly 0 or 1, where the density of a Beta with alpha, beta > 1
+# is 0 (log-density -inf, a NaN ratio): samples are kept this far inside the unit interval.
+BETA_EPS = 1e-6
 OBS_CLIP = 10.0  # normalised observations are clipped to +-10 (as in most PPO baselines)
 VAR_EPS = 1e-8
 
@@ -57,12 +60,32 @@ class Critic(nn.Module):
         return MLP(self.sizes, 1, 1.0)(obs)[..., 0]
 
 
-def distribution(kind: str, head, low: jax.Array, high: jax.Array) -> distrax.Distribution:
-    """The policy's action distribution from the actor head; a Beta lives on [low, high]."""
+class BoxBeta:
+    """Independent Betas on the box [low, high] (per action dimension), alpha and beta [.., A].
+
+    Sampling and log-probabilities work on the unit-interval value u = (a - low) / (high - low),
+    clipped to [BETA_EPS, 1 - BETA_EPS] first, so that both stay finite at the box's bounds.
+    """
+
+    def __init__(self, alpha: jax.Array, beta: jax.Array, low: jax.Array, high: jax.Array):
+        self.base = distrax.Independent(distrax.Beta(alpha, beta), 1)
+        self.low, self.scale = low, high - low
+
+    def _log_prob_unit(self, u: jax.Array) -> jax.Array:
+        return self.base.log_prob(jnp.clip(u, BETA_EPS, 1 - BETA_EPS)) - jnp.sum(jnp.log(self.scale))
+
+    def sample_and_log_prob(self, seed: jax.Array) -> tuple[jax.Array, jax.Array]:
+        u = jnp.clip(self.base.sample(seed=seed), BETA_EPS, 1 - BETA_EPS)
+        return self.low + self.scale * u, self._log_prob_unit(u)
+
+    def log_prob(self, action: jax.Array) -> jax.Array:
+        return self._log_prob_unit((action - self.low) / self.scale)
+
+
+def distribution(kind: str, head, low: jax.Array, high: jax.Array):
+    """The policy's action distribution from the actor head (`sample_and_log_prob`, `log_prob`)."""
     if kind == "beta":
-        alpha, beta = head
-        box = distrax.Block(distrax.ScalarAffine(shift=low, scale=high - low), ndims=1)
-        return distrax.Transformed(distrax.Independent(distrax.Beta(alpha, beta), 1), box)
+        return BoxBeta(*head, low, high)
     mean, log_std = head
     return distrax.MultivariateNormalDiag(mean, jnp.exp(log_std))
 
@@ -99,8 +122,10 @@ class Normalizer:
         """Adds the rows of obs [B, obs_size] with weights [B] (0 for inactive racers)."""
         n = jnp.sum(weight)
         safe = jnp.maximum(n, 1.0)
-        batch_mean = jnp.sum(obs * weight[:, None], 0) / safe
-        batch_var = jnp.sum(jnp.square(obs - batch_mean) * weight[:, None], 0) / safe
+        w = weight[:, None]
+        # rows of weight 0 are masked out, not multiplied: a non-finite one must not leak in
+        batch_mean = jnp.sum(jnp.where(w > 0, obs * w, 0.0), 0) / safe
+        batch_var = jnp.sum(jnp.where(w > 0, jnp.square(obs - batch_mean) * w, 0.0), 0) / safe
         total = self.count + n
         delta = batch_mean - self.mean
         mean = self.mean + delta * n / total

@@ -21,6 +21,11 @@ from ppo.config import PPOConfig
 from ppo.gae import gae
 
 
+# The rollout's vmap over worlds is named: an env (or a wrapper, such as the tests' fault
+# injection) can ask `jax.lax.axis_index(WORLD_AXIS)` which world of its seed it steps.
+WORLD_AXIS = "worlds"
+
+
 @struct.dataclass
 class TrainState:
     actor: dict
@@ -153,11 +158,12 @@ class Trainer:
             head = self._head(state.actor, obs)
             action, log_prob = self._dist(head).sample_and_log_prob(seed=key)
             value = self._value(state.critic, self.critic_obs(obs))
-            nxt = jax.vmap(self.env.step)(env_state, action)
+            nxt = jax.vmap(self.env.step, axis_name=WORLD_AXIS)(env_state, action)
             out = dict(raw_obs=env_state.obs, obs=obs, action=action, log_prob=log_prob, value=value,
                        reward=nxt.reward, terminated=nxt.terminated, truncated=nxt.truncated,
                        active=nxt.active, done=jnp.broadcast_to(nxt.done[:, None], nxt.active.shape),
-                       final_obs=nxt.final_obs, ep_return=nxt.episode.episode_return,
+                       final_obs=nxt.final_obs, nonfinite=nxt.nonfinite,
+                       ep_return=nxt.episode.episode_return,
                        ep_distance=nxt.episode.distance)
             return nxt, out
 
@@ -217,6 +223,10 @@ class Trainer:
     def update(self, state: TrainState) -> tuple[TrainState, dict]:
         """One rollout and one PPO update: (new state, metrics of scalars)."""
         env_state, key, out = self._rollout(state)
+        return self._learn(state, env_state, key, out)
+
+    def _learn(self, state: TrainState, env_state: RaceState, key: jax.Array, out: dict):
+        """The PPO update on a rollout `out` that led to `env_state`: (new state, metrics)."""
         batch = self._batch(state, out)
         key, fit_key = jax.random.split(key)
         flat = jax.tree.map(self.agent_major, batch)
@@ -252,6 +262,8 @@ class Trainer:
             env_steps=updates_done * c.env_steps_per_update,
             robot_samples=updates_done * c.env_steps_per_update * n,
             active_fraction=jnp.mean(batch.weight),
+            # racers put out by a non-finite action, physics state or observation (env.step)
+            nonfinite=jnp.sum(out["nonfinite"]).astype(jnp.float32),
         )
 
     # ------------------------------------------------------------ whole runs

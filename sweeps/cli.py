@@ -13,6 +13,7 @@ import os
 import jax
 from tqdm.auto import tqdm
 
+from ppo import checkpoint
 from sweeps import report
 from sweeps.grids import GRIDS
 from sweeps.runner import make_cell, run_cell
@@ -77,8 +78,11 @@ def main(argv=None) -> dict:
     out = os.path.join(args.out, args.grid)
     os.makedirs(out, exist_ok=True)
     show = not args.no_progress and jax.process_index() == 0
-    finals = [run_cell(cell, os.path.join(out, cell.name), show, devices)
-              for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=not show)]
+    try:
+        finals = [run_cell(cell, os.path.join(out, cell.name), show, devices)
+                  for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=not show)]
+    except checkpoint.CheckpointUnreadable as err:  # its message says what to delete
+        raise SystemExit(str(err)) from None
     if jax.process_index() != 0:
         return {}
     paths = report.write_report(out, args.grid, finals, videos=not args.no_video)

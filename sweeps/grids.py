@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 
-PAPER_STEPS = {"MultiWalker2d": 50_000_000}  # the paper's budget: 30M env steps, 50M for Walker2d
+# The paper's budget: 30M env steps, 50M for Walker2d. A run is whole updates, so `Budget.steps_for`
+# rounds these down to a multiple of its rollout_length x num_worlds: at 1000 x 15 = 15,000 steps
+# per update, 30M is 2000 updates and Walker2d's 50M is 3333 updates = 49,995,000 steps.
+PAPER_STEPS = {"MultiWalker2d": 50_000_000}
 PAPER_DEFAULT_STEPS = 30_000_000
 PAPER_TABLE_TASKS = ("MultiAnt", "MultiWalker2d", "MultiHalfCheetah", "MultiHopper")
 BETA_TASKS = ("MultiHalfCheetah",)  # the paper's Beta policy
@@ -15,7 +18,7 @@ class Budget:
     """Run length and batch shape of every cell of a grid."""
 
     total_env_steps: int
-    """Environment (world) steps per run; `paper` uses PAPER_STEPS instead."""
+    """Environment (world) steps per run; `paper` uses PAPER_STEPS instead (see `steps_for`)."""
     rollout_length: int
     """Steps per world per update."""
     num_worlds: int
@@ -26,8 +29,18 @@ class Budget:
     num_epochs: int = 15
     """PPO epochs per update."""
 
+    @property
+    def steps_per_update(self) -> int:
+        return self.rollout_length * self.num_worlds
+
     def steps_for(self, task: str, paper: bool) -> int:
-        return PAPER_STEPS.get(task, PAPER_DEFAULT_STEPS) if paper else self.total_env_steps
+        """Env steps of a run of `task`: `total_env_steps`, or with `paper` the paper's (PAPER_STEPS)
+        rounded down to whole updates of `steps_per_update` (Walker2d's 50M at 1000 x 15 is 3333
+        updates, 49,995,000 steps: the paper's count is not a whole number of updates)."""
+        if not paper:
+            return self.total_env_steps
+        paper_steps = PAPER_STEPS.get(task, PAPER_DEFAULT_STEPS)
+        return paper_steps // self.steps_per_update * self.steps_per_update
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,7 +18,8 @@ from ppo.checkpoint import write_atomic  # noqa: E402
 
 PAPER_TABLE = os.path.join(os.path.dirname(__file__), "paper_table.csv")
 SUMMARY_FIELDS = ("task", "variant", "num_racers", "seeds", "eval_return_mean", "eval_return_std",
-                  "env_steps", "robot_samples", "wall_s", "compile_s", "steps_per_second")
+                  "env_steps", "robot_samples", "wall_s", "compile_s", "steps_per_second", "finite",
+                  "nonfinite", "eval_nonfinite")
 X_AXES = {"env_steps": "environment steps", "robot_samples": "robot samples"}
 
 
@@ -50,10 +51,13 @@ def table_markdown(finals: list[dict]) -> str:
         task = f["task"].removeprefix("Multi")
         mean, std = paper.get((task, paper_setting(f["variant"]), f["num_racers"]), ("", ""))
         ours = f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}"
+        if not f.get("finite", True):  # a run that produced NaN failed: no number for it
+            ours = "failed (non-finite records)"
         theirs = f"{mean} ± {std}" if std else (mean or "-")
         rows.append([task, f["variant"], f["seeds"], ours, theirs, f"{f['env_steps']:,}",
-                     f"{f['robot_samples']:,}"])
-    headers = ["task", "variant", "seeds", "ours (eval return)", "paper", "env steps", "robot samples"]
+                     f"{f['robot_samples']:,}", f.get("nonfinite", "-")])
+    headers = ["task", "variant", "seeds", "ours (eval return)", "paper", "env steps", "robot samples",
+               "non-finite racers"]
     return tabulate(rows, headers, tablefmt="github")
 
 
@@ -139,7 +143,9 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
     race_md = "\n## Races\n\n" + "\n".join(races) if races else ""
     report = (f"# Grid `{grid_name}`\n\nFinal deterministic evaluation return, alone (rivals' part "
               f"zero), mean ± std over seeds, after the env steps shown; the paper's numbers are "
-              f"after 30M env steps (50M for Walker2d). [summary.csv](summary.csv)\n\n{table}\n\n"
+              f"after 30M env steps (50M for Walker2d). Non-finite racers: training racers put out by a "
+              f"non-finite action or physics state, over the whole run and all seeds. "
+              f"[summary.csv](summary.csv)\n\n{table}\n\n"
               f"## Learning curves\n\n{links}\n{race_md}")
     write_atomic(os.path.join(out, "report.md"), report)
     return {"table": os.path.join(out, "table.md"), "report": os.path.join(out, "report.md"),

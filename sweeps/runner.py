@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib.metadata
 import json
 import os
+import platform
+import subprocess
 import time
 
 import jax
@@ -24,6 +27,9 @@ from ppo import checkpoint
 from ppo.checkpoint import write_atomic
 from sweeps.grids import BETA_TASKS, Budget
 from sweeps.variants import Variant
+
+
+GIT_TIMEOUT_S = 10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,11 +89,17 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
     done = checkpoint.update_of(latest) if latest else 0
     paths = {name: os.path.join(folder, f"{name}.jsonl") for name in ("metrics", "evals")}
     records = {name: _read_records(path, done) for name, path in paths.items()}
-    wall0 = records["evals"][-1]["wall_s"] if records["evals"] else 0.0
+    wall0 = None  # wall time at the update resumed from: known at the first chunk (see on_chunk)
     start = time.perf_counter()
     compile_s = []
 
     def on_chunk(chunk: dict) -> None:
+        nonlocal wall0
+        if wall0 is None:  # fit_seeds may have resumed before `latest` (it was damaged): drop the
+            resumed = _resumed_from(chunk)  # records past the update it restored
+            for name in records:
+                records[name] = [r for r in records[name] if r["update"] <= resumed]
+            wall0 = records["evals"][-1]["wall_s"] if records["evals"] else 0.0
         records["metrics"] += _update_records(chunk)
         records["evals"] += _eval_records(chunk, cell, wall0 + time.perf_counter() - start)
         compile_s.append(chunk["compile_seconds"])
@@ -98,10 +110,16 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
     trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg)
     ppo.fit_seeds(trainer, ppo.seed_keys(0, cell.seeds), cell.chunk, ckpt_dir, on_chunk, progress,
                   devices, desc=cell.name, competition=cell.variant.competition)
-    final = _final_record(cell, records["evals"], compile_s[-1] if compile_s else 0.0)
+    final = _final_record(cell, records, compile_s[-1] if compile_s else 0.0, trainer, devices)
     if jax.process_index() == 0:
         write_atomic(final_path, json.dumps(final, indent=1))
     return final
+
+
+def _resumed_from(chunk: dict) -> int:
+    """Updates done before `chunk`: for the first chunk of a `fit_seeds` call, the update of the
+    checkpoint it restored (0 for a fresh start), whatever `checkpoint.latest` said."""
+    return chunk["update"] - next(iter(chunk["metrics"].values())).shape[1]
 
 
 def _update_records(chunk: dict) -> list[dict]:
@@ -126,15 +144,60 @@ def _eval_records(chunk: dict, cell: Cell, wall: float) -> list[dict]:
     return out
 
 
-def _final_record(cell: Cell, evals: list[dict], compile_s: float) -> dict:
+def _final_record(cell: Cell, records: dict, compile_s: float, trainer: ppo.Trainer,
+                  devices: tuple | None) -> dict:
+    evals, metrics = records["evals"], records["metrics"]
     last = max(r["update"] for r in evals)
     finals = [r["eval_return"] for r in evals if r["update"] == last]
     rates = [r["steps_per_second"] for r in evals if r["seed"] == 0]
+    finite = all(np.isfinite(v) for r in evals + metrics for v in r.values() if isinstance(v, float))
     return {
         "task": cell.task, "variant": cell.variant.name, "num_racers": cell.variant.num_racers,
         "seeds": cell.seeds, "eval_return_mean": float(np.mean(finals)),
         "eval_return_std": float(np.std(finals)), "env_steps": last * cell.cfg.env_steps_per_update,
         "robot_samples": last * cell.cfg.env_steps_per_update * cell.variant.num_racers,
         "wall_s": max(r["wall_s"] for r in evals), "compile_s": compile_s,
-        "steps_per_second": float(np.median(rates)), "config": dataclasses.asdict(cell.cfg),
+        "steps_per_second": float(np.median(rates)),
+        # a run with a non-finite record failed: the report shows it as such, never as a number
+        "finite": bool(finite),
+        "nonfinite": int(sum(r.get("nonfinite", 0.0) for r in metrics)),
+        "eval_nonfinite": int(sum(r.get("eval_nonfinite", 0.0) for r in evals)),
+        "config": dataclasses.asdict(cell.cfg), "env": trainer.env.spec(),
+        "platform": platform_record(devices or tuple(jax.devices())),
     }
+
+
+def platform_record(devices: tuple) -> dict:
+    """Where and with what a run ran: code version, library versions, backend, devices, CPU.
+
+    Runs are bitwise reproducible on one machine with one device count; across machines or
+    device counts they agree in distribution over seeds, not in every digit (README).
+    """
+    import mujoco
+
+    return {
+        "code_version": _code_version(), "jax": jax.__version__, "mujoco": mujoco.__version__,
+        "mujoco_mjx": importlib.metadata.version("mujoco-mjx"), "physics_backend": "mjx",
+        "platform": devices[0].platform, "device_kind": devices[0].device_kind,
+        "devices": len(devices), "processes": jax.process_count(), "cpu": _cpu_model(),
+    }
+
+
+def _code_version() -> str:
+    """The git commit of this checkout (`+dirty` with uncommitted changes), or the package's."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        git = lambda *a: subprocess.run(["git", "-C", here, *a], capture_output=True, text=True,  # noqa: E731
+                                        check=True, timeout=GIT_TIMEOUT_S).stdout.strip()
+        return git("rev-parse", "HEAD") + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+    except (OSError, subprocess.SubprocessError):
+        return importlib.metadata.version("mjx-race")
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        return names[0] if names else platform.processor()
+    except OSError:
+        return platform.processor() or platform.machine()

@@ -17,6 +17,9 @@ os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_p
 # from a clean clone, starts empty; keys include the program and the jax version).
 os.environ.setdefault(
     "JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".pytest_cache", "xla"))
+# Loading from it, XLA logs a false "SIGILL" ERROR per program on an AVX-512 CPU (mjx_race/xla_log.py
+# says why); pytest's capture of file descriptor 2 keeps those inside a failing test's report, and
+# would undo at every test the filter that `python -m sweep` installs, so none is installed here.
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

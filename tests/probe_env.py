@@ -62,7 +62,7 @@ class PointRace:
         obs = self._obs(x, v, mode)
         return RaceState(
             data=jnp.stack([x, v], -1), obs=obs, final_obs=obs, reward=zeros, terminated=~on,
-            truncated=~on, active=on, racing=on, done=jnp.array(False), x=x, v=v, x_start=x,
+            truncated=~on, active=on, racing=on, nonfinite=~on, done=jnp.array(False), x=x, v=v, x_start=x,
             held_qpos=x[:, None], step_count=jnp.array(0, jnp.int32), competition=mode,
             terms=RewardTerms(zeros, zeros, zeros, zeros),
             episode=EpisodeStats(zeros, jnp.zeros(n, jnp.int32), zeros), key=key)
@@ -82,13 +82,14 @@ class PointRace:
         obs = self._obs(x, jnp.where(racing, v, 0.0), state.competition)
         out = state.replace(
             data=jnp.stack([x, v], -1), obs=obs, final_obs=obs, reward=reward, terminated=fell,
-            truncated=racing & time_up, active=state.racing, racing=racing, done=done, x=x,
+            truncated=racing & time_up, active=state.racing, racing=racing, nonfinite=~state.racing & state.racing,
+            done=done, x=x,
             v=jnp.where(racing, v, 0.0), step_count=count, episode=episode,
             terms=RewardTerms(v, -CTRL_WEIGHT * a**2, 0 * v, 0 * v))
         key, sub = jax.random.split(state.key)
         fresh = self.reset(sub, state.competition).replace(
             final_obs=out.final_obs, reward=out.reward, terminated=out.terminated,
-            truncated=out.truncated, active=out.active, done=out.done, terms=out.terms,
+            truncated=out.truncated, active=out.active, nonfinite=out.nonfinite, done=out.done, terms=out.terms,
             episode=out.episode)
         out = out.replace(key=key)
         return jax.tree.map(lambda f, o: jnp.where(done, f, o), fresh.replace(key=key), out)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -141,6 +143,8 @@ def test_eval_env_pads_competitive_part(get_compiled):
     env = get_compiled(TASK, 3).env
     ev = env.eval_env()
     assert ev.num_racers == 1 and ev.obs_size == env.obs_size
+    rebuilt = mjx_race.from_spec(json.loads(json.dumps(ev.spec())))  # as a checkpoint's meta holds it
+    assert (rebuilt.num_racers, rebuilt.obs_slots, rebuilt.obs_size) == (1, 3, env.obs_size)
     state = jax.eval_shape(ev.reset, jax.random.PRNGKey(0))
     assert state.obs.shape == (1, env.obs_size)
     competitive = ev._competitive(jnp.ones(1), jnp.ones(1), jax.random.PRNGKey(0))
@@ -185,6 +189,10 @@ def test_errors_name_the_bad_value_and_the_allowed_ones():
         mjx_race.make("MultiHopper", 2, layout="grid")
     with pytest.raises(ValueError, match="unknown solver 'pgs2'"):
         mjx_race.make("MultiHopper", 2, solver="pgs2")
+    with pytest.raises(ValueError, match="layout='shared'.*iterations=1, ls_iterations=4.*iterations=30"):
+        mjx_race.make("MultiHopper", 2, layout="shared")
+    with pytest.raises(ValueError, match="obs_slots must be an integer >= num_racers=2, got 1"):
+        mjx_race.make("MultiHopper", 2, obs_slots=1)
     env = mjx_race.make("MultiHopper", 2)
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match=r"action must have shape \(2, 3\), got \(3,\)"):

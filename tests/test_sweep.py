@@ -44,7 +44,7 @@ def test_grids_parse_and_table_grid_is_the_papers():
             parse(v)
     table = grids.GRIDS["table"]
     assert len(table.variants) == 10 and table.seeds == 10
-    assert grids.GRIDS["table"].budgets["paper"].steps_for("MultiWalker2d", True) == 50_000_000
+    assert grids.GRIDS["table"].budgets["paper"].steps_for("MultiWalker2d", True) == 49_995_000  # 3333 updates
     assert report.paper_setting("3A-Sh-Decent-Comp") == "Sh-Decent-Comp"
     assert report.paper_numbers()[("Hopper", "Sh-Decent-Comp", 3)] == ("3688", "173")
     for grid in grids.GRIDS.values():  # whole chunks: no second program for a remainder

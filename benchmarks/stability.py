@@ -1,0 +1,52 @@
+"""Stability of every task's default physics profile, MJX and C MuJoCo side by side.
+
+    python benchmarks/stability.py [--tasks MultiHopper ...] [--backends mjx c] [--worlds 256] [--steps 1000]
+
+Steps `--worlds` single-robot worlds for `--steps` environment steps under bang-bang and uniform
+random controls with no resets (`mjx_race.stability`), and prints, per task, backend and law,
+the worlds that diverged (non-finite in MJX; reset by MuJoCo's instability check in C), the
+largest |qvel| and the seconds the check took (MJX: its compilation included).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+from tabulate import tabulate  # noqa: E402
+
+import mjx_race  # noqa: E402
+from mjx_race import stability  # noqa: E402
+from mjx_race.tasks import TASKS  # noqa: E402
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--tasks", nargs="+", default=list(mjx_race.TASKS))
+    parser.add_argument("--backends", nargs="+", default=list(stability.BACKENDS))
+    parser.add_argument("--worlds", type=int, default=256)
+    parser.add_argument("--steps", type=int, default=1000)
+    args = parser.parse_args()
+    rows = []
+    for task in args.tasks:
+        profile = TASKS[task].physics
+        for backend in args.backends:
+            for law in stability.LAWS:
+                start = time.perf_counter()
+                r = stability.check(TASKS[task], backend, law, args.worlds, args.steps)
+                seconds = time.perf_counter() - start
+                rows.append([task, f"{profile.integrator} {profile.iterations}/{profile.ls_iterations}",
+                             backend, law, f"{r.diverged}/{r.worlds}", f"{r.max_abs_qvel:.3g}",
+                             f"{seconds:.1f}"])
+                print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
+    headers = ["task", "profile", "backend", "controls", "diverged worlds", "max |qvel|", "seconds"]
+    print(f"\n{args.worlds} worlds x {args.steps} env steps, no resets\n")
+    print(tabulate(rows, headers, tablefmt="github"))
+
+
+if __name__ == "__main__":
+    main()

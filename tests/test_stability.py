@@ -1,0 +1,64 @@
+"""Every task's default physics profile is stable under extreme controls, in C MuJoCo and in MJX.
+
+C MuJoCo (the same model and options as our MJX step, whose parity tests tie the two): 256
+worlds x 1000 steps per task and control law, no resets. MJX: the same check at full size is
+`benchmarks/stability.py` (minutes per task on 2 cores; its table is in the README); here every
+task's compiled race world runs 1000 bang-bang steps with its falls and resets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+import mjx_race
+from mjx_race import stability
+from mjx_race.tasks import TASKS, PhysicsProfile
+
+WORLDS, STEPS = 256, 1000
+# Stable profiles stay well below this (the largest seen: 126, Walker2d under bang-bang); a
+# diverging one passes 1e10 (MuJoCo's own instability bound).
+MAX_STABLE_QVEL = 1e3
+
+
+@pytest.mark.parametrize("law", stability.LAWS)
+@pytest.mark.parametrize("task", mjx_race.TASKS)
+def test_default_profile_is_stable_in_c(task, law):
+    result = stability.check(TASKS[task], "c", law, WORLDS, STEPS)
+    assert result.diverged == 0 and result.max_abs_qvel < MAX_STABLE_QVEL, result
+
+
+def test_the_check_catches_a_diverging_profile():
+    """HalfCheetah at Newton 1 / 4, the profile that made its training go NaN."""
+    cheap = dataclasses.replace(TASKS["MultiHalfCheetah"], physics=PhysicsProfile("euler", "newton", 1, 4))
+    result = stability.check(cheap, "c", "bang", WORLDS, STEPS)
+    assert result.diverged > 0 and result.max_abs_qvel > MAX_STABLE_QVEL, result
+
+
+def test_check_names_bad_arguments():
+    with pytest.raises(ValueError, match="unknown backend 'gpu'.*mjx"):
+        stability.check(TASKS["MultiHopper"], "gpu", "bang")
+    with pytest.raises(ValueError, match="unknown control law 'wild'.*bang"):
+        stability.check(TASKS["MultiHopper"], "c", "wild")
+
+
+def _groups():
+    return [pytest.param(t, marks=pytest.mark.xdist_group(t)) for t in mjx_race.TASKS]
+
+
+@pytest.mark.parametrize("task", _groups())
+def test_race_world_stays_finite_under_bang_bang(get_compiled, task):
+    c = get_compiled(task, 3)
+    env = c.env
+    rng = np.random.default_rng(0)
+    low, high = np.asarray(env.action_low), np.asarray(env.action_high)
+    state, top, events = c.reset(jax.random.PRNGKey(0)), 0.0, 0
+    for _ in range(STEPS):
+        state = c.step(state, stability.controls("bang", rng, (3, env.action_size), low, high))
+        qvel = np.asarray(env.physics.view(state.data).qvel)
+        assert np.all(np.isfinite(qvel)) and np.all(np.isfinite(np.asarray(state.obs)))
+        top, events = max(top, float(np.abs(qvel).max())), events + int(np.sum(state.nonfinite))
+    assert events == 0 and top < MAX_STABLE_QVEL, (events, top)
