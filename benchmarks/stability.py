@@ -1,6 +1,10 @@
 """Stability of every task's default physics profile, MJX and C MuJoCo side by side.
 
     python benchmarks/stability.py [--tasks MultiHopper ...] [--backends mjx c] [--worlds 256] [--steps 1000]
+                                   [--profile mjx|c]
+
+`--profile` picks whose default profile is checked: the `mjx` backend's (ours, the default) or
+the `c` backend's (Gymnasium's options).
 
 Steps `--worlds` single-robot worlds for `--steps` environment steps under bang-bang and uniform
 random controls with no resets (`mjx_race.stability`), and prints, per task, backend and law,
@@ -15,12 +19,14 @@ import os
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import time  # noqa: E402
 
 from tabulate import tabulate  # noqa: E402
 
 import mjx_race  # noqa: E402
 from mjx_race import stability  # noqa: E402
+from mjx_race.env import default_physics  # noqa: E402
 from mjx_race.tasks import TASKS  # noqa: E402
 
 
@@ -30,16 +36,18 @@ def main():
     parser.add_argument("--backends", nargs="+", default=list(stability.BACKENDS))
     parser.add_argument("--worlds", type=int, default=256)
     parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--profile", choices=("mjx", "c"), default="mjx")
     args = parser.parse_args()
     rows = []
     for task in args.tasks:
-        profile = TASKS[task].physics
+        profile = default_physics(TASKS[task], args.profile)
+        config = dataclasses.replace(TASKS[task], physics=profile)
         for backend in args.backends:
             for law in stability.LAWS:
                 start = time.perf_counter()
-                r = stability.check(TASKS[task], backend, law, args.worlds, args.steps)
+                r = stability.check(config, backend, law, args.worlds, args.steps)
                 seconds = time.perf_counter() - start
-                rows.append([task, f"{profile.integrator} {profile.iterations}/{profile.ls_iterations}",
+                rows.append([task, f"{profile.integrator} {profile.solver} {profile.iterations}/{profile.ls_iterations}",
                              backend, law, f"{r.diverged}/{r.worlds}", f"{r.max_abs_qvel:.3g}",
                              f"{seconds:.1f}"])
                 print(tabulate(rows[-1:], tablefmt="plain"), flush=True)

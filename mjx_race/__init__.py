@@ -5,6 +5,7 @@ from mjx_race._startup import GL_BACKEND_ERROR  # noqa: I001
 
 from mjx_race.env import (  # noqa: E402
     COMPETITION_MODES,
+    BACKENDS,
     LAYOUTS,
     EpisodeStats,
     RaceEnv,
@@ -20,6 +21,6 @@ from mjx_race.tasks import PhysicsProfile, TaskConfig  # noqa: E402
 TASKS: tuple[str, ...] = tuple(_TASK_CONFIGS)
 
 __all__ = [
-    "COMPETITION_MODES", "LAYOUTS", "TASKS", "EpisodeStats", "PhysicsProfile", "RaceEnv",
+    "BACKENDS", "COMPETITION_MODES", "LAYOUTS", "TASKS", "EpisodeStats", "PhysicsProfile", "RaceEnv",
     "RaceState", "RewardTerms", "TaskConfig", "competitive_obs", "from_spec", "make",
 ]

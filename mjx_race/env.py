@@ -23,13 +23,14 @@ from mjx_race.tasks import TASKS, PhysicsProfile, TaskConfig
 
 COMPETITION_MODES = ("relative", "none", "noise")
 LAYOUTS = ("vmap", "shared")
+BACKENDS = ("auto", "mjx", "c")
 DEFAULT_LAYOUT = "vmap"  # about 2x faster than `shared` at N = 5 on CPU (SPEC.md, benchmark)
 # `shared` needs a solver that stops at its tolerance, not at its iteration cap: at 30 / 30 its
 # racers step as the `vmap` layout's do (tests/test_env_semantics.py, to 1e-4 over 5 steps).
 SHARED_MIN_ITERATIONS = 30
 PAIR_SIZE = 2  # [x_j - x_i, v_j - v_i]
 ACTUATOR_QFRC_SKIP = 6  # Humanoid's observation drops the free joint's 6 actuator-force dofs
-ENV_OPTIONS = ("layout", "noise_scale", "obs_slots")
+ENV_OPTIONS = ("layout", "noise_scale", "obs_slots", "exact_contact_forces")
 # MuJoCo's own bound on a sane simulation value (mjMAXVAL, what mj_checkPos/Vel/Acc test): a racer
 # whose qpos or qvel leaves it has diverged, even while still finite in float32.
 MAX_PHYSICS_VALUE = 1e10
@@ -98,12 +99,14 @@ class RaceEnv:
 
     def __init__(self, task_name: str, task: TaskConfig, num_racers: int, competition: str,
                  layout: str = DEFAULT_LAYOUT, noise_scale: float = 1.0,
-                 obs_slots: int | None = None):
+                 obs_slots: int | None = None, backend: str = "mjx", exact_contact_forces: bool = False):
         self.task_name, self.task, self.num_racers = task_name, task, num_racers
         self.competition, self.layout, self.noise_scale = competition, layout, noise_scale
         self.obs_slots = num_racers if obs_slots is None else obs_slots
+        self.backend, self.exact_contact_forces = backend, exact_contact_forces
         needs_cfrc = "cfrc_ext" in "".join(task.obs_extras) or task.contact_cost_weight > 0
-        self.physics = physics_lib.make_physics(task, num_racers, layout, needs_cfrc)
+        self.physics = physics_lib.make_physics(task, num_racers, layout, needs_cfrc, backend,
+                                                exact_contact_forces)
         single = physics_lib.single_model(task)
         self.nq, self.nv, self.action_size = single.nq, single.nv, single.nu
         self.dt = float(single.opt.timestep * task.frame_skip)
@@ -115,7 +118,7 @@ class RaceEnv:
 
     def __repr__(self):
         return (f"RaceEnv({self.task_name}, num_racers={self.num_racers}, "
-                f"competition={self.competition!r}, layout={self.layout!r})")
+                f"competition={self.competition!r}, layout={self.layout!r}, backend={self.backend!r})")
 
     @property
     def obs_size(self) -> int:
@@ -126,16 +129,18 @@ class RaceEnv:
         base = TASKS[self.task_name]
         overrides = {f.name: getattr(self.task, f.name) for f in dataclasses.fields(base)
                      if f.name != "physics" and getattr(self.task, f.name) != getattr(base, f.name)}
-        overrides.update({f.name: getattr(self.task.physics, f.name) for f in dataclasses.fields(base.physics)
-                          if getattr(self.task.physics, f.name) != getattr(base.physics, f.name)})
+        default = default_physics(base, self.backend)
+        overrides.update({f.name: getattr(self.task.physics, f.name) for f in dataclasses.fields(default)
+                          if getattr(self.task.physics, f.name) != getattr(default, f.name)})
         return dict(task=self.task_name, num_racers=self.num_racers, competition=self.competition,
                     layout=self.layout, noise_scale=self.noise_scale, obs_slots=self.obs_slots,
-                    **overrides)
+                    backend=self.backend, exact_contact_forces=self.exact_contact_forces, **overrides)
 
     def eval_env(self) -> "RaceEnv":
         """The one-racer environment of the paper's evaluation: obs [s, zeros(2 N_train)]."""
         return RaceEnv(
-            self.task_name, self.task, 1, "none", self.layout, self.noise_scale, self.obs_slots
+            self.task_name, self.task, 1, "none", self.layout, self.noise_scale, self.obs_slots,
+            self.backend, self.exact_contact_forces,
         )
 
     # ---------------------------------------------------------------- reset
@@ -193,7 +198,7 @@ class RaceEnv:
         """Advances every racer by one environment step under action [N, action_size].
 
         A racer whose action, physics state or observation is non-finite (a NaN action, a diverged
-        physics step) is out at this step, like a fall: terminated, reward 0, held at its last
+        physics step, a MuJoCo warning or error on the `c` backend) is out at this step, like a fall: terminated, reward 0, held at its last
         finite state, seen by its rivals there with zero velocity, its observation row its last
         finite one; `nonfinite` marks it.
         """
@@ -209,7 +214,8 @@ class RaceEnv:
         key, obs_key, reset_key = jax.random.split(state.key, 3)
         x_now = forward_position(self.task, view, self._body_mass)
         proprio = jax.vmap(proprio_obs, (None, 0))(self.task, view)
-        sane = sane_action & _sane_rows(view.qpos, view.qvel, x_now[:, None], proprio)
+        sane = (sane_action & ~self.physics.fault(data)
+                & _sane_rows(view.qpos, view.qvel, x_now[:, None], proprio))
         stepped = racing & sane  # raced this step and came out finite
         velocity = (x_now - state.x) / self.dt
         healthy = jax.vmap(is_healthy, (None, 0))(self.task, view) & sane
@@ -222,9 +228,7 @@ class RaceEnv:
         competitive = self._competitive(x, v, obs_key, state.competition)
         obs = jnp.where(stepped[:, None], jnp.concatenate([proprio, competitive], -1), state.obs)
         held_qpos = jnp.where(stepped[:, None], view.qpos, state.held_qpos)
-        data = self.physics.set_state(
-            data, jnp.where(racing_next[:, None], view.qpos, held_qpos),
-            jnp.where(racing_next[:, None], view.qvel, 0.0), clear_warmstart=~sane)
+        data = self.physics.hold(data, ~racing_next, held_qpos, clear_warmstart=~sane)
         return self._auto_reset(self._stepped(
             state, data, obs, terms, racing, racing_next, healthy, sane, x, v, held_qpos, key), reset_key)
 
@@ -376,8 +380,24 @@ def reward_terms(
 # -------------------------------------------------------------------- construction
 
 
-def _split_overrides(task: TaskConfig, overrides: dict) -> tuple[TaskConfig, dict]:
-    """Applies task and physics overrides; returns the task and the environment options."""
+def default_physics(task: TaskConfig, backend: str) -> PhysicsProfile:
+    """The task's physics profile on `backend`: on MJX our fast stable one; in C, where a converged
+    solver costs nearly nothing, Gymnasium's own options (README: the backends' profiles)."""
+    return task.gymnasium_physics if backend == "c" else task.physics
+
+
+def resolve_backend(backend: str) -> str:
+    """`auto` -> `c` when JAX sees only CPU devices, else `mjx` (the accelerator path)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; allowed: {list(BACKENDS)}")
+    if backend != "auto":
+        return backend
+    return "c" if all(d.platform == "cpu" for d in jax.devices()) else "mjx"
+
+
+def _split_overrides(task: TaskConfig, overrides: dict, backend: str) -> tuple[TaskConfig, dict]:
+    """Applies task and physics overrides (to the backend's default profile); returns the task
+    and the environment options."""
     task_keys = {f.name for f in dataclasses.fields(TaskConfig)} - {"name", "xml_file", "physics"}
     physics_keys = {f.name for f in dataclasses.fields(PhysicsProfile)}
     allowed = sorted(task_keys | physics_keys | set(ENV_OPTIONS))
@@ -385,7 +405,7 @@ def _split_overrides(task: TaskConfig, overrides: dict) -> tuple[TaskConfig, dic
     if unknown:
         raise ValueError(f"unknown override(s) {unknown}; allowed: {allowed}")
     physics = dataclasses.replace(
-        task.physics, **{k: v for k, v in overrides.items() if k in physics_keys}
+        default_physics(task, backend), **{k: v for k, v in overrides.items() if k in physics_keys}
     )
     task = dataclasses.replace(
         task, physics=physics, **{k: v for k, v in overrides.items() if k in task_keys}
@@ -405,18 +425,22 @@ def _check_converged(profile: PhysicsProfile) -> None:
             f"ls_iterations={SHARED_MIN_ITERATIONS} (or more), or use layout='vmap'")
 
 
-def make(task: str, num_racers: int = 3, competition: str = "relative", **overrides) -> RaceEnv:
+def make(task: str, num_racers: int = 3, competition: str = "relative", backend: str = "auto",
+         **overrides) -> RaceEnv:
     """Builds the race of `num_racers` copies of `task`'s robot.
 
     Args:
       task: one of `mjx_race.TASKS` (`MultiHopper`, ...).
       num_racers: N >= 1 robots in the world.
       competition: `relative` ([x_j - x_i, v_j - v_i]), `none` (zeros) or `noise` (N(0, 1) noise).
+      backend: `mjx` (MJX, the accelerator path), `c` (MuJoCo's C engine through `mujoco.batch`,
+        with Gymnasium's physics options by default) or `auto` (`c` on a CPU-only JAX, else `mjx`).
       **overrides: any `TaskConfig` field (`ctrl_cost_weight=...`, `episode_length=...`), any
         `PhysicsProfile` field (`integrator=`, `solver=`, `iterations=`, `ls_iterations=`),
         `layout` (`vmap` | `shared`; `shared` needs iterations and ls_iterations >=
         SHARED_MIN_ITERATIONS), `noise_scale`, or `obs_slots` (racers the competitive part
-        describes, default N; more pads it with zeros, as `eval_env()` does).
+        describes, default N; more pads it with zeros, as `eval_env()` does), or
+        `exact_contact_forces` (`c` backend under RK4: Gymnasium's cfrc_ext exactly, slower).
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; known tasks: {sorted(TASKS)}")
@@ -424,7 +448,8 @@ def make(task: str, num_racers: int = 3, competition: str = "relative", **overri
         raise ValueError(f"num_racers must be an integer >= 1, got {num_racers!r}")
     if competition not in COMPETITION_MODES:
         raise ValueError(f"unknown competition {competition!r}; allowed: {list(COMPETITION_MODES)}")
-    config, options = _split_overrides(TASKS[task], overrides)
+    backend = resolve_backend(backend)
+    config, options = _split_overrides(TASKS[task], overrides, backend)
     layout = options.get("layout", DEFAULT_LAYOUT)
     if layout not in LAYOUTS:
         raise ValueError(f"unknown layout {layout!r}; allowed: {list(LAYOUTS)}")
@@ -434,7 +459,7 @@ def make(task: str, num_racers: int = 3, competition: str = "relative", **overri
     if not isinstance(obs_slots, (int, np.integer)) or obs_slots < num_racers:
         raise ValueError(f"obs_slots must be an integer >= num_racers={num_racers}, got {obs_slots!r}")
     return RaceEnv(task, config, int(num_racers), competition, layout, options.get("noise_scale", 1.0),
-                   int(obs_slots))
+                   int(obs_slots), backend, bool(options.get("exact_contact_forces", False)))
 
 
 def from_spec(spec: dict) -> RaceEnv:

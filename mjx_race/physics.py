@@ -145,7 +145,24 @@ def _programs(task: TaskConfig, shared_racers: int | None, post: bool):
     return mj_model, model, fresh, step
 
 
-class VmapPhysics:
+class _MJXPhysics:
+    """What the MJX layouts share: holding racers, and fault reports (MJX has none)."""
+
+    backend = "mjx"
+
+    def hold(self, data: mjx.Data, out: jax.Array, qpos: jax.Array, clear_warmstart: jax.Array) -> mjx.Data:
+        """Racers where `out` [N] to qpos [N, nq] at rest (a fallen racer is held where it fell)."""
+        view = self.view(data)
+        return self.set_state(data, jnp.where(out[:, None], qpos, view.qpos),
+                              jnp.where(out[:, None], 0.0, view.qvel), clear_warmstart)
+
+    def fault(self, data: mjx.Data) -> jax.Array:
+        """[N] bool: the engine reported a failed step (MJX reports none; non-finite states are
+        caught by the race)."""
+        return jnp.zeros(self.num_racers, bool)
+
+
+class VmapPhysics(_MJXPhysics):
     """N single-robot MJX models stepped under `vmap` over the racer axis."""
 
     layout = "vmap"
@@ -184,7 +201,7 @@ class VmapPhysics:
         )
 
 
-class SharedPhysics:
+class SharedPhysics(_MJXPhysics):
     """One MJX model holding all N robots in lanes; per-racer views by reshaping."""
 
     layout = "shared"
@@ -239,8 +256,17 @@ class SharedPhysics:
         )
 
 
-def make_physics(task: TaskConfig, num_racers: int, layout: str, needs_cfrc: bool):
+def make_physics(task: TaskConfig, num_racers: int, layout: str, needs_cfrc: bool, backend: str = "mjx",
+                 exact_contact_forces: bool = False):
+    """The world's physics: MJX in the `vmap` or `shared` layout, or the C engine (`vmap` only)."""
     layouts = {"vmap": VmapPhysics, "shared": SharedPhysics}
     if layout not in layouts:
         raise ValueError(f"unknown layout {layout!r}; allowed: {sorted(layouts)}")
+    if backend == "c":
+        if layout != "vmap":
+            raise ValueError(f"backend='c' steps each racer as its own simulation: layout must be "
+                             f"'vmap', got {layout!r}")
+        from mjx_race.cphysics import CPhysics  # imports physics: kept out of this module's import
+
+        return CPhysics(task, num_racers, needs_cfrc, exact_contact_forces=exact_contact_forces)
     return layouts[layout](task, num_racers, needs_cfrc)

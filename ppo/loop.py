@@ -98,10 +98,24 @@ class SeedPrograms:
         return program(state, self._put(keys))
 
 
-@functools.cache
 def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None) -> SeedPrograms:
-    """One SeedPrograms per (trainer, S, devices) in this process: a rerun compiles nothing."""
-    return SeedPrograms(trainer, num_seeds, devices or tuple(jax.devices()))
+    """One SeedPrograms per (trainer, S, devices) in this process: a rerun compiles nothing.
+
+    An env whose physics runs on the host (the `c` backend: one `pure_callback` per step, on all
+    CPU threads) gets the first device only: sharded over 2 host devices, XLA gathers every
+    callback's inputs onto device 0 and, at the table grid's shape, device 1's all-reduce timed
+    out waiting for it (a fatal rendezvous error), while one device trained at 0.56x raw
+    `mujoco.batch` speed (benchmarks/c_backend.py).
+    """
+    devices = devices or tuple(jax.devices())
+    if getattr(trainer.env, "backend", "mjx") == "c":
+        devices = devices[:1]
+    return _seed_programs(trainer, num_seeds, tuple(devices))
+
+
+@functools.cache
+def _seed_programs(trainer: Trainer, num_seeds: int, devices: tuple) -> SeedPrograms:
+    return SeedPrograms(trainer, num_seeds, devices)
 
 
 def fit_seeds(

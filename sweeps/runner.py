@@ -163,11 +163,12 @@ def _final_record(cell: Cell, records: dict, compile_s: float, trainer: ppo.Trai
         "nonfinite": int(sum(r.get("nonfinite", 0.0) for r in metrics)),
         "eval_nonfinite": int(sum(r.get("eval_nonfinite", 0.0) for r in evals)),
         "config": dataclasses.asdict(cell.cfg), "env": trainer.env.spec(),
-        "platform": platform_record(devices or tuple(jax.devices())),
+        "physics": dataclasses.asdict(trainer.env.task.physics),
+        "platform": platform_record(devices or tuple(jax.devices()), trainer.env.backend),
     }
 
 
-def platform_record(devices: tuple) -> dict:
+def platform_record(devices: tuple, backend: str) -> dict:
     """Where and with what a run ran: code version, library versions, backend, devices, CPU.
 
     Runs are bitwise reproducible on one machine with one device count; across machines or
@@ -177,7 +178,7 @@ def platform_record(devices: tuple) -> dict:
 
     return {
         "code_version": _code_version(), "jax": jax.__version__, "mujoco": mujoco.__version__,
-        "mujoco_mjx": importlib.metadata.version("mujoco-mjx"), "physics_backend": "mjx",
+        "mujoco_mjx": importlib.metadata.version("mujoco-mjx"), "physics_backend": backend,
         "platform": devices[0].platform, "device_kind": devices[0].device_kind,
         "devices": len(devices), "processes": jax.process_count(), "cpu": _cpu_model(),
     }

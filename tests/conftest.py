@@ -57,14 +57,15 @@ class Compiled:
         return self.rollout(None, actions, state)[1]
 
 
-def compiled(task: str, num_racers: int, competition: str = "relative") -> Compiled:
-    base = _compiled(task, num_racers)
+def compiled(task: str, num_racers: int, competition: str = "relative", backend: str = "mjx") -> Compiled:
+    base = _compiled(task, num_racers, backend)
     return Compiled(base.env, competition, (base.reset_fn, base.step))
 
 
 @functools.cache
-def _compiled(task: str, num_racers: int) -> Compiled:
-    return Compiled(mjx_race.make(task, num_racers), "relative")
+def _compiled(task: str, num_racers: int, backend: str) -> Compiled:
+    # the MJX world unless asked: `auto` would pick the C engine on this CPU
+    return Compiled(mjx_race.make(task, num_racers, backend=backend), "relative")
 
 
 @pytest.fixture(scope="session")

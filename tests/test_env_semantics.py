@@ -155,7 +155,8 @@ def test_eval_env_pads_competitive_part(get_compiled):
 def test_layouts_give_the_same_trajectories():
     """`shared` (one model, N robots in lanes) against `vmap` (N models), converged solver."""
     converged = dict(iterations=30, ls_iterations=30)
-    envs = [mjx_race.make("MultiHalfCheetah", 2, layout=lay, **converged) for lay in ("vmap", "shared")]
+    envs = [mjx_race.make("MultiHalfCheetah", 2, layout=lay, backend="mjx", **converged)
+            for lay in ("vmap", "shared")]
     assert envs[1].physics.mj_model.nbody == 1 + 2 * (envs[0].physics.mj_model.nbody - 1)
     # each HalfCheetah weighs Gymnasium's 14 kg, not 14 / N (the authors' settotalmass slip)
     np.testing.assert_allclose(envs[1].physics.mj_model.body_mass.sum(), 28.0, rtol=1e-6)
@@ -190,7 +191,11 @@ def test_errors_name_the_bad_value_and_the_allowed_ones():
     with pytest.raises(ValueError, match="unknown solver 'pgs2'"):
         mjx_race.make("MultiHopper", 2, solver="pgs2")
     with pytest.raises(ValueError, match="layout='shared'.*iterations=1, ls_iterations=4.*iterations=30"):
-        mjx_race.make("MultiHopper", 2, layout="shared")
+        mjx_race.make("MultiHopper", 2, layout="shared", backend="mjx")
+    with pytest.raises(ValueError, match="backend='c' steps each racer as its own simulation"):
+        mjx_race.make("MultiHopper", 2, layout="shared", backend="c")
+    with pytest.raises(ValueError, match="unknown backend 'gpu'; allowed"):
+        mjx_race.make("MultiHopper", 2, backend="gpu")
     with pytest.raises(ValueError, match="obs_slots must be an integer >= num_racers=2, got 1"):
         mjx_race.make("MultiHopper", 2, obs_slots=1)
     env = mjx_race.make("MultiHopper", 2)

@@ -44,9 +44,10 @@ def _assert_out_at(states, env, t, racer, x_before):
 
 
 @CHEETAH
+@pytest.mark.parametrize("backend", ["mjx", "c"])
 @pytest.mark.parametrize("fault", ["nan_action", "huge_qvel"])
-def test_a_nonfinite_racer_is_out_and_its_rivals_unharmed(get_compiled, fault):
-    c = get_compiled(TASK, 3)
+def test_a_nonfinite_racer_is_out_and_its_rivals_unharmed(get_compiled, fault, backend):
+    c = get_compiled(TASK, 3, backend=backend)
     env = c.env
     actions = jax.random.uniform(jax.random.PRNGKey(1), (8, 3, env.action_size), minval=-1)
     start, clean = c.rollout(jax.random.PRNGKey(0), actions)
@@ -57,7 +58,7 @@ def test_a_nonfinite_racer_is_out_and_its_rivals_unharmed(get_compiled, fault):
         racer, faulty_actions, state = 2, actions, _with_qvel(env, before, 2, HUGE_QVEL)
     states = c.step_from(state, faulty_actions[3:])
     _assert_out_at(states, env, 0, racer, float(before.x[racer]))
-    if fault == "huge_qvel":  # the diverged step's warm start must not poison the held racer
+    if fault == "huge_qvel" and backend == "mjx":  # its warm start must not poison the held racer
         assert np.all(np.asarray(at(states, 0).data.qacc_warmstart[racer]) == 0.0)
     others = [r for r in range(3) if r != racer]  # vmap layout: the others' physics is untouched
     np.testing.assert_array_equal(states.obs[:, others, : env.proprio_size],
@@ -94,19 +95,30 @@ QVEL_WORLD, QVEL_RACER = 2, 1
 SEEDS = 2
 
 
+def _diverged(env, data, world, racer):
+    """Seed-batched world data [S, W, ...] with racer `racer` of world `world` at HUGE_QVEL."""
+    def one(d):
+        view = env.physics.view(d)
+        return env.physics.set_state(d, view.qpos, view.qvel.at[racer].set(HUGE_QVEL))
+
+    hit = jax.vmap(jax.vmap(one))(data)
+    pick = lambda h, d: d.at[:, world].set(h[:, world])  # noqa: E731
+    return jax.tree.map(pick, hit, data)
+
+
 @pytest.mark.xdist_group("nonfinite")
-def test_faults_in_a_training_run_never_reach_the_learner():
+@pytest.mark.parametrize("backend", ["mjx", "c"])
+def test_faults_in_a_training_run_never_reach_the_learner(backend):
     """Two seeds vmapped; world 1's racer 0 acts NaN at step 3 and world 2's racer 1 starts from a
     diverged velocity. After the update every leaf is finite, each seed counts 2 non-finite
-    events, and worlds 0 and 3 made exactly the transitions of a run without faults."""
-    env = mjx_race.make(TASK, 2)
+    events, and (on the `c` backend) worlds 0 and 3 made exactly the transitions of a run without
+    faults (the worlds are vmapped alike on both backends)."""
+    env = mjx_race.make(TASK, 2, backend=backend)
     clean_t = ppo.make_train(env, CFG)
     faulty_t = ppo.make_train(NaNAction(env, NAN_WORLD, NAN_RACER, NAN_STEP), CFG)
     start = jax.jit(jax.vmap(clean_t.init))(jax.random.split(jax.random.PRNGKey(0), SEEDS))
-    data = start.env_state.data
-    qvel = data.qvel.at[:, QVEL_WORLD, QVEL_RACER].set(HUGE_QVEL)
-    faulty_start = start.replace(env_state=start.env_state.replace(data=data.replace(qvel=qvel)))
-    _, _, clean = jax.jit(jax.vmap(clean_t._rollout))(start)
+    data = _diverged(env, start.env_state.data, QVEL_WORLD, QVEL_RACER)
+    faulty_start = start.replace(env_state=start.env_state.replace(data=data))
     env_state, key, out = jax.jit(jax.vmap(faulty_t._rollout))(faulty_start)
     new, metrics = jax.jit(jax.vmap(faulty_t._learn))(faulty_start, env_state, key, out)
     for leaf in jax.tree.leaves((new.actor, new.critic, new.opt_state, new.normalizer)):
@@ -116,5 +128,7 @@ def test_faults_in_a_training_run_never_reach_the_learner():
         assert np.all(np.isfinite(np.asarray(out[name]))), name
     hits = np.argwhere(np.asarray(out["nonfinite"]))  # [seed, t, world, racer]
     assert {(int(w), int(r)) for _, _, w, r in hits} == {(NAN_WORLD, NAN_RACER), (QVEL_WORLD, QVEL_RACER)}
-    for name in ("raw_obs", "action", "reward", "terminated", "active"):
-        np.testing.assert_array_equal(np.asarray(out[name])[:, :, [0, 3]], np.asarray(clean[name])[:, :, [0, 3]])
+    if backend == "c":  # the clean run is one more rollout program: on MJX, minutes of compiling
+        _, _, clean = jax.jit(jax.vmap(clean_t._rollout))(start)
+        for name in ("raw_obs", "action", "reward", "terminated", "active"):
+            np.testing.assert_array_equal(np.asarray(out[name])[:, :, [0, 3]], np.asarray(clean[name])[:, :, [0, 3]])

@@ -1,7 +1,8 @@
 """Every task's default physics profile is stable under extreme controls, in C MuJoCo and in MJX.
 
-C MuJoCo (the same model and options as our MJX step, whose parity tests tie the two): 256
-worlds x 1000 steps per task and control law, no resets. MJX: the same check at full size is
+C MuJoCo: 256 worlds x 1000 steps per task and control law, no resets, for the default profile of
+each backend (MJX's, whose parity tests tie MJX to C with the same options; and the `c` backend's,
+Gymnasium's options). MJX: the same check at full size is
 `benchmarks/stability.py` (minutes per task on 2 cores; its table is in the README); here every
 task's compiled race world runs 1000 bang-bang steps with its falls and resets.
 """
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 import mjx_race
+from mjx_race.env import default_physics
 from mjx_race import stability
 from mjx_race.tasks import TASKS, PhysicsProfile
 
@@ -24,10 +26,19 @@ WORLDS, STEPS = 256, 1000
 MAX_STABLE_QVEL = 1e3
 
 
+# Gymnasium's options (the `c` backend's default) run RK4, 4x the cost: the suite steps a quarter
+# of the worlds; `benchmarks/stability.py --profile c` runs all 256 (README's table).
+WORLDS_OF = {"mjx": WORLDS, "c": WORLDS // 4}
+
+
 @pytest.mark.parametrize("law", stability.LAWS)
+@pytest.mark.parametrize("backend", ["mjx", "c"])
 @pytest.mark.parametrize("task", mjx_race.TASKS)
-def test_default_profile_is_stable_in_c(task, law):
-    result = stability.check(TASKS[task], "c", law, WORLDS, STEPS)
+def test_default_profile_is_stable_in_c(task, backend, law):
+    """Each backend's default profile (MJX: ours; C: Gymnasium's), stepped in C."""
+    profile = default_physics(TASKS[task], backend)
+    task_config = dataclasses.replace(TASKS[task], physics=profile)
+    result = stability.check(task_config, "c", law, WORLDS_OF[backend], STEPS)
     assert result.diverged == 0 and result.max_abs_qvel < MAX_STABLE_QVEL, result
 
 

@@ -1,0 +1,164 @@
+"""The `c` physics backend against raw `mujoco.batch` and MJX, measured side by side in one run.
+
+    python benchmarks/c_backend.py physics [--tasks MultiHopper ...] [--robots 512] [--steps 200] [--mjx]
+    python benchmarks/c_backend.py train [--tasks MultiHopper MultiAnt] [--racers 3] [--updates 1] [--mjx]
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 python benchmarks/c_backend.py train   # 2 devices
+
+`physics`: env steps per second of B single-robot simulations with the `c` backend's default
+options (Gymnasium's) under random controls: raw `mujoco.batch` (state rows in, `step`), the
+backend's physics step inside a jitted `lax.scan` (`CPhysics.step`, what the race calls), the whole
+race step (physics, observation, reward, auto-reset) on the `c` backend, and with `--mjx` the
+MJX race step at the same options.
+`train`: robot samples per second of `Trainer.run` at the table grid's shape (10 seeds vmapped x 16
+worlds x 256 steps, 15 epochs on the whole batch), compilation excluded, beside raw
+`mujoco.batch` stepping the same robots with the same options; with `--mjx` the MJX backend (its
+own default profile) too.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from mujoco import batch as mj_batch  # noqa: E402
+from tabulate import tabulate  # noqa: E402
+
+import mjx_race  # noqa: E402
+import ppo  # noqa: E402
+
+TABLE_SHAPE = dict(seeds=10, num_worlds=16, rollout_length=256, num_epochs=15)
+
+
+def raw_batch(env, robots: int, steps: int) -> float:
+    """Env steps/s of `mujoco.batch` stepping `robots` simulations of env's model and options."""
+    model = env.physics.mj_model
+    batch = mj_batch.Batch(model, robots, os.cpu_count() or 1)
+    batch.state[:] = 0
+    batch.state[:, 1:1 + model.nq] = model.qpos0
+    low, high = model.actuator_ctrlrange.T
+    ctrl = np.random.default_rng(0).uniform(low, high, (steps, robots, model.nu))
+    batch.step(nstep=env.task.frame_skip)
+    start = time.perf_counter()
+    for u in ctrl:
+        batch.ctrl[:] = u
+        batch.step(nstep=env.task.frame_skip)
+    return robots * steps / (time.perf_counter() - start)
+
+
+def _timed(fn, *args) -> float:
+    compiled = jax.jit(fn).lower(*args).compile()
+    jax.block_until_ready(compiled(*args))
+    start = time.perf_counter()
+    jax.block_until_ready(compiled(*args))
+    return time.perf_counter() - start
+
+
+def jitted_physics(env, robots: int, steps: int) -> float:
+    """Env steps/s of the `c` backend's physics step in a jitted scan (robots as racers)."""
+    physics = mjx_race.make(env.task_name, robots, backend="c").physics
+    qpos = jnp.broadcast_to(jnp.asarray(physics.mj_model.qpos0, jnp.float32), (robots, physics.nq))
+    data = physics.init(qpos, jnp.zeros((robots, physics.nv)))
+    low, high = env.action_low, env.action_high
+    ctrl = jax.random.uniform(jax.random.PRNGKey(0), (steps, robots, env.action_size), minval=low, maxval=high)
+    run = lambda d, u: jax.lax.scan(lambda d, a: (physics.step(d, a), None), d, u)[0]  # noqa: E731
+    return robots * steps / _timed(run, data, ctrl)
+
+
+def race_step(task: str, robots: int, steps: int, backend: str, **options) -> float:
+    """Env steps/s of the whole race step, `robots` one-racer worlds vmapped."""
+    env = mjx_race.make(task, 1, backend=backend, **options)
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), robots))
+    keys = jax.random.split(jax.random.PRNGKey(1), steps)
+
+    def body(s, k):
+        a = jax.random.uniform(k, (robots, 1, env.action_size), minval=env.action_low, maxval=env.action_high)
+        return jax.vmap(env.step)(s, a), None
+
+    return robots * steps / _timed(lambda s, k: jax.lax.scan(body, s, k)[0], states, keys)
+
+
+def physics_table(args) -> None:
+    rows = []
+    for task in args.tasks:
+        env = mjx_race.make(task, 1, backend="c")
+        b = args.robots if task in ("MultiHopper", "MultiWalker2d") else args.robots // 2
+        raw = raw_batch(env, b, args.steps)
+        jitted = jitted_physics(env, b, args.steps)
+        race = race_step(task, b, args.steps, "c")
+        gym = env.task.gymnasium_physics
+        mjx = race_step(task, b, max(5, args.steps // 20), "mjx", integrator=gym.integrator, solver=gym.solver,
+                        iterations=gym.iterations, ls_iterations=gym.ls_iterations) if args.mjx else None
+        rows.append([task, b, f"{raw:,.0f}", f"{jitted:,.0f}", f"{jitted / raw:.2f}", f"{race:,.0f}",
+                     f"{race / raw:.2f}", f"{mjx:,.0f}" if mjx else "-"])
+        print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
+    headers = ["task", "B", "raw mujoco.batch", "c backend in jit", "jit / raw", "c race step",
+               "race / raw", "MJX race step, same options"]
+    print(f"\nenv steps/s, {len(jax.devices())} JAX device(s), {os.cpu_count()} MuJoCo threads, "
+          f"Gymnasium's physics options\n")
+    print(tabulate(rows, headers, tablefmt="github"))
+
+
+def train_rate(task: str, racers: int, updates: int, backend: str) -> tuple[float, float]:
+    """(robot samples/s, compile s) of the table grid's shape on `backend`."""
+    env = mjx_race.make(task, racers, backend=backend)
+    shape = TABLE_SHAPE
+    cfg = ppo.PPOConfig(rollout_length=shape["rollout_length"], num_worlds=shape["num_worlds"],
+                        num_epochs=shape["num_epochs"],
+                        total_env_steps=shape["rollout_length"] * shape["num_worlds"] * updates)
+    programs = ppo.seed_programs(ppo.make_train(env, cfg), shape["seeds"])
+    state = programs.init(ppo.seed_keys(0, shape["seeds"]), 0)
+    start = time.perf_counter()
+    programs.prepare(updates)
+    compile_s = time.perf_counter() - start
+    start = time.perf_counter()
+    jax.block_until_ready(programs.run(state, updates))
+    samples = shape["seeds"] * cfg.env_steps_per_update * updates * racers
+    return samples / (time.perf_counter() - start), compile_s
+
+
+def train_table(args) -> None:
+    rows = []
+    for task in args.tasks:
+        env = mjx_race.make(task, 1, backend="c")
+        robots = TABLE_SHAPE["seeds"] * TABLE_SHAPE["num_worlds"] * args.racers
+        raw = raw_batch(env, robots, 100)
+        for backend in ("c", "mjx") if args.mjx else ("c",):
+            rate, compile_s = train_rate(task, args.racers, args.updates, backend)
+            rows.append([task, args.racers, backend, f"{rate:,.0f}", f"{raw:,.0f}", f"{rate / raw:.2f}",
+                         f"{compile_s:.1f}"])
+            print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
+    headers = ["task", "N", "backend", "training robot samples/s", "raw mujoco.batch, same robots",
+               "train / raw", "compile s"]
+    print(f"\n{len(jax.devices())} JAX device(s); 10 seeds x 16 worlds x 256 steps, 15 full-batch "
+          f"epochs; raw batch: the c backend's options\n")
+    print(tabulate(rows, headers, tablefmt="github"))
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("what", choices=("physics", "train"))
+    parser.add_argument("--tasks", nargs="+", default=None)
+    parser.add_argument("--robots", type=int, default=512, help="physics: B (Ant and Humanoid: B / 2)")
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--racers", type=int, default=3)
+    parser.add_argument("--updates", type=int, default=1)
+    parser.add_argument("--mjx", action="store_true", help="add the MJX column (minutes of compiling)")
+    args = parser.parse_args()
+    if args.what == "physics":
+        args.tasks = args.tasks or ["MultiHopper", "MultiWalker2d", "MultiAnt", "MultiHumanoid"]
+        physics_table(args)
+    else:
+        args.tasks = args.tasks or ["MultiHopper", "MultiAnt"]
+        train_table(args)
+
+
+if __name__ == "__main__":
+    main()

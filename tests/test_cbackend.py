@@ -1,0 +1,170 @@
+"""The `c` backend: MuJoCo's C engine inside the jitted race.
+
+With Gymnasium's physics options (the backend's default) one racer of a race IS Gymnasium's v5
+env, to float32 rounding, over 1000 steps with resets; racers of one world are independent; and
+the learner's guarantees (determinism, vmapped seeds, chunking, resume, device count) hold.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gym_ref
+import mjx_race
+import ppo
+from mjx_race.cphysics import f64_bits
+
+STEPS = 1000
+OBS_RTOL = 1e-6  # float32 rounding of float64 values (seen: 6e-8 of max(1, |value|))
+# The reward's forward term is (x' - x) / dt of float32 positions: a difference of near values.
+REWARD_RTOL = 2e-5
+
+
+def test_float64_bits_of_float32_values():
+    x = np.array([0.0, -0.0, 1.0, -2.5, 3.4e38, 1.2e-38, np.pi, -1e-5, np.inf, -np.inf], np.float32)
+    words = np.asarray(f64_bits(jnp.asarray(x)))
+    np.testing.assert_array_equal(words.view(np.float64)[:, 0], x.astype(np.float64))
+    assert np.asarray(f64_bits(jnp.float32(1e-45))).view(np.float64)[0] == 0.0  # subnormal: flushed
+
+
+def _sync(ref, env, state):
+    """Gymnasium's env to racer 0's (float32) reset state, by Gymnasium's own reset path."""
+    view = env.physics.view(state.data)
+    gym_ref.set_state(ref, np.asarray(view.qpos[0], np.float64), np.asarray(view.qvel[0], np.float64))
+
+
+# Under RK4 the default reads cfrc_ext (Ant's and Humanoid's observation and contact cost) within
+# the last substep; exact_contact_forces computes it after the step, as Gymnasium does.
+EXACT = dict(exact_contact_forces=True)
+
+
+@pytest.mark.parametrize("task", mjx_race.TASKS)
+def test_one_racer_is_gymnasiums_env_for_1000_steps(task):
+    env = mjx_race.make(task, 1, backend="c", **EXACT)
+    assert env.task.physics == env.task.gymnasium_physics
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    ref = gym_ref.make_reference(env.task, env.task.physics)
+    state = reset(jax.random.PRNGKey(0))
+    _sync(ref, env, state)
+    rng = np.random.default_rng(1)
+    worst, ends = 0.0, 0
+    for t in range(STEPS):
+        action = rng.uniform(env.action_low, env.action_high, (1, env.action_size)).astype(np.float32)
+        state = step(state, jnp.asarray(action))
+        obs, reward, terminated, _ = gym_ref.step(ref, action[0].astype(np.float64))
+        ours = np.asarray(state.final_obs[0, : env.proprio_size])
+        worst = max(worst, float(np.max(np.abs(ours - obs) / np.maximum(1.0, np.abs(obs)))))
+        np.testing.assert_allclose(float(state.reward[0]), reward, rtol=REWARD_RTOL, atol=REWARD_RTOL,
+                                   err_msg=f"step {t}")
+        assert bool(state.terminated[0]) == bool(terminated), f"step {t}"
+        assert not bool(state.nonfinite[0])
+        if bool(state.done):  # a new episode: Gymnasium starts from our reset state
+            ends += 1
+            _sync(ref, env, state)
+    assert worst < OBS_RTOL, worst
+    if env.task.health_check != "none":
+        assert ends > 0  # the resets were exercised too
+
+
+@pytest.mark.parametrize("task", ["MultiAnt", "MultiHumanoid"])
+def test_fast_contact_forces_change_only_the_contact_terms(task):
+    """The default (fast) path under RK4: the same trajectory, bit for bit, as the exact one; only
+    cfrc_ext-derived quantities differ."""
+    fast, exact = (mjx_race.make(task, 1, backend="c", exact_contact_forces=e) for e in (False, True))
+    actions = jax.random.uniform(jax.random.PRNGKey(5), (60, 1, fast.action_size), minval=-1)
+
+    def run(env):
+        def body(s, a):
+            s = env.step(s, a)
+            return s, (env.physics.view(s.data).qpos, s.terms.contact, s.final_obs)
+        return jax.jit(lambda k: jax.lax.scan(body, env.reset(k), actions)[1])(jax.random.PRNGKey(6))
+
+    (q_fast, c_fast, o_fast), (q_exact, c_exact, o_exact) = run(fast), run(exact)
+    np.testing.assert_array_equal(q_fast, q_exact)
+    assert not np.allclose(c_fast, c_exact)  # contact forces did act, and the two read them apart
+    n_kin = fast.nq - fast.task.excluded_qpos + fast.nv  # qpos and qvel blocks: identical
+    np.testing.assert_array_equal(o_fast[..., :n_kin], o_exact[..., :n_kin])
+
+
+def test_racers_of_a_world_are_independent():
+    """Each racer of a 3-racer HalfCheetah world, bit for bit, is a 1-racer world run alone."""
+    three, one = (mjx_race.make("MultiHalfCheetah", n, backend="c") for n in (3, 1))
+    actions = jax.random.uniform(jax.random.PRNGKey(3), (30, 3, three.action_size), minval=-1)
+
+    def run(env, state, acts):
+        def body(s, a):
+            s = env.step(s, a)
+            return s, env.physics.view(s.data).qpos
+        return jax.jit(lambda s: jax.lax.scan(body, s, acts)[1])(state)
+
+    start = jax.jit(three.reset)(jax.random.PRNGKey(4))
+    together = np.asarray(run(three, start, actions))
+    view = three.physics.view(start.data)
+    for i in range(3):
+        alone = jax.jit(one.reset)(jax.random.PRNGKey(0))
+        alone = alone.replace(data=one.physics.set_state(alone.data, view.qpos[i:i + 1], view.qvel[i:i + 1]))
+        np.testing.assert_array_equal(np.asarray(run(one, alone, actions[:, i:i + 1]))[:, 0], together[:, i])
+
+
+# ---------------------------------------------------------------- the learner on the C backend
+
+CFG = ppo.PPOConfig(rollout_length=8, num_worlds=2, total_env_steps=8 * 2 * 4, num_epochs=2,
+                    eval_episodes=1)
+
+
+@pytest.fixture(scope="module")
+def c_runs(tmp_path_factory):
+    trainer = ppo.make_train(mjx_race.make("MultiHopper", 2, backend="c", episode_length=50), CFG)
+    devices = tuple(jax.devices())
+    fit = lambda keys, devs, chunk=2, **kw: ppo.fit_seeds(trainer, keys, chunk, progress=False,  # noqa: E731
+                                                          devices=devs, **kw)
+    return dict(trainer=trainer, fit=fit, devices=devices, two=fit(ppo.seed_keys(0, 2), devices),
+                tmp=tmp_path_factory.mktemp("c_ckpt"))
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+@pytest.mark.xdist_group("c_learner")
+def test_c_backend_learner_is_deterministic_and_seed_and_chunk_independent(c_runs):
+    fit, devices, (two, _) = c_runs["fit"], c_runs["devices"], c_runs["two"]
+    again, _ = fit(ppo.seed_keys(0, 2), devices)
+    by_one, _ = fit(ppo.seed_keys(0, 2), devices[:1], chunk=1)  # chunks of 1
+    single, _ = fit(ppo.seed_keys(0, 1), devices)
+    # Bitwise for the same program; other programs (device count, chunk, seed count) round
+    # differently, which 4 updates of a real robot amplify to ~3e-6 (README: reproducibility).
+    for a, b in zip(_leaves(two), _leaves(again)):
+        np.testing.assert_array_equal(a, b)
+    # host physics runs on one device, whatever the caller offers (ppo.seed_programs says why)
+    assert {d for x in jax.tree.leaves(two) for d in x.sharding.device_set} == {devices[0]}
+    learned = lambda s: _leaves((s.actor, s.critic, s.normalizer))  # noqa: E731  (floats)
+    for a, c, d in zip(learned(two), learned(by_one), learned(single)):
+        np.testing.assert_allclose(a, c, rtol=1e-3, atol=1e-4)
+        np.testing.assert_allclose(a[:1], d, rtol=1e-3, atol=1e-4)
+    kernel = _leaves(two.actor)[0]
+    assert not np.allclose(kernel[0], kernel[1])
+
+
+class Crash(Exception):
+    pass
+
+
+@pytest.mark.xdist_group("c_learner")
+def test_c_backend_run_resumes_after_a_crash(c_runs):
+    fit, devices, (two, _) = c_runs["fit"], c_runs["devices"], c_runs["two"]
+    ckpt = str(c_runs["tmp"] / "run")
+
+    def crash(record):
+        if record["update"] == 4:
+            raise Crash
+
+    with pytest.raises(Crash):
+        fit(ppo.seed_keys(0, 2), devices, ckpt_dir=ckpt, on_chunk=crash)
+    resumed, records = fit(ppo.seed_keys(0, 2), devices, ckpt_dir=ckpt)
+    assert [r["update"] for r in records] == [4]
+    for a, b in zip(_leaves(two), _leaves(resumed)):
+        np.testing.assert_array_equal(a, b)
