@@ -105,7 +105,7 @@ def _seed(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
 
-def test_same_key_same_numbers_and_seeds_differ(runs):
+def test_same_key_same_numbers_bitwise_and_seeds_differ(runs):
     again, _ = runs["fit"](ppo.seed_keys(0, 2), runs["devices"])
     for a, b in zip(_leaves(runs["two"][0]), _leaves(again)):
         np.testing.assert_array_equal(a, b)
@@ -114,7 +114,7 @@ def test_same_key_same_numbers_and_seeds_differ(runs):
     assert runs["two"][1][-1]["metrics"]["policy_loss"].shape == (2, 3)  # [S, updates of the chunk]
 
 
-def test_a_vmapped_seed_equals_its_single_run(runs):
+def test_a_vmapped_seed_matches_its_single_run_to_float32_rounding(runs):
     """Seed 0 of 2 (vmapped, seed-sharded) against seed 0 alone (world-sharded); the key of seed s
     does not depend on the number of seeds."""
     np.testing.assert_array_equal(ppo.seed_keys(0, 3), ppo.seed_keys(0, 10)[:3])
@@ -122,7 +122,7 @@ def test_a_vmapped_seed_equals_its_single_run(runs):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
 
 
-def test_two_devices_give_the_numbers_of_one(runs):
+def test_two_devices_match_one_to_float32_rounding(runs):
     devices = set(runs["devices"])
     for name in ("two", "single"):  # seeds split over the devices; one seed's worlds split
         state = runs[name][0]
@@ -133,7 +133,7 @@ def test_two_devices_give_the_numbers_of_one(runs):
         np.testing.assert_allclose(r1["evaluation"]["eval_return"], r2["evaluation"]["eval_return"], rtol=1e-5)
 
 
-def test_chunking_does_not_change_the_numbers_and_train_is_the_whole_run(runs, shared_trainer):
+def test_chunking_and_train_match_to_float32_rounding(runs, shared_trainer):
     by_two, records = runs["fit"](ppo.seed_keys(0, 2), runs["devices"], chunk=2)
     assert [r["update"] for r in records] == [2, 4, 6]
     init_keys = jax.vmap(jax.random.split)(ppo.seed_keys(0, 2))[:, 0]  # fit_seeds' first split
