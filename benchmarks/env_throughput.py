@@ -88,7 +88,8 @@ def main():
             for layout in args.layouts:
                 # `shared` needs a converged solver (mjx_race.make says why)
                 converged = dict(iterations=SHARED_MIN_ITERATIONS, ls_iterations=SHARED_MIN_ITERATIONS)
-                env = mjx_race.make(task, n, layout=layout, **(converged if layout == "shared" else {}))
+                env = mjx_race.make(task, n, layout=layout, backend="mjx",
+                                    **(converged if layout == "shared" else {}))
                 rate, compile_s = mjx_rate(env, args.worlds, args.steps)
                 robots = 1 if layout == "vmap" else n
                 c = c_rate(env.physics.mj_model, robots, env.task.frame_skip,

@@ -29,7 +29,7 @@ import ppo  # noqa: E402
 
 def ours(num_racers: int, worlds: int, rollout: int, updates: int) -> tuple[float, float]:
     """(env steps per second, compile seconds)."""
-    env = mjx_race.make("MultiWalker2d", num_racers)
+    env = mjx_race.make("MultiWalker2d", num_racers, backend="mjx")  # the MJX learner on a CPU
     cfg = ppo.PPOConfig(rollout_length=rollout, num_worlds=worlds,
                         total_env_steps=rollout * worlds * updates * 10)
     trainer = ppo.make_train(env, cfg)

@@ -13,6 +13,8 @@ import os
 import jax
 from tqdm.auto import tqdm
 
+import mjx_race
+
 from ppo import checkpoint
 from sweeps import report
 from sweeps.grids import GRIDS
@@ -22,7 +24,7 @@ from sweeps.variants import parse
 COMPILE_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "mjx_race", "xla")
 
 
-def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None):
+def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, backend: str = "auto"):
     if grid_name not in GRIDS:
         raise SystemExit(f"unknown grid {grid_name!r}; known grids: {sorted(GRIDS)}")
     grid = GRIDS[grid_name]
@@ -30,7 +32,9 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None):
         raise SystemExit(f"unknown budget {budget!r}; allowed: {sorted(grid.budgets)}")
     if seeds is not None and seeds < 1:
         raise SystemExit(f"--seeds must be >= 1, got {seeds}")
-    cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], budget == "paper")
+    if backend not in mjx_race.BACKENDS:
+        raise SystemExit(f"unknown backend {backend!r}; allowed: {list(mjx_race.BACKENDS)}")
+    cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], budget == "paper", backend)
              for t in grid.tasks for v in grid.variants]
     if only:
         cells = [c for c in cells if fnmatch.fnmatch(c.name, only)]
@@ -46,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the grid's)")
     parser.add_argument("--out", default="results", help="results root; the grid writes to OUT/GRID")
     parser.add_argument("--only", default=None, help="glob on cell names, e.g. 'MultiHopper__SA'")
+    parser.add_argument("--backend", default="auto",
+                        help="physics: auto (c on a CPU, mjx on an accelerator), mjx or c")
     parser.add_argument("--devices", type=int, default=None,
                         help="shard over the first K devices (default: all of them)")
     parser.add_argument("--distributed", action="store_true",
@@ -73,7 +79,7 @@ def _setup(args) -> tuple:
 
 def main(argv=None) -> dict:
     args = _parser().parse_args(argv)
-    cells = cells_of(args.grid, args.budget, args.seeds, args.only)
+    cells = cells_of(args.grid, args.budget, args.seeds, args.only, args.backend)
     devices = _setup(args)
     out = os.path.join(args.out, args.grid)
     os.makedirs(out, exist_ok=True)

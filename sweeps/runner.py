@@ -39,27 +39,30 @@ class Cell:
     seeds: int
     cfg: ppo.PPOConfig
     chunk: int
+    backend: str = "auto"
+    """Physics backend (`mjx_race.BACKENDS`): `auto` is `c` on a CPU-only JAX, else `mjx`."""
 
     @property
     def name(self) -> str:
         return f"{self.task}__{self.variant.name}"
 
 
-def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, paper: bool) -> Cell:
+def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, paper: bool,
+              backend: str = "auto") -> Cell:
     cfg = ppo.PPOConfig(
         rollout_length=budget.rollout_length, num_worlds=budget.num_worlds,
         total_env_steps=budget.steps_for(task, paper), num_epochs=budget.num_epochs,
         policy_sharing=variant.policy_sharing, critic_input=variant.critic_input,
         distribution="beta" if task in BETA_TASKS else "gaussian",
     )
-    return Cell(task, variant, seeds, cfg, budget.chunk)
+    return Cell(task, variant, seeds, cfg, budget.chunk, backend)
 
 
 @functools.cache
-def trainer_for(task: str, num_racers: int, cfg: ppo.PPOConfig) -> ppo.Trainer:
+def trainer_for(task: str, num_racers: int, cfg: ppo.PPOConfig, backend: str = "auto") -> ppo.Trainer:
     """One Trainer per (task, N, config) in this process. The competition mode is data (see
     `ppo.fit_seeds`), so cells that differ only in it, and reruns, reuse compiled programs."""
-    return ppo.make_train(mjx_race.make(task, num_racers), cfg)
+    return ppo.make_train(mjx_race.make(task, num_racers, backend=backend), cfg)
 
 
 def _read_records(path: str, upto: int) -> list[dict]:
@@ -82,7 +85,9 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
     final_path = os.path.join(folder, "final.json")
     if os.path.exists(final_path):
         with open(final_path) as f:
-            return json.load(f)
+            final = json.load(f)
+        _check_backend(final, cell, folder)
+        return final
     os.makedirs(folder, exist_ok=True)
     ckpt_dir = os.path.join(folder, "ckpt")
     latest = checkpoint.latest(ckpt_dir)
@@ -107,13 +112,22 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
             for name, path in paths.items():
                 _write_records(path, records[name])
 
-    trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg)
+    trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg, cell.backend)
     ppo.fit_seeds(trainer, ppo.seed_keys(0, cell.seeds), cell.chunk, ckpt_dir, on_chunk, progress,
                   devices, desc=cell.name, competition=cell.variant.competition)
     final = _final_record(cell, records, compile_s[-1] if compile_s else 0.0, trainer, devices)
     if jax.process_index() == 0:
         write_atomic(final_path, json.dumps(final, indent=1))
     return final
+
+
+def _check_backend(final: dict, cell: Cell, folder: str) -> None:
+    """A finished cell is read back only if it ran on the backend asked for now."""
+    done = final.get("env", {}).get("backend", "mjx")  # cells from before the `c` backend: MJX
+    asked = mjx_race.env.resolve_backend(cell.backend)
+    if done != asked:
+        raise ValueError(f"{folder} finished on backend {done!r}, not {asked!r}: pass --backend "
+                         f"{done}, or another --out, or delete the folder to rerun it")
 
 
 def _resumed_from(chunk: dict) -> int:

@@ -152,3 +152,17 @@ def test_a_cell_killed_mid_run_resumes_to_the_same_numbers(smoke, tmp_path):
         assert _stable(_jsonl(crashed / name)) == _stable(_jsonl(folder / cell.name / name))
     ours, whole = (json.loads((d / "final.json").read_text()) for d in (crashed, folder / cell.name))
     assert _stable([ours]) == _stable([whole])
+
+
+@SWEEP
+def test_a_finished_cell_is_not_read_back_for_another_backend(smoke):
+    from sweeps.runner import run_cell
+
+    folder, _ = smoke
+    cell = cli.cells_of("smoke", "cpu", None, None, backend="mjx")[0]
+    final = json.loads((folder / cell.name / "final.json").read_text())
+    assert final["env"]["backend"] == "c" and final["platform"]["physics_backend"] == "c"
+    with pytest.raises(ValueError, match="finished on backend 'c', not 'mjx'"):
+        run_cell(cell, str(folder / cell.name), progress=False)
+    with pytest.raises(SystemExit, match="unknown backend 'gpu'"):
+        cli.cells_of("smoke", "cpu", None, None, backend="gpu")
