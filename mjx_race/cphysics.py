@@ -3,11 +3,12 @@
 Each racer is one simulation of the single-robot model. Its whole integration state
 (`mjSTATE_INTEGRATION`: time, qpos, qvel, warm start, ctrl, ...) lives in the race state as the
 float64 row's bits (uint32 pairs, since JAX runs float32), so a step is stateless and exact: the
-same state and control give bit for bit what MuJoCo (and Gymnasium) compute. A step is one
+same state and control give bit for bit what MuJoCo (and Gymnasium) compute (the engine's
+objects only hold scratch memory and this step's warning counts). A step is one
 `jax.pure_callback` whose `vmap_method` turns every vmapped seed, world and racer into ONE call on
 `mujoco.batch`'s thread pool; it returns the next state and, as float32, the derived fields that
-observations and rewards read. A simulation that raises, or whose MuJoCo warning counters rise
-(MuJoCo then resets it), is reported in `fault`: the race puts that racer out.
+observations and rewards read. A simulation that raises, or that MuJoCo warns about during the
+step (a blow-up, after which MuJoCo resets it), is reported in `fault`: the race puts that racer out.
 """
 
 from __future__ import annotations
@@ -116,17 +117,18 @@ class _Loop:
         for i in range(lo, hi):
             mujoco.mj_setState(m, data, rows[i], STATE_SPEC)
             data.ctrl[:] = ctrl[i]
-            warned = sum(w.number for w in data.warning)
+            data.warning.number[:] = 0  # the MjData serves many simulations: count this step's only
+            raised = False
             try:
                 mujoco.mj_step(m, data, frame_skip)
                 mujoco.mj_rnePostConstraint(m, data)
             except mujoco.FatalError:  # as mujoco.batch does: the simulation keeps its state
                 mujoco.mj_setState(m, data, rows[i], STATE_SPEC)
-                warned = -1
+                raised = True
             mujoco.mj_getState(m, data, out["state"][i], STATE_SPEC)
             for f in DERIVED:
                 out[f][i] = getattr(data, f)
-            out["fault"][i] = sum(w.number for w in data.warning) != warned
+            out["fault"][i] = raised or data.warning.number.sum() > 0
 
     def step(self, rows: np.ndarray, ctrl: np.ndarray, frame_skip: int) -> dict:
         n, d0 = rows.shape[0], self._datas[0]
@@ -163,13 +165,16 @@ def _batch_step(batches: _Batches, rows: np.ndarray, ctrl: np.ndarray, frame_ski
     with lock:
         batch.state[:] = rows
         batch.ctrl[:] = ctrl
-        warned = batch.warning[..., WARNING_COUNT].sum(-1)
+        # the counters persist per simulation slot and MuJoCo's auto-reset sets them to 1, so a
+        # before/after comparison would miss a slot's second fault: count this call's only
+        batch.warning[...] = 0
         raised = np.zeros(rows.shape[0], bool)
         try:
             batch.step(nstep=frame_skip)
         except mj_batch.SimulationError as err:  # those simulations kept their state
             raised[err.ids] = True
-        fault = raised | (batch.warning[..., WARNING_COUNT].sum(-1) != warned)
+        fault = raised | (batch.warning[..., WARNING_COUNT].sum(-1) > 0)
+        fault |= batch.state[:, 0] <= rows[:, 0]  # time ran back: MuJoCo reset the simulation
         return batch.state.copy(), fault, [derived[f].astype(np.float32) for f in DERIVED]
 
 
@@ -202,7 +207,7 @@ class CPhysics:
                         for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL,
                                   mujoco.mjtState.mjSTATE_WARMSTART)}
         post = exact_contact_forces and needs_cfrc and m.opt.integrator == RK4
-        self._batches = _Batches(m, nthread or os.cpu_count() or 1, post)
+        self._batches = _Batches(m, nthread or len(os.sched_getaffinity(0)), post)
         # the integration state after mj_resetData (zeros but for model defaults such as eq_active)
         data = mujoco.MjData(m)
         template = np.zeros(self.nstate)
@@ -264,7 +269,9 @@ class CPhysics:
 
     def hold(self, data: CData, out: jax.Array, qpos: jax.Array, clear_warmstart: jax.Array) -> CData:
         """Racers where `out` [N] to qpos [N, nq] at rest; the others keep their exact state."""
-        held = self.set_state(data, qpos, jnp.zeros_like(data.qvel))
+        held = self.set_state(data, qpos, data.qvel)  # qpos only: qvel is written exactly below
+        held = held.replace(state=self._write(held.state, mujoco.mjtState.mjSTATE_QVEL,
+                                              jnp.zeros_like(data.qvel)), qvel=jnp.zeros_like(data.qvel))
         data = jax.tree.map(lambda h, d: jnp.where(out.reshape(out.shape + (1,) * (d.ndim - 1)), h, d),
                             held, data)
         return self._clear(data, clear_warmstart)

@@ -465,4 +465,5 @@ def make(task: str, num_racers: int = 3, competition: str = "relative", backend:
 def from_spec(spec: dict) -> RaceEnv:
     """`make` from `RaceEnv.spec()`, also after a JSON round trip (lists back to tuples)."""
     spec = {k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()}
+    spec.setdefault("backend", "mjx")  # specs written before the `c` backend existed
     return make(**spec)

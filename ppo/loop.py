@@ -107,10 +107,13 @@ def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None
     out waiting for it (a fatal rendezvous error), while one device trained at 0.56x raw
     `mujoco.batch` speed (benchmarks/c_backend.py).
     """
-    devices = devices or tuple(jax.devices())
-    if getattr(trainer.env, "backend", "mjx") == "c":
-        devices = devices[:1]
-    return _seed_programs(trainer, num_seeds, tuple(devices))
+    return _seed_programs(trainer, num_seeds, program_devices(trainer, devices))
+
+
+def program_devices(trainer: Trainer, devices: tuple | None = None) -> tuple:
+    """The devices `trainer`'s programs run on, of `devices` (default all): see `seed_programs`."""
+    devices = tuple(devices or jax.devices())
+    return devices[:1] if getattr(trainer.env, "backend", "mjx") == "c" else devices
 
 
 @functools.cache

@@ -25,6 +25,7 @@ import mjx_race
 import ppo
 from ppo import checkpoint
 from ppo.checkpoint import write_atomic
+from ppo.loop import program_devices
 from sweeps.grids import BETA_TASKS, Budget
 from sweeps.variants import Variant
 
@@ -178,7 +179,7 @@ def _final_record(cell: Cell, records: dict, compile_s: float, trainer: ppo.Trai
         "eval_nonfinite": int(sum(r.get("eval_nonfinite", 0.0) for r in evals)),
         "config": dataclasses.asdict(cell.cfg), "env": trainer.env.spec(),
         "physics": dataclasses.asdict(trainer.env.task.physics),
-        "platform": platform_record(devices or tuple(jax.devices()), trainer.env.backend),
+        "platform": platform_record(program_devices(trainer, devices), trainer.env.backend),
     }
 
 

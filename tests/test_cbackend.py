@@ -168,3 +168,26 @@ def test_c_backend_run_resumes_after_a_crash(c_runs):
     assert [r["update"] for r in records] == [4]
     for a, b in zip(_leaves(two), _leaves(resumed)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_every_blow_up_of_a_simulation_slot_is_a_fault():
+    """MuJoCo resets a blown-up simulation and its warning counters persist per slot: the second
+    blow-up in the same slot (a new episode) must put the racer out as the first did."""
+    env = mjx_race.make("MultiHalfCheetah", 1, backend="c")
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+
+    def blow_up(state):
+        view = env.physics.view(state.data)
+        data = env.physics.set_state(state.data, view.qpos, view.qvel.at[0, 0].set(1e12))
+        return step(state.replace(data=data), jnp.zeros((1, env.action_size)))
+
+    state = reset(jax.random.PRNGKey(0))
+    for episode in range(3):
+        state = blow_up(state)
+        assert bool(state.nonfinite[0]) and bool(state.done), episode  # out, so the world resets
+        state = step(state, jnp.zeros((1, env.action_size)))  # a normal step of the new world
+        assert not bool(state.nonfinite[0]), episode
+
+
+def test_old_specs_without_a_backend_build_the_mjx_env():
+    assert mjx_race.from_spec({"task": "MultiHopper", "num_racers": 2}).backend == "mjx"
