@@ -81,6 +81,14 @@ def c_model(task: TaskConfig, needs_cfrc: bool) -> mujoco.MjModel:
     return apply_profile(spec.compile(), task.physics)
 
 
+def state_offsets(model: mujoco.MjModel) -> dict:
+    """{component: offset} in an integration-state row of qpos, qvel and the warm start (the row
+    holds the components of STATE_SPEC in the order of their bits)."""
+    return {c: mujoco.mj_stateSize(model, int(STATE_SPEC) & (int(c) - 1))
+            for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL,
+                      mujoco.mjtState.mjSTATE_WARMSTART)}
+
+
 class _Batches:
     """One `mujoco.batch.Batch` per simulation count, made on first use, and a lock per batch
     (XLA may run callbacks of several devices at once; a Batch serves one call at a time).
@@ -88,6 +96,7 @@ class _Batches:
 
     def __init__(self, model: mujoco.MjModel, nthread: int, post_constraint: bool):
         self.model, self.nthread, self.post_constraint = model, nthread, post_constraint
+        self.offsets = state_offsets(model)
         self._batches, self._lock = {}, threading.Lock()
 
     def get(self, nsim: int):
@@ -153,9 +162,10 @@ def _host_step(batches: _Batches, frame_skip: int, state: np.ndarray, ctrl: np.n
         rows, fault, fields = out["state"], out["fault"], [out[f].astype(np.float32) for f in DERIVED]
     else:
         rows, fault, fields = _batch_step(batches, rows_in, ctrl.reshape(n, -1), frame_skip)
-    nq, nv = batches.model.nq, batches.model.nv
-    out = [rows.view(np.uint32), rows[:, 1:1 + nq].astype(np.float32),
-           rows[:, 1 + nq:1 + nq + nv].astype(np.float32), *fields, fault]
+    qpos, qvel = (batches.offsets[c] for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL))
+    m = batches.model
+    out = [rows.view(np.uint32), rows[:, qpos:qpos + m.nq].astype(np.float32),
+           rows[:, qvel:qvel + m.nv].astype(np.float32), *fields, fault]
     return tuple(x.reshape(lead + x.shape[1:]) for x in out)
 
 
@@ -203,11 +213,9 @@ class CPhysics:
         m = self.mj_model
         self.nq, self.nv, self.nu, self.nbody = m.nq, m.nv, m.nu, m.nbody
         self.nstate = mujoco.mj_stateSize(m, STATE_SPEC)
-        self._offset = {c: mujoco.mj_stateSize(m, int(STATE_SPEC) & (int(c) - 1))
-                        for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL,
-                                  mujoco.mjtState.mjSTATE_WARMSTART)}
         post = exact_contact_forces and needs_cfrc and m.opt.integrator == RK4
         self._batches = _Batches(m, nthread or len(os.sched_getaffinity(0)), post)
+        self._offset = self._batches.offsets
         # the integration state after mj_resetData (zeros but for model defaults such as eq_active)
         data = mujoco.MjData(m)
         template = np.zeros(self.nstate)
@@ -269,9 +277,10 @@ class CPhysics:
 
     def hold(self, data: CData, out: jax.Array, qpos: jax.Array, clear_warmstart: jax.Array) -> CData:
         """Racers where `out` [N] to qpos [N, nq] at rest; the others keep their exact state."""
-        held = self.set_state(data, qpos, data.qvel)  # qpos only: qvel is written exactly below
-        held = held.replace(state=self._write(held.state, mujoco.mjtState.mjSTATE_QVEL,
-                                              jnp.zeros_like(data.qvel)), qvel=jnp.zeros_like(data.qvel))
+        rest = jnp.zeros_like(data.qvel)
+        state = self._write(data.state, mujoco.mjtState.mjSTATE_QPOS, qpos, data.qpos)
+        state = self._write(state, mujoco.mjtState.mjSTATE_QVEL, rest)  # exact zeros, every entry
+        held = data.replace(state=state, qpos=qpos, qvel=rest)
         data = jax.tree.map(lambda h, d: jnp.where(out.reshape(out.shape + (1,) * (d.ndim - 1)), h, d),
                             held, data)
         return self._clear(data, clear_warmstart)

@@ -198,9 +198,9 @@ class RaceEnv:
         """Advances every racer by one environment step under action [N, action_size].
 
         A racer whose action, physics state or observation is non-finite (a NaN action, a diverged
-        physics step, a MuJoCo warning or error on the `c` backend) is out at this step, like a fall: terminated, reward 0, held at its last
-        finite state, seen by its rivals there with zero velocity, its observation row its last
-        finite one; `nonfinite` marks it.
+        physics step, a MuJoCo warning or error on the `c` backend) is out at this step, like a
+        fall: terminated, reward 0, held at its last finite state, seen by its rivals there with
+        zero velocity, its observation row its last finite one; `nonfinite` marks it.
         """
         expected = (self.num_racers, self.action_size)
         if tuple(action.shape) != expected:

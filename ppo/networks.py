@@ -11,6 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from ppo.losses import masked
+
 BETA_OFFSET = 1.0  # alpha, beta = 1 + softplus(.) keeps the Beta unimodal (Chou et al., 2017)
 # A float32 Beta sample can round to exactly 0 or 1, where the density of a Beta with alpha, beta > 1
 # is 0 (log-density -inf, a NaN ratio): samples are kept this far inside the unit interval.
@@ -122,10 +124,9 @@ class Normalizer:
         """Adds the rows of obs [B, obs_size] with weights [B] (0 for inactive racers)."""
         n = jnp.sum(weight)
         safe = jnp.maximum(n, 1.0)
-        w = weight[:, None]
-        # rows of weight 0 are masked out, not multiplied: a non-finite one must not leak in
-        batch_mean = jnp.sum(jnp.where(w > 0, obs * w, 0.0), 0) / safe
-        batch_var = jnp.sum(jnp.where(w > 0, jnp.square(obs - batch_mean) * w, 0.0), 0) / safe
+        w = weight[:, None]  # masked, not multiplied: a non-finite row of weight 0 must not leak in
+        batch_mean = jnp.sum(masked(obs, w), 0) / safe
+        batch_var = jnp.sum(masked(jnp.square(obs - batch_mean), w), 0) / safe
         total = self.count + n
         delta = batch_mean - self.mean
         mean = self.mean + delta * n / total
