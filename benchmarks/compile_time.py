@@ -77,7 +77,7 @@ def main():
     budget = grids.GRIDS[args.grid].budgets["cpu"]
     seen, rows = set(), []
     for v in args.variants:
-        rows += cell_rows(make_cell(args.task, parse(v), args.seeds, budget, False), seen)
+        rows += cell_rows(make_cell(args.task, parse(v), args.seeds, budget), seen)
     print(f"{len(jax.devices())} devices, {args.seeds} seeds, {args.grid} budget shapes")
     print(tabulate(rows, ["cell", "program", "trace s", "lower s", "compile s"], tablefmt="github"))
 

@@ -1,4 +1,4 @@
-"""PPO hyperparameters, with the paper's values (SPEC.md) as defaults."""
+"""PPO hyperparameters, with the paper's values (SPEC.md) as defaults, and the named presets."""
 
 from __future__ import annotations
 
@@ -110,3 +110,20 @@ class PPOConfig:
         if unknown:
             raise ValueError(f"unknown PPOConfig field(s) {unknown}; allowed: {sorted(fields)}")
         return dataclasses.replace(self, **changes)
+
+
+PAPER = PPOConfig()
+"""The paper's settings (SPEC.md): 15 worlds x 1000 steps per update, 15 epochs on the whole batch,
+Adam 5e-4 annealed, entropy 0.01, 30M env steps."""
+
+CPU_1M = PAPER.replace(
+    rollout_length=128, num_worlds=16, num_minibatches=32, num_epochs=10, learning_rate=3e-4,
+    ent_coef=0.0, total_env_steps=1_024_000)
+"""The `cpu` budget's preset: PPO that learns within 1M env steps (the published 1M-step PPO
+settings' batch, minibatches, epochs, step size and no entropy bonus; the paper's discount, GAE
+lambda, clip, network and normalisation): 320 gradient steps per 2048 env steps, where the paper's
+full-batch epochs make 15 per update and, cut to 1M steps, end far below published PPO (README:
+"The cpu preset" has the tuning)."""
+
+PRESETS = {"paper": PAPER, "cpu": CPU_1M}
+"""Every named configuration; grids start from one and override only the run's own fields."""

@@ -1,4 +1,4 @@
-"""`python -m sweep [GRID] [--budget cpu|paper] [--seeds K] [--out DIR] [--only PATTERN]`.
+"""`python -m sweep [GRID] [--budget cpu|paper] [--seeds K] [--out DIR] [--only PATTERN] [--set F=V]`.
 
 Runs every cell of a grid (finished cells are read back, an interrupted one resumes from its
 checkpoint), then writes the grid's summary, table, curves and report and prints the table.
@@ -7,6 +7,7 @@ checkpoint), then writes the grid's summary, table, curves and report and prints
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import fnmatch
 import os
 
@@ -14,9 +15,10 @@ import jax
 from tqdm.auto import tqdm
 
 import mjx_race
+import ppo
 
 from ppo import checkpoint
-from sweeps import report
+from sweeps import gym_eval, report
 from sweeps.grids import GRIDS
 from sweeps.runner import make_cell, run_cell
 from sweeps.variants import parse
@@ -24,7 +26,35 @@ from sweeps.variants import parse
 COMPILE_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "mjx_race", "xla")
 
 
-def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, backend: str = "auto"):
+def parse_overrides(pairs: list[str] | None) -> dict:
+    """`["gamma=0.99", "distribution=gaussian"]` -> PPOConfig overrides, each value parsed as its
+    field's type (`hidden_sizes=64,64`; booleans true/false); a bad field or value is an error
+    naming the allowed ones."""
+    fields = {f.name: getattr(ppo.config.PAPER, f.name) for f in dataclasses.fields(ppo.PPOConfig)}
+    out = {}
+    for pair in pairs or ():
+        name, sep, text = pair.partition("=")
+        if not sep or name not in fields:
+            raise SystemExit(f"--set {pair!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
+        out[name] = _parse_value(name, text, fields[name])
+    return out
+
+
+def _parse_value(name: str, text: str, default):
+    booleans = {"true": True, "false": False}
+    try:
+        if isinstance(default, bool):
+            return booleans[text.lower()]
+        if isinstance(default, tuple):
+            return tuple(int(x) for x in text.split(",") if x)
+        return type(default)(text)
+    except (KeyError, ValueError):
+        kind = "true or false" if isinstance(default, bool) else type(default).__name__
+        raise SystemExit(f"--set {name}={text!r}: expected {kind}") from None
+
+
+def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, backend: str = "auto",
+             overrides: dict | None = None):
     if grid_name not in GRIDS:
         raise SystemExit(f"unknown grid {grid_name!r}; known grids: {sorted(GRIDS)}")
     grid = GRIDS[grid_name]
@@ -34,13 +64,20 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, b
         raise SystemExit(f"--seeds must be >= 1, got {seeds}")
     if backend not in mjx_race.BACKENDS:
         raise SystemExit(f"unknown backend {backend!r}; allowed: {list(mjx_race.BACKENDS)}")
-    cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], budget == "paper", backend)
+    cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], backend, overrides)
              for t in grid.tasks for v in grid.variants]
     if only:
         cells = [c for c in cells if fnmatch.fnmatch(c.name, only)]
         if not cells:
             raise SystemExit(f"--only {only!r} matches no cell of grid {grid_name!r}")
     return cells
+
+
+def with_gym_eval(final: dict, folder: str) -> dict:
+    """`final` with its policies' return in Gymnasium's own env (`sweeps.gym_eval`, cached)."""
+    r = gym_eval.evaluate_cell(folder)
+    return dict(final, gym_return_mean=r["gym_return_mean"], gym_return_std=r["gym_return_std"],
+                gym_ratio=r["ratio"])
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -52,6 +89,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--only", default=None, help="glob on cell names, e.g. 'MultiHopper__SA'")
     parser.add_argument("--backend", default="auto",
                         help="physics: auto (c on a CPU, mjx on an accelerator), mjx or c")
+    parser.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                        help="override a PPOConfig field of every cell (repeatable), e.g. --set gamma=0.99; "
+                             "use with its own --out: a cell never mixes settings")
     parser.add_argument("--devices", type=int, default=None,
                         help="shard over the first K devices (default: all of them)")
     parser.add_argument("--distributed", action="store_true",
@@ -79,7 +119,7 @@ def _setup(args) -> tuple:
 
 def main(argv=None) -> dict:
     args = _parser().parse_args(argv)
-    cells = cells_of(args.grid, args.budget, args.seeds, args.only, args.backend)
+    cells = cells_of(args.grid, args.budget, args.seeds, args.only, args.backend, parse_overrides(args.set))
     devices = _setup(args)
     out = os.path.join(args.out, args.grid)
     os.makedirs(out, exist_ok=True)
@@ -91,6 +131,7 @@ def main(argv=None) -> dict:
         raise SystemExit(str(err)) from None
     if jax.process_index() != 0:
         return {}
+    finals = [with_gym_eval(final, os.path.join(out, cell.name)) for final, cell in zip(finals, cells)]
     paths = report.write_report(out, args.grid, finals, videos=not args.no_video)
     print(report.table_markdown(finals))
     print(f"\nreport: {paths['report']}\nplots: {', '.join(paths['plots'])}")

@@ -15,11 +15,14 @@ import numpy as np  # noqa: E402
 from tabulate import tabulate  # noqa: E402
 
 from ppo.checkpoint import write_atomic  # noqa: E402
+from sweeps.gym_eval import GYM_EPISODES  # noqa: E402
 
 PAPER_TABLE = os.path.join(os.path.dirname(__file__), "paper_table.csv")
+PUBLISHED_PPO = os.path.join(os.path.dirname(__file__), "ppo_baselines.csv")
+PUBLISHED_STEPS = 1_000_000  # the published PPO scores shown: those at the cpu budget's length
 SUMMARY_FIELDS = ("task", "variant", "num_racers", "seeds", "eval_return_mean", "eval_return_std",
-                  "env_steps", "robot_samples", "wall_s", "compile_s", "steps_per_second", "finite",
-                  "nonfinite", "eval_nonfinite")
+                  "gym_return_mean", "gym_return_std", "gym_ratio", "env_steps", "robot_samples", "wall_s",
+                  "compile_s", "steps_per_second", "finite", "nonfinite", "eval_nonfinite")
 X_AXES = {"env_steps": "environment steps", "robot_samples": "robot samples"}
 
 
@@ -28,6 +31,18 @@ def paper_numbers() -> dict:
     with open(PAPER_TABLE) as f:
         rows = csv.DictReader(line for line in f if not line.startswith("#"))
         return {(r["task"], r["setting"], int(r["num_racers"])): (r["mean"], r["std"]) for r in rows}
+
+
+def published_ppo(env_steps: int = PUBLISHED_STEPS) -> dict:
+    """{task: "CleanRL 2383 ± 272, SB3 2410 ± 10, ..."}: published single-robot PPO returns after
+    `env_steps` (sweeps/ppo_baselines.csv, with its sources)."""
+    with open(PUBLISHED_PPO) as f:
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+    out: dict[str, list[str]] = {}
+    for r in rows:
+        if int(r["env_steps"]) == env_steps:
+            out.setdefault(r["task"], []).append(f"{r['library']} {r['mean']}" + (f" ± {r['std']}" if r["std"] else ""))
+    return {task: ", ".join(scores) for task, scores in out.items()}
 
 
 def paper_setting(variant: str) -> str:
@@ -45,20 +60,26 @@ def write_summary(out: str, finals: list[dict]) -> str:
 
 
 def table_markdown(finals: list[dict]) -> str:
-    paper = paper_numbers()
+    paper, published = paper_numbers(), published_ppo()
     rows = []
     for f in finals:
         task = f["task"].removeprefix("Multi")
         mean, std = paper.get((task, paper_setting(f["variant"]), f["num_racers"]), ("", ""))
-        ours = f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}"
+        ours, gym = f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}", _gym_cell(f)
         if not f.get("finite", True):  # a run that produced NaN failed: no number for it
-            ours = "failed (non-finite records)"
+            ours, gym = "failed (non-finite records)", "-"
         theirs = f"{mean} ± {std}" if std else (mean or "-")
-        rows.append([task, f["variant"], f["seeds"], ours, theirs, f"{f['env_steps']:,}",
-                     f"{f['robot_samples']:,}", f.get("nonfinite", "-")])
-    headers = ["task", "variant", "seeds", "ours (eval return)", "paper", "env steps", "robot samples",
-               "non-finite racers"]
+        rows.append([task, f["variant"], f["seeds"], ours, gym, theirs, published.get(task, "-"),
+                     f"{f['env_steps']:,}", f"{f['robot_samples']:,}", f.get("nonfinite", "-")])
+    headers = ["task", "variant", "seeds", "ours (eval return)", "in Gymnasium v5 (ratio)", "paper (30M steps)",
+               "published PPO, 1M steps", "env steps", "robot samples", "non-finite racers"]
     return tabulate(rows, headers, tablefmt="github")
+
+
+def _gym_cell(final: dict) -> str:
+    if "gym_return_mean" not in final:
+        return "-"
+    return f"{final['gym_return_mean']:.0f} ± {final['gym_return_std']:.0f} ({final['gym_ratio']:.2f})"
 
 
 def plot_curves(out: str, task: str, curves: dict) -> list[str]:
@@ -142,8 +163,11 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
                          f"at most {VIDEO_STEPS} steps):\n\n{shown}\n")
     race_md = "\n## Races\n\n" + "\n".join(races) if races else ""
     report = (f"# Grid `{grid_name}`\n\nFinal deterministic evaluation return, alone (rivals' part "
-              f"zero), mean ± std over seeds, after the env steps shown; the paper's numbers are "
-              f"after 30M env steps (50M for Walker2d). Non-finite racers: training racers put out by a "
+              f"zero), mean ± std over seeds, after the env steps shown; beside it the same policies "
+              f"in Gymnasium's own v5 env (`python -m sweeps.gym_eval`, {GYM_EPISODES} episodes per seed) and, in brackets, "
+              f"the share of our return they keep there. The paper's numbers are "
+              f"after 30M env steps (50M for Walker2d); published PPO's are single-robot PPO after 1M "
+              f"(sources in sweeps/ppo_baselines.csv). Non-finite racers: training racers put out by a "
               f"non-finite action or physics state, over the whole run and all seeds. "
               f"[summary.csv](summary.csv)\n\n{table}\n\n"
               f"## Learning curves\n\n{links}\n{race_md}")

@@ -48,15 +48,14 @@ class Cell:
         return f"{self.task}__{self.variant.name}"
 
 
-def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, paper: bool,
-              backend: str = "auto") -> Cell:
-    cfg = ppo.PPOConfig(
-        rollout_length=budget.rollout_length, num_worlds=budget.num_worlds,
-        total_env_steps=budget.steps_for(task, paper), num_epochs=budget.num_epochs,
-        policy_sharing=variant.policy_sharing, critic_input=variant.critic_input,
-        distribution="beta" if task in BETA_TASKS else "gaussian",
-    )
-    return Cell(task, variant, seeds, cfg, budget.chunk, backend)
+def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, backend: str = "auto",
+              overrides: dict | None = None) -> Cell:
+    """A grid's cell: the budget's PPO preset with the variant's fields and then `overrides`
+    (`python -m sweep --set field=value`: tuning and checks, e.g. a Gaussian policy on HalfCheetah)."""
+    cfg = budget.config_for(
+        task, policy_sharing=variant.policy_sharing, critic_input=variant.critic_input,
+        distribution="beta" if task in BETA_TASKS else "gaussian")
+    return Cell(task, variant, seeds, cfg.replace(**(overrides or {})), budget.chunk, backend)
 
 
 @functools.cache
@@ -85,11 +84,10 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
     """
     final_path = os.path.join(folder, "final.json")
     if os.path.exists(final_path):
-        with open(final_path) as f:
-            final = json.load(f)
-        _check_backend(final, cell, folder)
+        final = _read_json(final_path)
+        _check_settings(final, cell, folder)
         return final
-    os.makedirs(folder, exist_ok=True)
+    _claim(cell, folder)
     ckpt_dir = os.path.join(folder, "ckpt")
     latest = checkpoint.latest(ckpt_dir)
     done = checkpoint.update_of(latest) if latest else 0
@@ -122,13 +120,38 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
     return final
 
 
-def _check_backend(final: dict, cell: Cell, folder: str) -> None:
-    """A finished cell is read back only if it ran on the backend asked for now."""
+def _read_json(path: str) -> dict:
+    with open(path) as f:
+        return json.load(f)
+
+
+def _claim(cell: Cell, folder: str) -> None:
+    """Records the cell's settings in `settings.json` on a fresh start; a resume checks them, so a
+    checkpoint never continues under other settings."""
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, "settings.json")
+    if os.path.exists(path):
+        _check_settings(_read_json(path), cell, folder)
+    elif jax.process_index() == 0:
+        settings = {"config": dataclasses.asdict(cell.cfg),
+                    "env": {"backend": mjx_race.env.resolve_backend(cell.backend)}}
+        write_atomic(path, json.dumps(settings, indent=1))
+
+
+def _check_settings(final: dict, cell: Cell, folder: str) -> None:
+    """A finished (or started) cell is read back only if it ran on the backend, and with the PPO
+    config, asked for now: a table never mixes runs of different settings."""
     done = final.get("env", {}).get("backend", "mjx")  # cells from before the `c` backend: MJX
     asked = mjx_race.env.resolve_backend(cell.backend)
     if done != asked:
         raise ValueError(f"{folder} finished on backend {done!r}, not {asked!r}: pass --backend "
                          f"{done}, or another --out, or delete the folder to rerun it")
+    want = json.loads(json.dumps(dataclasses.asdict(cell.cfg)))
+    differ = sorted(k for k in want if final.get("config", {}).get(k) != want[k])
+    if differ:
+        pairs = ", ".join(f"{k}={final.get('config', {}).get(k)!r} (asked {want[k]!r})" for k in differ)
+        raise ValueError(f"{folder} ran with other PPO settings: {pairs}; use another --out, "
+                         f"or delete the folder to rerun it")
 
 
 def _resumed_from(chunk: dict) -> int:

@@ -228,5 +228,5 @@ def test_every_grid_budget_is_whole_updates(grid):
             cell.cfg.validate(cell.variant.num_racers)
             assert cell.cfg.num_updates * cell.cfg.env_steps_per_update == cell.cfg.total_env_steps
     paper = grids.GRIDS["table"].budgets["paper"]
-    assert paper.steps_for("MultiWalker2d", True) == 3333 * 15_000 == 49_995_000
-    assert paper.steps_for("MultiHopper", True) == 30_000_000
+    assert paper.steps_for("MultiWalker2d") == 3333 * 15_000 == 49_995_000
+    assert paper.steps_for("MultiHopper") == 30_000_000

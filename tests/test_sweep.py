@@ -9,6 +9,8 @@ import os
 import numpy as np
 import pytest
 
+import mjx_race
+from ppo.config import CPU_1M, PAPER
 from sweeps import cli, grids, report
 from sweeps.variants import Variant, parse
 
@@ -44,7 +46,7 @@ def test_grids_parse_and_table_grid_is_the_papers():
             parse(v)
     table = grids.GRIDS["table"]
     assert len(table.variants) == 10 and table.seeds == 10
-    assert grids.GRIDS["table"].budgets["paper"].steps_for("MultiWalker2d", True) == 49_995_000  # 3333 updates
+    assert grids.GRIDS["table"].budgets["paper"].steps_for("MultiWalker2d") == 49_995_000  # 3333 updates
     assert report.paper_setting("3A-Sh-Decent-Comp") == "Sh-Decent-Comp"
     assert report.paper_numbers()[("Hopper", "Sh-Decent-Comp", 3)] == ("3688", "173")
     for grid in grids.GRIDS.values():  # whole chunks: no second program for a remainder
@@ -59,6 +61,32 @@ def test_cli_errors_name_the_allowed_values():
         cli.cells_of("quick", "gpu", None, None)
     with pytest.raises(SystemExit, match="--only 'Nope' matches no cell"):
         cli.cells_of("quick", "cpu", None, "Nope")
+
+
+def test_set_overrides_parse_as_their_fields_types():
+    pairs = ["gamma=0.99", "distribution=gaussian", "hidden_sizes=32,32", "anneal_lr=false", "num_epochs=4"]
+    assert cli.parse_overrides(pairs) == dict(gamma=0.99, distribution="gaussian", hidden_sizes=(32, 32),
+                                              anneal_lr=False, num_epochs=4)
+    gaussian = cli.parse_overrides(["distribution=gaussian"])
+    (cell,) = cli.cells_of("sa", "cpu", 1, "MultiHalfCheetah__SA", overrides=gaussian)
+    assert cell.cfg == CPU_1M.replace(distribution="gaussian")  # the override beats the task's Beta
+    with pytest.raises(SystemExit, match=r"--set 'gama=1': expected FIELD=VALUE with FIELD one of .*'gamma'"):
+        cli.parse_overrides(["gama=1"])
+    with pytest.raises(SystemExit, match="--set gamma='x': expected float"):
+        cli.parse_overrides(["gamma=x"])
+    with pytest.raises(SystemExit, match="--set anneal_lr='maybe': expected true or false"):
+        cli.parse_overrides(["anneal_lr=maybe"])
+
+
+@pytest.mark.parametrize("grid", ["sa", "table", "ablation"])
+def test_cpu_budgets_train_the_frozen_preset_and_paper_budgets_the_papers(grid):
+    for budget, preset in (("cpu", CPU_1M), ("paper", PAPER)):
+        for cell in cli.cells_of(grid, budget, 1, None):
+            own = dict(policy_sharing=cell.variant.policy_sharing, critic_input=cell.variant.critic_input,
+                       distribution="beta" if cell.task == "MultiHalfCheetah" else "gaussian")
+            total = cell.cfg.total_env_steps if budget == "paper" else preset.total_env_steps
+            assert cell.cfg == preset.replace(total_env_steps=total, **own), cell.name
+    assert sorted(c.task for c in cli.cells_of("sa", "cpu", None, None)) == sorted(mjx_race.TASKS)
 
 
 # ---------------------------------------------------------------- the smoke grid, end to end
@@ -166,3 +194,40 @@ def test_a_finished_cell_is_not_read_back_for_another_backend(smoke):
         run_cell(cell, str(folder / cell.name), progress=False)
     with pytest.raises(SystemExit, match="unknown backend 'gpu'"):
         cli.cells_of("smoke", "cpu", None, None, backend="gpu")
+
+
+@SWEEP
+def test_a_cell_is_not_read_back_or_resumed_under_other_settings(smoke, tmp_path):
+    import shutil
+
+    from sweeps.runner import run_cell
+
+    folder, _ = smoke
+    cell = cli.cells_of("smoke", "cpu", None, None, overrides={"gamma": 0.9})[0]
+    other = r"ran with other PPO settings: gamma=0.995 \(asked 0.9\)"
+    with pytest.raises(ValueError, match=other):
+        run_cell(cell, str(folder / cell.name), progress=False)
+    started = tmp_path / cell.name  # interrupted: settings.json and checkpoints, no final.json
+    shutil.copytree(folder / cell.name, started)
+    (started / "final.json").unlink()
+    with pytest.raises(ValueError, match=other):
+        run_cell(cell, str(started), progress=False)
+
+
+@SWEEP
+def test_each_seeds_policy_is_evaluated_in_gymnasium(smoke):
+    from sweeps import gym_eval
+
+    folder, _ = smoke
+    cells = cli.cells_of("smoke", "cpu", None, None)
+    rows = list(csv.DictReader((folder / "summary.csv").read_text().splitlines()))
+    for cell, row in zip(cells, rows):
+        result = json.loads((folder / cell.name / gym_eval.RESULT_FILE).read_text())
+        assert len(result["gym_return"]) == len(result["our_return"]) == cell.seeds
+        assert result["episodes"] == gym_eval.GYM_EPISODES and result["task"] == "Hopper-v5"
+        # the c backend runs Gymnasium's physics and code: the same policy keeps its return there
+        # (other reset states, so not to the digit; a wrong observation layout or action would not)
+        assert 0.8 < result["ratio"] < 1.25, result
+        assert float(row["gym_ratio"]) == pytest.approx(result["ratio"])
+        assert f"({result['ratio']:.2f})" in (folder / "table.md").read_text()
+        assert gym_eval.main([str(folder / cell.name)]) == [result]  # read back, not rerun

@@ -1,0 +1,131 @@
+"""A trained cell's policy, alone, in Gymnasium's own v5 env (C MuJoCo, Gymnasium's code and physics).
+
+`python -m sweeps.gym_eval CELL [CELL ...] [--episodes E]` prints, per seed, the mean return of E
+episodes in Gymnasium beside our own final evaluation's, and writes them to CELL/gym_eval.json
+(read back while the cell's newest checkpoint and E are unchanged). `python -m sweep` runs it for
+every cell it reports, and its table shows the ratio: how much of its return a policy keeps when
+the physics and the code are Gymnasium's, not ours.
+
+The policy sees Gymnasium's observation followed by zeros for the competitive part, as our solo
+evaluation shows it (`RaceEnv.eval_env`), and acts with its deterministic action clipped to the
+action box, as our env clips it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ppo import checkpoint
+from ppo.checkpoint import write_atomic
+from ppo.evaluate import policy_action
+
+GYM_EPISODES = 10
+"""Episodes per seed: the Gymnasium env's own reset noise, reset seeds 0..E-1 for every policy."""
+RESULT_FILE = "gym_eval.json"
+
+
+def seed_policy(trainer, state):
+    """A jitted [S, D] -> [S, A] action of every seed's policy on its own observation row."""
+    def one(seed_state, obs):
+        return policy_action(trainer, seed_state, obs[None], first_only=True)[0]
+
+    low, high = trainer.env.action_low, trainer.env.action_high
+    return jax.jit(lambda obs: jnp.clip(jax.vmap(one)(state, obs), low, high))
+
+
+def gym_returns(trainer, state, episodes: int = GYM_EPISODES) -> np.ndarray:
+    """[S, E] undiscounted returns of each seed's policy (`state` seed-batched [S, ...]) in
+    Gymnasium's v5 env of the trainer's task, its TimeLimit included, stepped in lockstep."""
+    seeds = int(np.asarray(state.update).shape[0])
+    envs = [gymnasium.make(trainer.env.task.name) for _ in range(seeds)]
+    pad = trainer.env.obs_size - envs[0].observation_space.shape[0]
+    if pad != trainer.env.obs_size - trainer.env.proprio_size:
+        raise ValueError(f"{trainer.env.task.name}'s observation is {envs[0].observation_space.shape[0]} "
+                         f"wide, ours {trainer.env.proprio_size}: not the same env")
+    act = seed_policy(trainer, state)
+    returns = np.zeros((seeds, episodes))
+    for e in range(episodes):
+        obs = np.stack([env.reset(seed=e)[0] for env in envs])
+        running = np.ones(seeds, bool)
+        while running.any():
+            actions = np.asarray(act(jnp.asarray(np.pad(obs, ((0, 0), (0, pad))), jnp.float32)))
+            for s in np.flatnonzero(running):
+                obs[s], reward, terminated, truncated, _ = envs[s].step(actions[s].astype(np.float64))
+                returns[s, e] += reward
+                running[s] = not (terminated or truncated)
+    for env in envs:
+        env.close()
+    return returns
+
+
+def evaluate_cell(folder: str, episodes: int = GYM_EPISODES) -> dict:
+    """The cell's Gymnasium returns per seed beside its own final evaluation's, and their ratio;
+    cached in `folder/gym_eval.json` for the cell's final update (so a committed cell, whose
+    checkpoints are not, still reports it)."""
+    update, ours = _own_evaluation(folder)
+    cached = _cached(folder, update, episodes)
+    if cached:
+        return cached
+    path = checkpoint.resolve(folder)
+    if checkpoint.update_of(path) != update:
+        raise ValueError(f"{path} is at update {checkpoint.update_of(path)}, but {folder}/evals.jsonl "
+                         f"ends at update {update}: finish the cell first")
+    trainer, state, _ = checkpoint.load(path)
+    gym = gym_returns(trainer, state, episodes)
+    result = {
+        "task": trainer.env.task.name, "update": update, "episodes": episodes,
+        "gym_return": gym.mean(1).tolist(), "gym_return_mean": float(gym.mean()),
+        "gym_return_std": float(gym.mean(1).std()), "our_return": ours,
+        "our_return_mean": float(np.mean(ours)), "ratio": float(gym.mean() / np.mean(ours)),
+        "ratio_per_seed": (gym.mean(1) / np.asarray(ours)).tolist(),
+        "gymnasium": gymnasium.__version__,
+    }
+    if jax.process_index() == 0:
+        write_atomic(os.path.join(folder, RESULT_FILE), json.dumps(result, indent=1))
+    return result
+
+
+def _cached(folder: str, update: int, episodes: int) -> dict | None:
+    path = os.path.join(folder, RESULT_FILE)
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        result = json.load(f)
+    return result if (result["update"], result["episodes"]) == (update, episodes) else None
+
+
+def _own_evaluation(folder: str) -> tuple[int, list[float]]:
+    """The cell's last evaluated update and every seed's evaluation return there (evals.jsonl)."""
+    with open(os.path.join(folder, "evals.jsonl")) as f:
+        records = [json.loads(line) for line in f]
+    update = max(r["update"] for r in records)
+    by_seed = {r["seed"]: r["eval_return"] for r in records if r["update"] == update}
+    return update, [by_seed[s] for s in sorted(by_seed)]
+
+
+def main(argv=None) -> list[dict]:
+    parser = argparse.ArgumentParser(prog="python -m sweeps.gym_eval", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("cells", nargs="+", help="sweep cell folders, e.g. results/sa/MultiHopper__SA")
+    parser.add_argument("--episodes", type=int, default=GYM_EPISODES, help="episodes per seed")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
+    results = [evaluate_cell(folder, args.episodes) for folder in args.cells]
+    for folder, r in zip(args.cells, results):
+        print(f"{folder}: Gymnasium {r['gym_return_mean']:.0f} ± {r['gym_return_std']:.0f}, "
+              f"ours {r['our_return_mean']:.0f}, ratio {r['ratio']:.3f}")
+        for s, (g, o) in enumerate(zip(r["gym_return"], r["our_return"])):
+            print(f"  seed {s}: Gymnasium {g:.1f}, ours {o:.1f}")
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,79 @@
+"""The `cpu` preset's tuning, tabulated: `python -m sweeps.tuning [ROOT]`.
+
+`sweeps/tune_cpu_preset.sh` trains each candidate (the preset, or the preset with `--set`
+overrides) into ROOT/<candidate>/table/<cell>/; this reads every finished cell back and writes
+ROOT/tuning.md: per cell, each candidate's final evaluation return per seed and its mean, the
+overrides that make it, and its wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import glob
+import json
+import os
+
+from tabulate import tabulate
+
+from ppo.checkpoint import write_atomic
+from ppo.config import CPU_1M
+
+TUNING_ROOT = os.path.join("results", "tuning")
+
+
+def finished_cells(root: str) -> list[dict]:
+    """Every finished cell under root/<candidate>/<grid>/<cell>/final.json, with its candidate."""
+    out = []
+    for path in sorted(glob.glob(os.path.join(root, "*", "*", "*", "final.json"))):
+        with open(path) as f:
+            final = json.load(f)
+        final["candidate"] = path.split(os.sep)[-4]
+        final["per_seed"] = _final_returns(os.path.dirname(path))
+        out.append(final)
+    return out
+
+
+def _final_returns(folder: str) -> list[float]:
+    with open(os.path.join(folder, "evals.jsonl")) as f:
+        records = [json.loads(line) for line in f]
+    last = max(r["update"] for r in records)
+    return [r["eval_return"] for r in sorted(records, key=lambda r: r["seed"]) if r["update"] == last]
+
+
+def differences(config: dict) -> str:
+    """The fields where a run's config differs from the preset's (its `--set` overrides; the
+    cell's own fields, sharing, critic input and distribution, are left out unless overridden)."""
+    preset = json.loads(json.dumps(dataclasses.asdict(CPU_1M)))
+    own = {"policy_sharing", "critic_input", "total_env_steps"}
+    diff = {k: v for k, v in config.items() if k not in own and preset.get(k) != v}
+    if config.get("distribution") == "beta":  # the table tasks' Beta is the cell's, not a --set
+        diff.pop("distribution", None)
+    return ", ".join(f"{k}={v}" for k, v in sorted(diff.items())) or "the preset"
+
+
+def tuning_table(cells: list[dict]) -> str:
+    rows = [[c["task"].removeprefix("Multi"), c["variant"], c["candidate"], differences(c["config"]),
+             f"{c['eval_return_mean']:.0f} ± {c['eval_return_std']:.0f}" if c.get("finite", True) else "failed",
+             ", ".join(f"{r:.0f}" for r in c["per_seed"]), f"{c['env_steps']:,}", f"{c['wall_s']:.0f}"]
+            for c in sorted(cells, key=lambda c: (c["task"], c["variant"], c["candidate"]))]
+    headers = ["task", "variant", "candidate", "differs from the preset in", "final eval return",
+               "per seed", "env steps", "wall s"]
+    return tabulate(rows, headers, tablefmt="github")
+
+
+def main(argv=None) -> str:
+    parser = argparse.ArgumentParser(prog="python -m sweeps.tuning", description=__doc__)
+    parser.add_argument("root", nargs="?", default=TUNING_ROOT)
+    args = parser.parse_args(argv)
+    cells = finished_cells(args.root)
+    if not cells:
+        raise SystemExit(f"no finished cell under {args.root}/<candidate>/<grid>/<cell>/")
+    table = tuning_table(cells)
+    write_atomic(os.path.join(args.root, "tuning.md"), f"# The cpu preset's tuning\n\n{table}\n")
+    print(table)
+    return table
+
+
+if __name__ == "__main__":
+    main()
