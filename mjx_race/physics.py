@@ -118,7 +118,7 @@ def _fresh(model: mjx.Model, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
     full `mjx.forward` would give the same observation at about twice the compile time, and
     `mjx.step` recomputes everything from qpos and qvel anyway.
     """
-    data = mjx.make_data(model).replace(qpos=qpos, qvel=qvel)
+    data = mjx.make_data(model, device=jax.local_devices()[0]).replace(qpos=qpos, qvel=qvel)
     return mjx.com_vel(model, mjx.com_pos(model, mjx.kinematics(model, data)))
 
 
@@ -139,7 +139,9 @@ def _programs(task: TaskConfig, shared_racers: int | None, post: bool):
     each call site only re-batching the cached jaxpr.
     """
     mj_model = single_model(task) if shared_racers is None else shared_model(task, shared_racers)
-    model = mjx.put_model(mj_model)
+    # MJX's default is jax.devices()[0], process 0's in a multi-host run: a program of any other
+    # process may not close over it
+    model = mjx.put_model(mj_model, device=jax.local_devices()[0])
     fresh = jax.jit(functools.partial(_fresh, model))
     step = jax.jit(functools.partial(_multi_step, model, frame_skip=task.frame_skip, post=post))
     return mj_model, model, fresh, step

@@ -10,6 +10,8 @@ import argparse
 import dataclasses
 import fnmatch
 import os
+import sys
+import threading
 
 import jax
 from tqdm.auto import tqdm
@@ -23,6 +25,9 @@ from sweeps.grids import GRIDS
 from sweeps.runner import make_cell, run_cell
 from sweeps.variants import parse
 
+DISTRIBUTED_TIMEOUT_S = 120  # for every process of a multi-host run to reach the coordinator
+DISTRIBUTED_EXIT_CODE = 2
+XLA_TIMEOUT_MARGIN_S = 30
 COMPILE_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "mjx_race", "xla")
 
 
@@ -105,10 +110,38 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _initialize_distributed(coordinator: str | None, num_processes: int | None, process_id: int | None):
+    """`jax.distributed.initialize`, or, if this process and its peers have not all joined within
+    DISTRIBUTED_TIMEOUT_S, an exit with one line naming the coordinator and this process.
+
+    XLA's own timeout aborts the process from C++ with a stack trace (nothing Python can catch),
+    so a watchdog exits first, with the message and status DISTRIBUTED_EXIT_CODE.
+    """
+    who = (f"process {process_id if process_id is not None else '(auto)'} of "
+           f"{num_processes if num_processes is not None else '(auto)'}")
+
+    def give_up():
+        sys.stderr.write(
+            f"--distributed: {who} did not join coordinator {coordinator or '(auto-detected)'} with all "
+            f"its peers within {DISTRIBUTED_TIMEOUT_S} s: start every process with the same --coordinator "
+            f"and --num-processes, each with its own --process-id, and check the address is reachable\n")
+        sys.stderr.flush()
+        os._exit(DISTRIBUTED_EXIT_CODE)
+
+    watchdog = threading.Timer(DISTRIBUTED_TIMEOUT_S, give_up)
+    watchdog.daemon = True
+    watchdog.start()
+    try:  # XLA's deadline is later than ours: the watchdog speaks first
+        jax.distributed.initialize(coordinator, num_processes, process_id,
+                                   initialization_timeout=DISTRIBUTED_TIMEOUT_S + XLA_TIMEOUT_MARGIN_S)
+    finally:
+        watchdog.cancel()
+
+
 def _setup(args) -> tuple:
     """Multi-host start, the persistent compilation cache, and the devices to shard over."""
     if args.distributed:
-        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+        _initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     if not jax.config.jax_compilation_cache_dir:  # JAX_COMPILATION_CACHE_DIR wins where set
         jax.config.update("jax_compilation_cache_dir", COMPILE_CACHE)
     devices = jax.devices()
@@ -129,10 +162,13 @@ def main(argv=None) -> dict:
                   for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=not show)]
     except checkpoint.CheckpointUnreadable as err:  # its message says what to delete
         raise SystemExit(str(err)) from None
+    # every process: reading a checkpoint back is collective in a multi-host run (process 0 writes)
+    finals = [with_gym_eval(final, os.path.join(out, cell.name)) for final, cell in zip(finals, cells)]
     if jax.process_index() != 0:
         return {}
-    finals = [with_gym_eval(final, os.path.join(out, cell.name)) for final, cell in zip(finals, cells)]
-    paths = report.write_report(out, args.grid, finals, videos=not args.no_video)
+    # a race video reads its checkpoint on process 0 alone: render it afterwards on one host
+    videos = not args.no_video and jax.process_count() == 1
+    paths = report.write_report(out, args.grid, finals, videos=videos)
     print(report.table_markdown(finals))
     print(f"\nreport: {paths['report']}\nplots: {', '.join(paths['plots'])}")
     if paths["videos"]:
