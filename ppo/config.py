@@ -43,6 +43,9 @@ class PPOConfig:
     """Standardise advantages over the batch's active transitions."""
     normalize_obs: bool = True
     """Running mean / variance normalisation of observations."""
+    normalize_rewards: bool = False
+    """Divide rewards by the running std of each racer's discounted return before GAE (CleanRL's
+    and SB3's MuJoCo PPO; `ppo.reward_scale`). Evaluation and recorded returns stay unscaled."""
     rollout_length: int = 1000
     """Environment steps per world per update (T)."""
     num_worlds: int = 15

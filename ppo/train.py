@@ -19,6 +19,7 @@ from mjx_race.env import RaceEnv, RaceState
 from ppo import losses, networks
 from ppo.config import PPOConfig
 from ppo.gae import gae
+from ppo.reward_scale import RewardScaler, scale_rewards
 
 
 # The rollout's vmap over worlds is named: an env (or a wrapper, such as the tests' fault
@@ -35,6 +36,7 @@ class TrainState:
     env_state: RaceState  # [W] worlds
     key: jax.Array
     update: jax.Array  # [] int32, updates done
+    reward_scaler: RewardScaler | None = None  # with cfg.normalize_rewards, else no leaves
 
 
 @struct.dataclass
@@ -145,7 +147,8 @@ class Trainer:
             )
         else:
             actor, critic, opt, norm = init_one(actor_key, critic_key)
-        return TrainState(actor, critic, opt, norm, env_state, key, jnp.array(0, jnp.int32))
+        scaler = RewardScaler.create(self.cfg.num_worlds, n) if self.cfg.normalize_rewards else None
+        return TrainState(actor, critic, opt, norm, env_state, key, jnp.array(0, jnp.int32), scaler)
 
     # ------------------------------------------------------------ rollout
 
@@ -172,12 +175,13 @@ class Trainer:
         env_state, out = jax.lax.scan(step, state.env_state, keys)
         return env_state, key, out
 
-    def _batch(self, state: TrainState, out: dict) -> Batch:
+    def _batch(self, state: TrainState, out: dict, reward: jax.Array) -> Batch:
+        """The rollout `out` with advantages and value targets of `reward` [T, W, N] (its own,
+        or scaled)."""
         c = self.cfg
         final = self._normalize(state.normalizer, out["final_obs"])
         next_value = self._value(state.critic, self.critic_obs(final))
-        episode_end = out["terminated"] | out["truncated"] | out["done"]
-        adv, target = gae(out["reward"], out["value"], next_value, out["terminated"], episode_end,
+        adv, target = gae(reward, out["value"], next_value, out["terminated"], _episode_end(out),
                           out["active"], c.gamma, c.gae_lambda)
         return Batch(out["obs"], self.critic_obs(out["obs"]), out["action"], out["log_prob"],
                      out["value"], adv, target, out["active"].astype(jnp.float32))
@@ -227,13 +231,16 @@ class Trainer:
 
     def _learn(self, state: TrainState, env_state: RaceState, key: jax.Array, out: dict):
         """The PPO update on a rollout `out` that led to `env_state`: (new state, metrics)."""
-        batch = self._batch(state, out)
+        scaler, reward = state.reward_scaler, out["reward"]
+        if self.cfg.normalize_rewards:
+            scaler, reward = scale_rewards(scaler, reward, _episode_end(out), out["active"], self.cfg.gamma)
+        batch = self._batch(state, out, reward)
         key, fit_key = jax.random.split(key)
         flat = jax.tree.map(self.agent_major, batch)
         fit = jax.vmap(self._fit, in_axes=(0, 0, 0, 0, None)) if self.separate else self._fit
         actor, critic, opt_state, info = fit(state.actor, state.critic, state.opt_state, flat, fit_key)
         normalizer = self._update_normalizer(state.normalizer, out)
-        new = TrainState(actor, critic, opt_state, normalizer, env_state, key, state.update + 1)
+        new = TrainState(actor, critic, opt_state, normalizer, env_state, key, state.update + 1, scaler)
         return new, self._metrics(state, out, batch, jax.tree.map(jnp.mean, info))
 
     def _update_normalizer(self, normalizer, out):
@@ -276,6 +283,11 @@ class Trainer:
     def train(self, key: jax.Array):
         """The whole run: (final state, metrics [num_updates]). Pure; `jax.vmap` over keys works."""
         return jax.lax.scan(lambda s, _: self.update(s), self.init(key), None, length=self.cfg.num_updates)
+
+
+def _episode_end(out: dict) -> jax.Array:
+    """[T, W, N] a racer's episode ends where it falls, is truncated, or its world resets."""
+    return out["terminated"] | out["truncated"] | out["done"]
 
 
 def make_train(env: RaceEnv, cfg: PPOConfig) -> Trainer:

@@ -133,7 +133,7 @@ def _claim(cell: Cell, folder: str) -> None:
     if os.path.exists(path):
         _check_settings(_read_json(path), cell, folder)
     elif jax.process_index() == 0:
-        settings = {"config": dataclasses.asdict(cell.cfg),
+        settings = {"config": dataclasses.asdict(cell.cfg), "code_version": _code_version(),
                     "env": {"backend": mjx_race.env.resolve_backend(cell.backend)}}
         write_atomic(path, json.dumps(settings, indent=1))
 
@@ -222,8 +222,10 @@ def platform_record(devices: tuple, backend: str) -> dict:
     }
 
 
+@functools.cache
 def _code_version() -> str:
-    """The git commit of this checkout (`+dirty` with uncommitted changes), or the package's."""
+    """The git commit of this checkout (`+dirty` with uncommitted changes), or the package's; read
+    once per process, when its first cell starts (the code it imported)."""
     here = os.path.dirname(os.path.abspath(__file__))
     try:
         git = lambda *a: subprocess.run(["git", "-C", here, *a], capture_output=True, text=True,  # noqa: E731

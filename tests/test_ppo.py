@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import ppo
-from ppo import checkpoint, losses, networks
+from ppo import checkpoint, losses, networks, reward_scale
 from probe_env import PointRace
 
 pytestmark = pytest.mark.xdist_group("ppo")
@@ -82,6 +82,31 @@ def test_normalizer_matches_numpy():
     both = np.concatenate([a, b])
     np.testing.assert_allclose(nz.mean, both.mean(0), rtol=1e-4)
     np.testing.assert_allclose(nz.var, both.var(0), rtol=1e-3)
+
+
+def test_reward_scaling_matches_a_python_loop():
+    """NormalizeReward's recursion by hand: G = gamma G + r, zeroed after an episode's end; the
+    variance of every active G so far; rewards divided by its square root."""
+    rng = np.random.default_rng(2)
+    t, w, n, gamma = 30, 3, 2, 0.9
+    reward = rng.normal(1.0, 2.0, (t, w, n))
+    end, active = rng.random((t, w, n)) < 0.1, rng.random((t, w, n)) < 0.8
+    scaler = reward_scale.RewardScaler.create(w, n)
+    seen = []
+    for half in (slice(0, 12), slice(12, t)):  # two rollouts: the returns carry across
+        scaler, scaled = reward_scale.scale_rewards(
+            scaler, jnp.asarray(reward[half]), jnp.asarray(end[half]), jnp.asarray(active[half]), gamma)
+        g = np.zeros((w, n)) if not seen else ret
+        ret_rows = []
+        for r, e, a in zip(reward[half], end[half], active[half]):
+            g = gamma * g + np.where(a, r, 0.0)
+            ret_rows.append(g.copy())
+            seen.append(g[a])
+            g = np.where(e, 0.0, g)
+        ret = g
+        var = np.concatenate(seen).var()
+        np.testing.assert_allclose(scaled, np.where(active[half], reward[half], 0) / np.sqrt(var + 1e-8), rtol=2e-4)
+        np.testing.assert_allclose(scaler.returns, ret, rtol=1e-5, atol=1e-6)
 
 
 @pytest.fixture(scope="module")
@@ -190,7 +215,7 @@ def test_separate_policies_do_not_leak():
     # Zero racer 1's learning signal: make its transitions inactive (weight 0). Its parameters
     # must not move while racer 0's do.
     env_state, key, out = t._rollout(start)
-    batch = t._batch(start, out)
+    batch = t._batch(start, out, out["reward"])
     batch = batch.replace(weight=batch.weight.at[:, :, 1].set(0.0))
     flat = jax.tree.map(t.agent_major, batch)
     assert flat.weight.shape == (2, cfg.rollout_length * cfg.num_worlds)
@@ -219,12 +244,12 @@ def test_bad_configs_name_the_field():
         ppo.make_train(unbounded, SMALL.replace(distribution="beta"))
 
 
-@pytest.mark.parametrize("distribution", ["gaussian", "beta"])
-def test_a_short_run_learns(distribution):
+@pytest.mark.parametrize("distribution,scale", [("gaussian", False), ("beta", False), ("gaussian", True)])
+def test_a_short_run_learns(distribution, scale):
     """The probe race pays velocity: pushing forward gives ~+1 per step after spin-up; a random
     policy's mean push is zero. Evaluation is alone, with the competitive part zero."""
     cfg = ppo.PPOConfig(rollout_length=40, num_worlds=8, total_env_steps=40 * 8 * 40, num_epochs=5,
-                        learning_rate=3e-3, distribution=distribution, eval_episodes=4)
+                        learning_rate=3e-3, distribution=distribution, eval_episodes=4, normalize_rewards=scale)
     t = ppo.make_train(PointRace(2), cfg)
     start = t.init(jax.random.PRNGKey(0))
     before = ppo.evaluate(t, start, jax.random.PRNGKey(1))
