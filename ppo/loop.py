@@ -113,7 +113,12 @@ def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None
 def program_devices(trainer: Trainer, devices: tuple | None = None) -> tuple:
     """The devices `trainer`'s programs run on, of `devices` (default all): see `seed_programs`."""
     devices = tuple(devices or jax.devices())
-    return devices[:1] if getattr(trainer.env, "backend", "mjx") == "c" else devices
+    if getattr(trainer.env, "backend", "mjx") != "c":
+        return devices
+    if jax.process_count() > 1:  # its callbacks would gather every process's worlds onto one
+        raise ValueError("the c physics backend runs in one process: run a multi-host sweep with "
+                         "--backend mjx (or one process per host, each its own sweep)")
+    return devices[:1]
 
 
 @functools.cache

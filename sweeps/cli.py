@@ -154,6 +154,9 @@ def main(argv=None) -> dict:
     args = _parser().parse_args(argv)
     cells = cells_of(args.grid, args.budget, args.seeds, args.only, args.backend, parse_overrides(args.set))
     devices = _setup(args)
+    if jax.process_count() > 1 and mjx_race.env.resolve_backend(args.backend) == "c":
+        raise SystemExit(f"--backend {args.backend} runs MuJoCo's C engine here, in one process only: "
+                         f"give a multi-host sweep --backend mjx")
     out = os.path.join(args.out, args.grid)
     os.makedirs(out, exist_ok=True)
     show = not args.no_progress and jax.process_index() == 0

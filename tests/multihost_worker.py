@@ -1,0 +1,60 @@
+"""One process of the two-process test (tests/test_multihost.py): the probe race trained through
+`ppo.fit_seeds` and its checkpoints, over every process's devices.
+
+    python multihost_worker.py PROCESS_ID NUM_PROCESSES PORT CKPT_DIR OUT [--stop-after K]
+
+Each process has one host device. `--stop-after K` stops both processes at the K-th chunk, before
+its checkpoint (a run killed there: the newest checkpoint is chunk K-1's); otherwise process 0
+writes the gathered final actor parameters to OUT (.npz).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(__file__))
+
+import ppo  # noqa: E402
+from probe_env import PointRace  # noqa: E402
+
+CFG = ppo.PPOConfig(rollout_length=10, num_worlds=4, total_env_steps=10 * 4 * 4, num_epochs=2, eval_episodes=2)
+SEEDS, RACERS, CHUNK = 2, 2, 2
+INIT_TIMEOUT_S = 60
+
+
+class Stop(Exception):
+    pass
+
+
+def main(argv: list[str]) -> None:
+    pid, nproc, port, ckpt_dir, out = int(argv[0]), int(argv[1]), argv[2], argv[3], argv[4]
+    stop_after = int(argv[argv.index("--stop-after") + 1]) if "--stop-after" in argv else None
+    jax.distributed.initialize(f"127.0.0.1:{port}", nproc, pid, initialization_timeout=INIT_TIMEOUT_S)
+    assert len(jax.devices()) == nproc and len(jax.local_devices()) == 1
+    trainer = ppo.make_train(PointRace(RACERS), CFG)
+    chunks = []
+
+    def on_chunk(record):  # called before the chunk's checkpoint is written
+        chunks.append(record)
+        if len(chunks) == stop_after:
+            raise Stop
+
+    try:
+        state, _ = ppo.fit_seeds(trainer, ppo.seed_keys(0, SEEDS), CHUNK, ckpt_dir, on_chunk, progress=False)
+    except Stop:
+        return
+    from jax.experimental import multihost_utils
+
+    leaves = [np.asarray(multihost_utils.process_allgather(x, tiled=True)) for x in jax.tree.leaves(state.actor)]
+    if pid == 0:
+        np.savez(out, *leaves)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
