@@ -20,7 +20,7 @@ import mjx_race
 import ppo
 
 from ppo import checkpoint
-from sweeps import gym_eval, report
+from sweeps import gym_eval, plan, report
 from sweeps.grids import GRIDS
 from sweeps.runner import make_cell, run_cell
 from sweeps.variants import parse
@@ -70,7 +70,7 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, b
     if backend not in mjx_race.BACKENDS:
         raise SystemExit(f"unknown backend {backend!r}; allowed: {list(mjx_race.BACKENDS)}")
     cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], backend, overrides)
-             for t in grid.tasks for v in grid.variants]
+             for v in grid.variants for t in grid.tasks]  # variant by variant: comparisons complete early
     if only:
         cells = [c for c in cells if fnmatch.fnmatch(c.name, only)]
         if not cells:
@@ -105,6 +105,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
     parser.add_argument("--num-processes", type=int, default=None, help="with --distributed")
     parser.add_argument("--process-id", type=int, default=None, help="with --distributed")
+    parser.add_argument("--plan", action="store_true",
+                        help="list the cells in run order with their robot samples, what is done and "
+                             "the time left; run nothing")
     parser.add_argument("--no-video", action="store_true", help="no race GIF in the report")
     parser.add_argument("--no-progress", action="store_true")
     return parser
@@ -152,12 +155,17 @@ def _setup(args) -> tuple:
 
 def main(argv=None) -> dict:
     args = _parser().parse_args(argv)
-    cells = cells_of(args.grid, args.budget, args.seeds, args.only, args.backend, parse_overrides(args.set))
+    overrides = parse_overrides(args.set)
+    cells = cells_of(args.grid, args.budget, args.seeds, args.only, args.backend, overrides)
+    out = os.path.join(args.out, args.grid)
+    if args.plan:
+        text = plan.plan_text(args.grid, cells, out)
+        print(text)
+        return {"plan": text}
     devices = _setup(args)
     if jax.process_count() > 1 and mjx_race.env.resolve_backend(args.backend) == "c":
         raise SystemExit(f"--backend {args.backend} runs MuJoCo's C engine here, in one process only: "
                          f"give a multi-host sweep --backend mjx")
-    out = os.path.join(args.out, args.grid)
     os.makedirs(out, exist_ok=True)
     show = not args.no_progress and jax.process_index() == 0
     try:
@@ -171,7 +179,11 @@ def main(argv=None) -> dict:
         return {}
     # a race video reads its checkpoint on process 0 alone: render it afterwards on one host
     videos = not args.no_video and jax.process_count() == 1
-    paths = report.write_report(out, args.grid, finals, videos=videos)
+    whole = cells_of(args.grid, args.budget, args.seeds, None, args.backend, overrides)
+    done = sum(plan.cell_status(os.path.join(out, c.name))[0] == "done" for c in whole)
+    grid = GRIDS[args.grid]  # the report reads task by task, as the paper's table
+    finals = sorted(finals, key=lambda f: (grid.tasks.index(f["task"]), grid.variants.index(f["variant"])))
+    paths = report.write_report(out, args.grid, finals, videos=videos, cells_done=(done, len(whole)))
     print(report.table_markdown(finals))
     print(f"\nreport: {paths['report']}\nplots: {', '.join(paths['plots'])}")
     if paths["videos"]:

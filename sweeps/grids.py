@@ -58,8 +58,10 @@ class Grid:
 
 _PAPER = Budget(PAPER, chunk=10, paper_steps=True)
 _CPU_1M = Budget(CPU_1M, chunk=20)  # 500 updates of 2048 env steps: 25 evaluations
-_TABLE_VARIANTS = ("SA",) + tuple(f"{x}A-Sh-Decent" for x in range(2, 6)) + ("3A-Sh-Decent-Noi",) + tuple(
-    f"{x}A-Sh-Decent-Comp" for x in range(2, 6))
+# In the order they run (a grid runs variant by variant, each over all its tasks): the paper's
+# comparisons first, SA, then Decent and Comp at N = 2 and 3, Noi, then N = 4 and 5.
+_TABLE_VARIANTS = ("SA", "2A-Sh-Decent", "2A-Sh-Decent-Comp", "3A-Sh-Decent", "3A-Sh-Decent-Comp",
+                   "3A-Sh-Decent-Noi", "4A-Sh-Decent", "4A-Sh-Decent-Comp", "5A-Sh-Decent", "5A-Sh-Decent-Comp")
 
 GRIDS = {
     "smoke": Grid(

@@ -137,8 +137,10 @@ def race_gif(out: str, final: dict) -> str:
     return path
 
 
-def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = True) -> dict:
-    """Writes every output of the grid; returns their paths."""
+def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = True,
+                 cells_done: tuple[int, int] | None = None) -> dict:
+    """Writes every output of the grid (`cells_done`: (done, total) of the whole grid, shown);
+    returns their paths."""
     write_summary(out, finals)
     table = table_markdown(finals)
     write_atomic(os.path.join(out, "table.md"), table + "\n")
@@ -162,7 +164,8 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
             races.append(f"**{task}, {cell['variant']}** (best seed; until every racer is out, "
                          f"at most {VIDEO_STEPS} steps):\n\n{shown}\n")
     race_md = "\n## Races\n\n" + "\n".join(races) if races else ""
-    report = (f"# Grid `{grid_name}`\n\nFinal deterministic evaluation return, alone (rivals' part "
+    progress = f"Cells done: {cells_done[0]} of the grid's {cells_done[1]}. " if cells_done else ""
+    report = (f"# Grid `{grid_name}`\n\n{progress}Final deterministic evaluation return, alone (rivals' part "
               f"zero), mean ± std over seeds, after the env steps shown; beside it the same policies "
               f"in Gymnasium's own v5 env (`python -m sweeps.gym_eval`, {GYM_EPISODES} episodes per seed) and, in brackets, "
               f"the share of our return they keep there. The paper's numbers are "

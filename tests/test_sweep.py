@@ -231,3 +231,18 @@ def test_each_seeds_policy_is_evaluated_in_gymnasium(smoke):
         assert float(row["gym_ratio"]) == pytest.approx(result["ratio"])
         assert f"({result['ratio']:.2f})" in (folder / "table.md").read_text()
         assert gym_eval.main([str(folder / cell.name)]) == [result]  # read back, not rerun
+
+
+@SWEEP
+def test_plan_lists_cells_in_run_order_with_what_is_done(smoke, tmp_path):
+    folder, _ = smoke
+    text = cli.main(["smoke", "--out", str(folder.parent), "--plan"])["plan"]
+    assert text.startswith("grid smoke: 2 of 2 cells done, about 0.0 h left")
+    assert "| MultiHopper__2A-Sh-Decent " in text and "| done " in text
+    fresh = cli.main(["table", "--out", str(tmp_path), "--plan"])["plan"]
+    assert "0 of 40 cells done, about ? left" in fresh
+    names = [line.split("|")[1].strip() for line in fresh.splitlines()[4:]]
+    assert names[:4] == [f"{t}__SA" for t in grids.PAPER_TABLE_TASKS]  # SA everywhere first
+    assert names[4:8] == [f"{t}__2A-Sh-Decent" for t in grids.PAPER_TABLE_TASKS]
+    assert "20,480,000" in fresh  # 10 seeds x 1,024,000 env steps x 2 racers
+    assert "Cells done: 2 of the grid's 2." in (folder / "report.md").read_text()
