@@ -104,6 +104,12 @@ def plot_curves(out: str, task: str, curves: dict) -> list[str]:
     return paths
 
 
+STATS_NOTE = ("Each Comp cell against its controls (the same variant without competition, and with "
+              "noise), at equal env steps (final evaluations) and at equal robot samples (curves read at "
+              "the SA cell's robot samples; Comp against SA too): Welch's t-test, a bootstrap 95 % CI of "
+              "the difference of means, Holm's correction over each family (* where p < 0.05). Then the "
+              "IQM of SA-normalised returns over tasks with stratified bootstrap CIs (rliable). "
+              "`sweeps/stats.py` says how.")
 VIDEO_STEPS = 300  # a short race per task in the report
 VIDEO_SIZE = (320, 180)
 
@@ -164,6 +170,11 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
             races.append(f"**{task}, {cell['variant']}** (best seed; until every racer is out, "
                          f"at most {VIDEO_STEPS} steps):\n\n{shown}\n")
     race_md = "\n## Races\n\n" + "\n".join(races) if races else ""
+    from sweeps import stats  # scipy, statsmodels, rliable: imported where a report is written
+
+    numbers = stats.stats_markdown(out, finals)
+    write_atomic(os.path.join(out, "stats.md"), numbers + "\n")
+    stats_md = (f"\n## Statistics\n\n{STATS_NOTE}\n\n{numbers}\n" if numbers else "")
     progress = f"Cells done: {cells_done[0]} of the grid's {cells_done[1]}. " if cells_done else ""
     report = (f"# Grid `{grid_name}`\n\n{progress}Final deterministic evaluation return, alone (rivals' part "
               f"zero), mean ± std over seeds, after the env steps shown; beside it the same policies "
@@ -173,7 +184,7 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
               f"(sources in sweeps/ppo_baselines.csv). Non-finite racers: training racers put out by a "
               f"non-finite action or physics state, over the whole run and all seeds. "
               f"[summary.csv](summary.csv)\n\n{table}\n\n"
-              f"## Learning curves\n\n{links}\n{race_md}")
+              f"## Learning curves\n\n{links}\n{stats_md}{race_md}")
     write_atomic(os.path.join(out, "report.md"), report)
     return {"table": os.path.join(out, "table.md"), "report": os.path.join(out, "report.md"),
             "plots": plots, "videos": gifs}

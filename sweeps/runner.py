@@ -147,9 +147,11 @@ def _check_settings(final: dict, cell: Cell, folder: str) -> None:
         raise ValueError(f"{folder} finished on backend {done!r}, not {asked!r}: pass --backend "
                          f"{done}, or another --out, or delete the folder to rerun it")
     want = json.loads(json.dumps(dataclasses.asdict(cell.cfg)))
-    differ = sorted(k for k in want if final.get("config", {}).get(k) != want[k])
+    # a field added since the record was written had its default's behaviour then
+    had = {**json.loads(json.dumps(dataclasses.asdict(ppo.PPOConfig()))), **final.get("config", {})}
+    differ = sorted(k for k in want if had.get(k) != want[k])
     if differ:
-        pairs = ", ".join(f"{k}={final.get('config', {}).get(k)!r} (asked {want[k]!r})" for k in differ)
+        pairs = ", ".join(f"{k}={had.get(k)!r} (asked {want[k]!r})" for k in differ)
         raise ValueError(f"{folder} ran with other PPO settings: {pairs}; use another --out, "
                          f"or delete the folder to rerun it")
 

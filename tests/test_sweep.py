@@ -207,6 +207,13 @@ def test_a_cell_is_not_read_back_or_resumed_under_other_settings(smoke, tmp_path
     other = r"ran with other PPO settings: gamma=0.995 \(asked 0.9\)"
     with pytest.raises(ValueError, match=other):
         run_cell(cell, str(folder / cell.name), progress=False)
+    older = tmp_path / "older" / cell.name  # written before a config field existed: its default then
+    shutil.copytree(folder / cell.name, older)
+    final = json.loads((older / "final.json").read_text())
+    del final["config"]["normalize_rewards"]
+    (older / "final.json").write_text(json.dumps(final))
+    same = cli.cells_of("smoke", "cpu", None, None)[0]
+    assert run_cell(same, str(older), progress=False)["config"] == final["config"]
     started = tmp_path / cell.name  # interrupted: settings.json and checkpoints, no final.json
     shutil.copytree(folder / cell.name, started)
     (started / "final.json").unlink()
@@ -245,4 +252,6 @@ def test_plan_lists_cells_in_run_order_with_what_is_done(smoke, tmp_path):
     assert names[:4] == [f"{t}__SA" for t in grids.PAPER_TABLE_TASKS]  # SA everywhere first
     assert names[4:8] == [f"{t}__2A-Sh-Decent" for t in grids.PAPER_TABLE_TASKS]
     assert "20,480,000" in fresh  # 10 seeds x 1,024,000 env steps x 2 racers
-    assert "Cells done: 2 of the grid's 2." in (folder / "report.md").read_text()
+    report_md = (folder / "report.md").read_text()
+    assert "Cells done: 2 of the grid's 2." in report_md
+    assert "## Statistics" in report_md and "2A-Sh-Decent-Comp | 2A-Sh-Decent | env steps" in report_md

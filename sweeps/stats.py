@@ -1,0 +1,168 @@
+"""Does competition help? Statistics of a grid's cells, from their committed records.
+
+For every finished cell with competition (`...-Comp`) and each of its controls that finished (the
+same variant without competition, `...-Decent`/`...-Cent`, and with noise, `...-Noi`):
+mean difference, relative difference, Welch's t-test p-value and a bootstrap 95 % CI of the
+difference (scipy), Holm-corrected over the family of all such comparisons (statsmodels). Twice:
+at equal env steps (the final evaluation, as the paper compares) and at equal robot samples
+(each seed's curve read at the SA cell's robot samples, so that N racers do not win by seeing N
+times the data), where the Comp cell is also compared with SA. Across tasks: the IQM of returns
+normalised by the task's SA mean, with stratified bootstrap CIs (rliable, Agarwal et al. 2021).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+from scipy import stats as sps
+from statsmodels.stats.multitest import multipletests
+from tabulate import tabulate
+
+from sweeps.variants import parse
+
+CONFIDENCE = 0.95
+BOOTSTRAP_RESAMPLES = 10_000
+BOOTSTRAP_SEED = 0  # the CIs are reproducible from the records
+ALPHA = 0.05
+CONTROLS = {"none": "no competition", "noise": "noise"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Comparison:
+    task: str
+    treatment: str
+    control: str
+    basis: str  # "env steps" (final evaluations) or "robot samples" (curves at the SA's samples)
+    at: int  # env steps or robot samples where the two are compared
+    treatment_mean: float
+    control_mean: float
+    difference: float
+    relative: float  # difference / |control mean|
+    ci_low: float
+    ci_high: float
+    p_value: float  # Welch's t-test, two-sided
+    p_holm: float = float("nan")  # Holm-corrected over the comparisons of the same basis
+
+
+def evaluations(folder: str) -> list[dict]:
+    with open(os.path.join(folder, "evals.jsonl")) as f:
+        return [json.loads(line) for line in f]
+
+
+def seed_returns(folder: str, robot_samples: int | None = None) -> np.ndarray:
+    """[S] each seed's evaluation return: its last one, or its curve read (linearly between
+    evaluations, from 0 samples at the first one's return) at `robot_samples`."""
+    records = evaluations(folder)
+    seeds = sorted({r["seed"] for r in records})
+    if robot_samples is None:
+        last = max(r["update"] for r in records)
+        by_seed = {r["seed"]: r["eval_return"] for r in records if r["update"] == last}
+        return np.array([by_seed[s] for s in seeds])
+    out = []
+    for s in seeds:
+        mine = sorted((r for r in records if r["seed"] == s), key=lambda r: r["update"])
+        x, y = [r["robot_samples"] for r in mine], [r["eval_return"] for r in mine]
+        if robot_samples > x[-1]:
+            raise ValueError(f"{folder} ends at {x[-1]:,} robot samples, before {robot_samples:,}")
+        out.append(np.interp(robot_samples, x, y))
+    return np.array(out)
+
+
+def compare(treatment: np.ndarray, control: np.ndarray) -> dict:
+    """Mean difference, relative difference, bootstrap CI and Welch's p of two samples of seeds."""
+    diff = float(treatment.mean() - control.mean())
+    ci = sps.bootstrap((treatment, control), lambda a, b, axis: a.mean(axis) - b.mean(axis),
+                       n_resamples=BOOTSTRAP_RESAMPLES, confidence_level=CONFIDENCE, method="percentile",
+                       rng=np.random.default_rng(BOOTSTRAP_SEED)).confidence_interval
+    p = float(sps.ttest_ind(treatment, control, equal_var=False).pvalue)
+    return dict(treatment_mean=float(treatment.mean()), control_mean=float(control.mean()), difference=diff,
+                relative=diff / abs(float(control.mean())) if control.mean() else float("nan"),
+                ci_low=float(ci.low), ci_high=float(ci.high), p_value=p)
+
+
+def holm(comparisons: list[Comparison]) -> list[Comparison]:
+    """The same comparisons with `p_holm`, corrected within each basis."""
+    out = list(comparisons)
+    for basis in {c.basis for c in comparisons}:
+        idx = [i for i, c in enumerate(comparisons) if c.basis == basis]
+        corrected = multipletests([comparisons[i].p_value for i in idx], alpha=ALPHA, method="holm")[1]
+        for i, p in zip(idx, corrected):
+            out[i] = dataclasses.replace(comparisons[i], p_holm=float(p))
+    return out
+
+
+def _pairs(finals: list[dict]) -> list[tuple[dict, dict]]:
+    """(Comp cell, control cell) of every finished Comp cell and each finished control."""
+    by_name = {(f["task"], f["variant"]): f for f in finals}
+    pairs = []
+    for f in finals:
+        v = parse(f["variant"])
+        if v.competition != "relative":
+            continue
+        for mode in CONTROLS:
+            control = by_name.get((f["task"], dataclasses.replace(v, competition=mode).name))
+            if control:
+                pairs.append((f, control))
+    return pairs
+
+
+def comparisons(out: str, finals: list[dict]) -> list[Comparison]:
+    """Every comparison of the grid in `out` (its finished cells `finals`), Holm-corrected."""
+    folder = lambda f: os.path.join(out, f"{f['task']}__{f['variant']}")  # noqa: E731
+    sa = {f["task"]: f for f in finals if f["variant"] == "SA"}
+    found = []
+    for treat, ctrl in _pairs(finals):
+        found.append(Comparison(treat["task"], treat["variant"], ctrl["variant"], "env steps", treat["env_steps"],
+                                **compare(seed_returns(folder(treat)), seed_returns(folder(ctrl)))))
+        if treat["task"] not in sa:
+            continue
+        at = sa[treat["task"]]["robot_samples"]
+        for other in (ctrl, sa[treat["task"]]):  # Comp vs SA comes twice (per control): kept once
+            found.append(Comparison(treat["task"], treat["variant"], other["variant"], "robot samples", at,
+                                    **compare(seed_returns(folder(treat), at), seed_returns(folder(other), at))))
+    unique = list({(c.task, c.treatment, c.control, c.basis): c for c in found}.values())
+    return holm(unique)
+
+
+def normalized_iqm(out: str, finals: list[dict]) -> dict[str, tuple[float, float, float]]:
+    """{variant: (IQM, CI low, CI high)} of final returns / the task's SA mean, over every task
+    that has both the variant and SA, seeds stratified by task (rliable); variants whose tasks
+    have unequal seed counts are left out."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    sa = {f["task"]: f["eval_return_mean"] for f in finals if f["variant"] == "SA"}
+    scores = {}
+    for variant in dict.fromkeys(f["variant"] for f in finals):
+        cells = [f for f in finals if f["variant"] == variant and f["task"] in sa]
+        runs = [seed_returns(os.path.join(out, f"{f['task']}__{variant}")) / sa[f["task"]] for f in cells]
+        if cells and len({len(r) for r in runs}) == 1:
+            scores[variant] = np.stack(runs, axis=1)  # [seeds, tasks]
+    if not scores:
+        return {}
+    point, ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]),
+                                           reps=BOOTSTRAP_RESAMPLES, confidence_interval_size=CONFIDENCE)
+    return {v: (float(point[v][0]), float(ci[v][0, 0]), float(ci[v][1, 0])) for v in scores}
+
+
+def stats_markdown(out: str, finals: list[dict]) -> str:
+    """The grid's statistics as markdown (empty when it has nothing to compare)."""
+    found, iqm = comparisons(out, finals), normalized_iqm(out, finals)
+    parts = []
+    if found:
+        rows = [[c.task.removeprefix("Multi"), c.treatment, c.control, c.basis, f"{c.at:,}",
+                 f"{c.treatment_mean:.0f}", f"{c.control_mean:.0f}", f"{c.difference:+.0f}",
+                 f"{100 * c.relative:+.1f} %", f"[{c.ci_low:+.0f}, {c.ci_high:+.0f}]", f"{c.p_value:.3g}",
+                 f"{c.p_holm:.3g}" + (" *" if c.p_holm < ALPHA else "")] for c in found]
+        parts.append(tabulate(rows, ["task", "treatment", "control", "compared at equal", "at", "treatment",
+                                     "control", "difference", "relative", f"{CONFIDENCE:.0%} CI", "p (Welch)",
+                                     "p (Holm)"], tablefmt="github"))
+    if iqm:
+        rows = [[v, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]"] for v, (m, lo, hi) in iqm.items()]
+        parts.append("IQM over tasks and seeds of the final return / the task's SA mean:\n\n"
+                     + tabulate(rows, ["variant", "IQM", f"{CONFIDENCE:.0%} CI (stratified bootstrap)"],
+                                tablefmt="github"))
+    return "\n\n".join(parts)

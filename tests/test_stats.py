@@ -1,0 +1,82 @@
+"""The grid statistics on synthetic records whose answers are known."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from sweeps import stats
+
+SEEDS, UPDATES, STEPS_PER_UPDATE = 6, 4, 1000
+
+
+def _cell(root, task, variant, racers, finals, slope=1.0):
+    """A cell whose seed s evaluates to finals[s] * (update / UPDATES) ** slope after each update."""
+    folder = root / f"{task}__{variant}"
+    folder.mkdir()
+    lines = []
+    for u in range(1, UPDATES + 1):
+        for s, final in enumerate(finals):
+            lines.append(json.dumps(dict(update=u, seed=s, env_steps=u * STEPS_PER_UPDATE,
+                                         robot_samples=u * STEPS_PER_UPDATE * racers,
+                                         eval_return=final * (u / UPDATES) ** slope)))
+    (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
+    return dict(task=task, variant=variant, num_racers=racers, eval_return_mean=float(np.mean(finals)),
+                env_steps=UPDATES * STEPS_PER_UPDATE, robot_samples=UPDATES * STEPS_PER_UPDATE * racers)
+
+
+@pytest.fixture()
+def grid(tmp_path):
+    rng = np.random.default_rng(0)
+    draws = {name: rng.normal(mean, 50, SEEDS) for name, mean in
+             [("SA", 1000), ("2A-Sh-Decent", 1000), ("2A-Sh-Decent-Comp", 1500), ("2A-Sh-Decent-Noi", 1010)]}
+    racers = {"SA": 1}
+    finals = [_cell(tmp_path, "MultiHopper", v, racers.get(v, 2), d) for v, d in draws.items()]
+    return tmp_path, finals, draws
+
+
+def test_curves_are_read_at_equal_robot_samples(grid):
+    root, _, draws = grid
+    # the 2-racer cell reaches the SA's 4000 robot samples at update 2: half its final return
+    at_sa = stats.seed_returns(str(root / "MultiHopper__2A-Sh-Decent-Comp"), robot_samples=4000)
+    np.testing.assert_allclose(at_sa, draws["2A-Sh-Decent-Comp"] / 2)
+    between = stats.seed_returns(str(root / "MultiHopper__2A-Sh-Decent-Comp"), robot_samples=5000)
+    np.testing.assert_allclose(between, draws["2A-Sh-Decent-Comp"] * 0.625)  # between 0.5 and 0.75
+    with pytest.raises(ValueError, match="ends at 4,000 robot samples, before 9,000"):
+        stats.seed_returns(str(root / "MultiHopper__SA"), robot_samples=9000)
+
+
+def test_comparisons_match_scipy_and_holm_orders_the_family(grid):
+    root, finals, draws = grid
+    found = {(c.treatment, c.control, c.basis): c for c in stats.comparisons(str(root), finals)}
+    assert set(found) == {("2A-Sh-Decent-Comp", "2A-Sh-Decent", "env steps"),
+                          ("2A-Sh-Decent-Comp", "2A-Sh-Decent-Noi", "env steps"),
+                          ("2A-Sh-Decent-Comp", "2A-Sh-Decent", "robot samples"),
+                          ("2A-Sh-Decent-Comp", "2A-Sh-Decent-Noi", "robot samples"),
+                          ("2A-Sh-Decent-Comp", "SA", "robot samples")}
+    comp, decent = draws["2A-Sh-Decent-Comp"], draws["2A-Sh-Decent"]
+    c = found[("2A-Sh-Decent-Comp", "2A-Sh-Decent", "env steps")]
+    assert c.difference == pytest.approx(comp.mean() - decent.mean())
+    assert c.relative == pytest.approx((comp.mean() - decent.mean()) / decent.mean())
+    assert c.p_value == pytest.approx(sps.ttest_ind(comp, decent, equal_var=False).pvalue)
+    assert c.ci_low < c.difference < c.ci_high and c.ci_low > 0  # 500 apart at std 50: clear
+    # at equal robot samples Comp has seen half its data: 750 against SA's 1000
+    vs_sa = found[("2A-Sh-Decent-Comp", "SA", "robot samples")]
+    assert vs_sa.at == 4000 and vs_sa.difference < 0
+    env = sorted((c for c in found.values() if c.basis == "env steps"), key=lambda c: c.p_value)
+    m = len(env)  # Holm: the smallest p times m, the next times m - 1, monotone, at most 1
+    assert env[0].p_holm == pytest.approx(min(1.0, m * env[0].p_value))
+    assert env[1].p_holm == pytest.approx(min(1.0, max(env[0].p_holm, (m - 1) * env[1].p_value)))
+
+
+def test_normalized_iqm_is_one_for_sa_and_above_for_a_better_variant(grid):
+    root, finals, _ = grid
+    iqm = stats.normalized_iqm(str(root), finals)
+    m, lo, hi = iqm["SA"]
+    assert lo <= m <= hi and m == pytest.approx(1.0, abs=0.05)
+    assert iqm["2A-Sh-Decent-Comp"][1] > iqm["SA"][2]  # CIs apart
+    text = stats.stats_markdown(str(root), finals)
+    assert "p (Holm)" in text and "IQM" in text and "2A-Sh-Decent-Comp" in text
