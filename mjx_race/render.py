@@ -1,19 +1,18 @@
-"""Race videos: `python -m mjx_race.render [CHECKPOINT_OR_RUN_DIR] [--task T] [--racers N] [--steps 1000]
-[--out race.mp4]`.
+"""Race videos: `python -m mjx_race.render [--task T] [--racers N] [--steps 1000] [--out race.mp4]`.
 
-Rolls out a trained policy (or random actions, without a checkpoint) in the N-racer world, then
-draws every racer in its lane of one scene (the `shared` layout's model), each robot in its own
+Rolls out a policy (any callable of observations; random actions from the command line) in the
+N-racer world, then draws every racer in its lane of one scene (the `shared` layout's model), each robot in its own
 colour, the camera following the leader, each racer's rank and distance written in, to MP4 and
 GIF. Headless: MuJoCo's EGL backend (a GPU, or Mesa's software EGL on a CPU) unless MUJOCO_GL
 names another (`osmesa`, with Debian's libosmesa6); `mjx_race/__init__.py` sets the default
-before MuJoCo is imported.
+before MuJoCo is imported. A trained cell's race: `python -m sweeps.render CELL` (the layer that
+knows checkpoints).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import os
 import warnings
@@ -27,6 +26,7 @@ from PIL import Image, ImageDraw, ImageFont
 import mjx_race
 from mjx_race import env as env_lib
 from mjx_race import physics, xla_log
+from mjx_race.atomic import atomic_path, temporary_path
 
 LANE_COLORS = (  # RGBA of racer k, chosen apart from the floor's blue-grey and the sky
     (0.90, 0.15, 0.15, 1.0), (0.15, 0.75, 0.20, 1.0), (0.95, 0.60, 0.05, 1.0), (0.70, 0.20, 0.85, 1.0),
@@ -195,7 +195,7 @@ def _write_videos(frames, paths: list[str], fps: float) -> None:
     writers, gif_frames = {}, []
     for path in paths:
         if path.endswith(".mp4"):
-            writers[path] = imageio.get_writer(_tmp(path), fps=fps, codec="libx264",
+            writers[path] = imageio.get_writer(temporary_path(path), fps=fps, codec="libx264",
                                                macro_block_size=2, ffmpeg_log_level="error")
     for frame in frames:
         for writer in writers.values():
@@ -204,21 +204,16 @@ def _write_videos(frames, paths: list[str], fps: float) -> None:
             gif_frames.append(frame)
     for path, writer in writers.items():
         writer.close()
-        os.replace(_tmp(path), path)
+        os.replace(temporary_path(path), path)
     for path in paths:
         if path.endswith(".gif"):
             w = min(GIF_WIDTH, gif_frames[0].shape[1])
             small = [Image.fromarray(f).resize((w, w * f.shape[0] // f.shape[1])) for f in gif_frames]
-            small[0].save(_tmp(path), save_all=True, append_images=small[1:], duration=int(1000 / fps), loop=0)
-            os.replace(_tmp(path), path)
+            with atomic_path(path) as tmp:
+                small[0].save(tmp, save_all=True, append_images=small[1:], duration=int(1000 / fps), loop=0)
     unknown = [p for p in paths if not p.endswith((".mp4", ".gif"))]
     if unknown:
         raise ValueError(f"unknown video format of {unknown}; allowed: .mp4, .gif")
-
-
-def _tmp(path: str) -> str:
-    stem, ext = os.path.splitext(path)
-    return f"{stem}.tmp{ext}"
 
 
 def render_trajectory(traj: Trajectory, task: env_lib.TaskConfig, paths: list[str], width: int = 640,
@@ -242,51 +237,16 @@ def render_trajectory(traj: Trajectory, task: env_lib.TaskConfig, paths: list[st
     return dict(frames=len(times), fps=fps, num_racers=num_racers, size=(width, height))
 
 
-def load_policy(source: str, seed_index: int | None = None):
-    """(env, policy, description) of a checkpoint, a checkpoint folder or a sweep cell's folder;
-    the seed is `seed_index`, else the best final evaluation in the cell's evals.jsonl, else 0."""
-    from ppo import checkpoint
-    from ppo.evaluate import policy_action
-
-    trainer, state, meta = checkpoint.load(source)
-    if "seeds" in meta:
-        index = _best_seed(source) if seed_index is None else seed_index
-        if not 0 <= index < meta["seeds"]:
-            raise ValueError(f"seed index {index} out of range: the checkpoint holds {meta['seeds']} seeds")
-        state = jax.tree.map(lambda x: x[index], state)
-        label = f"seed {index}"
-    else:
-        label = "single run"
-    policy = lambda obs: policy_action(trainer, state, obs)  # noqa: E731
-    env = meta["env"]
-    return trainer.env, policy, f"{env['task']} {env['competition']}, {label}, update {meta['update']}"
-
-
-def _best_seed(source: str) -> int:
-    evals = os.path.join(source, "evals.jsonl")
-    if not os.path.exists(evals):
-        return 0
-    with open(evals) as f:
-        records = [json.loads(line) for line in f]
-    last = max(r["update"] for r in records)
-    return max((r for r in records if r["update"] == last), key=lambda r: r["eval_return"])["seed"]
-
-
-def render_race(source: str | None = None, task: str | None = None, num_racers: int | None = None,
-                steps: int = 1000, out: str = "race.mp4", gif: bool = True, width: int = 640,
-                height: int = 360, seed: int = 0, seed_index: int | None = None) -> dict:
-    """Rolls out and renders a race; returns the paths written and the render's numbers."""
+def render_race(env: env_lib.RaceEnv | None = None, policy=None, steps: int = 1000, out: str = "race.mp4",
+                gif: bool = True, width: int = 640, height: int = 360, seed: int = 0,
+                title: str | None = None) -> dict:
+    """Rolls out a race of `env` (default a 3-racer MultiHopper) under `policy(obs [N, D]) ->
+    action [N, A]` (random actions when None) and renders it; returns the paths and numbers."""
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     require_gl_backend()
-    if source is None:
-        env, policy = env_lib.make(task or "MultiHopper", 3 if num_racers is None else num_racers), None
-        title = f"{env.task_name} random actions"
-    else:
-        env, policy, title = load_policy(source, seed_index)
-        for name, asked, have in (("task", task, env.task_name), ("racers", num_racers, env.num_racers)):
-            if asked is not None and asked != have:
-                raise ValueError(f"--{name} {asked!r} does not match the checkpoint's {have!r}")
+    env = env if env is not None else env_lib.make("MultiHopper", 3)
+    title = title if title is not None else f"{env.task_name} random actions"
     traj = rollout(env, jax.random.PRNGKey(seed), steps, policy)
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     paths = [out] + ([os.path.splitext(out)[0] + ".gif"] if gif and not out.endswith(".gif") else [])
@@ -294,27 +254,33 @@ def render_race(source: str | None = None, task: str | None = None, num_racers: 
     return dict(info, paths=paths, steps=len(traj.qpos))
 
 
-def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m mjx_race.render", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("source", nargs="?", default=None,
-                        help="checkpoint, checkpoint folder or sweep cell folder; random actions if omitted")
-    parser.add_argument("--task", default=None, help="task of a random race (default MultiHopper)")
-    parser.add_argument("--racers", type=int, default=None, help="racers of a random race (default 3)")
+def video_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options every race-video command takes (this one and `python -m sweeps.render`)."""
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--out", default="race.mp4", help=".mp4 (a .gif is written beside it) or .gif")
     parser.add_argument("--no-gif", action="store_true")
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=360)
     parser.add_argument("--seed", type=int, default=0, help="key of the rollout")
-    parser.add_argument("--seed-index", type=int, default=None, help="which trained seed (default: best)")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def report(info: dict) -> None:
+    print(f"{info['steps']} steps, {info['frames']} frames at {info['fps']:.0f} fps: {', '.join(info['paths'])}")
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(prog="python -m mjx_race.render", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="MultiHopper", help=f"one of {list(mjx_race.TASKS)}")
+    parser.add_argument("--racers", type=int, default=3)
+    args = video_arguments(parser).parse_args(argv)
     try:
-        info = render_race(args.source, args.task, args.racers, args.steps, args.out, not args.no_gif,
-                           args.width, args.height, args.seed, args.seed_index)
+        env = env_lib.make(args.task, args.racers)
+        info = render_race(env, None, args.steps, args.out, not args.no_gif, args.width, args.height, args.seed)
     except (FileNotFoundError, ValueError, RuntimeError) as err:  # a bad argument or no OpenGL
         raise SystemExit(f"python -m mjx_race.render: {err}") from err
-    print(f"{info['steps']} steps, {info['frames']} frames at {info['fps']:.0f} fps: {', '.join(info['paths'])}")
+    report(info)
     return info
 
 

@@ -21,6 +21,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from mjx_race.atomic import write_atomic
 from ppo.config import PPOConfig
 from ppo.train import TrainState
 
@@ -56,14 +57,6 @@ def save(directory: str, state: TrainState, cfg: PPOConfig, step: int | None = N
         for old in _complete(directory)[:-keep]:
             shutil.rmtree(os.path.join(directory, old), ignore_errors=True)
     return path
-
-
-def write_atomic(path: str, text: str) -> None:
-    """Writes `text` to a temporary name, then renames it: readers see the old file or the new."""
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
 
 
 def latest(directory: str) -> str | None:
@@ -265,8 +258,7 @@ def _key(path) -> str:
 def load_config(path: str) -> PPOConfig:
     with open(os.path.join(path, CONFIG_FILE)) as f:
         raw = json.load(f)["config"]
-    raw["hidden_sizes"] = tuple(raw["hidden_sizes"])
-    return PPOConfig(**raw)
+    return PPOConfig.from_dict(raw)
 
 
 def resolve(path: str) -> str:

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal, get_args
 
-POLICY_SHARING = ("shared", "separate")
-CRITIC_INPUTS = ("local", "global")
-DISTRIBUTIONS = ("gaussian", "beta")
+PolicySharing = Literal["shared", "separate"]
+CriticInput = Literal["local", "global"]
+Distribution = Literal["gaussian", "beta"]
+POLICY_SHARING: tuple[str, ...] = get_args(PolicySharing)
+CRITIC_INPUTS: tuple[str, ...] = get_args(CriticInput)
+DISTRIBUTIONS: tuple[str, ...] = get_args(Distribution)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -15,7 +19,7 @@ class PPOConfig:
 
     hidden_sizes: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the actor and of the critic (tanh activations)."""
-    distribution: str = "gaussian"
+    distribution: Distribution = "gaussian"
     """`gaussian` (learned state-independent log-std) or `beta` (for box action spaces)."""
     init_log_std: float = 0.0
     """Initial log standard deviation of the Gaussian policy."""
@@ -52,9 +56,9 @@ class PPOConfig:
     """Race worlds stepped in parallel per seed (W)."""
     total_env_steps: int = 30_000_000
     """Environment steps of a run (world steps, not robot samples)."""
-    policy_sharing: str = "shared"
+    policy_sharing: PolicySharing = "shared"
     """`shared`: one actor-critic and one batch for all racers; `separate`: one per racer."""
-    critic_input: str = "local"
+    critic_input: CriticInput = "local"
     """`local`: the critic sees the racer's own obs; `global`: its own then its rivals' obs."""
     eval_episodes: int = 4
     """Deterministic evaluation episodes (single-racer env) per evaluation."""
@@ -105,6 +109,11 @@ class PPOConfig:
                 f"samples (rollout_length x num_worlds x racers per agent)"
             )
         self._check_total()
+
+    @classmethod
+    def from_dict(cls, raw: dict) -> "PPOConfig":
+        """The config of a JSON record (`dataclasses.asdict` of one): lists back to tuples."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
 
     def replace(self, **changes) -> "PPOConfig":
         """A copy with `changes`; an unknown field is an error listing the fields."""

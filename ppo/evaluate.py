@@ -19,7 +19,7 @@ def policy_action(trainer: Trainer, state: TrainState, obs: jax.Array, first_onl
     """
     pick = (lambda t: jax.tree.map(lambda x: x[:1], t)) if first_only and trainer.separate else (lambda t: t)
     actor, normalizer = pick(state.actor), pick(state.normalizer)
-    head = trainer.per_racer(trainer.actor_net.apply, actor, trainer._normalize(normalizer, obs))
+    head = trainer.per_racer(trainer.actor_net.apply, actor, trainer.normalize(normalizer, obs))
     return networks.mode(trainer.cfg.distribution, head, trainer.env.action_low, trainer.env.action_high)
 
 

@@ -116,7 +116,9 @@ class Trainer:
     def _value(self, critic, critic_obs):
         return self.per_racer(lambda p, o: self.critic_net.apply(p, o), critic, critic_obs)
 
-    def _normalize(self, normalizer, obs):
+    def normalize(self, normalizer, obs):
+        """Observations [..., N, D] as the policy sees them (the running normaliser, per racer
+        when `separate`)."""
         if not self.cfg.normalize_obs:
             return obs
         return self.per_racer(lambda nz, o: nz(o), normalizer, obs)
@@ -157,7 +159,7 @@ class Trainer:
 
         def step(carry, key):
             env_state = carry
-            obs = self._normalize(state.normalizer, env_state.obs)
+            obs = self.normalize(state.normalizer, env_state.obs)
             head = self._head(state.actor, obs)
             action, log_prob = self._dist(head).sample_and_log_prob(seed=key)
             value = self._value(state.critic, self.critic_obs(obs))
@@ -179,7 +181,7 @@ class Trainer:
         """The rollout `out` with advantages and value targets of `reward` [T, W, N] (its own,
         or scaled)."""
         c = self.cfg
-        final = self._normalize(state.normalizer, out["final_obs"])
+        final = self.normalize(state.normalizer, out["final_obs"])
         next_value = self._value(state.critic, self.critic_obs(final))
         adv, target = gae(reward, out["value"], next_value, out["terminated"], _episode_end(out),
                           out["active"], c.gamma, c.gae_lambda)

@@ -23,8 +23,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ppo import checkpoint
-from ppo.checkpoint import write_atomic
+from mjx_race.atomic import write_atomic
 from ppo.evaluate import policy_action
+from sweeps.records import final_evaluations
 
 GYM_EPISODES = 10
 """Episodes per seed: the Gymnasium env's own reset noise, reset seeds 0..E-1 for every policy."""
@@ -102,12 +103,9 @@ def _cached(folder: str, update: int, episodes: int) -> dict | None:
 
 
 def _own_evaluation(folder: str) -> tuple[int, list[float]]:
-    """The cell's last evaluated update and every seed's evaluation return there (evals.jsonl)."""
-    with open(os.path.join(folder, "evals.jsonl")) as f:
-        records = [json.loads(line) for line in f]
-    update = max(r["update"] for r in records)
-    by_seed = {r["seed"]: r["eval_return"] for r in records if r["update"] == update}
-    return update, [by_seed[s] for s in sorted(by_seed)]
+    """The cell's last evaluated update and every seed's evaluation return there."""
+    update, finals = final_evaluations(folder)
+    return update, [r["eval_return"] for r in finals]
 
 
 def main(argv=None) -> list[dict]:

@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from tabulate import tabulate  # noqa: E402
 
-from ppo.checkpoint import write_atomic  # noqa: E402
+from mjx_race.atomic import atomic_path, write_atomic  # noqa: E402
 from sweeps.gym_eval import GYM_EPISODES  # noqa: E402
 
 PAPER_TABLE = os.path.join(os.path.dirname(__file__), "paper_table.csv")
@@ -97,9 +97,9 @@ def plot_curves(out: str, task: str, curves: dict) -> list[str]:
         ax.legend()
         fig.tight_layout()
         path = os.path.join(out, f"curves_{task}_{x_key}.png")
-        fig.savefig(path + ".tmp.png", dpi=100)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=100)
         plt.close(fig)
-        os.replace(path + ".tmp.png", path)
         paths.append(path)
     return paths
 
@@ -129,15 +129,14 @@ def proposed_cell(finals: list[dict], task: str) -> dict | None:
 
 def race_gif(out: str, final: dict) -> str:
     """A GIF of the best seed of `final`'s cell racing its rivals: its path, or why there is none."""
-    from mjx_race import render
+    from sweeps.render import render_cell  # MuJoCo's renderer: imported where a video is made
 
     path = os.path.join(out, f"race_{final['task']}__{final['variant']}.gif")
     cell = os.path.join(out, f"{final['task']}__{final['variant']}")
     if os.path.exists(path) and os.path.getmtime(path) >= os.path.getmtime(os.path.join(cell, "final.json")):
         return path  # made from this very run of the cell
     try:
-        render.render_race(cell, steps=VIDEO_STEPS,
-                           out=path, gif=False, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
+        render_cell(cell, steps=VIDEO_STEPS, out=path, gif=False, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
     except RuntimeError as err:  # no OpenGL here: the report says so instead of failing the grid
         return f"no video: {err}"
     return path

@@ -24,7 +24,7 @@ import numpy as np
 import mjx_race
 import ppo
 from ppo import checkpoint
-from ppo.checkpoint import write_atomic
+from mjx_race.atomic import write_atomic
 from ppo.loop import program_devices
 from sweeps.grids import BETA_TASKS, Budget
 from sweeps.variants import Variant

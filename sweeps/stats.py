@@ -13,7 +13,6 @@ normalised by the task's SA mean, with stratified bootstrap CIs (rliable, Agarwa
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 
 import numpy as np
@@ -21,6 +20,7 @@ from scipy import stats as sps
 from statsmodels.stats.multitest import multipletests
 from tabulate import tabulate
 
+from sweeps.records import evaluations, final_evaluations
 from sweeps.variants import parse
 
 CONFIDENCE = 0.95
@@ -47,20 +47,13 @@ class Comparison:
     p_holm: float = float("nan")  # Holm-corrected over the comparisons of the same basis
 
 
-def evaluations(folder: str) -> list[dict]:
-    with open(os.path.join(folder, "evals.jsonl")) as f:
-        return [json.loads(line) for line in f]
-
-
 def seed_returns(folder: str, robot_samples: int | None = None) -> np.ndarray:
     """[S] each seed's evaluation return: its last one, or its curve read (linearly between
     evaluations, from 0 samples at the first one's return) at `robot_samples`."""
+    if robot_samples is None:
+        return np.array([r["eval_return"] for r in final_evaluations(folder)[1]])
     records = evaluations(folder)
     seeds = sorted({r["seed"] for r in records})
-    if robot_samples is None:
-        last = max(r["update"] for r in records)
-        by_seed = {r["seed"]: r["eval_return"] for r in records if r["update"] == last}
-        return np.array([by_seed[s] for s in seeds])
     out = []
     for s in seeds:
         mine = sorted((r for r in records if r["seed"] == s), key=lambda r: r["update"])

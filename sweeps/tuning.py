@@ -16,8 +16,9 @@ import os
 
 from tabulate import tabulate
 
-from ppo.checkpoint import write_atomic
+from mjx_race.atomic import write_atomic
 from ppo.config import CPU_1M
+from sweeps.records import final_evaluations
 
 TUNING_ROOT = os.path.join("results", "tuning")
 
@@ -35,10 +36,7 @@ def finished_cells(root: str) -> list[dict]:
 
 
 def _final_returns(folder: str) -> list[float]:
-    with open(os.path.join(folder, "evals.jsonl")) as f:
-        records = [json.loads(line) for line in f]
-    last = max(r["update"] for r in records)
-    return [r["eval_return"] for r in sorted(records, key=lambda r: r["seed"]) if r["update"] == last]
+    return [r["eval_return"] for r in final_evaluations(folder)[1]]
 
 
 def differences(config: dict) -> str:

@@ -9,6 +9,7 @@ import pytest
 from PIL import Image
 
 from mjx_race import render
+from sweeps import render as sweeps_render
 
 pytestmark = pytest.mark.xdist_group("MultiHopper")  # the Hopper 3-racer world of test_env_tasks
 WIDTH, HEIGHT, STEPS = 160, 120, 20
@@ -41,6 +42,8 @@ def test_render_errors_name_the_bad_value():
     with pytest.raises(ValueError, match="even"):
         render.RaceRenderer(render.env_lib.make("MultiHopper", 1).task, 1, 161, 120)
     with pytest.raises(ValueError, match="steps must be >= 1"):
-        render.render_race(task="MultiHopper", steps=0)
+        render.render_race(steps=0)
     with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
-        render.render_race("/nonexistent/run")
+        sweeps_render.render_cell("/nonexistent/run")
+    with pytest.raises(SystemExit, match="python -m sweeps.render: no complete checkpoint"):
+        sweeps_render.main(["/nonexistent/run"])
