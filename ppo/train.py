@@ -40,6 +40,26 @@ class TrainState:
 
 
 @struct.dataclass
+class Transition:
+    """One rollout step of every world and racer; a rollout stacks them, each field [T, W, N, ...]."""
+
+    raw_obs: jax.Array  # the env's observation, before normalisation
+    obs: jax.Array  # normalised, as the policy saw it
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    terminated: jax.Array  # the racer fell this step: its value after it is zero
+    truncated: jax.Array  # the racer's time ran out: bootstrapped from final_obs
+    active: jax.Array  # the racer raced this step (a sample); a fallen one waits for its world
+    done: jax.Array  # its world ended this step and reset
+    final_obs: jax.Array  # the observation the step led to, before any reset
+    nonfinite: jax.Array  # a non-finite action or physics state put the racer out
+    episode_return: jax.Array  # the racer's episode so far, including this step
+    episode_distance: jax.Array
+
+
+@struct.dataclass
 class Batch:
     """A rollout, each field [T, W, N, ...]."""
 
@@ -155,7 +175,7 @@ class Trainer:
     # ------------------------------------------------------------ rollout
 
     def _rollout(self, state: TrainState):
-        """T steps of W worlds: (new env state, Batch without advantages, per-step info [T, W, N])."""
+        """T steps of W worlds: (new env state, key, the rollout: a Transition [T, W, N, ...])."""
 
         def step(carry, key):
             env_state = carry
@@ -164,12 +184,12 @@ class Trainer:
             action, log_prob = self._dist(head).sample_and_log_prob(seed=key)
             value = self._value(state.critic, self.critic_obs(obs))
             nxt = jax.vmap(self.env.step, axis_name=WORLD_AXIS)(env_state, action)
-            out = dict(raw_obs=env_state.obs, obs=obs, action=action, log_prob=log_prob, value=value,
-                       reward=nxt.reward, terminated=nxt.terminated, truncated=nxt.truncated,
-                       active=nxt.active, done=jnp.broadcast_to(nxt.done[:, None], nxt.active.shape),
-                       final_obs=nxt.final_obs, nonfinite=nxt.nonfinite,
-                       ep_return=nxt.episode.episode_return,
-                       ep_distance=nxt.episode.distance)
+            out = Transition(
+                raw_obs=env_state.obs, obs=obs, action=action, log_prob=log_prob, value=value,
+                reward=nxt.reward, terminated=nxt.terminated, truncated=nxt.truncated, active=nxt.active,
+                done=jnp.broadcast_to(nxt.done[:, None], nxt.active.shape), final_obs=nxt.final_obs,
+                nonfinite=nxt.nonfinite, episode_return=nxt.episode.episode_return,
+                episode_distance=nxt.episode.distance)
             return nxt, out
 
         key, rollout_key = jax.random.split(state.key)
@@ -177,16 +197,16 @@ class Trainer:
         env_state, out = jax.lax.scan(step, state.env_state, keys)
         return env_state, key, out
 
-    def _batch(self, state: TrainState, out: dict, reward: jax.Array) -> Batch:
+    def _batch(self, state: TrainState, out: Transition, reward: jax.Array) -> Batch:
         """The rollout `out` with advantages and value targets of `reward` [T, W, N] (its own,
         or scaled)."""
         c = self.cfg
-        final = self.normalize(state.normalizer, out["final_obs"])
+        final = self.normalize(state.normalizer, out.final_obs)
         next_value = self._value(state.critic, self.critic_obs(final))
-        adv, target = gae(reward, out["value"], next_value, out["terminated"], _episode_end(out),
-                          out["active"], c.gamma, c.gae_lambda)
-        return Batch(out["obs"], self.critic_obs(out["obs"]), out["action"], out["log_prob"],
-                     out["value"], adv, target, out["active"].astype(jnp.float32))
+        adv, target = gae(reward, out.value, next_value, out.terminated, _episode_end(out),
+                          out.active, c.gamma, c.gae_lambda)
+        return Batch(out.obs, self.critic_obs(out.obs), out.action, out.log_prob,
+                     out.value, adv, target, out.active.astype(jnp.float32))
 
     # ------------------------------------------------------------ update
 
@@ -231,11 +251,11 @@ class Trainer:
         env_state, key, out = self._rollout(state)
         return self._learn(state, env_state, key, out)
 
-    def _learn(self, state: TrainState, env_state: RaceState, key: jax.Array, out: dict):
+    def _learn(self, state: TrainState, env_state: RaceState, key: jax.Array, out: Transition):
         """The PPO update on a rollout `out` that led to `env_state`: (new state, metrics)."""
-        scaler, reward = state.reward_scaler, out["reward"]
+        scaler, reward = state.reward_scaler, out.reward
         if self.cfg.normalize_rewards:
-            scaler, reward = scale_rewards(scaler, reward, _episode_end(out), out["active"], self.cfg.gamma)
+            scaler, reward = scale_rewards(scaler, reward, _episode_end(out), out.active, self.cfg.gamma)
         batch = self._batch(state, out, reward)
         key, fit_key = jax.random.split(key)
         flat = jax.tree.map(self.agent_major, batch)
@@ -248,8 +268,8 @@ class Trainer:
     def _update_normalizer(self, normalizer, out):
         if not self.cfg.normalize_obs:
             return normalizer
-        obs = self.agent_major(out["raw_obs"])
-        weight = self.agent_major(out["active"].astype(jnp.float32))
+        obs = self.agent_major(out.raw_obs)
+        weight = self.agent_major(out.active.astype(jnp.float32))
         if self.separate:
             return jax.vmap(networks.Normalizer.update)(normalizer, obs, weight)
         return normalizer.update(obs, weight)
@@ -257,7 +277,7 @@ class Trainer:
     def _metrics(self, state, out, batch: Batch, info: dict) -> dict:
         c, n = self.cfg, self.env.num_racers
         # a racer's episode ends where it falls, is truncated, or its world resets under it
-        ended = ((out["terminated"] | out["truncated"] | out["done"]) & out["active"]).astype(jnp.float32)
+        ended = ((out.terminated | out.truncated | out.done) & out.active).astype(jnp.float32)
         var_t = jnp.var(batch.target, where=batch.weight > 0)
         explained = 1 - jnp.var(batch.target - batch.value, where=batch.weight > 0) / (var_t + 1e-8)
         updates_done = (state.update + 1).astype(jnp.float32)
@@ -265,14 +285,14 @@ class Trainer:
             info,
             explained_variance=explained,
             learning_rate=c.learning_rate * (1 - state.update / c.num_updates) if c.anneal_lr else c.learning_rate,
-            episode_return=losses.weighted_mean(out["ep_return"], ended),
-            episode_distance=losses.weighted_mean(out["ep_distance"], ended),
+            episode_return=losses.weighted_mean(out.episode_return, ended),
+            episode_distance=losses.weighted_mean(out.episode_distance, ended),
             episodes=jnp.sum(ended),
             env_steps=updates_done * c.env_steps_per_update,
             robot_samples=updates_done * c.env_steps_per_update * n,
             active_fraction=jnp.mean(batch.weight),
             # racers put out by a non-finite action, physics state or observation (env.step)
-            nonfinite=jnp.sum(out["nonfinite"]).astype(jnp.float32),
+            nonfinite=jnp.sum(out.nonfinite).astype(jnp.float32),
         )
 
     # ------------------------------------------------------------ whole runs
@@ -287,9 +307,9 @@ class Trainer:
         return jax.lax.scan(lambda s, _: self.update(s), self.init(key), None, length=self.cfg.num_updates)
 
 
-def _episode_end(out: dict) -> jax.Array:
+def _episode_end(out: Transition) -> jax.Array:
     """[T, W, N] a racer's episode ends where it falls, is truncated, or its world resets."""
-    return out["terminated"] | out["truncated"] | out["done"]
+    return out.terminated | out.truncated | out.done
 
 
 def make_train(env: RaceEnv, cfg: PPOConfig) -> Trainer:

@@ -125,10 +125,10 @@ def test_faults_in_a_training_run_never_reach_the_learner(backend):
         assert np.all(np.isfinite(np.asarray(leaf)))
     np.testing.assert_array_equal(metrics["nonfinite"], [2.0] * SEEDS)
     for name in ("raw_obs", "final_obs", "reward", "log_prob", "value"):
-        assert np.all(np.isfinite(np.asarray(out[name]))), name
-    hits = np.argwhere(np.asarray(out["nonfinite"]))  # [seed, t, world, racer]
+        assert np.all(np.isfinite(np.asarray(getattr(out, name)))), name
+    hits = np.argwhere(np.asarray(out.nonfinite))  # [seed, t, world, racer]
     assert {(int(w), int(r)) for _, _, w, r in hits} == {(NAN_WORLD, NAN_RACER), (QVEL_WORLD, QVEL_RACER)}
     if backend == "c":  # the clean run is one more rollout program: on MJX, minutes of compiling
         _, _, clean = jax.jit(jax.vmap(clean_t._rollout))(start)
         for name in ("raw_obs", "action", "reward", "terminated", "active"):
-            np.testing.assert_array_equal(np.asarray(out[name])[:, :, [0, 3]], np.asarray(clean[name])[:, :, [0, 3]])
+            np.testing.assert_array_equal(np.asarray(getattr(out, name))[:, :, [0, 3]], np.asarray(getattr(clean, name))[:, :, [0, 3]])

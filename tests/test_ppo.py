@@ -215,7 +215,7 @@ def test_separate_policies_do_not_leak():
     # Zero racer 1's learning signal: make its transitions inactive (weight 0). Its parameters
     # must not move while racer 0's do.
     env_state, key, out = t._rollout(start)
-    batch = t._batch(start, out, out["reward"])
+    batch = t._batch(start, out, out.reward)
     batch = batch.replace(weight=batch.weight.at[:, :, 1].set(0.0))
     flat = jax.tree.map(t.agent_major, batch)
     assert flat.weight.shape == (2, cfg.rollout_length * cfg.num_worlds)
