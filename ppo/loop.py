@@ -154,22 +154,15 @@ def fit_seeds(
     competition = competition or trainer.env.competition
     state, done, eval_keys = _start(programs, keys, competition, ckpt_dir)
     meta = {"env": {**trainer.env.spec(), "competition": competition}, "seeds": len(keys)}
-    fold = jax.vmap(jax.random.fold_in, in_axes=(0, None))
+    fold = jax.vmap(jax.random.fold_in, in_axes=(0, None))  # each evaluation's keys: by its update
     records = []
     bar = tqdm(total=cfg.num_updates, initial=done, unit="update", desc=desc, leave=desc is None,
                disable=not progress)
     while done < cfg.num_updates:
         k = min(chunk, cfg.num_updates - done)
-        programs.prepare(k)  # compile outside the timed run
-        start = time.perf_counter()
-        state, metrics = jax.block_until_ready(programs.run(state, k))
-        seconds = time.perf_counter() - start
+        state, record = _chunk(programs, state, done, k, fold(eval_keys, done + k))
         done += k
-        evaluation = programs.evaluate(state, fold(eval_keys, done))
-        record = dict(update=done, metrics=jax.tree.map(np.asarray, metrics),
-                      evaluation=jax.tree.map(np.asarray, evaluation),
-                      steps_per_second=len(keys) * k * cfg.env_steps_per_update / seconds,
-                      compile_seconds=programs.compile_seconds - compiled_before)
+        record["compile_seconds"] = programs.compile_seconds - compiled_before
         records.append(record)
         if on_chunk:  # before the checkpoint: a crash between them recomputes, never loses, a record
             on_chunk(record)
@@ -180,6 +173,19 @@ def fit_seeds(
                         eval=f"{np.mean(record['evaluation']['eval_return']):.1f}")
     bar.close()
     return state, records
+
+
+def _chunk(programs: SeedPrograms, state: TrainState, done: int, k: int, eval_keys: jax.Array):
+    """k updates after `done`, then an evaluation: (state, the chunk's record without its
+    compile time). Compilation happens before the timed run."""
+    programs.prepare(k)
+    start = time.perf_counter()
+    state, metrics = jax.block_until_ready(programs.run(state, k))
+    seconds = time.perf_counter() - start
+    evaluation = programs.evaluate(state, eval_keys)
+    rate = programs.num_seeds * k * programs.trainer.cfg.env_steps_per_update / seconds
+    return state, dict(update=done + k, metrics=jax.tree.map(np.asarray, metrics),
+                       evaluation=jax.tree.map(np.asarray, evaluation), steps_per_second=rate)
 
 
 def _start(programs: SeedPrograms, keys: jax.Array, competition: str, ckpt_dir: str | None):

@@ -16,6 +16,7 @@ from tabulate import tabulate  # noqa: E402
 
 from mjx_race.atomic import atomic_path, write_atomic  # noqa: E402
 from sweeps.gym_eval import GYM_EPISODES  # noqa: E402
+from sweeps.records import evaluations  # noqa: E402
 
 PAPER_TABLE = os.path.join(os.path.dirname(__file__), "paper_table.csv")
 PUBLISHED_PPO = os.path.join(os.path.dirname(__file__), "ppo_baselines.csv")
@@ -104,6 +105,13 @@ def plot_curves(out: str, task: str, curves: dict) -> list[str]:
     return paths
 
 
+TABLE_NOTE = (
+    "Final deterministic evaluation return, alone (rivals' part zero), mean ± std over seeds, after "
+    "the env steps shown; beside it the same policies in Gymnasium's own v5 env (`python -m "
+    f"sweeps.gym_eval`, {GYM_EPISODES} episodes per seed) and, in brackets, the share of our return "
+    "they keep there. The paper's numbers are after 30M env steps (50M for Walker2d); published PPO's "
+    "are single-robot PPO after 1M (sources in sweeps/ppo_baselines.csv). Non-finite racers: "
+    "training racers put out by a non-finite action or physics state, over the whole run and all seeds. ")
 STATS_NOTE = ("Each Comp cell against its controls (the same variant without competition, and with "
               "noise), at equal env steps (final evaluations) and at equal robot samples (curves read at "
               "the SA cell's robot samples; Comp against SA too): Welch's t-test, a bootstrap 95 % CI of "
@@ -142,6 +150,21 @@ def race_gif(out: str, final: dict) -> str:
     return path
 
 
+def _races(out: str, finals: list[dict]) -> tuple[list[str], list[str]]:
+    """(GIF paths, markdown paragraphs): a race of each task's best cell of the paper's method."""
+    gifs, races = [], []
+    for task in dict.fromkeys(f["task"] for f in finals):
+        cell = proposed_cell(finals, task)
+        if cell:
+            gif = race_gif(out, cell)
+            ok = gif.endswith(".gif")
+            gifs += [gif] if ok else []
+            shown = f"![race]({os.path.basename(gif)})" if ok else gif
+            races.append(f"**{task}, {cell['variant']}** (best seed; until every racer is out, "
+                         f"at most {VIDEO_STEPS} steps):\n\n{shown}\n")
+    return gifs, races
+
+
 def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = True,
                  cells_done: tuple[int, int] | None = None) -> dict:
     """Writes every output of the grid (`cells_done`: (done, total) of the whole grid, shown);
@@ -151,23 +174,11 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
     write_atomic(os.path.join(out, "table.md"), table + "\n")
     plots = []
     for task in dict.fromkeys(f["task"] for f in finals):
-        curves = {}
-        for f in finals:
-            if f["task"] == task:
-                with open(os.path.join(out, f"{task}__{f['variant']}", "evals.jsonl")) as fh:
-                    curves[f["variant"]] = [json.loads(line) for line in fh]
+        curves = {f["variant"]: evaluations(os.path.join(out, f"{task}__{f['variant']}"))
+                  for f in finals if f["task"] == task}
         plots += plot_curves(out, task, curves)
     links = "\n".join(f"![{os.path.basename(p)}]({os.path.basename(p)})" for p in plots)
-    gifs, races = [], []
-    for task in dict.fromkeys(f["task"] for f in finals):
-        cell = proposed_cell(finals, task) if videos else None
-        if cell:
-            gif = race_gif(out, cell)
-            ok = gif.endswith(".gif")
-            gifs += [gif] if ok else []
-            shown = f"![race]({os.path.basename(gif)})" if ok else gif
-            races.append(f"**{task}, {cell['variant']}** (best seed; until every racer is out, "
-                         f"at most {VIDEO_STEPS} steps):\n\n{shown}\n")
+    gifs, races = _races(out, finals) if videos else ([], [])
     race_md = "\n## Races\n\n" + "\n".join(races) if races else ""
     from sweeps import stats  # scipy, statsmodels, rliable: imported where a report is written
 
@@ -175,14 +186,7 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
     write_atomic(os.path.join(out, "stats.md"), numbers + "\n")
     stats_md = (f"\n## Statistics\n\n{STATS_NOTE}\n\n{numbers}\n" if numbers else "")
     progress = f"Cells done: {cells_done[0]} of the grid's {cells_done[1]}. " if cells_done else ""
-    report = (f"# Grid `{grid_name}`\n\n{progress}Final deterministic evaluation return, alone (rivals' part "
-              f"zero), mean ± std over seeds, after the env steps shown; beside it the same policies "
-              f"in Gymnasium's own v5 env (`python -m sweeps.gym_eval`, {GYM_EPISODES} episodes per seed) and, in brackets, "
-              f"the share of our return they keep there. The paper's numbers are "
-              f"after 30M env steps (50M for Walker2d); published PPO's are single-robot PPO after 1M "
-              f"(sources in sweeps/ppo_baselines.csv). Non-finite racers: training racers put out by a "
-              f"non-finite action or physics state, over the whole run and all seeds. "
-              f"[summary.csv](summary.csv)\n\n{table}\n\n"
+    report = (f"# Grid `{grid_name}`\n\n{progress}{TABLE_NOTE}[summary.csv](summary.csv)\n\n{table}\n\n"
               f"## Learning curves\n\n{links}\n{stats_md}{race_md}")
     write_atomic(os.path.join(out, "report.md"), report)
     return {"table": os.path.join(out, "table.md"), "report": os.path.join(out, "report.md"),
