@@ -67,7 +67,26 @@ class _Frames:
             self._renderer = None
 
 
-class RaceParallelEnv(ParallelEnv):
+class _Rendered:
+    """`render()` (an rgb_array frame of the current world) and `close()` of an adapter."""
+
+    RENDER_MODES = ("rgb_array",)
+
+    def _set_rendering(self, render_mode: str | None, size: tuple[int, int]) -> None:
+        if render_mode not in (None, *self.RENDER_MODES):
+            raise ValueError(f"render_mode={render_mode!r}; allowed: {[None, *self.RENDER_MODES]}")
+        self.render_mode, self._frames = render_mode, _Frames(self.race, *size)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array" or self.state is None:
+            return None
+        return self._frames.frame(self.state)
+
+    def close(self) -> None:
+        self._frames.close()
+
+
+class RaceParallelEnv(_Rendered, ParallelEnv):
     """A race of N racers as a PettingZoo `ParallelEnv`: agents `racer_0 .. racer_{N-1}`.
 
     A racer that falls (`terminations`) or runs out of time (`truncations`) leaves `agents`; when
@@ -80,10 +99,8 @@ class RaceParallelEnv(ParallelEnv):
     def __init__(self, task: str = "MultiHopper", num_racers: int = 3, competition: str = "relative",
                  backend: str = "auto", render_mode: str | None = None, size: tuple[int, int] = DEFAULT_SIZE,
                  **options):
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"render_mode={render_mode!r}; allowed: {[None, *self.metadata['render_modes']]}")
         self.race = make(task, num_racers, competition, backend, **options)
-        self.render_mode = render_mode
+        self._set_rendering(render_mode, size)
         self.possible_agents = [f"{AGENT_PREFIX}{i}" for i in range(num_racers)]
         self.agents: list[str] = []
         # one space object per agent, the same one every call (PettingZoo seeds them per agent)
@@ -91,7 +108,6 @@ class RaceParallelEnv(ParallelEnv):
         self._act_spaces = {a: _spaces(self.race)[1] for a in self.possible_agents}
         self._reset, self._step = jax.jit(self.race.reset), jax.jit(_with_outputs(self.race.step))
         self._rng, self.state = np.random.default_rng(), None
-        self._frames = _Frames(self.race, *size)
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self._obs_spaces[agent]
@@ -122,16 +138,9 @@ class RaceParallelEnv(ParallelEnv):
         self.agents = [a for a, i in zip(names, live) if not (term[i] or trunc[i])]
         return out
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array" or self.state is None:
-            return None
-        return self._frames.frame(self.state)
-
-    def close(self) -> None:
-        self._frames.close()
 
 
-class RaceGymEnv(gymnasium.Env):
+class RaceGymEnv(_Rendered, gymnasium.Env):
     """One racer as a Gymnasium `Env`: a race of one (`num_racers=1`), or with `obs_slots=N` the
     evaluation env of an N-racer race (the competitive part zero, as a race-trained policy is
     evaluated alone). After `terminated` or `truncated`, call `reset`."""
@@ -140,15 +149,12 @@ class RaceGymEnv(gymnasium.Env):
 
     def __init__(self, task: str = "MultiHopper", backend: str = "auto", obs_slots: int = 1,
                  render_mode: str | None = None, size: tuple[int, int] = DEFAULT_SIZE, **options):
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"render_mode={render_mode!r}; allowed: {[None, *self.metadata['render_modes']]}")
         self.race = make(task, 1, "none", backend, obs_slots=obs_slots, **options)
         self.observation_space, self.action_space = _spaces(self.race)
-        self.render_mode = render_mode
+        self._set_rendering(render_mode, size)
         self.metadata = {**self.metadata, "render_fps": round(1 / self.race.dt)}
         self._reset, self._step = jax.jit(self.race.reset), jax.jit(_with_outputs(self.race.step))
         self.state = None
-        self._frames = _Frames(self.race, *size)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -160,13 +166,6 @@ class RaceGymEnv(gymnasium.Env):
         final_obs, _, reward, terminated, truncated, _ = jax.device_get(outputs)
         return final_obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), {}
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array" or self.state is None:
-            return None
-        return self._frames.frame(self.state)
-
-    def close(self) -> None:
-        self._frames.close()
 
 
 class RaceVectorEnv(gymnasium.vector.VectorEnv):
