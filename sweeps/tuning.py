@@ -19,6 +19,7 @@ from tabulate import tabulate
 from mjx_race.atomic import write_atomic
 from ppo.config import CPU_1M
 from sweeps.records import final_evaluations
+from sweeps.stats import seed_returns
 
 TUNING_ROOT = os.path.join("results", "tuning")
 
@@ -31,6 +32,9 @@ def finished_cells(root: str) -> list[dict]:
             final = json.load(f)
         final["candidate"] = path.split(os.sep)[-4]
         final["per_seed"] = _final_returns(os.path.dirname(path))
+        # read at the robot samples of a 1M-step SA run: an N-racer race has seen N times more at the end
+        at = min(final["robot_samples"], CPU_1M.total_env_steps)
+        final["at_samples"] = (at, seed_returns(os.path.dirname(path), at))
         out.append(final)
     return out
 
@@ -53,10 +57,12 @@ def differences(config: dict) -> str:
 def tuning_table(cells: list[dict]) -> str:
     rows = [[c["task"].removeprefix("Multi"), c["variant"], c["candidate"], differences(c["config"]),
              f"{c['eval_return_mean']:.0f} ± {c['eval_return_std']:.0f}" if c.get("finite", True) else "failed",
-             ", ".join(f"{r:.0f}" for r in c["per_seed"]), f"{c['env_steps']:,}", f"{c['wall_s']:.0f}"]
+             ", ".join(f"{r:.0f}" for r in c["per_seed"]),
+             f"{c['at_samples'][1].mean():.0f} ± {c['at_samples'][1].std():.0f} at {c['at_samples'][0]:,}",
+             f"{c['env_steps']:,}", f"{c['wall_s']:.0f}"]
             for c in sorted(cells, key=lambda c: (c["task"], c["variant"], c["candidate"]))]
     headers = ["task", "variant", "candidate", "differs from the preset in", "final eval return",
-               "per seed", "env steps", "wall s"]
+               "per seed", "at equal robot samples", "env steps", "wall s"]
     return tabulate(rows, headers, tablefmt="github")
 
 
