@@ -80,3 +80,24 @@ def test_normalized_iqm_is_one_for_sa_and_above_for_a_better_variant(grid):
     assert iqm["2A-Sh-Decent-Comp"][1] > iqm["SA"][2]  # CIs apart
     text = stats.stats_markdown(str(root), finals)
     assert "p (Holm)" in text and "IQM" in text and "2A-Sh-Decent-Comp" in text
+
+
+def test_tuning_table_reads_each_candidates_cells(tmp_path):
+    import dataclasses
+
+    from ppo.config import CPU_1M
+    from sweeps import tuning
+
+    for candidate, finals, config in (("cpu", [3000, 3100], CPU_1M),
+                                      ("gamma", [2000, 2100], CPU_1M.replace(gamma=0.99))):
+        grid = tmp_path / candidate / "table"
+        grid.mkdir(parents=True)
+        final = _cell(grid, "MultiHopper", "SA", 1, finals)
+        final.update(seeds=2, eval_return_std=50.0, wall_s=1.0, finite=True, eval_return_mean=float(np.mean(finals)),
+                     config=json.loads(json.dumps(dataclasses.asdict(config))))
+        (grid / "MultiHopper__SA" / "final.json").write_text(json.dumps(final))
+    table = tuning.main([str(tmp_path)])
+    rows = [line for line in table.splitlines() if "Hopper" in line]
+    assert len(rows) == 2 and "the preset" in rows[0] and "3050 ± 50" in rows[0] and "3000, 3100" in rows[0]
+    assert "gamma=0.99" in rows[1] and "2050" in rows[1]
+    assert (tmp_path / "tuning.md").read_text().count("Hopper") == 2
