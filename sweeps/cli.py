@@ -108,6 +108,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--plan", action="store_true",
                         help="list the cells in run order with their robot samples, what is done and "
                              "the time left; run nothing")
+    parser.add_argument("--report-only", action="store_true",
+                        help="write the report of the cells already finished; train nothing")
     parser.add_argument("--no-video", action="store_true", help="no race GIF in the report")
     parser.add_argument("--no-progress", action="store_true")
     return parser
@@ -162,6 +164,10 @@ def main(argv=None) -> dict:
         text = plan.plan_text(args.grid, cells, out)
         print(text)
         return {"plan": text}
+    if args.report_only:
+        cells = [c for c in cells if plan.cell_status(os.path.join(out, c.name))[0] == "done"]
+        if not cells:
+            raise SystemExit(f"--report-only: no finished cell of grid {args.grid!r} under {out}")
     devices = _setup(args)
     if jax.process_count() > 1 and mjx_race.env.resolve_backend(args.backend) == "c":
         raise SystemExit(f"--backend {args.backend} runs MuJoCo's C engine here, in one process only: "

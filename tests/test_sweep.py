@@ -246,6 +246,8 @@ def test_plan_lists_cells_in_run_order_with_what_is_done(smoke, tmp_path):
     text = cli.main(["smoke", "--out", str(folder.parent), "--plan"])["plan"]
     assert text.startswith("grid smoke: 2 of 2 cells done, about 0.0 h left")
     assert "| MultiHopper__2A-Sh-Decent " in text and "| done " in text
+    with pytest.raises(SystemExit, match="--report-only: no finished cell of grid 'table'"):
+        cli.main(["table", "--out", str(tmp_path), "--report-only"])
     fresh = cli.main(["table", "--out", str(tmp_path), "--plan"])["plan"]
     assert "0 of 40 cells done, about ? left" in fresh
     names = [line.split("|")[1].strip() for line in fresh.splitlines()[4:]]
