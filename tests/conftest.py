@@ -12,7 +12,8 @@ import os
 
 # Two host devices, as `python -m sweep` shards over on a 2-core machine (set before JAX starts);
 # programs not sharded on purpose run on the first.
-os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
+TWO_DEVICES = "--xla_force_host_platform_device_count=2"
+os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TWO_DEVICES}"
 # XLA's persistent cache: a second run of the suite on one machine skips XLA compilation (CI,
 # from a clean clone, starts empty; keys include the program and the jax version).
 os.environ.setdefault(
@@ -76,3 +77,8 @@ def get_compiled():
 def at(states, t):
     """The state at step t of stacked states [T]."""
     return jax.tree.map(lambda x: x[t], states)
+
+
+def pytest_collection_finish(session):
+    """A test module that set XLA_FLAGS at import would change every later test's devices."""
+    assert TWO_DEVICES in os.environ.get("XLA_FLAGS", ""), f"XLA_FLAGS changed at collection: {os.environ.get('XLA_FLAGS')!r}"
