@@ -18,6 +18,7 @@ from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
 from ppo.config import CPU_1M
+from sweeps.grids import BETA_TASKS
 from sweeps.records import final_evaluations
 from sweeps.stats import seed_returns
 
@@ -43,19 +44,18 @@ def _final_returns(folder: str) -> list[float]:
     return [r["eval_return"] for r in final_evaluations(folder)[1]]
 
 
-def differences(config: dict) -> str:
-    """The fields where a run's config differs from the preset's (its `--set` overrides; the
-    cell's own fields, sharing, critic input and distribution, are left out unless overridden)."""
-    preset = json.loads(json.dumps(dataclasses.asdict(CPU_1M)))
+def differences(config: dict, task: str) -> str:
+    """The fields where a run's config differs from what the preset gives its task (its `--set`
+    overrides; the cell's own sharing and critic input are left out)."""
+    expected = CPU_1M.replace(distribution="beta" if task in BETA_TASKS else "gaussian")
+    preset = json.loads(json.dumps(dataclasses.asdict(expected)))
     own = {"policy_sharing", "critic_input", "total_env_steps"}
     diff = {k: v for k, v in config.items() if k not in own and preset.get(k) != v}
-    if config.get("distribution") == "beta":  # the table tasks' Beta is the cell's, not a --set
-        diff.pop("distribution", None)
     return ", ".join(f"{k}={v}" for k, v in sorted(diff.items())) or "the preset"
 
 
 def tuning_table(cells: list[dict]) -> str:
-    rows = [[c["task"].removeprefix("Multi"), c["variant"], c["candidate"], differences(c["config"]),
+    rows = [[c["task"].removeprefix("Multi"), c["variant"], c["candidate"], differences(c["config"], c["task"]),
              f"{c['eval_return_mean']:.0f} ± {c['eval_return_std']:.0f}" if c.get("finite", True) else "failed",
              ", ".join(f"{r:.0f}" for r in c["per_seed"]),
              f"{c['at_samples'][1].mean():.0f} ± {c['at_samples'][1].std():.0f} at {c['at_samples'][0]:,}",
