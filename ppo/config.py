@@ -110,6 +110,11 @@ class PPOConfig:
             )
         self._check_total()
 
+    def to_record(self) -> dict:
+        """The config as a JSON record holds it (tuples as lists): what `from_dict` reads back,
+        and what a record's config is compared with."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
     @classmethod
     def from_dict(cls, raw: dict) -> "PPOConfig":
         """The config of a JSON record (`dataclasses.asdict` of one): lists back to tuples."""

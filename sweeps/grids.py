@@ -16,6 +16,11 @@ ALL_TASKS = ("MultiHopper", "MultiWalker2d", "MultiHalfCheetah", "MultiAnt", "Mu
 BETA_TASKS = ("MultiHalfCheetah",)  # the paper's Beta policy
 
 
+def distribution_for(task: str) -> str:
+    """The policy distribution a grid's cell of `task` trains: the paper's Beta or a Gaussian."""
+    return "beta" if task in BETA_TASKS else "gaussian"
+
+
 @dataclasses.dataclass(frozen=True)
 class Budget:
     """How every cell of a grid trains: a named PPO preset, how long, and how often it reports."""

@@ -46,10 +46,11 @@ def gym_returns(trainer, state, episodes: int = GYM_EPISODES) -> np.ndarray:
     Gymnasium's v5 env of the trainer's task, its TimeLimit included, stepped in lockstep."""
     seeds = int(np.asarray(state.update).shape[0])
     envs = [gymnasium.make(trainer.env.task.name) for _ in range(seeds)]
-    pad = trainer.env.obs_size - envs[0].observation_space.shape[0]
-    if pad != trainer.env.obs_size - trainer.env.proprio_size:
-        raise ValueError(f"{trainer.env.task.name}'s observation is {envs[0].observation_space.shape[0]} "
-                         f"wide, ours {trainer.env.proprio_size}: not the same env")
+    width = envs[0].observation_space.shape[0]
+    if width != trainer.env.proprio_size:
+        raise ValueError(f"{trainer.env.task.name}'s observation is {width} wide, ours "
+                         f"{trainer.env.proprio_size}: not the same env")
+    pad = trainer.env.obs_size - width  # the competitive part, zero as in our solo evaluation
     act = seed_policy(trainer, state)
     returns = np.zeros((seeds, episodes))
     for e in range(episodes):

@@ -26,7 +26,7 @@ import ppo
 from ppo import checkpoint
 from mjx_race.atomic import write_atomic
 from ppo.loop import program_devices
-from sweeps.grids import BETA_TASKS, Budget
+from sweeps.grids import Budget, distribution_for
 from sweeps.variants import Variant
 
 
@@ -54,7 +54,7 @@ def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, backend: 
     (`python -m sweep --set field=value`: tuning and checks, e.g. a Gaussian policy on HalfCheetah)."""
     cfg = budget.config_for(
         task, policy_sharing=variant.policy_sharing, critic_input=variant.critic_input,
-        distribution="beta" if task in BETA_TASKS else "gaussian")
+        distribution=distribution_for(task))
     return Cell(task, variant, seeds, cfg.replace(**(overrides or {})), budget.chunk, backend)
 
 
@@ -133,7 +133,7 @@ def _claim(cell: Cell, folder: str) -> None:
     if os.path.exists(path):
         _check_settings(_read_json(path), cell, folder)
     elif jax.process_index() == 0:
-        settings = {"config": dataclasses.asdict(cell.cfg), "code_version": _code_version(),
+        settings = {"config": cell.cfg.to_record(), "code_version": _code_version(),
                     "env": {"backend": mjx_race.env.resolve_backend(cell.backend)}}
         write_atomic(path, json.dumps(settings, indent=1))
 
@@ -146,9 +146,9 @@ def _check_settings(final: dict, cell: Cell, folder: str) -> None:
     if done != asked:
         raise ValueError(f"{folder} finished on backend {done!r}, not {asked!r}: pass --backend "
                          f"{done}, or another --out, or delete the folder to rerun it")
-    want = json.loads(json.dumps(dataclasses.asdict(cell.cfg)))
+    want = cell.cfg.to_record()
     # a field added since the record was written had its default's behaviour then
-    had = {**json.loads(json.dumps(dataclasses.asdict(ppo.PPOConfig()))), **final.get("config", {})}
+    had = {**ppo.PPOConfig().to_record(), **final.get("config", {})}
     differ = sorted(k for k in want if had.get(k) != want[k])
     if differ:
         pairs = ", ".join(f"{k}={had.get(k)!r} (asked {want[k]!r})" for k in differ)

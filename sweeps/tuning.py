@@ -9,7 +9,6 @@ overrides that make it, and its wall time.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import glob
 import json
 import os
@@ -18,8 +17,7 @@ from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
 from ppo.config import CPU_1M
-from sweeps.grids import BETA_TASKS
-from sweeps.records import final_evaluations
+from sweeps.grids import distribution_for
 from sweeps.stats import seed_returns
 
 TUNING_ROOT = os.path.join("results", "tuning")
@@ -32,7 +30,7 @@ def finished_cells(root: str) -> list[dict]:
         with open(path) as f:
             final = json.load(f)
         final["candidate"] = path.split(os.sep)[-4]
-        final["per_seed"] = _final_returns(os.path.dirname(path))
+        final["per_seed"] = seed_returns(os.path.dirname(path)).tolist()
         # read at the robot samples of a 1M-step SA run: an N-racer race has seen N times more at the end
         at = min(final["robot_samples"], CPU_1M.total_env_steps)
         final["at_samples"] = (at, seed_returns(os.path.dirname(path), at))
@@ -40,15 +38,10 @@ def finished_cells(root: str) -> list[dict]:
     return out
 
 
-def _final_returns(folder: str) -> list[float]:
-    return [r["eval_return"] for r in final_evaluations(folder)[1]]
-
-
 def differences(config: dict, task: str) -> str:
     """The fields where a run's config differs from what the preset gives its task (its `--set`
     overrides; the cell's own sharing and critic input are left out)."""
-    expected = CPU_1M.replace(distribution="beta" if task in BETA_TASKS else "gaussian")
-    preset = json.loads(json.dumps(dataclasses.asdict(expected)))
+    preset = CPU_1M.replace(distribution=distribution_for(task)).to_record()
     own = {"policy_sharing", "critic_input", "total_env_steps"}
     diff = {k: v for k, v in config.items() if k not in own and preset.get(k) != v}
     return ", ".join(f"{k}={v}" for k, v in sorted(diff.items())) or "the preset"
