@@ -7,15 +7,14 @@ uses its accelerators instead; an XLA_FLAGS that sets the count itself is left a
 
 import os
 
-HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
-if HOST_DEVICES_FLAG not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {HOST_DEVICES_FLAG}={os.cpu_count()}".strip()
-
 # XLA logs a C++ warning each time it loads a program from the persistent compilation cache;
 # they would scroll the progress bars away (errors still print). TF_CPP_MIN_LOG_LEVEL=0 shows them.
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 from mjx_race import xla_log  # noqa: E402
+from mjx_race.host_devices import request_host_devices  # noqa: E402
+
+request_host_devices()  # before JAX's first use; a count set in XLA_FLAGS wins
 from sweeps.cli import main  # noqa: E402
 
 if __name__ == "__main__":

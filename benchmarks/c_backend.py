@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+from mjx_race.host_devices import request_host_devices  # noqa: E402
+
+request_host_devices(1)  # before JAX's first use; XLA_FLAGS that set a count win
 
 import argparse  # noqa: E402
 import time  # noqa: E402

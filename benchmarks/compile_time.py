@@ -12,19 +12,17 @@ JAX_COMPILATION_CACHE_DIR is set, so these are cold numbers.
 
 from __future__ import annotations
 
-import os
+from mjx_race.host_devices import request_host_devices
 
-os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
+request_host_devices()  # before JAX's first use; XLA_FLAGS that set a count win
 
 import argparse  # noqa: E402
-import functools  # noqa: E402
 import time  # noqa: E402
 
 import jax  # noqa: E402
 from tabulate import tabulate  # noqa: E402
 
 import ppo  # noqa: E402
-from ppo.evaluate import evaluate  # noqa: E402
 from sweeps import grids  # noqa: E402
 from sweeps.runner import make_cell, trainer_for  # noqa: E402
 from sweeps.variants import parse  # noqa: E402
@@ -50,20 +48,12 @@ def cell_rows(cell, seen: set) -> list[list]:
         spent = programs.compile_seconds - before
         return [[cell.name, "all three (shared with an earlier cell)", "-", "-", f"{spent:.2f}"]]
     seen.add(id(programs))
-    keys, state = programs._keys, programs._abstract
-    mode = jax.ShapeDtypeStruct((), "int32", sharding=programs.replicated)
-    jobs = {  # name in SeedPrograms' cache: (label, jitted, abstract args)
-        "init": ("init", jax.jit(programs._init_fn, out_shardings=programs.sharding), keys, mode),
-        ("run", cell.chunk): (f"run ({cell.chunk} updates)", jax.jit(jax.vmap(trainer.run, in_axes=(0, None)), static_argnums=1,
-                                                out_shardings=(programs.sharding, programs.replicated)),
-                                        state, cell.chunk),
-        "evaluate": ("evaluate", jax.jit(jax.vmap(functools.partial(evaluate, trainer)), out_shardings=programs.replicated),
-                     state, keys),
-    }
+    labels = {"init": "init", ("run", cell.chunk): f"run ({cell.chunk} updates)", "evaluate": "evaluate"}
     rows = []
-    for name, (label, jitted, *args) in jobs.items():
-        (trace, lower, compile_), programs._compiled[name] = stages(jitted, *args)
-        rows.append([cell.name, label, f"{trace:.1f}", f"{lower:.1f}", f"{compile_:.1f}"])
+    for name, (jitted, args) in programs.jobs(cell.chunk).items():
+        (trace, lower, compile_), compiled = stages(jitted, *args)
+        programs.set_compiled(name, compiled)  # the next cell of these programs reuses them
+        rows.append([cell.name, labels[name], f"{trace:.1f}", f"{lower:.1f}", f"{compile_:.1f}"])
     return rows
 
 

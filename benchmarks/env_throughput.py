@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault(
-    "XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}"
-)
+from mjx_race.host_devices import request_host_devices  # noqa: E402
+
+request_host_devices()  # before JAX's first use; XLA_FLAGS that set a count win
 
 import argparse  # noqa: E402
 import functools  # noqa: E402

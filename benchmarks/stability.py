@@ -14,9 +14,9 @@ largest |qvel| and the seconds the check took (MJX: its compilation included).
 
 from __future__ import annotations
 
-import os
+from mjx_race.host_devices import request_host_devices
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+request_host_devices(1)  # before JAX's first use; XLA_FLAGS that set a count win
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402

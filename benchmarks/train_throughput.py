@@ -11,9 +11,9 @@ and the world axis sharded over all host devices. SB3: PPO with its defaults on 
 
 from __future__ import annotations
 
-import os
+from mjx_race.host_devices import request_host_devices
 
-os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
+request_host_devices()  # before JAX's first use; XLA_FLAGS that set a count win
 
 import argparse  # noqa: E402
 import time  # noqa: E402
@@ -40,7 +40,7 @@ def ours(num_racers: int, worlds: int, rollout: int, updates: int) -> tuple[floa
     state = state.replace(env_state=jax.device_put(state.env_state, shard))  # worlds: sharded
     shardings = jax.tree.map(lambda x: x.sharding, state)
     start = time.perf_counter()
-    compiled = jax.jit(trainer.update, out_shardings=(shardings, None)).lower(state).compile()
+    compiled = jax.jit(trainer.train_step, out_shardings=(shardings, None)).lower(state).compile()
     compile_s = time.perf_counter() - start
     state, _ = jax.block_until_ready(compiled(state))
     start = time.perf_counter()

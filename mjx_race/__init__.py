@@ -3,14 +3,21 @@
 # Before MuJoCo and MJX are imported: the OpenGL backend, a missing OSMesa, Warp's import lines.
 from mjx_race._startup import GL_BACKEND_ERROR  # noqa: I001
 
-from mjx_race.env import (  # noqa: E402
-    COMPETITION_MODES,
-    BACKENDS,
-    LAYOUTS,
+from mjx_race.base import (  # noqa: E402
+    AutoReset,
+    Env,
+    EpisodeStatistics,
     EpisodeStats,
-    RaceEnv,
     RaceState,
     RewardTerms,
+    Wrapper,
+    wrap,
+)
+from mjx_race.env import (  # noqa: E402
+    BACKENDS,
+    COMPETITION_MODES,
+    LAYOUTS,
+    RaceEnv,
     competitive_obs,
     from_spec,
     make,
@@ -21,6 +28,7 @@ from mjx_race.tasks import PhysicsProfile, TaskConfig  # noqa: E402
 TASKS: tuple[str, ...] = tuple(_TASK_CONFIGS)
 
 __all__ = [
-    "BACKENDS", "COMPETITION_MODES", "LAYOUTS", "TASKS", "EpisodeStats", "PhysicsProfile", "RaceEnv",
-    "RaceState", "RewardTerms", "TaskConfig", "competitive_obs", "from_spec", "make",
+    "BACKENDS", "COMPETITION_MODES", "LAYOUTS", "TASKS", "AutoReset", "Env", "EpisodeStatistics",
+    "EpisodeStats", "PhysicsProfile", "RaceEnv", "RaceState", "RewardTerms", "TaskConfig", "Wrapper",
+    "competitive_obs", "from_spec", "make", "wrap",
 ]

@@ -2,7 +2,7 @@
 of one racer, and a Gymnasium `VectorEnv` of W one-racer worlds.
 
 The core keeps its racer axis and pure functions; dicts keyed by agent live only here. Each
-adapter steps the jitted `RaceEnv.reset` and `RaceEnv.step` (one compiled program each) and
+adapter steps the jitted `Env.reset` and `Env.step` (one compiled program each) and
 converts at the boundary: numpy float32 observations, rewards as Python floats, `terminated` and
 `truncated` kept apart, exactly as the env reports them.
 
@@ -23,7 +23,8 @@ from gymnasium import spaces
 from gymnasium.vector.utils import batch_space
 from pettingzoo import ParallelEnv
 
-from mjx_race.env import RaceEnv, make
+from mjx_race.base import Env
+from mjx_race.env import make
 
 AGENT_PREFIX = "racer_"
 GYM_NAMESPACE = "mjx_race"  # gymnasium.make("mjx_race/MultiHopper-v0", backend="c"), after importing this
@@ -40,7 +41,7 @@ def _with_outputs(step):
     return stepped
 
 
-def _spaces(env: RaceEnv) -> tuple[spaces.Box, spaces.Box]:
+def _spaces(env: Env) -> tuple[spaces.Box, spaces.Box]:
     """One racer's (observation, action) Box spaces, float32."""
     obs = spaces.Box(-np.inf, np.inf, (env.obs_size,), np.float32)
     act = spaces.Box(np.asarray(env.action_low, np.float32), np.asarray(env.action_high, np.float32),
@@ -51,7 +52,7 @@ def _spaces(env: RaceEnv) -> tuple[spaces.Box, spaces.Box]:
 class _Frames:
     """rgb_array frames of a race world through `mjx_race.render.RaceRenderer`, made on first use."""
 
-    def __init__(self, env: RaceEnv, height: int, width: int):
+    def __init__(self, env: Env, height: int, width: int):
         self.env, self.size, self._renderer = env, (height, width), None
 
     def frame(self, state) -> np.ndarray:

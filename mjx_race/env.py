@@ -1,8 +1,9 @@
-"""The race environment: N robots of one kind in one MJX world, each seeing its rivals' gaps.
+"""The race: N robots of one kind in one world (MJX or MuJoCo's C engine), each seeing its rivals'
+gaps, with Gymnasium v5's observations, rewards and health rules per racer.
 
-`RaceEnv.reset(key) -> RaceState` and `RaceEnv.step(state, action) -> RaceState` are pure and
-jittable; batched worlds come from `jax.vmap` over states. Every per-racer array has a leading
-racer axis N.
+`RaceEnv` implements `base.Env`: `reset(key) -> RaceState` and `step_env(state, action) ->
+RaceState` are pure and jittable; batched worlds come from `jax.vmap` over states. Every per-racer
+array has a leading racer axis N. `make` wraps it for learners (auto-reset, episode statistics).
 """
 
 from __future__ import annotations
@@ -14,17 +15,18 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from flax import struct
 from mujoco import mjx
 
 from mjx_race import physics as physics_lib
+from mjx_race.base import (  # noqa: F401 (EpisodeStats: re-exported)
+    Env, EpisodeStats, RaceState, RewardTerms, fresh_stats, split_step_key, wrap)
 from mjx_race.physics import RacerView
 from mjx_race.tasks import TASKS, PhysicsProfile, TaskConfig
 
 COMPETITION_MODES = ("relative", "none", "noise")
 LAYOUTS = ("vmap", "shared")
 BACKENDS = ("auto", "mjx", "c")
-DEFAULT_LAYOUT = "vmap"  # about 2x faster than `shared` at N = 5 on CPU (SPEC.md, benchmark)
+DEFAULT_LAYOUT = "vmap"  # about 2x faster than `shared` at N = 5 on CPU (benchmarks/env_throughput.py)
 # `shared` needs a solver that stops at its tolerance, not at its iteration cap: at 30 / 30 its
 # racers step as the `vmap` layout's do (tests/test_env_semantics.py, to 1e-4 over 5 steps).
 SHARED_MIN_ITERATIONS = 30
@@ -36,56 +38,9 @@ ENV_OPTIONS = ("layout", "noise_scale", "obs_slots", "exact_contact_forces")
 MAX_PHYSICS_VALUE = 1e10
 
 
-@struct.dataclass
-class RewardTerms:
-    """Weighted reward terms of one step, each [N]; their sum is the reward."""
-
-    forward: jax.Array
-    ctrl: jax.Array
-    contact: jax.Array
-    survive: jax.Array
-
-    def total(self) -> jax.Array:
-        return self.forward + self.ctrl + self.contact + self.survive
-
-
-@struct.dataclass
-class EpisodeStats:
-    """Per-racer statistics of the current episode up to this step, each [N]."""
-
-    episode_return: jax.Array
-    length: jax.Array
-    distance: jax.Array
-
-
-@struct.dataclass
-class RaceState:
-    """State of one race world after a step (or a reset). Arrays have a leading racer axis N."""
-
-    data: mjx.Data
-    obs: jax.Array  # [N, obs_size], the next step's input (after any auto-reset)
-    final_obs: jax.Array  # [N, obs_size], the observation this step led to, before any reset
-    reward: jax.Array  # [N]
-    terminated: jax.Array  # [N] bool, the racer fell during this step
-    truncated: jax.Array  # [N] bool, the time limit cut the racer's episode at this step
-    active: jax.Array  # [N] bool, the racer raced during this step: its transition counts
-    racing: jax.Array  # [N] bool, the racer takes part in the next step
-    nonfinite: jax.Array  # [N] bool, the racer went out at this step: its action, physics state or
-    # observation was non-finite (or diverged past MAX_PHYSICS_VALUE)
-    done: jax.Array  # [] bool, the world was reset at the end of this step
-    x: jax.Array  # [N] forward position (held where the racer fell)
-    v: jax.Array  # [N] forward velocity (zero once fallen)
-    x_start: jax.Array  # [N] forward position at the episode's start
-    held_qpos: jax.Array  # [N, nq] where a fallen racer is held
-    step_count: jax.Array  # [] int32, steps of the current episode
-    competition: jax.Array  # [] int32, index in COMPETITION_MODES of what the competitive part holds
-    terms: RewardTerms
-    episode: EpisodeStats
-    key: jax.Array
-
-
-class RaceEnv:
-    """A race of `num_racers` copies of one robot. Build it with `mjx_race.make`.
+class RaceEnv(Env):
+    """A race of `num_racers` copies of one robot: the contract's bare env. `mjx_race.make` builds
+    it inside its wrappers (`base.wrap`).
 
     Attributes:
       task: the robot's `TaskConfig` (overrides applied).
@@ -124,6 +79,10 @@ class RaceEnv:
     def obs_size(self) -> int:
         return self.proprio_size + PAIR_SIZE * self.obs_slots
 
+    @property
+    def episode_length(self) -> int:
+        return self.task.episode_length
+
     def spec(self) -> dict:
         """What `mjx_race.make(**spec)` needs to build this env again (JSON-ready)."""
         base = TASKS[self.task_name]
@@ -153,13 +112,13 @@ class RaceEnv:
         it (3A-Sh-Decent, -Noi, -Comp) share their compilation.
         """
         key, world_key, obs_key = jax.random.split(key, 3)
-        mode = jnp.asarray(self.competition_index if competition is None else competition, jnp.int32)
+        competition = jnp.asarray(self.competition_index if competition is None else competition, jnp.int32)
         data = self._fresh_data(world_key)
         view = self.physics.view(data)
         x = forward_position(self.task, view, self._body_mass)
         zeros = jnp.zeros(self.num_racers)
         racing = jnp.ones(self.num_racers, bool)
-        obs = self._observe(view, x, zeros, obs_key, mode)
+        obs = self._observe(view, x, zeros, obs_key, competition)
         return RaceState(
             data=data,
             obs=obs,
@@ -167,7 +126,7 @@ class RaceEnv:
             reward=zeros,
             terminated=~racing,
             truncated=~racing,
-            active=racing,
+            raced=racing,
             racing=racing,
             nonfinite=~racing,
             done=jnp.array(False),
@@ -176,9 +135,9 @@ class RaceEnv:
             x_start=x,
             held_qpos=view.qpos,
             step_count=jnp.array(0, jnp.int32),
-            competition=mode,
+            competition=competition,
             terms=RewardTerms(zeros, zeros, zeros, zeros),
-            episode=EpisodeStats(zeros, jnp.zeros(self.num_racers, jnp.int32), zeros),
+            episode=fresh_stats(self.num_racers),
             key=key,
         )
 
@@ -194,8 +153,8 @@ class RaceEnv:
 
     # ---------------------------------------------------------------- step
 
-    def step(self, state: RaceState, action: jax.Array) -> RaceState:
-        """Advances every racer by one environment step under action [N, action_size].
+    def step_env(self, state: RaceState, action: jax.Array) -> RaceState:
+        """Advances every racer by one environment step under action [N, action_size], no reset.
 
         A racer whose action, physics state or observation is non-finite (a NaN action, a diverged
         physics step, a MuJoCo warning or error on the `c` backend) is out at this step, like a
@@ -211,7 +170,7 @@ class RaceEnv:
                            jnp.clip(action, self.action_low, self.action_high), 0.0)
         data = self.physics.step(state.data, action)
         view = self.physics.view(data)
-        key, obs_key, reset_key = jax.random.split(state.key, 3)
+        key, obs_key, _ = split_step_key(state.key)
         x_now = forward_position(self.task, view, self._body_mass)
         proprio = jax.vmap(proprio_obs, (None, 0))(self.task, view)
         sane = (sane_action & ~self.physics.fault(data)
@@ -229,8 +188,7 @@ class RaceEnv:
         obs = jnp.where(stepped[:, None], jnp.concatenate([proprio, competitive], -1), state.obs)
         held_qpos = jnp.where(stepped[:, None], view.qpos, state.held_qpos)
         data = self.physics.hold(data, ~racing_next, held_qpos, clear_warmstart=~sane)
-        return self._auto_reset(self._stepped(
-            state, data, obs, terms, racing, racing_next, healthy, sane, x, v, held_qpos, key), reset_key)
+        return self._stepped(state, data, obs, terms, racing, racing_next, healthy, sane, x, v, held_qpos, key)
 
     def _stepped(self, state, data, obs, terms, racing, racing_next, healthy, sane, x, v, held_qpos,
                  key) -> RaceState:
@@ -239,47 +197,34 @@ class RaceEnv:
         time_up = step_count >= self.task.episode_length
         return state.replace(
             data=data, obs=obs, final_obs=obs, reward=terms.total(), terminated=racing & ~healthy,
-            truncated=racing_next & time_up, active=racing, racing=racing_next,
+            truncated=racing_next & time_up, raced=racing, racing=racing_next,
             nonfinite=racing & ~sane, done=time_up | ~jnp.any(racing_next), x=x, v=v,
-            held_qpos=held_qpos, step_count=step_count, terms=terms,
-            episode=_accumulate(state, terms.total(), racing, x), key=key,
+            held_qpos=held_qpos, step_count=step_count, terms=terms, key=key,
         )
-
-    def _auto_reset(self, state: RaceState, key: jax.Array) -> RaceState:
-        """Where the world is done, swaps in a new world, keeping this step's outcome fields."""
-        fresh = self.reset(key, state.competition)
-        keep = dict(
-            final_obs=state.final_obs, reward=state.reward, terminated=state.terminated,
-            truncated=state.truncated, active=state.active, nonfinite=state.nonfinite,
-            done=state.done, terms=state.terms,
-            episode=state.episode, key=state.key,
-        )
-        fresh = fresh.replace(**keep)
-        return jax.tree.map(lambda a, b: jnp.where(state.done, a, b), fresh, state)
 
     # ---------------------------------------------------------------- observation
 
     def _observe(self, view: RacerView, x: jax.Array, v: jax.Array, key: jax.Array,
-                 mode: jax.Array) -> jax.Array:
+                 competition: jax.Array) -> jax.Array:
         """[N, obs_size]: each racer's proprioceptive state, then its competitive part."""
         proprio = jax.vmap(proprio_obs, (None, 0))(self.task, view)
-        return jnp.concatenate([proprio, self._competitive(x, v, key, mode)], axis=-1)
+        return jnp.concatenate([proprio, self._competitive(x, v, key, competition)], axis=-1)
 
     @property
     def competition_index(self) -> int:
         return COMPETITION_MODES.index(self.competition)
 
-    def _competitive(self, x: jax.Array, v: jax.Array, key: jax.Array, mode=None) -> jax.Array:
+    def _competitive(self, x: jax.Array, v: jax.Array, key: jax.Array, competition=None) -> jax.Array:
         """[N, 2 * obs_slots] competitive observation o_i = [x_j - x_i, v_j - v_i for all j], zeros,
-        or noise, by `mode` (an index in COMPETITION_MODES; default this env's)."""
-        mode = self.competition_index if mode is None else mode
+        or noise, by `competition` (an index in COMPETITION_MODES; default this env's)."""
+        competition = self.competition_index if competition is None else competition
         shape = (self.num_racers, PAIR_SIZE * self.obs_slots)
         zeros = jnp.zeros(shape)
         # the evaluation env pads a lone racer to the training race's size: nothing to compare
         relative = competitive_obs(x, v) if self.obs_slots == self.num_racers else zeros
         noise = self.noise_scale * jax.random.normal(key, shape)
         modes = {"relative": relative, "none": zeros, "noise": noise}
-        return jnp.select([mode == i for i in range(len(COMPETITION_MODES))],
+        return jnp.select([competition == i for i in range(len(COMPETITION_MODES))],
                           [modes[m] for m in COMPETITION_MODES])
 
 
@@ -298,16 +243,6 @@ def _sane_rows(*rows: jax.Array) -> jax.Array:
     """[N] whether every entry of each racer's rows [N, ...] is finite and within MAX_PHYSICS_VALUE."""
     ok = [jnp.all(jnp.isfinite(r) & (jnp.abs(r) < MAX_PHYSICS_VALUE), axis=-1) for r in rows]
     return functools.reduce(jnp.logical_and, ok)
-
-
-def _accumulate(state: RaceState, reward: jax.Array, racing: jax.Array, x: jax.Array) -> EpisodeStats:
-    """Episode statistics including this step; a world reset last step starts them anew."""
-    prev = jax.tree.map(lambda s: jnp.where(state.done, jnp.zeros_like(s), s), state.episode)
-    return EpisodeStats(
-        episode_return=prev.episode_return + reward,
-        length=prev.length + racing.astype(jnp.int32),
-        distance=x - state.x_start,
-    )
 
 
 # -------------------------------------------------------------------- task functions (one racer)
@@ -426,8 +361,9 @@ def _check_converged(profile: PhysicsProfile) -> None:
 
 
 def make(task: str, num_racers: int = 3, competition: str = "relative", backend: str = "auto",
-         **overrides) -> RaceEnv:
-    """Builds the race of `num_racers` copies of `task`'s robot.
+         **overrides) -> Env:
+    """Builds the race of `num_racers` copies of `task`'s robot, auto-reset and with episode
+    statistics (`base.wrap`; `.unwrapped` is the bare `RaceEnv`).
 
     Args:
       task: one of `mjx_race.TASKS` (`MultiHopper`, ...).
@@ -458,11 +394,11 @@ def make(task: str, num_racers: int = 3, competition: str = "relative", backend:
     obs_slots = options.get("obs_slots", num_racers)
     if not isinstance(obs_slots, (int, np.integer)) or obs_slots < num_racers:
         raise ValueError(f"obs_slots must be an integer >= num_racers={num_racers}, got {obs_slots!r}")
-    return RaceEnv(task, config, int(num_racers), competition, layout, options.get("noise_scale", 1.0),
-                   int(obs_slots), backend, bool(options.get("exact_contact_forces", False)))
+    return wrap(RaceEnv(task, config, int(num_racers), competition, layout, options.get("noise_scale", 1.0),
+                        int(obs_slots), backend, bool(options.get("exact_contact_forces", False))))
 
 
-def from_spec(spec: dict) -> RaceEnv:
+def from_spec(spec: dict) -> Env:
     """`make` from `RaceEnv.spec()`, also after a JSON round trip (lists back to tuples)."""
     spec = {k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()}
     spec.setdefault("backend", "mjx")  # specs written before the `c` backend existed

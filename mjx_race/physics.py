@@ -91,7 +91,7 @@ def shared_model(task: TaskConfig, num_racers: int) -> mujoco.MjModel:
         frame = scene.worldbody.add_frame(pos=[0.0, lane * task.lane_spacing, 0.0])
         frame.attach_body(_robot_spec(task, lane).body(ROBOT_ROOT_BODY), f"{LANE_PREFIX}{lane}/", "")
     model = scene.compile()
-    single = mujoco.MjModel.from_xml_path(task.xml_path)
+    single = single_model(task)
     model.body_mass[1:] = np.tile(single.body_mass[1:], num_racers)
     model.body_inertia[1:] = np.tile(single.body_inertia[1:], (num_racers, 1))
     mujoco.mj_setConst(model, mujoco.MjData(model))
@@ -210,7 +210,7 @@ class SharedPhysics(_MJXPhysics):
 
     def __init__(self, task: TaskConfig, num_racers: int, needs_cfrc: bool):
         self.num_racers = num_racers
-        single = mujoco.MjModel.from_xml_path(task.xml_path)
+        single = single_model(task)
         self.nq, self.nv, self.nu, self.nbody = single.nq, single.nv, single.nu, single.nbody
         self.mj_model, self.model, self._fresh, self._step = _programs(
             task, num_racers, needs_cfrc)

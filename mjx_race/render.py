@@ -25,6 +25,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 import mjx_race
 from mjx_race import env as env_lib
+from mjx_race.base import Env
 from mjx_race import physics, xla_log
 from mjx_race.atomic import atomic_path, temporary_path
 
@@ -61,7 +62,7 @@ class Trajectory:
     dt: float
 
 
-def rollout(env: env_lib.RaceEnv, key: jax.Array, steps: int, policy=None) -> Trajectory:
+def rollout(env: Env, key: jax.Array, steps: int, policy=None) -> Trajectory:
     """`steps` steps from a reset by `key` (cut where the world ends); `policy(obs [N, D]) ->
     action [N, A]` (jittable), or uniform random actions over the control range when None.
 
@@ -237,7 +238,7 @@ def render_trajectory(traj: Trajectory, task: env_lib.TaskConfig, paths: list[st
     return dict(frames=len(times), fps=fps, num_racers=num_racers, size=(width, height))
 
 
-def render_race(env: env_lib.RaceEnv | None = None, policy=None, steps: int = 1000, out: str = "race.mp4",
+def render_race(env: Env | None = None, policy=None, steps: int = 1000, out: str = "race.mp4",
                 gif: bool = True, width: int = 640, height: int = 360, seed: int = 0,
                 title: str | None = None) -> dict:
     """Rolls out a race of `env` (default a 3-racer MultiHopper) under `policy(obs [N, D]) ->

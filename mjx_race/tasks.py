@@ -115,7 +115,7 @@ class TaskConfig:
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
 
 
-# Physics profiles. Euler is about 3.5x cheaper than RK4 in MJX (SPEC.md); solver iterations are
+# Physics profiles. Euler is about 3.5x cheaper than RK4 in MJX (README: Physics); solver iterations are
 # the biggest lever on speed, so each task takes the fewest at which one MJX step in contact
 # still matches C MuJoCo's step with the same options (tests/test_env_tasks.py) AND the robot
 # stays finite under bang-bang and uniform controls, 256 worlds x 1000 steps, in MJX and in C

@@ -95,10 +95,24 @@ def restore(path: str, like: TrainState) -> TrainState:
     payload, where = _payload(like), os.path.abspath(path)
     _drop_restore_aftermath()  # before reading: a failed read's aftermath can come before its error
     with ocp.StandardCheckpointer() as ckpt:
-        _check_leaves(path, _saved_shapes(ckpt, where), payload)
-        saved = ckpt.restore(where, jax.tree.map(target, payload))
+        shapes = _saved_shapes(ckpt, where)
+        names = {k: _saved_name(k, shapes) for k in payload}
+        stored = {names[k]: x for k, x in payload.items()}
+        _check_leaves(path, shapes, stored)
+        saved = ckpt.restore(where, jax.tree.map(target, stored))
+    saved = {k: saved[names[k]] for k in payload}
     flat, treedef = jax.tree_util.tree_flatten_with_path(like)
     return jax.tree.unflatten(treedef, [saved.get(_key(p), x) for p, x in flat])
+
+
+def _saved_name(key: str, shapes: dict[str, tuple]) -> str:
+    """The key a leaf was saved under: its own, or the name it had before a rename."""
+    old = RENAMED_LEAVES.get(key)
+    return old if key not in shapes and old in shapes else key
+
+
+# {leaf key: its key in checkpoints written before the leaf was renamed}: they still resume
+RENAMED_LEAVES = {"env_state.raced": "env_state.active"}
 
 
 class CheckpointMismatch(ValueError):

@@ -1,4 +1,4 @@
-"""PPO hyperparameters, with the paper's values (SPEC.md) as defaults, and the named presets."""
+"""PPO hyperparameters, with the paper's values as defaults, and the named presets (README: The cpu preset)."""
 
 from __future__ import annotations
 
@@ -130,7 +130,7 @@ class PPOConfig:
 
 
 PAPER = PPOConfig()
-"""The paper's settings (SPEC.md): 15 worlds x 1000 steps per update, 15 epochs on the whole batch,
+"""The paper's settings: 15 worlds x 1000 steps per update, 15 epochs on the whole batch,
 Adam 5e-4 annealed, entropy 0.01, 30M env steps."""
 
 CPU_1M = PAPER.replace(
@@ -141,6 +141,14 @@ settings' batch, minibatches, epochs, step size and no entropy bonus; the paper'
 lambda, clip, network and normalisation): 320 gradient steps per 2048 env steps, where the paper's
 full-batch epochs make 15 per update and, cut to 1M steps, end far below published PPO (README:
 "The cpu preset" has the tuning)."""
+
+CPU_1M_TASK_FIELDS = {"MultiAnt": {"init_log_std": -0.5}}
+"""Where one task's `cpu` preset differs from CPU_1M, and why. Ant: its control cost (0.5 per unit
+of squared action, over 8 actuators; Hopper's is 0.001) makes the exploration noise of a std-1
+policy cost more per step than the healthy reward of 1: CPU_1M's Ant seeds stayed near 100 for
+400k steps. From Tianshou's initial log std of -0.5 (std 0.61) they learned from the start and
+return 1289 and 1956 in Gymnasium against CPU_1M's 787 and 878 (README: The cpu preset). The
+`paper` budget has no per-task fields."""
 
 PRESETS = {"paper": PAPER, "cpu": CPU_1M}
 """Every named configuration; grids start from one and override only the run's own fields."""

@@ -20,7 +20,7 @@ def policy_action(trainer: Trainer, state: TrainState, obs: jax.Array, first_onl
     pick = (lambda t: jax.tree.map(lambda x: x[:1], t)) if first_only and trainer.separate else (lambda t: t)
     actor, normalizer = pick(state.actor), pick(state.normalizer)
     head = trainer.per_racer(trainer.actor_net.apply, actor, trainer.normalize(normalizer, obs))
-    return networks.mode(trainer.cfg.distribution, head, trainer.env.action_low, trainer.env.action_high)
+    return networks.deterministic_action(trainer.cfg.distribution, head, trainer.env.action_low, trainer.env.action_high)
 
 
 @functools.partial(jax.jit, static_argnames=("trainer", "solo"))
@@ -39,7 +39,7 @@ def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = T
     def step(carry, _):
         env_state, finished, ret, length, dist, bad = carry
         nxt = jax.vmap(env.step)(env_state, act(env_state.obs))
-        live = ~finished[:, None] & nxt.active
+        live = ~finished[:, None] & nxt.raced
         ret = ret + jnp.where(live, nxt.reward, 0.0)
         length = length + live.astype(jnp.int32)
         dist = jnp.where(live, nxt.episode.distance, dist)
@@ -47,10 +47,10 @@ def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = T
         return (nxt, finished | nxt.done, ret, length, dist, bad), None
 
     e, n = cfg.eval_episodes, env.num_racers
-    mode = None if solo else state.env_state.competition[0]  # the race's own mode
-    start = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, e), mode)
+    competition = None if solo else state.env_state.competition[0]  # the race's own
+    start = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, e), competition)
     zeros = jnp.zeros((e, n))
     carry = (start, jnp.zeros(e, bool), zeros, jnp.zeros((e, n), jnp.int32), zeros, jnp.int32(0))
-    (_, _, ret, length, dist, bad), _ = jax.lax.scan(step, carry, None, length=env.task.episode_length)
+    (_, _, ret, length, dist, bad), _ = jax.lax.scan(step, carry, None, length=env.episode_length)
     return dict(eval_return=ret.mean(), eval_length=length.mean(), eval_distance=dist.mean(),
                 eval_nonfinite=bad.astype(jnp.float32))

@@ -55,17 +55,37 @@ class SeedPrograms:
         abstract = jax.eval_shape(self._init_fn, jax.ShapeDtypeStruct((num_seeds, 2), np.uint32), 0)
         self.sharding = state_sharding(abstract, self.mesh, num_seeds, trainer.cfg.num_worlds)
         self.replicated = NamedSharding(self.mesh, PartitionSpec())  # small outputs, readable anywhere
-        self._keys = jax.ShapeDtypeStruct((num_seeds, 2), np.uint32, sharding=self.replicated)
-        self._abstract = jax.tree.map(
+        self.keys_spec = jax.ShapeDtypeStruct((num_seeds, 2), np.uint32, sharding=self.replicated)
+        self.state_spec = jax.tree.map(
             lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), abstract, self.sharding)
         self.compile_seconds = 0.0
         self._compiled = {}
 
-    def _program(self, name, build, *abstract_args):
-        """The compiled program `name`, built by `build()` (a jitted function) on first use."""
+    def jobs(self, num_updates: int) -> dict:
+        """{name: (jitted function, abstract arguments)} of the programs this compiles on first use:
+        `init`, `("run", num_updates)` and `evaluate` (benchmarks/compile_time.py stages them)."""
+        index = jax.ShapeDtypeStruct((), np.int32, sharding=self.replicated)
+        run = jax.vmap(self.trainer.run, in_axes=(0, None))
+        evaluate_all = jax.vmap(functools.partial(evaluate, self.trainer))
+        return {
+            "init": (jax.jit(self._init_fn, out_shardings=self.sharding), (self.keys_spec, index)),
+            ("run", num_updates): (
+                jax.jit(run, static_argnums=1, out_shardings=(self.sharding, self.replicated)),
+                (self.state_spec, num_updates)),
+            "evaluate": (jax.jit(evaluate_all, out_shardings=self.replicated),
+                         (self.state_spec, self.keys_spec)),
+        }
+
+    def set_compiled(self, name, program) -> None:
+        """Uses `program` (compiled elsewhere from `jobs()[name]`) for `name` from now on."""
+        self._compiled[name] = program
+
+    def _program(self, name, num_updates: int = 1):
+        """The compiled program `name` (a key of `jobs`), compiled on first use."""
         if name not in self._compiled:
             start = time.perf_counter()
-            self._compiled[name] = build().lower(*abstract_args).compile()
+            jitted, args = self.jobs(num_updates)[name]
+            self._compiled[name] = jitted.lower(*args).compile()
             self.compile_seconds += time.perf_counter() - start
         return self._compiled[name]
 
@@ -74,17 +94,11 @@ class SeedPrograms:
 
     def init(self, keys: jax.Array, competition: int) -> TrainState:
         """[S] fresh states; `competition` indexes `mjx_race.COMPETITION_MODES` (data, not shape)."""
-        mode = jax.ShapeDtypeStruct((), np.int32, sharding=self.replicated)
-        init = self._program(
-            "init", lambda: jax.jit(self._init_fn, out_shardings=self.sharding), self._keys, mode)
-        return init(self._put(keys), self._put(np.int32(competition)))
+        return self._program("init")(self._put(keys), self._put(np.int32(competition)))
 
     def prepare(self, num_updates: int):
         """The compiled program of `num_updates` updates (compiled now unless done already)."""
-        run = jax.vmap(self.trainer.run, in_axes=(0, None))
-        return self._program(("run", num_updates), lambda: jax.jit(
-            run, static_argnums=1, out_shardings=(self.sharding, self.replicated)),
-            self._abstract, num_updates)
+        return self._program(("run", num_updates), num_updates)
 
     def run(self, state: TrainState, num_updates: int) -> tuple[TrainState, dict]:
         """(state, metrics [S, num_updates]) after `num_updates` more updates."""
@@ -92,10 +106,7 @@ class SeedPrograms:
 
     def evaluate(self, state: TrainState, keys: jax.Array) -> dict:
         """{eval_return, eval_length, eval_distance: [S]} (`ppo.evaluate` of each seed)."""
-        evaluate_all = jax.vmap(functools.partial(evaluate, self.trainer))
-        program = self._program("evaluate", lambda: jax.jit(evaluate_all, out_shardings=self.replicated),
-                                self._abstract, self._keys)
-        return program(state, self._put(keys))
+        return self._program("evaluate")(state, self._put(keys))
 
 
 def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None) -> SeedPrograms:
@@ -137,16 +148,14 @@ def fit_seeds(
     desc: str | None = None,
     competition: str | None = None,
 ) -> tuple[TrainState, list[dict]]:
-    """Trains S = len(keys) seeds to `cfg.num_updates`, evaluating after every chunk of updates.
+    """Trains S = len(keys) seeds to `cfg.num_updates`, evaluating after every chunk of updates;
+    resumes from the newest checkpoint in `ckpt_dir` (if any) and saves one after every chunk.
 
-    Resumes from the newest checkpoint in `ckpt_dir` (if any) and saves one after every chunk.
-    Each chunk gives a record: `update` (updates done), `metrics` {name: [S, k]} (every update of
-    the chunk), `evaluation` {name: [S]}, `steps_per_second` (env steps of all seeds over the
-    chunk's run time, compilation excluded) and `compile_seconds`, what this call spent compiling.
-    `on_chunk(record)` sees it before its checkpoint is written, so what it logs is never ahead
-    of what a resume finds. `competition` (default the env's) sets the race's mode as data:
-    trainers of one env serve every mode with the same compiled programs. Returns the final state
-    [S] and this call's records.
+    A chunk's record: `update` (updates done), `metrics` {name: [S, k]}, `evaluation` {name: [S]},
+    `steps_per_second` (env steps of all seeds per second of running, compilation excluded) and
+    `compile_seconds` (this call's so far). `on_chunk(record)` sees it before its checkpoint is
+    written: what it logs is never ahead of what a resume finds. `competition` (default the env's)
+    is data: one env's trainers serve every mode with the same programs. Returns (state [S], records).
     """
     cfg = trainer.cfg
     programs = seed_programs(trainer, len(keys), devices)
@@ -154,25 +163,31 @@ def fit_seeds(
     competition = competition or trainer.env.competition
     state, done, eval_keys = _start(programs, keys, competition, ckpt_dir)
     meta = {"env": {**trainer.env.spec(), "competition": competition}, "seeds": len(keys)}
-    fold = jax.vmap(jax.random.fold_in, in_axes=(0, None))  # each evaluation's keys: by its update
     records = []
-    bar = tqdm(total=cfg.num_updates, initial=done, unit="update", desc=desc, leave=desc is None,
-               disable=not progress)
-    while done < cfg.num_updates:
-        k = min(chunk, cfg.num_updates - done)
-        state, record = _chunk(programs, state, done, k, fold(eval_keys, done + k))
-        done += k
-        record["compile_seconds"] = programs.compile_seconds - compiled_before
-        records.append(record)
-        if on_chunk:  # before the checkpoint: a crash between them recomputes, never loses, a record
-            on_chunk(record)
-        if ckpt_dir:
-            checkpoint.save(ckpt_dir, state, cfg, step=done, extra=meta)
-        bar.update(k)
-        bar.set_postfix(sps=f"{record['steps_per_second']:,.0f}",
-                        eval=f"{np.mean(record['evaluation']['eval_return']):.1f}")
-    bar.close()
+    with tqdm(total=cfg.num_updates, initial=done, unit="update", desc=desc, leave=desc is None,
+              disable=not progress) as bar:
+        while done < cfg.num_updates:
+            k = min(chunk, cfg.num_updates - done)
+            state, record = _chunk(programs, state, done, k, _fold_keys(eval_keys, done + k))
+            done += k
+            record["compile_seconds"] = programs.compile_seconds - compiled_before
+            records.append(record)
+            if on_chunk:  # before the checkpoint: a crash between them recomputes, never loses, a record
+                on_chunk(record)
+            if ckpt_dir:
+                checkpoint.save(ckpt_dir, state, cfg, step=done, extra=meta)
+            _advance(bar, k, record)
     return state, records
+
+
+# each evaluation's keys [S]: the seeds' evaluation keys folded with the update it follows
+_fold_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))
+
+
+def _advance(bar: tqdm, k: int, record: dict) -> None:
+    bar.update(k)
+    bar.set_postfix(sps=f"{record['steps_per_second']:,.0f}",
+                    eval=f"{np.mean(record['evaluation']['eval_return']):.1f}")
 
 
 def _chunk(programs: SeedPrograms, state: TrainState, done: int, k: int, eval_keys: jax.Array):

@@ -92,7 +92,7 @@ def distribution(kind: str, head, low: jax.Array, high: jax.Array):
     return distrax.MultivariateNormalDiag(mean, jnp.exp(log_std))
 
 
-def mode(kind: str, head, low: jax.Array, high: jax.Array) -> jax.Array:
+def deterministic_action(kind: str, head, low: jax.Array, high: jax.Array) -> jax.Array:
     """The deterministic action of evaluation: the Gaussian's mean, the Beta's mean in the box."""
     if kind == "beta":
         alpha, beta = head

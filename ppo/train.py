@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from mjx_race.env import RaceEnv, RaceState
+from mjx_race.base import Env, RaceState
 from ppo import losses, networks
 from ppo.config import PPOConfig
 from ppo.gae import gae
@@ -51,7 +51,7 @@ class Transition:
     reward: jax.Array
     terminated: jax.Array  # the racer fell this step: its value after it is zero
     truncated: jax.Array  # the racer's time ran out: bootstrapped from final_obs
-    active: jax.Array  # the racer raced this step (a sample); a fallen one waits for its world
+    raced: jax.Array  # the racer raced this step (a sample); a fallen one waits for its world
     done: jax.Array  # its world ended this step and reset
     final_obs: jax.Array  # the observation the step led to, before any reset
     nonfinite: jax.Array  # a non-finite action or physics state put the racer out
@@ -75,10 +75,10 @@ class Batch:
 
 @dataclasses.dataclass(frozen=True)
 class Trainer:
-    """`init(key) -> TrainState`, `update(state) -> (state, metrics)`, `train(key)`: pure and jittable;
-    `run(state, k)` jits k updates at a time, the same numbers as k calls of `update`."""
+    """`init(key) -> TrainState`, `train_step(state) -> (state, metrics)`, `train(key)`: pure and jittable;
+    `run(state, k)` jits k updates at a time, the same numbers as k calls of `train_step`."""
 
-    env: RaceEnv
+    env: Env
     cfg: PPOConfig
 
     def __post_init__(self):
@@ -186,8 +186,8 @@ class Trainer:
             nxt = jax.vmap(self.env.step, axis_name=WORLD_AXIS)(env_state, action)
             out = Transition(
                 raw_obs=env_state.obs, obs=obs, action=action, log_prob=log_prob, value=value,
-                reward=nxt.reward, terminated=nxt.terminated, truncated=nxt.truncated, active=nxt.active,
-                done=jnp.broadcast_to(nxt.done[:, None], nxt.active.shape), final_obs=nxt.final_obs,
+                reward=nxt.reward, terminated=nxt.terminated, truncated=nxt.truncated, raced=nxt.raced,
+                done=jnp.broadcast_to(nxt.done[:, None], nxt.raced.shape), final_obs=nxt.final_obs,
                 nonfinite=nxt.nonfinite, episode_return=nxt.episode.episode_return,
                 episode_distance=nxt.episode.distance)
             return nxt, out
@@ -204,9 +204,9 @@ class Trainer:
         final = self.normalize(state.normalizer, out.final_obs)
         next_value = self._value(state.critic, self.critic_obs(final))
         adv, target = gae(reward, out.value, next_value, out.terminated, _episode_end(out),
-                          out.active, c.gamma, c.gae_lambda)
+                          out.raced, c.gamma, c.gae_lambda)
         return Batch(out.obs, self.critic_obs(out.obs), out.action, out.log_prob,
-                     out.value, adv, target, out.active.astype(jnp.float32))
+                     out.value, adv, target, out.raced.astype(jnp.float32))
 
     # ------------------------------------------------------------ update
 
@@ -226,7 +226,7 @@ class Trainer:
         return total, dict(policy_loss=pg, value_loss=v_loss, entropy=entropy, approx_kl=approx_kl,
                            clip_fraction=clip_frac)
 
-    def _fit(self, actor, critic, opt_state, batch: Batch, key):
+    def _sgd(self, actor, critic, opt_state, batch: Batch, key):
         """num_epochs x num_minibatches gradient steps of one agent on its flat batch [B, ...]."""
         c = self.cfg
 
@@ -246,7 +246,7 @@ class Trainer:
             epoch, ((actor, critic), opt_state), jax.random.split(key, c.num_epochs))
         return params[0], params[1], opt_state, jax.tree.map(jnp.mean, info)
 
-    def update(self, state: TrainState) -> tuple[TrainState, dict]:
+    def train_step(self, state: TrainState) -> tuple[TrainState, dict]:
         """One rollout and one PPO update: (new state, metrics of scalars)."""
         env_state, key, out = self._rollout(state)
         return self._learn(state, env_state, key, out)
@@ -255,12 +255,12 @@ class Trainer:
         """The PPO update on a rollout `out` that led to `env_state`: (new state, metrics)."""
         scaler, reward = state.reward_scaler, out.reward
         if self.cfg.normalize_rewards:
-            scaler, reward = scale_rewards(scaler, reward, _episode_end(out), out.active, self.cfg.gamma)
+            scaler, reward = scale_rewards(scaler, reward, _episode_end(out), out.raced, self.cfg.gamma)
         batch = self._batch(state, out, reward)
         key, fit_key = jax.random.split(key)
         flat = jax.tree.map(self.agent_major, batch)
-        fit = jax.vmap(self._fit, in_axes=(0, 0, 0, 0, None)) if self.separate else self._fit
-        actor, critic, opt_state, info = fit(state.actor, state.critic, state.opt_state, flat, fit_key)
+        sgd = jax.vmap(self._sgd, in_axes=(0, 0, 0, 0, None)) if self.separate else self._sgd
+        actor, critic, opt_state, info = sgd(state.actor, state.critic, state.opt_state, flat, fit_key)
         normalizer = self._update_normalizer(state.normalizer, out)
         new = TrainState(actor, critic, opt_state, normalizer, env_state, key, state.update + 1, scaler)
         return new, self._metrics(state, out, batch, jax.tree.map(jnp.mean, info))
@@ -269,7 +269,7 @@ class Trainer:
         if not self.cfg.normalize_obs:
             return normalizer
         obs = self.agent_major(out.raw_obs)
-        weight = self.agent_major(out.active.astype(jnp.float32))
+        weight = self.agent_major(out.raced.astype(jnp.float32))
         if self.separate:
             return jax.vmap(networks.Normalizer.update)(normalizer, obs, weight)
         return normalizer.update(obs, weight)
@@ -277,7 +277,7 @@ class Trainer:
     def _metrics(self, state, out, batch: Batch, info: dict) -> dict:
         c, n = self.cfg, self.env.num_racers
         # a racer's episode ends where it falls, is truncated, or its world resets under it
-        ended = ((out.terminated | out.truncated | out.done) & out.active).astype(jnp.float32)
+        ended = ((out.terminated | out.truncated | out.done) & out.raced).astype(jnp.float32)
         var_t = jnp.var(batch.target, where=batch.weight > 0)
         explained = 1 - jnp.var(batch.target - batch.value, where=batch.weight > 0) / (var_t + 1e-8)
         updates_done = (state.update + 1).astype(jnp.float32)
@@ -300,11 +300,11 @@ class Trainer:
     @functools.partial(jax.jit, static_argnums=(0, 2))
     def run(self, state: TrainState, num_updates: int):
         """`num_updates` updates in one compiled program; metrics stacked [num_updates]."""
-        return jax.lax.scan(lambda s, _: self.update(s), state, None, length=num_updates)
+        return jax.lax.scan(lambda s, _: self.train_step(s), state, None, length=num_updates)
 
     def train(self, key: jax.Array):
         """The whole run: (final state, metrics [num_updates]). Pure; `jax.vmap` over keys works."""
-        return jax.lax.scan(lambda s, _: self.update(s), self.init(key), None, length=self.cfg.num_updates)
+        return jax.lax.scan(lambda s, _: self.train_step(s), self.init(key), None, length=self.cfg.num_updates)
 
 
 def _episode_end(out: Transition) -> jax.Array:
@@ -312,5 +312,5 @@ def _episode_end(out: Transition) -> jax.Array:
     return out.terminated | out.truncated | out.done
 
 
-def make_train(env: RaceEnv, cfg: PPOConfig) -> Trainer:
+def make_train(env: Env, cfg: PPOConfig) -> Trainer:
     return Trainer(env, cfg)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from ppo.config import CPU_1M, PAPER, PPOConfig
+from ppo.config import CPU_1M, CPU_1M_TASK_FIELDS, PAPER, PPOConfig
 
 # The paper's budget: 30M env steps, 50M for Walker2d. A run is whole updates, so `Budget.steps_for`
 # rounds these down to a multiple of its rollout_length x num_worlds: at 1000 x 15 = 15,000 steps
@@ -33,6 +33,8 @@ class Budget:
     another program to compile, so `cpu` budgets come in whole chunks."""
     paper_steps: bool = False
     """Run the paper's length per task (PAPER_STEPS) instead of `cfg.total_env_steps`."""
+    task_fields: dict = dataclasses.field(default_factory=dict)
+    """{task: {PPOConfig field: value}}: where one task's preset differs (CPU_1M_TASK_FIELDS)."""
 
     def steps_for(self, task: str) -> int:
         """Env steps of a run of `task`: `cfg.total_env_steps`, or with `paper_steps` the paper's
@@ -44,8 +46,15 @@ class Budget:
         return PAPER_STEPS.get(task, PAPER_DEFAULT_STEPS) // per_update * per_update
 
     def config_for(self, task: str, **cell_fields) -> PPOConfig:
-        """The cell's PPOConfig: this budget's, with the task's run length and the cell's fields."""
-        return self.cfg.replace(total_env_steps=self.steps_for(task), **cell_fields)
+        """The cell's PPOConfig: this budget's, with the task's run length and own fields, then the
+        cell's fields."""
+        fields = {**self.task_fields.get(task, {}), **cell_fields}
+        return self.cfg.replace(total_env_steps=self.steps_for(task), **fields)
+
+
+def preset_for(task: str, budget: Budget) -> PPOConfig:
+    """What `budget` trains a single-agent cell of `task` with (its distribution included)."""
+    return budget.config_for(task, distribution=distribution_for(task))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +71,7 @@ class Grid:
 
 
 _PAPER = Budget(PAPER, chunk=10, paper_steps=True)
-_CPU_1M = Budget(CPU_1M, chunk=20)  # 500 updates of 2048 env steps: 25 evaluations
+_CPU_1M = Budget(CPU_1M, chunk=20, task_fields=CPU_1M_TASK_FIELDS)  # 500 updates of 2048 env steps: 25 evaluations
 # In the order they run (a grid runs variant by variant, each over all its tasks): the paper's
 # comparisons first, SA, then Decent and Comp at N = 2 and 3, Noi, then N = 4 and 5.
 _TABLE_VARIANTS = ("SA", "2A-Sh-Decent", "2A-Sh-Decent-Comp", "3A-Sh-Decent", "3A-Sh-Decent-Comp",

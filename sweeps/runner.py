@@ -89,10 +89,7 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
         return final
     _claim(cell, folder)
     ckpt_dir = os.path.join(folder, "ckpt")
-    latest = checkpoint.latest(ckpt_dir)
-    done = checkpoint.update_of(latest) if latest else 0
-    paths = {name: os.path.join(folder, f"{name}.jsonl") for name in ("metrics", "evals")}
-    records = {name: _read_records(path, done) for name, path in paths.items()}
+    paths, records = _records_so_far(folder, ckpt_dir)
     wall0 = None  # wall time at the update resumed from: known at the first chunk (see on_chunk)
     start = time.perf_counter()
     compile_s = []
@@ -118,6 +115,14 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
     if jax.process_index() == 0:
         write_atomic(final_path, json.dumps(final, indent=1))
     return final
+
+
+def _records_so_far(folder: str, ckpt_dir: str) -> tuple[dict, dict]:
+    """({name: path}, {name: its records up to the newest checkpoint}) of `metrics` and `evals`."""
+    latest = checkpoint.latest(ckpt_dir)
+    done = checkpoint.update_of(latest) if latest else 0
+    paths = {name: os.path.join(folder, f"{name}.jsonl") for name in ("metrics", "evals")}
+    return paths, {name: _read_records(path, done) for name, path in paths.items()}
 
 
 def _read_json(path: str) -> dict:

@@ -17,7 +17,7 @@ from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
 from ppo.config import CPU_1M
-from sweeps.grids import distribution_for
+from sweeps.grids import GRIDS, preset_for
 from sweeps.stats import seed_returns
 
 TUNING_ROOT = os.path.join("results", "tuning")
@@ -41,7 +41,7 @@ def finished_cells(root: str) -> list[dict]:
 def differences(config: dict, task: str) -> str:
     """The fields where a run's config differs from what the preset gives its task (its `--set`
     overrides; the cell's own sharing and critic input are left out)."""
-    preset = CPU_1M.replace(distribution=distribution_for(task)).to_record()
+    preset = preset_for(task, GRIDS["table"].budgets["cpu"]).to_record()
     own = {"policy_sharing", "critic_input", "total_env_steps"}
     diff = {k: v for k, v in config.items() if k not in own and preset.get(k) != v}
     return ", ".join(f"{k}={v}" for k, v in sorted(diff.items())) or "the preset"

@@ -12,8 +12,10 @@ import os
 
 # Two host devices, as `python -m sweep` shards over on a 2-core machine (set before JAX starts);
 # programs not sharded on purpose run on the first.
-TWO_DEVICES = "--xla_force_host_platform_device_count=2"
-os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TWO_DEVICES}"
+from mjx_race.host_devices import HOST_DEVICES_FLAG, request_host_devices  # noqa: E402
+
+TWO_DEVICES = f"{HOST_DEVICES_FLAG}=2"
+request_host_devices(2, override=True)
 # XLA's persistent cache: a second run of the suite on one machine skips XLA compilation (CI,
 # from a clean clone, starts empty; keys include the program and the jax version).
 os.environ.setdefault(
@@ -35,7 +37,7 @@ class Compiled:
     """Jitted reset and step of one (task, N) world; the competition mode is data (env.reset's
     argument), so every mode runs the same two programs."""
 
-    def __init__(self, env: mjx_race.RaceEnv, competition: str, programs=None):
+    def __init__(self, env: mjx_race.Env, competition: str, programs=None):
         self.env, self.mode = env, mjx_race.COMPETITION_MODES.index(competition)
         self.reset_fn, self.step = programs or (jax.jit(env.reset), jax.jit(env.step))
 

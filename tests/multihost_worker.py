@@ -19,9 +19,9 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(__file__))
 
 import ppo  # noqa: E402
-from probe_env import PointRace  # noqa: E402
+import probe_env  # noqa: E402
+from mjx_race.host_devices import request_host_devices  # noqa: E402
 
-ONE_DEVICE = "--xla_force_host_platform_device_count=1"
 
 CFG = ppo.PPOConfig(rollout_length=10, num_worlds=4, total_env_steps=10 * 4 * 4, num_epochs=2, eval_episodes=2)
 SEEDS, RACERS, CHUNK = 2, 2, 2
@@ -35,12 +35,12 @@ class Stop(Exception):
 def main(argv: list[str]) -> None:
     # here, not at import: the test imports this module for its constants, in a pytest worker
     # whose JAX must keep conftest's two devices (XLA reads the flag when its backend starts)
-    os.environ["XLA_FLAGS"] = ONE_DEVICE
+    request_host_devices(1, override=True)
     pid, nproc, port, ckpt_dir, out = int(argv[0]), int(argv[1]), argv[2], argv[3], argv[4]
     stop_after = int(argv[argv.index("--stop-after") + 1]) if "--stop-after" in argv else None
     jax.distributed.initialize(f"127.0.0.1:{port}", nproc, pid, initialization_timeout=INIT_TIMEOUT_S)
     assert len(jax.devices()) == nproc and len(jax.local_devices()) == 1
-    trainer = ppo.make_train(PointRace(RACERS), CFG)
+    trainer = ppo.make_train(probe_env.make(RACERS), CFG)
     chunks = []
 
     def on_chunk(record):  # called before the chunk's checkpoint is written

@@ -1,4 +1,5 @@
-"""A probe race that compiles in seconds: point masses on a line, for testing the learner.
+"""A probe race that compiles in seconds: point masses on a line, for testing the learner (it
+implements only `mjx_race.base.Env`; `make` wraps it).
 
 Each racer pushes itself with a in [-1, 1]; reward = velocity - 0.01 a^2; a racer that backs past
 x < -BACK_LIMIT falls (terminates). The state is a real `RaceState` (its `data` a plain array), so
@@ -10,7 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mjx_race.env import COMPETITION_MODES, PAIR_SIZE, EpisodeStats, RaceState, RewardTerms, competitive_obs
+from mjx_race.base import Env, RaceState, RewardTerms, fresh_stats, split_step_key, wrap
+from mjx_race.env import COMPETITION_MODES, PAIR_SIZE, competitive_obs
 
 RELATIVE = COMPETITION_MODES.index("relative")
 
@@ -21,24 +23,18 @@ CTRL_WEIGHT = 0.01
 EPISODE = 40
 
 
-class _Task:
-    episode_length = EPISODE
+class PointRace(Env):
+    """The bare probe race: only the contract (`make` wraps it as `mjx_race.make` wraps a race)."""
 
-
-class PointRace:
     proprio_size = 2  # [velocity, sin(x)] (x itself is excluded, as in Gymnasium)
     action_size = 1
-    task = _Task()
+    episode_length = EPISODE
     task_name = "probe"
 
     def __init__(self, num_racers: int, competition: str = "relative", obs_slots: int | None = None):
         self.num_racers, self.competition = num_racers, competition
         self.obs_slots = num_racers if obs_slots is None else obs_slots
         self.action_low, self.action_high = -jnp.ones(1), jnp.ones(1)
-
-    @property
-    def obs_size(self):
-        return self.proprio_size + PAIR_SIZE * self.obs_slots
 
     def eval_env(self):
         return PointRace(1, "none", self.obs_slots)
@@ -62,12 +58,11 @@ class PointRace:
         obs = self._obs(x, v, mode)
         return RaceState(
             data=jnp.stack([x, v], -1), obs=obs, final_obs=obs, reward=zeros, terminated=~on,
-            truncated=~on, active=on, racing=on, nonfinite=~on, done=jnp.array(False), x=x, v=v, x_start=x,
+            truncated=~on, raced=on, racing=on, nonfinite=~on, done=jnp.array(False), x=x, v=v, x_start=x,
             held_qpos=x[:, None], step_count=jnp.array(0, jnp.int32), competition=mode,
-            terms=RewardTerms(zeros, zeros, zeros, zeros),
-            episode=EpisodeStats(zeros, jnp.zeros(n, jnp.int32), zeros), key=key)
+            terms=RewardTerms(zeros, zeros, zeros, zeros), episode=fresh_stats(n), key=key)
 
-    def step(self, state, action):
+    def step_env(self, state, action):
         a = jnp.where(state.racing, jnp.clip(action[:, 0], -1, 1), 0.0)
         v = jnp.where(state.racing, state.v + DT * (a - DAMPING * state.v), 0.0)
         x = jnp.where(state.racing, state.x + DT * v, state.x)
@@ -76,21 +71,14 @@ class PointRace:
         racing = state.racing & ~fell
         count = state.step_count + 1
         time_up = count >= EPISODE
-        done = time_up | ~jnp.any(racing)
-        prev = jax.tree.map(lambda s: jnp.where(state.done, 0 * s, s), state.episode)
-        episode = EpisodeStats(prev.episode_return + reward, prev.length + state.racing, x - state.x_start)
         obs = self._obs(x, jnp.where(racing, v, 0.0), state.competition)
-        out = state.replace(
+        return state.replace(
             data=jnp.stack([x, v], -1), obs=obs, final_obs=obs, reward=reward, terminated=fell,
-            truncated=racing & time_up, active=state.racing, racing=racing, nonfinite=~state.racing & state.racing,
-            done=done, x=x,
-            v=jnp.where(racing, v, 0.0), step_count=count, episode=episode,
-            terms=RewardTerms(v, -CTRL_WEIGHT * a**2, 0 * v, 0 * v))
-        key, sub = jax.random.split(state.key)
-        fresh = self.reset(sub, state.competition).replace(
-            final_obs=out.final_obs, reward=out.reward, terminated=out.terminated,
-            truncated=out.truncated, active=out.active, nonfinite=out.nonfinite, done=out.done, terms=out.terms,
-            episode=out.episode)
-        out = out.replace(key=key)
-        return jax.tree.map(lambda f, o: jnp.where(done, f, o), fresh.replace(key=key), out)
+            truncated=racing & time_up, raced=state.racing, racing=racing, nonfinite=jnp.zeros_like(fell),
+            done=time_up | ~jnp.any(racing), x=x, v=jnp.where(racing, v, 0.0), step_count=count,
+            terms=RewardTerms(v, -CTRL_WEIGHT * a**2, 0 * v, 0 * v), key=split_step_key(state.key)[0])
 
+
+def make(num_racers: int, competition: str = "relative", obs_slots: int | None = None) -> Env:
+    """The probe race as learners see it: auto-reset, with episode statistics."""
+    return wrap(PointRace(num_racers, competition, obs_slots))

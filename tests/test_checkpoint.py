@@ -15,7 +15,7 @@ import pytest
 
 import ppo
 from ppo import checkpoint
-from probe_env import PointRace
+import probe_env
 from sweeps import cli, grids
 
 pytestmark = pytest.mark.xdist_group("ppo")
@@ -42,7 +42,7 @@ def _zeros_like(state):
 
 @pytest.fixture(scope="module")
 def trainer():
-    return ppo.make_train(PointRace(RACERS), TINY)
+    return ppo.make_train(probe_env.make(RACERS), TINY)
 
 
 @pytest.fixture(scope="module")
@@ -67,13 +67,13 @@ def test_leaves_are_keyed_by_tree_path_and_round_trip(saved):
 
 def test_other_hidden_sizes_name_the_leaves_and_the_checkpoint(saved):
     path, _ = saved
-    other = ppo.make_train(PointRace(RACERS), TINY.replace(hidden_sizes=(32,)))
+    other = ppo.make_train(probe_env.make(RACERS), TINY.replace(hidden_sizes=(32,)))
     like = _host_state(other)
     with pytest.raises(checkpoint.CheckpointMismatch) as err:
         checkpoint.restore(path, like)
     message = str(err.value)
     assert path in message and "\n" not in message
-    obs = PointRace(RACERS).obs_size
+    obs = probe_env.make(RACERS).obs_size
     assert f"actor.params.MLP_0.Dense_0.kernel ({obs}, 64) saved, ({obs}, 32) expected" in message
     assert "shape differs: actor.params.MLP_0.Dense_0.bias (64,) saved, (32,) expected" in message
     assert "in the checkpoint only: actor.params.MLP_0.Dense_2.bias" in message
@@ -91,6 +91,24 @@ def test_a_renamed_leaf_is_named_not_misassigned(saved):
                        r".*in the checkpoint only: actor\.params\.MLP_0\.Dense_0\.bias") as err:
         checkpoint.restore(path, like)
     assert path in str(err.value)
+
+
+def test_a_checkpoint_from_before_a_rename_still_restores(trainer, tmp_path, monkeypatch):
+    """RENAMED_LEAVES: a leaf saved under its old name (env_state.active, now .raced) reads back."""
+    state = _host_state(trainer)
+    state = state.replace(env_state=state.env_state.replace(raced=~state.env_state.raced))  # not zeros
+    keyed = checkpoint._payload
+
+    def old_names(s):
+        return {checkpoint.RENAMED_LEAVES.get(k, k): x for k, x in keyed(s).items()}
+
+    monkeypatch.setattr(checkpoint, "_payload", old_names)
+    path = checkpoint.save(str(tmp_path), state, TINY, step=1)
+    monkeypatch.setattr(checkpoint, "_payload", keyed)
+    restored = checkpoint.restore(path, _zeros_like(state))
+    np.testing.assert_array_equal(restored.env_state.raced, state.env_state.raced)
+    for a, b in zip(_leaves(state), _leaves(restored)):
+        np.testing.assert_array_equal(a, b)
 
 
 # ---------------------------------------------------------------- 2. host leaves on a local device
@@ -129,19 +147,19 @@ def uninterrupted(trainer):
     return ppo.fit_seeds(trainer, ppo.seed_keys(0, 1), CHUNK, progress=False)
 
 
-def _fit(trainer, ckpt_dir):
+def _train(trainer, ckpt_dir):
     return ppo.fit_seeds(trainer, ppo.seed_keys(0, 1), CHUNK, str(ckpt_dir), progress=False)
 
 
 @pytest.mark.parametrize("damage", sorted(DAMAGE))
 def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(trainer, uninterrupted, tmp_path, capfd,
                                                                 damage):
-    _fit(trainer, tmp_path)
+    _train(trainer, tmp_path)
     newest, previous = (os.path.join(tmp_path, f"update_{u:08d}") for u in (UPDATES, CHUNK))
     assert checkpoint.latest(str(tmp_path)) == newest and os.path.isdir(previous)
     _damage(newest, DAMAGE[damage])
     capfd.readouterr()
-    resumed, records = _fit(trainer, tmp_path)
+    resumed, records = _train(trainer, tmp_path)
     assert [r["update"] for r in records] == [UPDATES]  # the chunk after update 2, again
     for a, b in zip(_leaves(uninterrupted[0]), _leaves(resumed)):
         np.testing.assert_array_equal(a, b)
@@ -157,12 +175,12 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(trainer, uninter
 
 
 def test_no_readable_checkpoint_is_one_line_naming_the_folder(trainer, uninterrupted, tmp_path, capfd):
-    _fit(trainer, tmp_path)
+    _train(trainer, tmp_path)
     for path in glob.glob(os.path.join(tmp_path, "update_*")):
         _damage(path)
     capfd.readouterr()
     with pytest.raises(checkpoint.CheckpointUnreadable) as err:
-        _fit(trainer, tmp_path)
+        _train(trainer, tmp_path)
     message = str(err.value)
     assert "\n" not in message and f"no checkpoint in {str(tmp_path)!r} could be read" in message
     assert f"update_{CHUNK:08d}" in message and f"update_{UPDATES:08d}" in message
@@ -211,7 +229,7 @@ def test_a_total_that_is_not_whole_updates_names_both_and_the_nearest():
                 r"env_steps_per_update=15_000 \(rollout_length=1000 x num_worlds=15\); nearest valid "
                 r"total_env_steps: 49_995_000 \(3333 updates\) or 50_010_000 \(3334 updates\)")
     with pytest.raises(ValueError, match=expected):
-        ppo.make_train(PointRace(RACERS), TINY.replace(total_env_steps=50_000_000, rollout_length=1000,
+        ppo.make_train(probe_env.make(RACERS), TINY.replace(total_env_steps=50_000_000, rollout_length=1000,
                                                        num_worlds=15))
     with pytest.raises(ValueError, match=expected):
         cfg.num_updates  # noqa: B018 - no silent floor either

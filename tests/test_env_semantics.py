@@ -13,7 +13,7 @@ import mjx_race
 from conftest import STEPS, at
 from mjx_race.env import competitive_obs
 
-TASK = "MultiWalker2d"  # its 3-racer world is the one that deadlocked jax 0.10.2 (SPEC.md)
+TASK = "MultiWalker2d"  # its 3-racer world is the one that deadlocked jax 0.10.2 (README: Layout, pinned versions)
 WALKER = pytest.mark.xdist_group(TASK)
 FALLEN_Z = 0.3  # below Walker2d's healthy z range (0.8, 2.0)
 ROOTZ = 1  # qpos index of Walker2d's root height
@@ -78,13 +78,13 @@ def test_fallen_racer_is_out_and_rivals_race_on(get_compiled):
     states = c.step_from(_with_qpos(env, _one_step_in(c), 1, ROOTZ, FALLEN_Z), ones)
     state = at(states, 0)
     np.testing.assert_array_equal(state.terminated, [False, True, False])
-    np.testing.assert_array_equal(state.active, [True, True, True])  # its terminal transition counts
+    np.testing.assert_array_equal(state.raced, [True, True, True])  # its terminal transition counts
     np.testing.assert_array_equal(state.racing, [True, False, True])
     assert state.terms.survive[1] == 0.0 and not state.done
     x_fallen = float(state.x[1])
     for t in range(1, 4):
         state = at(states, t)
-        np.testing.assert_array_equal(state.active, [True, False, True])
+        np.testing.assert_array_equal(state.raced, [True, False, True])
         assert state.reward[1] == 0.0 and state.reward[0] != 0.0
         assert not state.terminated[1] and not state.done
         assert float(state.x[1]) == x_fallen and float(state.v[1]) == 0.0
@@ -122,7 +122,7 @@ def test_time_limit_truncates_not_terminates(get_compiled):
     assert bool(state.done) and not bool(at(states, 0).done)
     np.testing.assert_array_equal(state.truncated, [True, True, False])
     np.testing.assert_array_equal(state.terminated, [False, False, False])
-    np.testing.assert_array_equal(state.active, [True, True, False])
+    np.testing.assert_array_equal(state.raced, [True, True, False])
     assert int(state.step_count) == 0
 
 

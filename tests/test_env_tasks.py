@@ -52,7 +52,7 @@ def test_reset_and_step_shapes_dtypes_finite(get_compiled, task, n):
         ("obs", (n, env.obs_size), jnp.float32), ("final_obs", (n, env.obs_size), jnp.float32),
         ("reward", (n,), jnp.float32), ("x", (n,), jnp.float32), ("v", (n,), jnp.float32),
         ("terminated", (n,), jnp.bool_), ("truncated", (n,), jnp.bool_),
-        ("active", (n,), jnp.bool_), ("racing", (n,), jnp.bool_), ("done", (), jnp.bool_),
+        ("raced", (n,), jnp.bool_), ("racing", (n,), jnp.bool_), ("done", (), jnp.bool_),
     ]:
         value = getattr(states, name)
         assert value.shape == (STEPS,) + shape and value.dtype == dtype, name
@@ -96,7 +96,7 @@ def test_parity_with_gymnasium_in_contact(get_compiled, task):
     actions = 0.3 * random_actions(env, jax.random.PRNGKey(action_key), STEPS)
     _, states = c.rollout(jax.random.PRNGKey(reset_key), actions)
     before, after = at(states, t), at(states, t + 1)
-    assert not bool(before.done) and bool(after.active[0]), "racer 0 fell before the step; pick another key"
+    assert not bool(before.done) and bool(after.raced[0]), "racer 0 fell before the step; pick another key"
     view = env.physics.view(before.data)
     gym_ref.set_state(ref, np.asarray(view.qpos[0]), np.asarray(view.qvel[0]))
     ref.data.qacc_warmstart[:] = np.asarray(before.data.qacc_warmstart[0])

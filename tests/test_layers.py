@@ -1,4 +1,5 @@
-"""The layers import one way: mjx_race < ppo < sweeps (a lower one never imports a higher one)."""
+"""The code's shape: layers import one way (mjx_race < ppo < sweeps), functions stay short, nothing
+points outside the repository."""
 
 from __future__ import annotations
 
@@ -9,6 +10,9 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 HIGHER = {"mjx_race": {"ppo", "sweeps", "sweep"}, "ppo": {"sweeps", "sweep"}}
+CODE = ("mjx_race", "ppo", "sweeps", "benchmarks", "tests")
+MAX_FUNCTION_LINES = 42  # "about 40", docstring included
+OUTSIDE = ("../" + "shared", "SPEC" + ".md")  # notes beside the repository (split: not a hit here)
 
 
 def _imported(path: pathlib.Path) -> set[str]:
@@ -28,3 +32,21 @@ def test_a_layer_never_imports_a_higher_one(layer):
     assert files
     wrong = {str(f.relative_to(ROOT)): sorted(_imported(f) & HIGHER[layer]) for f in files}
     assert not {f: w for f, w in wrong.items() if w}
+
+
+def _sources() -> list[pathlib.Path]:
+    return [f for d in CODE for f in sorted((ROOT / d).glob("*.py"))] + [ROOT / "sweep.py"]
+
+
+def test_no_function_is_long():
+    long = [f"{f.relative_to(ROOT)}:{n.lineno} {n.name} ({n.end_lineno - n.lineno + 1} lines)"
+            for f in _sources() for n in ast.walk(ast.parse(f.read_text()))
+            if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and n.end_lineno - n.lineno + 1 > MAX_FUNCTION_LINES]
+    assert not long
+
+
+def test_nothing_points_outside_the_repository():
+    texts = _sources() + sorted(ROOT.glob("*.md")) + sorted(ROOT.glob("*.toml")) + [ROOT / ".ci" / "run"]
+    hits = [f"{f.relative_to(ROOT)}: {word}" for f in texts for word in OUTSIDE if word in f.read_text()]
+    assert not hits

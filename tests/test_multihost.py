@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import ppo
-from probe_env import PointRace
+import probe_env
 
 WORKER = os.path.join(os.path.dirname(__file__), "multihost_worker.py")
 sys.path.insert(0, os.path.dirname(__file__))
@@ -45,7 +45,7 @@ def one_process():
     """The same run in this process: 2 seeds over its 2 host devices (conftest)."""
     import jax
 
-    trainer = ppo.make_train(PointRace(worker.RACERS), worker.CFG)
+    trainer = ppo.make_train(probe_env.make(worker.RACERS), worker.CFG)
     state, _ = ppo.fit_seeds(trainer, ppo.seed_keys(0, worker.SEEDS), worker.CHUNK, progress=False,
                              devices=tuple(jax.devices()))
     return [np.asarray(x) for x in jax.tree.leaves(state.actor)]

@@ -30,7 +30,7 @@ def _with_qvel(env, state, racer, value):
 def _assert_out_at(states, env, t, racer, x_before):
     """Racer `racer` went out at step t of states [T] and stays out, harmlessly."""
     s = at(states, t)
-    assert bool(s.nonfinite[racer]) and bool(s.terminated[racer]) and bool(s.active[racer])
+    assert bool(s.nonfinite[racer]) and bool(s.terminated[racer]) and bool(s.raced[racer])
     assert int(np.sum(s.nonfinite)) == 1 and float(s.reward[racer]) == 0.0
     assert float(s.x[racer]) == x_before and float(s.v[racer]) == 0.0
     for name in ("obs", "final_obs", "reward", "x", "v"):
@@ -39,7 +39,7 @@ def _assert_out_at(states, env, t, racer, x_before):
     comp = np.asarray(s.obs[rival, env.proprio_size:]).reshape(env.num_racers, 2)
     np.testing.assert_allclose(comp[racer], [x_before - s.x[rival], -s.v[rival]], atol=1e-5)
     later = at(states, t + 1)
-    assert not bool(later.active[racer]) and not bool(later.nonfinite[racer]) and not bool(later.done)
+    assert not bool(later.raced[racer]) and not bool(later.nonfinite[racer]) and not bool(later.done)
     np.testing.assert_array_equal(later.obs[racer], s.obs[racer])  # its last finite row, held
 
 
@@ -130,5 +130,5 @@ def test_faults_in_a_training_run_never_reach_the_learner(backend):
     assert {(int(w), int(r)) for _, _, w, r in hits} == {(NAN_WORLD, NAN_RACER), (QVEL_WORLD, QVEL_RACER)}
     if backend == "c":  # the clean run is one more rollout program: on MJX, minutes of compiling
         _, _, clean = jax.jit(jax.vmap(clean_t._rollout))(start)
-        for name in ("raw_obs", "action", "reward", "terminated", "active"):
+        for name in ("raw_obs", "action", "reward", "terminated", "raced"):
             np.testing.assert_array_equal(np.asarray(getattr(out, name))[:, :, [0, 3]], np.asarray(getattr(clean, name))[:, :, [0, 3]])

@@ -12,7 +12,7 @@ import pytest
 
 import ppo
 from ppo import checkpoint, losses, networks, reward_scale
-from probe_env import PointRace
+import probe_env
 
 pytestmark = pytest.mark.xdist_group("ppo")
 SMALL = ppo.PPOConfig(rollout_length=20, num_worlds=4, total_env_steps=20 * 4 * 6, num_epochs=3,
@@ -111,7 +111,7 @@ def test_reward_scaling_matches_a_python_loop():
 
 @pytest.fixture(scope="module")
 def shared_trainer():
-    return ppo.make_train(PointRace(3), SMALL)
+    return ppo.make_train(probe_env.make(3), SMALL)
 
 
 @pytest.fixture(scope="module")
@@ -207,7 +207,7 @@ def _leaves(tree):
 
 def test_separate_policies_do_not_leak():
     cfg = SMALL.replace(policy_sharing="separate", critic_input="global", total_env_steps=20 * 4 * 2)
-    t = ppo.make_train(PointRace(2), cfg)
+    t = ppo.make_train(probe_env.make(2), cfg)
     start = t.init(jax.random.PRNGKey(0))
     kernel = start.actor["params"]["MLP_0"]["Dense_0"]["kernel"]
     assert kernel.shape[0] == 2  # one parameter set per racer
@@ -219,7 +219,7 @@ def test_separate_policies_do_not_leak():
     batch = batch.replace(weight=batch.weight.at[:, :, 1].set(0.0))
     flat = jax.tree.map(t.agent_major, batch)
     assert flat.weight.shape == (2, cfg.rollout_length * cfg.num_worlds)
-    actor, _, _, _ = jax.vmap(t._fit, in_axes=(0, 0, 0, 0, None))(
+    actor, _, _, _ = jax.vmap(t._sgd, in_axes=(0, 0, 0, 0, None))(
         start.actor, start.critic, start.opt_state, flat, key)
     before, after = _leaves(start.actor), _leaves(actor)
     assert all(np.array_equal(a[1], b[1]) for a, b in zip(before, after))
@@ -233,12 +233,12 @@ def test_separate_policies_do_not_leak():
 
 def test_bad_configs_name_the_field():
     with pytest.raises(ValueError, match=r"policy_sharing='both'; allowed: \['shared', 'separate'\]"):
-        ppo.make_train(PointRace(2), SMALL.replace(policy_sharing="both"))
+        ppo.make_train(probe_env.make(2), SMALL.replace(policy_sharing="both"))
     with pytest.raises(ValueError, match="num_minibatches=7 does not divide the batch of 240"):
-        ppo.make_train(PointRace(3), SMALL.replace(num_minibatches=7))
+        ppo.make_train(probe_env.make(3), SMALL.replace(num_minibatches=7))
     with pytest.raises(ValueError, match=r"unknown PPOConfig field\(s\) \['lr'\]"):
         SMALL.replace(lr=1.0)
-    unbounded = PointRace(1)
+    unbounded = probe_env.make(1)
     unbounded.action_high = jnp.array([jnp.inf])
     with pytest.raises(ValueError, match="distribution='beta' needs a bounded"):
         ppo.make_train(unbounded, SMALL.replace(distribution="beta"))
@@ -250,7 +250,7 @@ def test_a_short_run_learns(distribution, scale):
     policy's mean push is zero. Evaluation is alone, with the competitive part zero."""
     cfg = ppo.PPOConfig(rollout_length=40, num_worlds=8, total_env_steps=40 * 8 * 40, num_epochs=5,
                         learning_rate=3e-3, distribution=distribution, eval_episodes=4, normalize_rewards=scale)
-    t = ppo.make_train(PointRace(2), cfg)
+    t = ppo.make_train(probe_env.make(2), cfg)
     start = t.init(jax.random.PRNGKey(0))
     before = ppo.evaluate(t, start, jax.random.PRNGKey(1))
     final, metrics = t.run(start, cfg.num_updates)

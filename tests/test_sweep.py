@@ -84,6 +84,8 @@ def test_cpu_budgets_train_the_frozen_preset_and_paper_budgets_the_papers(grid):
         for cell in cli.cells_of(grid, budget, 1, None):
             own = dict(policy_sharing=cell.variant.policy_sharing, critic_input=cell.variant.critic_input,
                        distribution="beta" if cell.task == "MultiHalfCheetah" else "gaussian")
+            if budget == "cpu" and cell.task == "MultiAnt":
+                own.update(init_log_std=-0.5)  # the one task-specific field (CPU_1M_TASK_FIELDS)
             total = cell.cfg.total_env_steps if budget == "paper" else preset.total_env_steps
             assert cell.cfg == preset.replace(total_env_steps=total, **own), cell.name
     assert sorted(c.task for c in cli.cells_of("sa", "cpu", None, None)) == sorted(mjx_race.TASKS)
