@@ -67,6 +67,12 @@ class PPOConfig:
     def env_steps_per_update(self) -> int:
         return self.rollout_length * self.num_worlds
 
+    def samples_after(self, updates, num_racers: int) -> dict:
+        """{env_steps, robot_samples} after `updates` updates (int or array) of an N-racer race:
+        the one rule every record uses."""
+        env_steps = updates * self.env_steps_per_update
+        return {"env_steps": env_steps, "robot_samples": env_steps * num_racers}
+
     @property
     def num_updates(self) -> int:
         """Updates of a run: total_env_steps / env_steps_per_update, a whole number (else an error,

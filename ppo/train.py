@@ -288,8 +288,7 @@ class Trainer:
             episode_return=losses.weighted_mean(out.episode_return, ended),
             episode_distance=losses.weighted_mean(out.episode_distance, ended),
             episodes=jnp.sum(ended),
-            env_steps=updates_done * c.env_steps_per_update,
-            robot_samples=updates_done * c.env_steps_per_update * n,
+            **c.samples_after(updates_done, n),
             active_fraction=jnp.mean(batch.weight),
             # racers put out by a non-finite action, physics state or observation (env.step)
             nonfinite=jnp.sum(out.nonfinite).astype(jnp.float32),

@@ -22,7 +22,7 @@ import ppo
 from ppo import checkpoint
 from sweeps import gym_eval, plan, report
 from sweeps.grids import GRIDS
-from sweeps.runner import make_cell, run_cell
+from sweeps.runner import make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
 
 DISTRIBUTED_TIMEOUT_S = 120  # for every process of a multi-host run to reach the coordinator
@@ -110,6 +110,9 @@ def _parser() -> argparse.ArgumentParser:
                              "the time left; run nothing")
     parser.add_argument("--report-only", action="store_true",
                         help="write the report of the cells already finished; train nothing")
+    parser.add_argument("--reuse", default=None, metavar="DIR",
+                        help="copy every cell finished in DIR (e.g. results/sa) with this grid's "
+                             "settings and seeds instead of training it again")
     parser.add_argument("--no-video", action="store_true", help="no race GIF in the report")
     parser.add_argument("--no-progress", action="store_true")
     return parser
@@ -143,6 +146,21 @@ def _initialize_distributed(coordinator: str | None, num_processes: int | None, 
         watchdog.cancel()
 
 
+def _reuse(cells: list, source: str, out: str, show: bool) -> None:
+    """`--reuse DIR`: copies the cells DIR finished with the same settings (runner.reuse_cell)."""
+    if not os.path.isdir(source):
+        raise SystemExit(f"--reuse {source!r}: no such folder")
+    if jax.process_count() > 1:  # the other processes would not wait for process 0's copy
+        raise SystemExit("--reuse copies in one process: run it once without --distributed first")
+    try:
+        copied = [c.name for c in cells
+                  if reuse_cell(c, os.path.join(source, c.name), os.path.join(out, c.name))]
+    except ValueError as err:
+        raise SystemExit(f"--reuse: {err}") from None
+    if show and copied:
+        print(f"reused from {source}: {', '.join(copied)}")
+
+
 def _setup(args) -> tuple:
     """Multi-host start, the persistent compilation cache, and the devices to shard over."""
     if args.distributed:
@@ -174,6 +192,8 @@ def main(argv=None) -> dict:
                          f"give a multi-host sweep --backend mjx")
     os.makedirs(out, exist_ok=True)
     show = not args.no_progress and jax.process_index() == 0
+    if args.reuse:
+        _reuse(cells, args.reuse, out, show)
     try:
         finals = [run_cell(cell, os.path.join(out, cell.name), show, devices)
                   for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=not show)]

@@ -15,6 +15,7 @@ import importlib.metadata
 import json
 import os
 import platform
+import shutil
 import subprocess
 import time
 
@@ -24,7 +25,7 @@ import numpy as np
 import mjx_race
 import ppo
 from ppo import checkpoint
-from mjx_race.atomic import write_atomic
+from mjx_race.atomic import temporary_path, write_atomic
 from ppo.loop import program_devices
 from sweeps.grids import Budget, distribution_for
 from sweeps.variants import Variant
@@ -125,6 +126,27 @@ def _records_so_far(folder: str, ckpt_dir: str) -> tuple[dict, dict]:
     return paths, {name: _read_records(path, done) for name, path in paths.items()}
 
 
+def reuse_cell(cell: Cell, source: str, folder: str) -> bool:
+    """Copies `cell`, finished in `source` (the same cell of another grid, say `sa`'s SA cells for
+    `table`), into `folder` instead of training it again; True if it did. `source` must have run
+    this cell's settings and seeds (else ValueError naming what differs); a `folder` that exists
+    (started or done) is left as it is. The copy appears whole or not at all."""
+    final_path = os.path.join(source, "final.json")
+    if os.path.exists(folder) or not os.path.exists(final_path):
+        return False
+    final = _read_json(final_path)
+    _check_settings(final, cell, source)
+    if final.get("seeds") != cell.seeds:
+        raise ValueError(f"{source} ran {final.get('seeds')} seeds, {cell.name} asks {cell.seeds}: "
+                         f"pass --seeds {final.get('seeds')} or leave --reuse out")
+    if jax.process_index() == 0:
+        tmp = temporary_path(folder)
+        shutil.rmtree(tmp, ignore_errors=True)  # a copy a crash cut short
+        shutil.copytree(source, tmp)
+        os.replace(tmp, folder)
+    return True
+
+
 def _read_json(path: str) -> dict:
     with open(path) as f:
         return json.load(f)
@@ -181,8 +203,7 @@ def _eval_records(chunk: dict, cell: Cell, wall: float) -> list[dict]:
     u = chunk["update"]
     out = []
     for s in range(cell.seeds):
-        rec = {"update": u, "seed": s, "env_steps": u * cell.cfg.env_steps_per_update,
-               "robot_samples": u * cell.cfg.env_steps_per_update * cell.variant.num_racers}
+        rec = {"update": u, "seed": s, **cell.cfg.samples_after(u, cell.variant.num_racers)}
         rec.update({n: float(v[s]) for n, v in chunk["evaluation"].items()})
         rec.update(wall_s=wall, steps_per_second=chunk["steps_per_second"])
         out.append(rec)
@@ -199,8 +220,7 @@ def _final_record(cell: Cell, records: dict, compile_s: float, trainer: ppo.Trai
     return {
         "task": cell.task, "variant": cell.variant.name, "num_racers": cell.variant.num_racers,
         "seeds": cell.seeds, "eval_return_mean": float(np.mean(finals)),
-        "eval_return_std": float(np.std(finals)), "env_steps": last * cell.cfg.env_steps_per_update,
-        "robot_samples": last * cell.cfg.env_steps_per_update * cell.variant.num_racers,
+        "eval_return_std": float(np.std(finals)), **cell.cfg.samples_after(last, cell.variant.num_racers),
         "wall_s": max(r["wall_s"] for r in evals), "compile_s": compile_s,
         "steps_per_second": float(np.median(rates)),
         # a run with a non-finite record failed: the report shows it as such, never as a number

@@ -224,6 +224,29 @@ def test_a_cell_is_not_read_back_or_resumed_under_other_settings(smoke, tmp_path
 
 
 @SWEEP
+def test_reuse_copies_finished_cells_of_the_same_settings_only(smoke, tmp_path):
+    from sweeps.runner import reuse_cell
+
+    folder, _ = smoke
+    cell = cli.cells_of("smoke", "cpu", None, None)[0]
+    target = tmp_path / "table" / cell.name
+    assert reuse_cell(cell, str(folder / cell.name), str(target))
+    assert (target / "final.json").read_text() == (folder / cell.name / "final.json").read_text()
+    assert (target / "evals.jsonl").read_text() == (folder / cell.name / "evals.jsonl").read_text()
+    assert not reuse_cell(cell, str(folder / cell.name), str(target))  # there already: left alone
+    assert not reuse_cell(cell, str(tmp_path / "nowhere"), str(tmp_path / "b" / cell.name))
+    other = cli.cells_of("smoke", "cpu", None, None, overrides={"gamma": 0.9})[0]
+    with pytest.raises(ValueError, match=r"other PPO settings: gamma=0.995 \(asked 0.9\)"):
+        reuse_cell(other, str(folder / cell.name), str(tmp_path / "c" / cell.name))
+    (more_seeds,) = cli.cells_of("smoke", "cpu", 3, cell.name)
+    with pytest.raises(ValueError, match="ran 2 seeds, .* asks 3"):
+        reuse_cell(more_seeds, str(folder / cell.name), str(tmp_path / "d" / cell.name))
+    assert not (tmp_path / "c").exists() and not (tmp_path / "d").exists()
+    with pytest.raises(SystemExit, match="--reuse 'nope': no such folder"):
+        cli.main(["smoke", "--out", str(tmp_path), "--reuse", "nope", "--no-progress"])
+
+
+@SWEEP
 def test_each_seeds_policy_is_evaluated_in_gymnasium(smoke):
     from sweeps import gym_eval
 
