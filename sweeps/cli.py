@@ -31,21 +31,25 @@ XLA_TIMEOUT_MARGIN_S = 30
 COMPILE_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "mjx_race", "xla")
 
 
-def parse_overrides(pairs: list[str] | None) -> dict:
-    """`["gamma=0.99", "distribution=gaussian"]` -> PPOConfig overrides, each value parsed as its
-    field's type (`hidden_sizes=64,64`; booleans true/false); a bad field or value is an error
-    naming the allowed ones."""
-    fields = {f.name: getattr(ppo.config.PAPER, f.name) for f in dataclasses.fields(ppo.PPOConfig)}
+def parse_overrides(pairs: list[str] | None, option: str = "--set") -> dict:
+    """`["gamma=0.99", "distribution=gaussian"]` -> PPOConfig overrides (`--physics`: PhysicsProfile
+    ones), each value parsed as its field's type (`hidden_sizes=64,64`; booleans true/false); a
+    bad field or value is an error naming the allowed ones."""
+    if option == "--physics":
+        fields = {f.name: f.type for f in dataclasses.fields(mjx_race.PhysicsProfile)}
+        fields = {name: {"str": "", "int": 0}[kind] for name, kind in fields.items()}
+    else:
+        fields = {f.name: getattr(ppo.config.PAPER, f.name) for f in dataclasses.fields(ppo.PPOConfig)}
     out = {}
     for pair in pairs or ():
         name, sep, text = pair.partition("=")
         if not sep or name not in fields:
-            raise SystemExit(f"--set {pair!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
-        out[name] = _parse_value(name, text, fields[name])
+            raise SystemExit(f"{option} {pair!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
+        out[name] = _parse_value(name, text, fields[name], option)
     return out
 
 
-def _parse_value(name: str, text: str, default):
+def _parse_value(name: str, text: str, default, option: str = "--set"):
     booleans = {"true": True, "false": False}
     try:
         if isinstance(default, bool):
@@ -55,11 +59,11 @@ def _parse_value(name: str, text: str, default):
         return type(default)(text)
     except (KeyError, ValueError):
         kind = "true or false" if isinstance(default, bool) else type(default).__name__
-        raise SystemExit(f"--set {name}={text!r}: expected {kind}") from None
+        raise SystemExit(f"{option} {name}={text!r}: expected {kind}") from None
 
 
 def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, backend: str = "auto",
-             overrides: dict | None = None):
+             overrides: dict | None = None, physics: dict | None = None):
     if grid_name not in GRIDS:
         raise SystemExit(f"unknown grid {grid_name!r}; known grids: {sorted(GRIDS)}")
     grid = GRIDS[grid_name]
@@ -69,8 +73,13 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, b
         raise SystemExit(f"--seeds must be >= 1, got {seeds}")
     if backend not in mjx_race.BACKENDS:
         raise SystemExit(f"unknown backend {backend!r}; allowed: {list(mjx_race.BACKENDS)}")
-    cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], backend, overrides)
+    cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], backend, overrides, physics)
              for v in grid.variants for t in grid.tasks]  # variant by variant: comparisons complete early
+    if physics:
+        try:
+            cells[0].physics_record()
+        except ValueError as err:
+            raise SystemExit(f"--physics: {err}") from None
     if only:
         cells = [c for c in cells if fnmatch.fnmatch(c.name, only)]
         if not cells:
@@ -97,6 +106,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--set", action="append", metavar="FIELD=VALUE",
                         help="override a PPOConfig field of every cell (repeatable), e.g. --set gamma=0.99; "
                              "use with its own --out: a cell never mixes settings")
+    parser.add_argument("--physics", action="append", metavar="FIELD=VALUE",
+                        help="override a physics option of the backend's default profile (repeatable), "
+                             "e.g. --physics integrator=euler; recorded and checked like --set")
     parser.add_argument("--devices", type=int, default=None,
                         help="shard over the first K devices (default: all of them)")
     parser.add_argument("--distributed", action="store_true",
@@ -175,8 +187,8 @@ def _setup(args) -> tuple:
 
 def main(argv=None) -> dict:
     args = _parser().parse_args(argv)
-    overrides = parse_overrides(args.set)
-    cells = cells_of(args.grid, args.budget, args.seeds, args.only, args.backend, overrides)
+    overrides, physics = parse_overrides(args.set), parse_overrides(args.physics, "--physics")
+    cells = cells_of(args.grid, args.budget, args.seeds, args.only, args.backend, overrides, physics)
     out = os.path.join(args.out, args.grid)
     if args.plan:
         text = plan.plan_text(args.grid, cells, out)
@@ -205,7 +217,7 @@ def main(argv=None) -> dict:
         return {}
     # a race video reads its checkpoint on process 0 alone: render it afterwards on one host
     videos = not args.no_video and jax.process_count() == 1
-    whole = cells_of(args.grid, args.budget, args.seeds, None, args.backend, overrides)
+    whole = cells_of(args.grid, args.budget, args.seeds, None, args.backend, overrides, physics)
     done = sum(plan.cell_status(os.path.join(out, c.name))[0] == "done" for c in whole)
     grid = GRIDS[args.grid]  # the report reads task by task, as the paper's table
     finals = sorted(finals, key=lambda f: (grid.tasks.index(f["task"]), grid.variants.index(f["variant"])))

@@ -43,27 +43,40 @@ class Cell:
     chunk: int
     backend: str = "auto"
     """Physics backend (`mjx_race.BACKENDS`): `auto` is `c` on a CPU-only JAX, else `mjx`."""
+    physics: tuple = ()
+    """(field, value) overrides of the backend's default physics profile (`--physics`)."""
 
     @property
     def name(self) -> str:
         return f"{self.task}__{self.variant.name}"
 
+    def physics_record(self) -> dict:
+        """The physics options the cell runs: the backend's default profile with its overrides."""
+        backend = mjx_race.env.resolve_backend(self.backend)
+        default = mjx_race.env.default_physics(mjx_race.tasks.TASKS[self.task], backend)
+        profile = dataclasses.replace(default, **dict(self.physics))
+        profile.validate()
+        return dataclasses.asdict(profile)
+
 
 def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, backend: str = "auto",
-              overrides: dict | None = None) -> Cell:
+              overrides: dict | None = None, physics: dict | None = None) -> Cell:
     """A grid's cell: the budget's PPO preset with the variant's fields and then `overrides`
-    (`python -m sweep --set field=value`: tuning and checks, e.g. a Gaussian policy on HalfCheetah)."""
+    (`python -m sweep --set field=value`: tuning and checks, e.g. a Gaussian policy on HalfCheetah),
+    on the backend's default physics with `physics` overrides (`--physics`)."""
     cfg = budget.config_for(
         task, policy_sharing=variant.policy_sharing, critic_input=variant.critic_input,
         distribution=distribution_for(task))
-    return Cell(task, variant, seeds, cfg.replace(**(overrides or {})), budget.chunk, backend)
+    return Cell(task, variant, seeds, cfg.replace(**(overrides or {})), budget.chunk, backend,
+                tuple(sorted((physics or {}).items())))
 
 
 @functools.cache
-def trainer_for(task: str, num_racers: int, cfg: ppo.PPOConfig, backend: str = "auto") -> ppo.Trainer:
-    """One Trainer per (task, N, config) in this process. The competition mode is data (see
-    `ppo.fit_seeds`), so cells that differ only in it, and reruns, reuse compiled programs."""
-    return ppo.make_train(mjx_race.make(task, num_racers, backend=backend), cfg)
+def trainer_for(task: str, num_racers: int, cfg: ppo.PPOConfig, backend: str = "auto",
+                physics: tuple = ()) -> ppo.Trainer:
+    """One Trainer per (task, N, config, physics) in this process. The competition mode is data
+    (see `ppo.fit_seeds`), so cells that differ only in it, and reruns, reuse compiled programs."""
+    return ppo.make_train(mjx_race.make(task, num_racers, backend=backend, **dict(physics)), cfg)
 
 
 def _read_records(path: str, upto: int) -> list[dict]:
@@ -109,7 +122,7 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
             for name, path in paths.items():
                 _write_records(path, records[name])
 
-    trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg, cell.backend)
+    trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg, cell.backend, cell.physics)
     ppo.fit_seeds(trainer, ppo.seed_keys(0, cell.seeds), cell.chunk, ckpt_dir, on_chunk, progress,
                   devices, desc=cell.name, competition=cell.variant.competition)
     final = _final_record(cell, records, compile_s[-1] if compile_s else 0.0, trainer, devices)
@@ -161,7 +174,8 @@ def _claim(cell: Cell, folder: str) -> None:
         _check_settings(_read_json(path), cell, folder)
     elif jax.process_index() == 0:
         settings = {"config": cell.cfg.to_record(), "code_version": _code_version(),
-                    "env": {"backend": mjx_race.env.resolve_backend(cell.backend)}}
+                    "env": {"backend": mjx_race.env.resolve_backend(cell.backend)},
+                    "physics": cell.physics_record()}
         write_atomic(path, json.dumps(settings, indent=1))
 
 
@@ -181,6 +195,17 @@ def _check_settings(final: dict, cell: Cell, folder: str) -> None:
         pairs = ", ".join(f"{k}={had.get(k)!r} (asked {want[k]!r})" for k in differ)
         raise ValueError(f"{folder} ran with other PPO settings: {pairs}; use another --out, "
                          f"or delete the folder to rerun it")
+    _check_physics(final, cell, folder)
+
+
+def _check_physics(final: dict, cell: Cell, folder: str) -> None:
+    """The same for the physics options (recorded by cells since `--physics`; final.json has them)."""
+    ran, want = final.get("physics"), cell.physics_record()
+    if ran is None or ran == want:
+        return
+    pairs = ", ".join(f"{k}={ran.get(k)!r} (asked {want[k]!r})" for k in sorted(want) if ran.get(k) != want[k])
+    raise ValueError(f"{folder} ran with other physics: {pairs}; pass --physics FIELD=VALUE, "
+                     f"another --out, or delete the folder to rerun it")
 
 
 def _resumed_from(chunk: dict) -> int:

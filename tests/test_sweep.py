@@ -224,6 +224,25 @@ def test_a_cell_is_not_read_back_or_resumed_under_other_settings(smoke, tmp_path
 
 
 @SWEEP
+def test_a_cell_is_not_read_back_under_other_physics(smoke):
+    from sweeps.runner import run_cell
+
+    folder, _ = smoke
+    physics = cli.parse_overrides(["integrator=euler", "iterations=100"], "--physics")
+    assert physics == {"integrator": "euler", "iterations": 100}
+    cell = cli.cells_of("smoke", "cpu", None, None, physics=physics)[0]
+    assert cell.physics_record()["integrator"] == "euler"
+    settings = json.loads((folder / cell.name / "settings.json").read_text())
+    assert settings["physics"] == cli.cells_of("smoke", "cpu", None, None)[0].physics_record()
+    with pytest.raises(ValueError, match=r"ran with other physics: integrator='rk4' \(asked 'euler'\)"):
+        run_cell(cell, str(folder / cell.name), progress=False)
+    with pytest.raises(SystemExit, match=r"--physics 'integrater=euler': expected FIELD=VALUE"):
+        cli.parse_overrides(["integrater=euler"], "--physics")
+    with pytest.raises(SystemExit, match="--physics: unknown integrator 'rk5'"):
+        cli.cells_of("smoke", "cpu", None, None, physics={"integrator": "rk5"})
+
+
+@SWEEP
 def test_reuse_copies_finished_cells_of_the_same_settings_only(smoke, tmp_path):
     from sweeps.runner import reuse_cell
 
