@@ -1,7 +1,8 @@
 """The `c` physics backend against raw `mujoco.batch` and MJX, measured side by side in one run.
 
     python benchmarks/c_backend.py physics [--tasks MultiHopper ...] [--robots 512] [--steps 200] [--mjx]
-    python benchmarks/c_backend.py train [--tasks MultiHopper MultiAnt] [--racers 3] [--updates 1] [--mjx]
+    python benchmarks/c_backend.py train [--tasks MultiHopper MultiAnt] [--racers 1 3] [--updates 1] [--mjx]
+                                         [--c-integrator euler] [--sb3 UPDATES]
     XLA_FLAGS=--xla_force_host_platform_device_count=2 python benchmarks/c_backend.py train   # 2 devices
 
 `physics`: env steps per second of B single-robot simulations with the `c` backend's default
@@ -12,7 +13,8 @@ MJX race step at the same options.
 `train`: robot samples per second of `Trainer.run` at the table grid's shape (10 seeds vmapped x 16
 worlds x 256 steps, 15 epochs on the whole batch), compilation excluded, beside raw
 `mujoco.batch` stepping the same robots with the same options; with `--mjx` the MJX backend (its
-own default profile) too.
+own default profile) too; `--c-integrator euler` adds the `c` backend under Euler (Gymnasium's
+solver options otherwise) and `--sb3 K` Stable-Baselines3's PPO on Gymnasium's env (K updates).
 """
 
 from __future__ import annotations
@@ -108,9 +110,9 @@ def physics_table(args) -> None:
     print(tabulate(rows, headers, tablefmt="github"))
 
 
-def train_rate(task: str, racers: int, updates: int, backend: str) -> tuple[float, float]:
-    """(robot samples/s, compile s) of the table grid's shape on `backend`."""
-    env = mjx_race.make(task, racers, backend=backend)
+def train_rate(task: str, racers: int, updates: int, backend: str, **physics) -> tuple[float, float]:
+    """(robot samples/s, compile s) of the table grid's shape on `backend` (with `physics` overrides)."""
+    env = mjx_race.make(task, racers, backend=backend, **physics)
     shape = TABLE_SHAPE
     cfg = ppo.PPOConfig(rollout_length=shape["rollout_length"], num_worlds=shape["num_worlds"],
                         num_epochs=shape["num_epochs"],
@@ -126,16 +128,42 @@ def train_rate(task: str, racers: int, updates: int, backend: str) -> tuple[floa
     return samples / (time.perf_counter() - start), compile_s
 
 
+def sb3_rate(task: str, updates: int) -> float:
+    """Env steps/s of Stable-Baselines3's PPO (its MuJoCo defaults: one env, 2048 steps per update,
+    minibatches of 64, 10 epochs, torch on the CPU) learning Gymnasium's own v5 env of `task`."""
+    import gymnasium
+    from stable_baselines3 import PPO
+
+    model = PPO("MlpPolicy", gymnasium.make(mjx_race.tasks.TASKS[task].name), device="cpu", seed=0)
+    model.learn(total_timesteps=model.n_steps)  # warm-up: the first update allocates
+    start = time.perf_counter()
+    model.learn(total_timesteps=model.n_steps * updates, reset_num_timesteps=False)
+    return model.n_steps * updates / (time.perf_counter() - start)
+
+
+def _backends(args) -> list[tuple[str, str, dict]]:
+    """(label, backend, physics overrides) of each training row."""
+    rows = [("c", "c", {})]
+    if args.c_integrator:
+        rows.append((f"c ({args.c_integrator})", "c", {"integrator": args.c_integrator}))
+    return rows + ([("mjx", "mjx", {})] if args.mjx else [])
+
+
 def train_table(args) -> None:
     rows = []
     for task in args.tasks:
         env = mjx_race.make(task, 1, backend="c")
-        robots = TABLE_SHAPE["seeds"] * TABLE_SHAPE["num_worlds"] * args.racers
-        raw = raw_batch(env, robots, 100)
-        for backend in ("c", "mjx") if args.mjx else ("c",):
-            rate, compile_s = train_rate(task, args.racers, args.updates, backend)
-            rows.append([task, args.racers, backend, f"{rate:,.0f}", f"{raw:,.0f}", f"{rate / raw:.2f}",
-                         f"{compile_s:.1f}"])
+        for racers in args.racers:
+            robots = TABLE_SHAPE["seeds"] * TABLE_SHAPE["num_worlds"] * racers
+            raw = raw_batch(env, robots, 100)
+            for label, backend, physics in _backends(args):
+                rate, compile_s = train_rate(task, racers, args.updates, backend, **physics)
+                rows.append([task, racers, label, f"{rate:,.0f}", f"{raw:,.0f}", f"{rate / raw:.2f}",
+                             f"{compile_s:.1f}"])
+                print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
+        if args.sb3:
+            rate = sb3_rate(task, args.sb3)
+            rows.append([task, 1, "SB3 PPO (torch, Gymnasium's env)", f"{rate:,.0f}", "-", "-", "-"])
             print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
     headers = ["task", "N", "backend", "training robot samples/s", "raw mujoco.batch, same robots",
                "train / raw", "compile s"]
@@ -150,7 +178,11 @@ def main():
     parser.add_argument("--tasks", nargs="+", default=None)
     parser.add_argument("--robots", type=int, default=512, help="physics: B (Ant and Humanoid: B / 2)")
     parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--racers", type=int, default=3)
+    parser.add_argument("--racers", type=int, nargs="+", default=[3], help="train: N of each row (e.g. 1 3)")
+    parser.add_argument("--c-integrator", default=None,
+                        help="train: add a c row with this integrator (the cheaper profile: euler)")
+    parser.add_argument("--sb3", type=int, default=0, metavar="UPDATES",
+                        help="train: add Stable-Baselines3 PPO's rate over this many of its updates")
     parser.add_argument("--updates", type=int, default=1)
     parser.add_argument("--mjx", action="store_true", help="add the MJX column (minutes of compiling)")
     args = parser.parse_args()

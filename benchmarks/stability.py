@@ -1,10 +1,10 @@
 """Stability of every task's default physics profile, MJX and C MuJoCo side by side.
 
     python benchmarks/stability.py [--tasks MultiHopper ...] [--backends mjx c] [--worlds 256] [--steps 1000]
-                                   [--profile mjx|c]
+                                   [--profile mjx|c] [--integrator euler]
 
 `--profile` picks whose default profile is checked: the `mjx` backend's (ours, the default) or
-the `c` backend's (Gymnasium's options).
+the `c` backend's (Gymnasium's options); `--integrator` replaces its integrator.
 
 Steps `--worlds` single-robot worlds for `--steps` environment steps under bang-bang and uniform
 random controls with no resets (`mjx_race.stability`), and prints, per task, backend and law,
@@ -37,10 +37,14 @@ def main():
     parser.add_argument("--worlds", type=int, default=256)
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--profile", choices=("mjx", "c"), default="mjx")
+    parser.add_argument("--integrator", default=None,
+                        help="replace the profile's integrator (the cheaper c profile: --profile c --integrator euler)")
     args = parser.parse_args()
     rows = []
     for task in args.tasks:
         profile = default_physics(TASKS[task], args.profile)
+        if args.integrator:
+            profile = dataclasses.replace(profile, integrator=args.integrator)
         config = dataclasses.replace(TASKS[task], physics=profile)
         for backend in args.backends:
             for law in stability.LAWS:
