@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from flax import struct
 
 STEP_KEYS = 3  # a step splits its state's key into (next state's key, the env's own, a reset's)
+PAIR_SIZE = 2  # a rival's entry of the competitive observation: [x_j - x_i, v_j - v_i]
 
 
 @struct.dataclass
@@ -99,7 +100,7 @@ class Env(abc.ABC):
     @property
     def obs_size(self) -> int:
         """One racer's observation [s_i, o_i]: its own state, then [gap, speed difference] per slot."""
-        return self.proprio_size + 2 * self.obs_slots
+        return self.proprio_size + PAIR_SIZE * self.obs_slots
 
     @abc.abstractmethod
     def reset(self, key: jax.Array, competition: jax.Array | int | None = None) -> RaceState:

@@ -18,8 +18,8 @@ import numpy as np
 from mujoco import mjx
 
 from mjx_race import physics as physics_lib
-from mjx_race.base import (  # noqa: F401 (EpisodeStats: re-exported)
-    Env, EpisodeStats, RaceState, RewardTerms, fresh_stats, split_step_key, wrap)
+from mjx_race.base import (  # noqa: F401 (EpisodeStats, PAIR_SIZE: re-exported)
+    PAIR_SIZE, Env, EpisodeStats, RaceState, RewardTerms, fresh_stats, split_step_key, wrap)
 from mjx_race.physics import RacerView
 from mjx_race.tasks import TASKS, PhysicsProfile, TaskConfig
 
@@ -30,7 +30,6 @@ DEFAULT_LAYOUT = "vmap"  # about 2x faster than `shared` at N = 5 on CPU (benchm
 # `shared` needs a solver that stops at its tolerance, not at its iteration cap: at 30 / 30 its
 # racers step as the `vmap` layout's do (tests/test_env_semantics.py, to 1e-4 over 5 steps).
 SHARED_MIN_ITERATIONS = 30
-PAIR_SIZE = 2  # [x_j - x_i, v_j - v_i]
 ACTUATOR_QFRC_SKIP = 6  # Humanoid's observation drops the free joint's 6 actuator-force dofs
 ENV_OPTIONS = ("layout", "noise_scale", "obs_slots", "exact_contact_forces")
 # MuJoCo's own bound on a sane simulation value (mjMAXVAL, what mj_checkPos/Vel/Acc test): a racer
@@ -74,10 +73,6 @@ class RaceEnv(Env):
     def __repr__(self):
         return (f"RaceEnv({self.task_name}, num_racers={self.num_racers}, "
                 f"competition={self.competition!r}, layout={self.layout!r}, backend={self.backend!r})")
-
-    @property
-    def obs_size(self) -> int:
-        return self.proprio_size + PAIR_SIZE * self.obs_slots
 
     @property
     def episode_length(self) -> int:

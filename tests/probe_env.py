@@ -11,8 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mjx_race.base import Env, RaceState, RewardTerms, fresh_stats, split_step_key, wrap
-from mjx_race.env import COMPETITION_MODES, PAIR_SIZE, competitive_obs
+from mjx_race.base import PAIR_SIZE, Env, RaceState, RewardTerms, fresh_stats, split_step_key, wrap
+from mjx_race.env import COMPETITION_MODES, competitive_obs
 
 RELATIVE = COMPETITION_MODES.index("relative")
 
