@@ -35,11 +35,9 @@ def parse_overrides(pairs: list[str] | None, option: str = "--set") -> dict:
     """`["gamma=0.99", "distribution=gaussian"]` -> PPOConfig overrides (`--physics`: PhysicsProfile
     ones), each value parsed as its field's type (`hidden_sizes=64,64`; booleans true/false); a
     bad field or value is an error naming the allowed ones."""
-    if option == "--physics":
-        fields = {f.name: f.type for f in dataclasses.fields(mjx_race.PhysicsProfile)}
-        fields = {name: {"str": "", "int": 0}[kind] for name, kind in fields.items()}
-    else:
-        fields = {f.name: getattr(ppo.config.PAPER, f.name) for f in dataclasses.fields(ppo.PPOConfig)}
+    # a value of each field gives its type, as PAPER's does for PPOConfig's
+    example = next(iter(mjx_race.tasks.TASKS.values())).physics if option == "--physics" else ppo.config.PAPER
+    fields = {f.name: getattr(example, f.name) for f in dataclasses.fields(example)}
     out = {}
     for pair in pairs or ():
         name, sep, text = pair.partition("=")
