@@ -1,20 +1,21 @@
 """The `c` physics backend against raw `mujoco.batch` and MJX, measured side by side in one run.
 
     python benchmarks/c_backend.py physics [--tasks MultiHopper ...] [--robots 512] [--steps 200] [--mjx]
+                                           [--gymnasium]
     python benchmarks/c_backend.py train [--tasks MultiHopper MultiAnt] [--racers 1 3] [--updates 1] [--mjx]
-                                         [--c-integrator euler] [--sb3 UPDATES]
-    XLA_FLAGS=--xla_force_host_platform_device_count=2 python benchmarks/c_backend.py train   # 2 devices
+                                         [--gymnasium] [--devices 1 2] [--sb3 UPDATES]
 
 `physics`: env steps per second of B single-robot simulations with the `c` backend's default
-options (Gymnasium's) under random controls: raw `mujoco.batch` (state rows in, `step`), the
+options (`--gymnasium`: Gymnasium's exact ones) under random controls: raw `mujoco.batch` (state rows in, `step`), the
 backend's physics step inside a jitted `lax.scan` (`CPhysics.step`, what the race calls), the whole
 race step (physics, observation, reward, auto-reset) on the `c` backend, and with `--mjx` the
 MJX race step at the same options.
 `train`: robot samples per second of `Trainer.run` at the table grid's shape (10 seeds vmapped x 16
 worlds x 256 steps, 15 epochs on the whole batch), compilation excluded, beside raw
-`mujoco.batch` stepping the same robots with the same options; with `--mjx` the MJX backend (its
-own default profile) too; `--c-integrator euler` adds the `c` backend under Euler (Gymnasium's
-solver options otherwise) and `--sb3 K` Stable-Baselines3's PPO on Gymnasium's env (K updates).
+`mujoco.batch` stepping the same robots with the `c` default's options; with `--mjx` the MJX
+backend (its own default profile) too; `--gymnasium` adds the `c` backend under Gymnasium's exact
+options, `--devices 1 2` each row on 1 and on 2 JAX host devices (one program per device), and
+`--sb3 K` Stable-Baselines3's PPO on Gymnasium's env (K updates).
 """
 
 from __future__ import annotations
@@ -23,9 +24,10 @@ import os
 
 from mjx_race.host_devices import request_host_devices  # noqa: E402
 
-request_host_devices(1)  # before JAX's first use; XLA_FLAGS that set a count win
+request_host_devices()  # one per core, before JAX's first use; XLA_FLAGS that set a count win
 
 import argparse  # noqa: E402
+import itertools  # noqa: E402
 import time  # noqa: E402
 
 import jax  # noqa: E402
@@ -65,9 +67,9 @@ def _timed(fn, *args) -> float:
     return time.perf_counter() - start
 
 
-def jitted_physics(env, robots: int, steps: int) -> float:
+def jitted_physics(env, robots: int, steps: int, **options) -> float:
     """Env steps/s of the `c` backend's physics step in a jitted scan (robots as racers)."""
-    physics = mjx_race.make(env.task_name, robots, backend="c").physics
+    physics = mjx_race.make(env.task_name, robots, backend="c", **options).physics
     qpos = jnp.broadcast_to(jnp.asarray(physics.mj_model.qpos0, jnp.float32), (robots, physics.nq))
     data = physics.init(qpos, jnp.zeros((robots, physics.nv)))
     low, high = env.action_low, env.action_high
@@ -92,32 +94,34 @@ def race_step(task: str, robots: int, steps: int, backend: str, **options) -> fl
 def physics_table(args) -> None:
     rows = []
     for task in args.tasks:
-        env = mjx_race.make(task, 1, backend="c")
+        options = mjx_race.gymnasium_options(task) if args.gymnasium else {}
+        env = mjx_race.make(task, 1, backend="c", **options)
         b = args.robots if task in ("MultiHopper", "MultiWalker2d") else args.robots // 2
         raw = raw_batch(env, b, args.steps)
-        jitted = jitted_physics(env, b, args.steps)
-        race = race_step(task, b, args.steps, "c")
-        gym = env.task.gymnasium_physics
-        mjx = race_step(task, b, max(5, args.steps // 20), "mjx", integrator=gym.integrator, solver=gym.solver,
-                        iterations=gym.iterations, ls_iterations=gym.ls_iterations) if args.mjx else None
+        jitted = jitted_physics(env, b, args.steps, **options)
+        race = race_step(task, b, args.steps, "c", **options)
+        same = {f: getattr(env.task.physics, f) for f in ("integrator", "solver", "iterations", "ls_iterations")}
+        mjx = race_step(task, b, max(5, args.steps // 20), "mjx", **same) if args.mjx else None
         rows.append([task, b, f"{raw:,.0f}", f"{jitted:,.0f}", f"{jitted / raw:.2f}", f"{race:,.0f}",
                      f"{race / raw:.2f}", f"{mjx:,.0f}" if mjx else "-"])
         print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
     headers = ["task", "B", "raw mujoco.batch", "c backend in jit", "jit / raw", "c race step",
                "race / raw", "MJX race step, same options"]
-    print(f"\nenv steps/s, {len(jax.devices())} JAX device(s), {os.cpu_count()} MuJoCo threads, "
-          f"Gymnasium's physics options\n")
+    print(f"\nenv steps/s, 1 JAX device, {os.cpu_count()} MuJoCo threads, "
+          f"{'Gymnasium' if args.gymnasium else 'the c default'}'s physics options\n")
     print(tabulate(rows, headers, tablefmt="github"))
 
 
-def train_rate(task: str, racers: int, updates: int, backend: str, **physics) -> tuple[float, float]:
-    """(robot samples/s, compile s) of the table grid's shape on `backend` (with `physics` overrides)."""
+def train_rate(task: str, racers: int, updates: int, backend: str, devices: int,
+               **physics) -> tuple[float, float]:
+    """(robot samples/s, compile s) of the table grid's shape on `backend` (with `physics`
+    overrides) over the first `devices` JAX devices."""
     env = mjx_race.make(task, racers, backend=backend, **physics)
     shape = TABLE_SHAPE
     cfg = ppo.PPOConfig(rollout_length=shape["rollout_length"], num_worlds=shape["num_worlds"],
                         num_epochs=shape["num_epochs"],
                         total_env_steps=shape["rollout_length"] * shape["num_worlds"] * updates)
-    programs = ppo.seed_programs(ppo.make_train(env, cfg), shape["seeds"])
+    programs = ppo.seed_programs(ppo.make_train(env, cfg), shape["seeds"], tuple(jax.devices()[:devices]))
     state = programs.init(ppo.seed_keys(0, shape["seeds"]), 0)
     start = time.perf_counter()
     programs.prepare(updates)
@@ -141,11 +145,12 @@ def sb3_rate(task: str, updates: int) -> float:
     return model.n_steps * updates / (time.perf_counter() - start)
 
 
-def _backends(args) -> list[tuple[str, str, dict]]:
+def _backends(args, task: str) -> list[tuple[str, str, dict]]:
     """(label, backend, physics overrides) of each training row."""
-    rows = [("c", "c", {})]
-    if args.c_integrator:
-        rows.append((f"c ({args.c_integrator})", "c", {"integrator": args.c_integrator}))
+    c = mjx_race.tasks.TASKS[task].c_physics
+    rows = [(f"c (default, {c.integrator})", "c", {})]
+    if args.gymnasium:
+        rows.append(("c (Gymnasium's)", "c", mjx_race.gymnasium_options(task)))
     return rows + ([("mjx", "mjx", {})] if args.mjx else [])
 
 
@@ -156,19 +161,19 @@ def train_table(args) -> None:
         for racers in args.racers:
             robots = TABLE_SHAPE["seeds"] * TABLE_SHAPE["num_worlds"] * racers
             raw = raw_batch(env, robots, 100)
-            for label, backend, physics in _backends(args):
-                rate, compile_s = train_rate(task, racers, args.updates, backend, **physics)
-                rows.append([task, racers, label, f"{rate:,.0f}", f"{raw:,.0f}", f"{rate / raw:.2f}",
+            for (label, backend, physics), devices in itertools.product(_backends(args, task), args.devices):
+                rate, compile_s = train_rate(task, racers, args.updates, backend, devices, **physics)
+                rows.append([task, racers, label, devices, f"{rate:,.0f}", f"{raw:,.0f}", f"{rate / raw:.2f}",
                              f"{compile_s:.1f}"])
                 print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
         if args.sb3:
             rate = sb3_rate(task, args.sb3)
-            rows.append([task, 1, "SB3 PPO (torch, Gymnasium's env)", f"{rate:,.0f}", "-", "-", "-"])
+            rows.append([task, 1, "SB3 PPO (torch, Gymnasium's env)", "-", f"{rate:,.0f}", "-", "-", "-"])
             print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
-    headers = ["task", "N", "backend", "training robot samples/s", "raw mujoco.batch, same robots",
-               "train / raw", "compile s"]
-    print(f"\n{len(jax.devices())} JAX device(s); 10 seeds x 16 worlds x 256 steps, 15 full-batch "
-          f"epochs; raw batch: the c backend's options\n")
+    headers = ["task", "N", "backend", "JAX devices", "training robot samples/s",
+               "raw mujoco.batch, same robots", "train / raw", "compile s"]
+    print(f"\n10 seeds x 16 worlds x 256 steps, 15 full-batch epochs; raw batch: the c default's "
+          f"options, {os.cpu_count()} threads\n")
     print(tabulate(rows, headers, tablefmt="github"))
 
 
@@ -179,8 +184,10 @@ def main():
     parser.add_argument("--robots", type=int, default=512, help="physics: B (Ant and Humanoid: B / 2)")
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--racers", type=int, nargs="+", default=[3], help="train: N of each row (e.g. 1 3)")
-    parser.add_argument("--c-integrator", default=None,
-                        help="train: add a c row with this integrator (the cheaper profile: euler)")
+    parser.add_argument("--gymnasium", action="store_true",
+                        help="physics: Gymnasium's exact options; train: add a c row under them")
+    parser.add_argument("--devices", type=int, nargs="+", default=[1],
+                        help="train: JAX host devices of each row (e.g. 1 2)")
     parser.add_argument("--sb3", type=int, default=0, metavar="UPDATES",
                         help="train: add Stable-Baselines3 PPO's rate over this many of its updates")
     parser.add_argument("--updates", type=int, default=1)

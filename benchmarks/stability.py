@@ -36,13 +36,15 @@ def main():
     parser.add_argument("--backends", nargs="+", default=list(stability.BACKENDS))
     parser.add_argument("--worlds", type=int, default=256)
     parser.add_argument("--steps", type=int, default=1000)
-    parser.add_argument("--profile", choices=("mjx", "c"), default="mjx")
+    parser.add_argument("--profile", choices=("mjx", "c", "gymnasium"), default="mjx",
+                        help="a backend's default profile, or Gymnasium's exact options")
     parser.add_argument("--integrator", default=None,
-                        help="replace the profile's integrator (the cheaper c profile: --profile c --integrator euler)")
+                        help="replace the profile's integrator (e.g. --profile gymnasium --integrator euler)")
     args = parser.parse_args()
     rows = []
     for task in args.tasks:
-        profile = default_physics(TASKS[task], args.profile)
+        profile = (TASKS[task].gymnasium_physics if args.profile == "gymnasium"
+                   else default_physics(TASKS[task], args.profile))
         if args.integrator:
             profile = dataclasses.replace(profile, integrator=args.integrator)
         config = dataclasses.replace(TASKS[task], physics=profile)

@@ -20,6 +20,7 @@ from mjx_race.env import (  # noqa: E402
     RaceEnv,
     competitive_obs,
     from_spec,
+    gymnasium_options,
     make,
 )
 from mjx_race.tasks import TASKS as _TASK_CONFIGS  # noqa: E402
@@ -30,5 +31,5 @@ TASKS: tuple[str, ...] = tuple(_TASK_CONFIGS)
 __all__ = [
     "BACKENDS", "COMPETITION_MODES", "LAYOUTS", "TASKS", "AutoReset", "Env", "EpisodeStatistics",
     "EpisodeStats", "PhysicsProfile", "RaceEnv", "RaceState", "RewardTerms", "TaskConfig", "Wrapper",
-    "competitive_obs", "from_spec", "make", "wrap",
+    "competitive_obs", "from_spec", "gymnasium_options", "make", "wrap",
 ]

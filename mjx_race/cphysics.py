@@ -14,6 +14,7 @@ step (a blow-up, after which MuJoCo resets it), is reported in `fault`: the race
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import functools
 import os
 import threading
@@ -90,21 +91,30 @@ def state_offsets(model: mujoco.MjModel) -> dict:
 
 
 class _Batches:
-    """One `mujoco.batch.Batch` per simulation count, made on first use, and a lock per batch
-    (XLA may run callbacks of several devices at once; a Batch serves one call at a time).
-    With `post_constraint`, steps go through `_Loop` instead (see RNE_SITE)."""
+    """`mujoco.batch.Batch`es per simulation count, made on first use: a Batch serves one call at
+    a time, and XLA runs the callbacks of several devices at once (per-device programs under
+    `shard_map`), so a call takes a free Batch or makes one. With `post_constraint`, steps go
+    through `_Loop` instead (see RNE_SITE)."""
 
     def __init__(self, model: mujoco.MjModel, nthread: int, post_constraint: bool):
         self.model, self.nthread, self.post_constraint = model, nthread, post_constraint
         self.offsets = state_offsets(model)
-        self._batches, self._lock = {}, threading.Lock()
+        self._free, self._lock = {}, threading.Lock()
 
-    def get(self, nsim: int):
+    @contextlib.contextmanager
+    def use(self, nsim: int):
+        """(Batch, its bound derived fields), for this call alone."""
         with self._lock:
-            if nsim not in self._batches:
-                batch = mj_batch.Batch(self.model, nsim, self.nthread)
-                self._batches[nsim] = (batch, threading.Lock(), {f: batch.bind(f) for f in DERIVED})
-            return self._batches[nsim]
+            free = self._free.setdefault(nsim, [])
+            entry = free.pop() if free else None
+        if entry is None:
+            batch = mj_batch.Batch(self.model, nsim, self.nthread)
+            entry = (batch, {f: batch.bind(f) for f in DERIVED})
+        try:
+            yield entry
+        finally:
+            with self._lock:
+                self._free[nsim].append(entry)
 
     @functools.cached_property
     def loop(self) -> "_Loop":
@@ -171,8 +181,7 @@ def _host_step(batches: _Batches, frame_skip: int, state: np.ndarray, ctrl: np.n
 
 def _batch_step(batches: _Batches, rows: np.ndarray, ctrl: np.ndarray, frame_skip: int):
     """(next rows [n, nstate], fault [n], derived fields) of one `mujoco.batch` call."""
-    batch, lock, derived = batches.get(rows.shape[0])
-    with lock:
+    with batches.use(rows.shape[0]) as (batch, derived):
         batch.state[:] = rows
         batch.ctrl[:] = ctrl
         # the counters persist per simulation slot and MuJoCo's auto-reset sets them to 1, so a
@@ -192,8 +201,7 @@ def _host_kinematics(batches: _Batches, state: np.ndarray):
     """Body poses, com inertias and velocities at the given states (a reset's observation)."""
     lead = state.shape[:-1]
     n = int(np.prod(lead))
-    batch, lock, derived = batches.get(n)
-    with lock:
+    with batches.use(n) as (batch, derived):
         batch.state[:] = np.ascontiguousarray(state.reshape(n, -1)).view(np.float64)
         batch.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
         fields = [derived[f].astype(np.float32) for f in DERIVED[:4]]

@@ -312,8 +312,16 @@ def reward_terms(
 
 def default_physics(task: TaskConfig, backend: str) -> PhysicsProfile:
     """The task's physics profile on `backend`: on MJX our fast stable one; in C, where a converged
-    solver costs nearly nothing, Gymnasium's own options (README: the backends' profiles)."""
-    return task.gymnasium_physics if backend == "c" else task.physics
+    solver costs nearly nothing, Gymnasium's solver options (`TaskConfig.c_physics`; README: the
+    backends' profiles)."""
+    return task.c_physics if backend == "c" else task.physics
+
+
+def gymnasium_options(task: TaskConfig | str) -> dict:
+    """`mjx_race.make` overrides that run Gymnasium's exact physics options (on the `c` backend:
+    Gymnasium's env, to float32 rounding)."""
+    task = TASKS[task] if isinstance(task, str) else task
+    return dataclasses.asdict(task.gymnasium_physics)
 
 
 def resolve_backend(backend: str) -> str:

@@ -97,7 +97,10 @@ class TaskConfig:
     physics: PhysicsProfile = PhysicsProfile("euler", "newton", 1, 4)
     """Our physics settings (chosen for speed, see the README's profile table)."""
     gymnasium_physics: PhysicsProfile = PhysicsProfile("rk4", "newton", 100, 50)
-    """Gymnasium's settings for the same model, kept for reference and parity tests."""
+    """Gymnasium's settings for the same model: parity tests, the `sa` grid, reference."""
+    c_physics: PhysicsProfile = PhysicsProfile("rk4", "newton", 100, 50)
+    """The `c` backend's default: Gymnasium's solver options, with Euler where measured to keep
+    the return in Gymnasium (README: a cheaper c profile); Gymnasium's own options elsewhere."""
     episode_length: int = 1000
     """Steps before a world is truncated."""
     lane_spacing: float = 2.0
@@ -127,6 +130,12 @@ _FAST = PhysicsProfile("euler", "newton", 1, 4)
 # C MuJoCo disagree by up to 0.5 in joint velocity, at 4 / 8 by < 1e-4.
 _STABLE = PhysicsProfile("euler", "newton", 4, 8)
 _RK4_GYM = PhysicsProfile("rk4", "newton", 100, 50)
+# In C, RK4 costs about 4x Euler and a converged Newton solver almost nothing. Trained under Euler
+# with Gymnasium's solver options, SA policies kept 0.99 (Hopper), 0.96 (Walker2d) and 1.13 (Ant)
+# of their return in Gymnasium's own RK4 env, and no world diverged under bang-bang controls
+# (README: a cheaper c profile). Swimmer and Humanoid, not measured, keep Gymnasium's options.
+_EULER_GYM = PhysicsProfile("euler", "newton", 100, 50)
+_HUMANOID_GYM = PhysicsProfile("rk4", "pgs", 50, 50)  # MJX has no PGS: Humanoid's mjx profile is Newton
 
 TASKS: dict[str, TaskConfig] = {
     "MultiHopper": TaskConfig(
@@ -145,6 +154,7 @@ TASKS: dict[str, TaskConfig] = {
         clip_qvel=10.0,
         physics=_FAST,
         gymnasium_physics=_RK4_GYM,
+        c_physics=_EULER_GYM,
     ),
     "MultiWalker2d": TaskConfig(
         name="Walker2d-v5",
@@ -161,6 +171,7 @@ TASKS: dict[str, TaskConfig] = {
         clip_qvel=10.0,
         physics=_STABLE,
         gymnasium_physics=_RK4_GYM,
+        c_physics=_EULER_GYM,
     ),
     "MultiHalfCheetah": TaskConfig(
         name="HalfCheetah-v5",
@@ -173,7 +184,8 @@ TASKS: dict[str, TaskConfig] = {
         qvel_noise="normal",
         excluded_qpos=1,
         physics=_STABLE,
-        gymnasium_physics=PhysicsProfile("euler", "newton", 100, 50),
+        gymnasium_physics=_EULER_GYM,
+        c_physics=_EULER_GYM,
     ),
     "MultiSwimmer": TaskConfig(
         name="Swimmer-v5",
@@ -186,6 +198,7 @@ TASKS: dict[str, TaskConfig] = {
         excluded_qpos=2,
         physics=_FAST,
         gymnasium_physics=_RK4_GYM,
+        c_physics=_RK4_GYM,
     ),
     "MultiAnt": TaskConfig(
         name="Ant-v5",
@@ -205,6 +218,7 @@ TASKS: dict[str, TaskConfig] = {
         forward_measure="main_body_x",
         physics=_STABLE,
         gymnasium_physics=_RK4_GYM,
+        c_physics=_EULER_GYM,
         lane_spacing=4.0,
     ),
     "MultiHumanoid": TaskConfig(
@@ -223,7 +237,8 @@ TASKS: dict[str, TaskConfig] = {
         obs_extras=("cinert", "cvel", "qfrc_actuator", "cfrc_ext"),
         forward_measure="mass_center_x",
         physics=_STABLE,
-        gymnasium_physics=PhysicsProfile("rk4", "pgs", 50, 50),
+        gymnasium_physics=_HUMANOID_GYM,
+        c_physics=_HUMANOID_GYM,
         lane_spacing=3.0,
     ),
 }

@@ -60,18 +60,30 @@ class SeedPrograms:
             lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), abstract, self.sharding)
         self.compile_seconds = 0.0
         self._compiled = {}
+        # host physics (the `c` backend) runs one callback per step: under plain sharding XLA
+        # would gather every device's worlds onto device 0 for it, so each device runs its own
+        # seeds' program (shard_map; seeds are independent) and calls the physics on its worlds
+        self.per_device = host_physics(trainer) and self.mesh.size > 1
+
+    def _local(self, fn, in_specs, out_specs):
+        """`fn` as one program per device over its seeds (host physics), else `fn` itself."""
+        if not self.per_device:
+            return fn
+        return jax.shard_map(fn, mesh=self.mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
 
     def jobs(self, num_updates: int) -> dict:
         """{name: (jitted function, abstract arguments)} of the programs this compiles on first use:
         `init`, `("run", num_updates)` and `evaluate` (benchmarks/compile_time.py stages them)."""
         index = jax.ShapeDtypeStruct((), np.int32, sharding=self.replicated)
-        run = jax.vmap(self.trainer.run, in_axes=(0, None))
-        evaluate_all = jax.vmap(functools.partial(evaluate, self.trainer))
+        seeds, whole = PartitionSpec(AXIS), PartitionSpec()
+        init = self._local(self._init_fn, (seeds, whole), seeds)
+        run = self._local(lambda state: jax.vmap(self.trainer.run, in_axes=(0, None))(state, num_updates),
+                          seeds, (seeds, seeds))
+        evaluate_all = self._local(jax.vmap(functools.partial(evaluate, self.trainer)), (seeds, seeds), seeds)
         return {
-            "init": (jax.jit(self._init_fn, out_shardings=self.sharding), (self.keys_spec, index)),
+            "init": (jax.jit(init, out_shardings=self.sharding), (self.keys_spec, index)),
             ("run", num_updates): (
-                jax.jit(run, static_argnums=1, out_shardings=(self.sharding, self.replicated)),
-                (self.state_spec, num_updates)),
+                jax.jit(run, out_shardings=(self.sharding, self.replicated)), (self.state_spec,)),
             "evaluate": (jax.jit(evaluate_all, out_shardings=self.replicated),
                          (self.state_spec, self.keys_spec)),
         }
@@ -102,7 +114,7 @@ class SeedPrograms:
 
     def run(self, state: TrainState, num_updates: int) -> tuple[TrainState, dict]:
         """(state, metrics [S, num_updates]) after `num_updates` more updates."""
-        return self.prepare(num_updates)(state)  # a compiled program takes no static argument
+        return self.prepare(num_updates)(state)
 
     def evaluate(self, state: TrainState, keys: jax.Array) -> dict:
         """{eval_return, eval_length, eval_distance: [S]} (`ppo.evaluate` of each seed)."""
@@ -112,24 +124,29 @@ class SeedPrograms:
 def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None) -> SeedPrograms:
     """One SeedPrograms per (trainer, S, devices) in this process: a rerun compiles nothing.
 
-    An env whose physics runs on the host (the `c` backend: one `pure_callback` per step, on all
-    CPU threads) gets the first device only: sharded over 2 host devices, XLA gathers every
-    callback's inputs onto device 0 and, at the table grid's shape, device 1's all-reduce timed
-    out waiting for it (a fatal rendezvous error), while one device trained at 0.56x raw
-    `mujoco.batch` speed (benchmarks/c_backend.py).
+    An env whose physics runs on the host (the `c` backend: one `pure_callback` per step) runs one
+    program per device over its own seeds (`shard_map`) when the seeds divide among the devices,
+    else on the first device alone: under plain sharding XLA gathered every callback's inputs onto
+    device 0 and, at the table grid's shape, device 1's all-reduce timed out waiting for it.
     """
-    return _seed_programs(trainer, num_seeds, program_devices(trainer, devices))
+    return _seed_programs(trainer, num_seeds, program_devices(trainer, devices, num_seeds))
 
 
-def program_devices(trainer: Trainer, devices: tuple | None = None) -> tuple:
-    """The devices `trainer`'s programs run on, of `devices` (default all): see `seed_programs`."""
+def host_physics(trainer: Trainer) -> bool:
+    """Whether `trainer`'s env steps its physics on the host (the `c` backend's callbacks)."""
+    return getattr(trainer.env, "backend", "mjx") == "c"
+
+
+def program_devices(trainer: Trainer, devices: tuple | None = None, num_seeds: int | None = None) -> tuple:
+    """The devices `trainer`'s programs over `num_seeds` seeds run on, of `devices` (default all):
+    see `seed_programs`."""
     devices = tuple(devices or jax.devices())
-    if getattr(trainer.env, "backend", "mjx") != "c":
+    if not host_physics(trainer):
         return devices
     if jax.process_count() > 1:  # its callbacks would gather every process's worlds onto one
         raise ValueError("the c physics backend runs in one process: run a multi-host sweep with "
                          "--backend mjx (or one process per host, each its own sweep)")
-    return devices[:1]
+    return devices if num_seeds is not None and num_seeds % len(devices) == 0 else devices[:1]
 
 
 @functools.cache

@@ -60,8 +60,19 @@ def _parse_value(name: str, text: str, default, option: str = "--set"):
         raise SystemExit(f"{option} {name}={text!r}: expected {kind}") from None
 
 
+def grid_physics(grid, task: str, backend: str, physics: dict | None, gymnasium: bool = False) -> dict:
+    """The physics overrides of `grid`'s cell of `task`: `--physics` over, where the grid or
+    `--gymnasium-physics` asks for them on the `c` backend, Gymnasium's exact options."""
+    on_c = mjx_race.env.resolve_backend(backend) == "c"
+    if gymnasium and not on_c:
+        raise SystemExit(f"--gymnasium-physics runs MuJoCo's C engine: it needs --backend c, not {backend!r} "
+                         f"(MJX has no PGS solver, Humanoid's)")
+    pinned = (grid.gymnasium_physics or gymnasium) and on_c
+    return {**(mjx_race.gymnasium_options(task) if pinned else {}), **(physics or {})}
+
+
 def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, backend: str = "auto",
-             overrides: dict | None = None, physics: dict | None = None):
+             overrides: dict | None = None, physics: dict | None = None, gymnasium: bool = False):
     if grid_name not in GRIDS:
         raise SystemExit(f"unknown grid {grid_name!r}; known grids: {sorted(GRIDS)}")
     grid = GRIDS[grid_name]
@@ -71,13 +82,14 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, b
         raise SystemExit(f"--seeds must be >= 1, got {seeds}")
     if backend not in mjx_race.BACKENDS:
         raise SystemExit(f"unknown backend {backend!r}; allowed: {list(mjx_race.BACKENDS)}")
-    cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], backend, overrides, physics)
+    cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], backend, overrides,
+                       grid_physics(grid, t, backend, physics, gymnasium))
              for v in grid.variants for t in grid.tasks]  # variant by variant: comparisons complete early
-    if physics:
-        try:
-            cells[0].physics_record()
-        except ValueError as err:
-            raise SystemExit(f"--physics: {err}") from None
+    try:
+        for cell in cells:
+            cell.physics_record()
+    except ValueError as err:
+        raise SystemExit(f"--physics: {err}") from None
     if only:
         cells = [c for c in cells if fnmatch.fnmatch(c.name, only)]
         if not cells:
@@ -106,7 +118,10 @@ def _parser() -> argparse.ArgumentParser:
                              "use with its own --out: a cell never mixes settings")
     parser.add_argument("--physics", action="append", metavar="FIELD=VALUE",
                         help="override a physics option of the backend's default profile (repeatable), "
-                             "e.g. --physics integrator=euler; recorded and checked like --set")
+                             "e.g. --physics integrator=rk4; recorded and checked like --set")
+    parser.add_argument("--gymnasium-physics", action="store_true",
+                        help="run Gymnasium's exact physics options (c backend; the sa grid's default), "
+                             "not the backend's cheaper default; --physics applies on top")
     parser.add_argument("--devices", type=int, default=None,
                         help="shard over the first K devices (default: all of them)")
     parser.add_argument("--distributed", action="store_true",
@@ -183,10 +198,15 @@ def _setup(args) -> tuple:
     return tuple(devices[: args.devices or len(devices)])
 
 
+def _cells(args, only: str | None) -> list:
+    """The grid's cells the command line asks for (`only`: a glob on their names, or all)."""
+    return cells_of(args.grid, args.budget, args.seeds, only, args.backend, parse_overrides(args.set),
+                    parse_overrides(args.physics, "--physics"), args.gymnasium_physics)
+
+
 def main(argv=None) -> dict:
     args = _parser().parse_args(argv)
-    overrides, physics = parse_overrides(args.set), parse_overrides(args.physics, "--physics")
-    cells = cells_of(args.grid, args.budget, args.seeds, args.only, args.backend, overrides, physics)
+    cells = _cells(args, args.only)
     out = os.path.join(args.out, args.grid)
     if args.plan:
         text = plan.plan_text(args.grid, cells, out)
@@ -215,7 +235,7 @@ def main(argv=None) -> dict:
         return {}
     # a race video reads its checkpoint on process 0 alone: render it afterwards on one host
     videos = not args.no_video and jax.process_count() == 1
-    whole = cells_of(args.grid, args.budget, args.seeds, None, args.backend, overrides, physics)
+    whole = _cells(args, None)
     done = sum(plan.cell_status(os.path.join(out, c.name))[0] == "done" for c in whole)
     grid = GRIDS[args.grid]  # the report reads task by task, as the paper's table
     finals = sorted(finals, key=lambda f: (grid.tasks.index(f["task"]), grid.variants.index(f["variant"])))

@@ -68,6 +68,10 @@ class Grid:
     budgets: dict
     """`cpu` and `paper` Budgets."""
     description: str = ""
+    gymnasium_physics: bool = False
+    """On the `c` backend, run Gymnasium's exact physics options instead of the backend's default
+    (`mjx_race.gymnasium_options`): the `sa` grid, compared with PPO published on Gymnasium. MJX
+    has no PGS solver (Humanoid's), so on `mjx` every grid runs the mjx profiles."""
 
 
 _PAPER = Budget(PAPER, chunk=10, paper_steps=True)
@@ -89,7 +93,7 @@ GRIDS = {
         "minutes on 2 cores: the default of `python -m sweep`"),
     "sa": Grid(
         "sa", ALL_TASKS, ("SA",), 10, {"cpu": _CPU_1M, "paper": _PAPER},
-        "single-agent PPO on every task, beside the published 1M-step PPO scores"),
+        "single-agent PPO on every task, beside the published 1M-step PPO scores", gymnasium_physics=True),
     "table": Grid(
         "table", PAPER_TABLE_TASKS, _TABLE_VARIANTS, 10,
         {"cpu": _CPU_1M, "paper": _PAPER},

@@ -7,7 +7,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 run() {  # run CANDIDATE GLOB [--set F=V ...]
   local name=$1 only=$2; shift 2
-  python -m sweep table --seeds 2 --only "$only" --out "results/tuning/$name" --no-video --no-progress "$@"
+  # the tuning ran under Gymnasium's exact physics, the c default of its time
+  python -m sweep table --seeds 2 --only "$only" --out "results/tuning/$name" --gymnasium-physics \
+    --no-video --no-progress "$@"
 }
 run cpu 'Multi[!A]*__SA'                               # the preset on every table task but Ant
 # Ant's cells ran before Ant's own initial log std (ppo.config.CPU_1M_TASK_FIELDS): CPU_1M's 0.0

@@ -1,11 +1,14 @@
 """The `c` backend: MuJoCo's C engine inside the jitted race.
 
-With Gymnasium's physics options (the backend's default) one racer of a race IS Gymnasium's v5
-env, to float32 rounding, over 1000 steps with resets; racers of one world are independent; and
-the learner's guarantees (determinism, vmapped seeds, chunking, resume, device count) hold.
+With Gymnasium's exact physics options (`mjx_race.gymnasium_options`; the backend's default keeps
+Gymnasium's solver options and, where measured to be enough, swaps RK4 for Euler) one racer of a
+race IS Gymnasium's v5 env, to float32 rounding, over 1000 steps with resets; racers of one world
+are independent; and the learner's guarantees (determinism, vmapped seeds, chunking, resume, device count) hold.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -41,9 +44,17 @@ def _sync(ref, env, state):
 EXACT = dict(exact_contact_forces=True)
 
 
+def test_the_c_default_is_gymnasiums_solver_with_euler_where_measured():
+    swapped = {"MultiHopper", "MultiWalker2d", "MultiAnt"}  # README: a cheaper c profile, measured
+    for name, task in mjx_race.tasks.TASKS.items():
+        assert task.c_physics == dataclasses.replace(task.gymnasium_physics, integrator=task.c_physics.integrator)
+        assert task.c_physics.integrator == ("euler" if name in swapped else task.gymnasium_physics.integrator)
+        assert mjx_race.make(name, 1, backend="c").task.physics == task.c_physics
+
+
 @pytest.mark.parametrize("task", mjx_race.TASKS)
 def test_one_racer_is_gymnasiums_env_for_1000_steps(task):
-    env = mjx_race.make(task, 1, backend="c", **EXACT)
+    env = mjx_race.make(task, 1, backend="c", **EXACT, **mjx_race.gymnasium_options(task))
     assert env.task.physics == env.task.gymnasium_physics
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     ref = gym_ref.make_reference(env.task, env.task.physics)
@@ -73,7 +84,8 @@ def test_one_racer_is_gymnasiums_env_for_1000_steps(task):
 def test_fast_contact_forces_change_only_the_contact_terms(task):
     """The default (fast) path under RK4: the same trajectory, bit for bit, as the exact one; only
     cfrc_ext-derived quantities differ."""
-    fast, exact = (mjx_race.make(task, 1, backend="c", exact_contact_forces=e) for e in (False, True))
+    fast, exact = (mjx_race.make(task, 1, backend="c", exact_contact_forces=e, **mjx_race.gymnasium_options(task))
+                   for e in (False, True))
     actions = jax.random.uniform(jax.random.PRNGKey(5), (60, 1, fast.action_size), minval=-1)
 
     def run(env):
@@ -139,8 +151,9 @@ def test_c_backend_learner_is_deterministic_and_seed_and_chunk_independent(c_run
     # differently, which 4 updates of a real robot amplify to ~3e-6 (README: reproducibility).
     for a, b in zip(_leaves(two), _leaves(again)):
         np.testing.assert_array_equal(a, b)
-    # host physics runs on one device, whatever the caller offers (ppo.seed_programs says why)
-    assert {d for x in jax.tree.leaves(two) for d in x.sharding.device_set} == {devices[0]}
+    # host physics: one program per device over its own seeds where they divide, else one device
+    assert {d for x in jax.tree.leaves(two) for d in x.sharding.device_set} == set(devices)
+    assert {d for x in jax.tree.leaves(single) for d in x.sharding.device_set} == {devices[0]}
     learned = lambda s: _leaves((s.actor, s.critic, s.normalizer))  # noqa: E731  (floats)
     for a, c, d in zip(learned(two), learned(by_one), learned(single)):
         np.testing.assert_allclose(a, c, rtol=1e-3, atol=1e-4)

@@ -2,7 +2,7 @@
 
 C MuJoCo: 256 worlds x 1000 steps per task and control law, no resets, for the default profile of
 each backend (MJX's, whose parity tests tie MJX to C with the same options; and the `c` backend's,
-Gymnasium's options). MJX: the same check at full size is
+Gymnasium's solver options with Euler where measured) and for Gymnasium's exact options. MJX: the same check at full size is
 `benchmarks/stability.py` (minutes per task on 2 cores; its table is in the README); here every
 task's compiled race world runs 1000 bang-bang steps with its falls and resets.
 """
@@ -26,19 +26,23 @@ WORLDS, STEPS = 256, 1000
 MAX_STABLE_QVEL = 1e3
 
 
-# Gymnasium's options (the `c` backend's default) run RK4, 4x the cost: the suite steps a quarter
-# of the worlds; `benchmarks/stability.py --profile c` runs all 256 (README's table).
-WORLDS_OF = {"mjx": WORLDS, "c": WORLDS // 4}
+# A converged solver (the `c` default, Gymnasium's options) costs more, RK4 4x Euler: the suite
+# steps a quarter of the worlds there; `benchmarks/stability.py --profile c` runs all 256.
+WORLDS_OF = {"mjx": WORLDS, "c": WORLDS // 4, "gymnasium": WORLDS // 4}
+
+
+def _profile(task: str, name: str) -> PhysicsProfile:
+    return TASKS[task].gymnasium_physics if name == "gymnasium" else default_physics(TASKS[task], name)
 
 
 @pytest.mark.parametrize("law", stability.LAWS)
-@pytest.mark.parametrize("backend", ["mjx", "c"])
+@pytest.mark.parametrize("profile", ["mjx", "c", "gymnasium"])
 @pytest.mark.parametrize("task", mjx_race.TASKS)
-def test_default_profile_is_stable_in_c(task, backend, law):
-    """Each backend's default profile (MJX: ours; C: Gymnasium's), stepped in C."""
-    profile = default_physics(TASKS[task], backend)
-    task_config = dataclasses.replace(TASKS[task], physics=profile)
-    result = stability.check(task_config, "c", law, WORLDS_OF[backend], STEPS)
+def test_default_profile_is_stable_in_c(task, profile, law):
+    """Each backend's default profile (MJX: ours; C: Gymnasium's solver, Euler where measured) and
+    Gymnasium's exact options (the `sa` grid's), stepped in C."""
+    task_config = dataclasses.replace(TASKS[task], physics=_profile(task, profile))
+    result = stability.check(task_config, "c", law, WORLDS_OF[profile], STEPS)
     assert result.diverged == 0 and result.max_abs_qvel < MAX_STABLE_QVEL, result
 
 

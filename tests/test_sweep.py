@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 
@@ -228,18 +229,35 @@ def test_a_cell_is_not_read_back_under_other_physics(smoke):
     from sweeps.runner import run_cell
 
     folder, _ = smoke
-    physics = cli.parse_overrides(["integrator=euler", "iterations=100"], "--physics")
-    assert physics == {"integrator": "euler", "iterations": 100}
+    physics = cli.parse_overrides(["integrator=rk4", "iterations=50"], "--physics")
+    assert physics == {"integrator": "rk4", "iterations": 50}
     cell = cli.cells_of("smoke", "cpu", None, None, physics=physics)[0]
-    assert cell.physics_record()["integrator"] == "euler"
+    assert cell.physics_record()["integrator"] == "rk4"
     settings = json.loads((folder / cell.name / "settings.json").read_text())
     assert settings["physics"] == cli.cells_of("smoke", "cpu", None, None)[0].physics_record()
-    with pytest.raises(ValueError, match=r"ran with other physics: integrator='rk4' \(asked 'euler'\)"):
+    with pytest.raises(ValueError, match=r"ran with other physics: integrator='euler' \(asked 'rk4'\)"):
         run_cell(cell, str(folder / cell.name), progress=False)
     with pytest.raises(SystemExit, match=r"--physics 'integrater=euler': expected FIELD=VALUE"):
         cli.parse_overrides(["integrater=euler"], "--physics")
     with pytest.raises(SystemExit, match="--physics: unknown integrator 'rk5'"):
         cli.cells_of("smoke", "cpu", None, None, physics={"integrator": "rk5"})
+
+
+def test_sa_runs_gymnasiums_exact_physics_in_c_and_others_the_c_default():
+    gym = mjx_race.tasks.TASKS["MultiHopper"].gymnasium_physics
+    c_default = mjx_race.tasks.TASKS["MultiHopper"].c_physics
+    assert c_default.integrator == "euler" and gym.integrator == "rk4"
+    (sa,) = cli.cells_of("sa", "cpu", None, "MultiHopper__SA", backend="c")
+    (table,) = cli.cells_of("table", "cpu", None, "MultiHopper__SA", backend="c")
+    (pinned,) = cli.cells_of("table", "cpu", None, "MultiHopper__SA", backend="c", gymnasium=True)
+    assert sa.physics_record() == pinned.physics_record() == dataclasses.asdict(gym)
+    assert table.physics_record() == dataclasses.asdict(c_default)
+    (tweaked,) = cli.cells_of("sa", "cpu", None, "MultiHopper__SA", backend="c", physics={"iterations": 7})
+    assert tweaked.physics_record() == dict(dataclasses.asdict(gym), iterations=7)  # --physics on top
+    (on_mjx,) = cli.cells_of("sa", "cpu", None, "MultiHumanoid__SA", backend="mjx")  # MJX has no PGS
+    assert on_mjx.physics_record() == dataclasses.asdict(mjx_race.tasks.TASKS["MultiHumanoid"].physics)
+    with pytest.raises(SystemExit, match="--gymnasium-physics .* needs --backend c, not 'mjx'"):
+        cli.cells_of("table", "cpu", None, None, backend="mjx", gymnasium=True)
 
 
 @SWEEP
