@@ -3,7 +3,7 @@
     python benchmarks/c_backend.py physics [--tasks MultiHopper ...] [--robots 512] [--steps 200] [--mjx]
                                            [--gymnasium]
     python benchmarks/c_backend.py train [--tasks MultiHopper MultiAnt] [--racers 1 3] [--updates 1] [--mjx]
-                                         [--gymnasium] [--devices 1 2] [--sb3 UPDATES]
+                                         [--gymnasium] [--devices 1 2] [--preset table|cpu] [--sb3 UPDATES]
 
 `physics`: env steps per second of B single-robot simulations with the `c` backend's default
 options (`--gymnasium`: Gymnasium's exact ones) under random controls: raw `mujoco.batch` (state rows in, `step`), the
@@ -11,7 +11,8 @@ backend's physics step inside a jitted `lax.scan` (`CPhysics.step`, what the rac
 race step (physics, observation, reward, auto-reset) on the `c` backend, and with `--mjx` the
 MJX race step at the same options.
 `train`: robot samples per second of `Trainer.run` at the table grid's shape (10 seeds vmapped x 16
-worlds x 256 steps, 15 epochs on the whole batch), compilation excluded, beside raw
+worlds x 256 steps, 15 epochs on the whole batch; `--preset cpu`: the cpu budget's CPU_1M, 16 x
+128 steps, 32 minibatches x 10 epochs), compilation excluded, beside raw
 `mujoco.batch` stepping the same robots with the `c` default's options; with `--mjx` the MJX
 backend (its own default profile) too; `--gymnasium` adds the `c` backend under Gymnasium's exact
 options, `--devices 1 2` each row on 1 and on 2 JAX host devices (one program per device), and
@@ -40,7 +41,10 @@ from tabulate import tabulate  # noqa: E402
 import mjx_race  # noqa: E402
 import ppo  # noqa: E402
 
-TABLE_SHAPE = dict(seeds=10, num_worlds=16, rollout_length=256, num_epochs=15)
+SEEDS = 10
+# the paper's full-batch update at the issue's table shape, and the cpu budget's preset (CPU_1M)
+PRESETS = {"table": ppo.PPOConfig(rollout_length=256, num_worlds=16, num_epochs=15),
+           "cpu": ppo.config.CPU_1M}
 
 
 def raw_batch(env, robots: int, steps: int) -> float:
@@ -112,23 +116,21 @@ def physics_table(args) -> None:
     print(tabulate(rows, headers, tablefmt="github"))
 
 
-def train_rate(task: str, racers: int, updates: int, backend: str, devices: int,
+def train_rate(task: str, racers: int, updates: int, backend: str, devices: int, preset: str,
                **physics) -> tuple[float, float]:
-    """(robot samples/s, compile s) of the table grid's shape on `backend` (with `physics`
+    """(robot samples/s, compile s) of `preset` x 10 seeds on `backend` (with `physics`
     overrides) over the first `devices` JAX devices."""
     env = mjx_race.make(task, racers, backend=backend, **physics)
-    shape = TABLE_SHAPE
-    cfg = ppo.PPOConfig(rollout_length=shape["rollout_length"], num_worlds=shape["num_worlds"],
-                        num_epochs=shape["num_epochs"],
-                        total_env_steps=shape["rollout_length"] * shape["num_worlds"] * updates)
-    programs = ppo.seed_programs(ppo.make_train(env, cfg), shape["seeds"], tuple(jax.devices()[:devices]))
-    state = programs.init(ppo.seed_keys(0, shape["seeds"]), 0)
+    cfg = PRESETS[preset]
+    cfg = cfg.replace(total_env_steps=cfg.env_steps_per_update * updates)
+    programs = ppo.seed_programs(ppo.make_train(env, cfg), SEEDS, tuple(jax.devices()[:devices]))
+    state = programs.init(ppo.seed_keys(0, SEEDS), 0)
     start = time.perf_counter()
     programs.prepare(updates)
     compile_s = time.perf_counter() - start
     start = time.perf_counter()
     jax.block_until_ready(programs.run(state, updates))
-    samples = shape["seeds"] * cfg.env_steps_per_update * updates * racers
+    samples = SEEDS * cfg.env_steps_per_update * updates * racers
     return samples / (time.perf_counter() - start), compile_s
 
 
@@ -159,10 +161,10 @@ def train_table(args) -> None:
     for task in args.tasks:
         env = mjx_race.make(task, 1, backend="c")
         for racers in args.racers:
-            robots = TABLE_SHAPE["seeds"] * TABLE_SHAPE["num_worlds"] * racers
+            robots = SEEDS * PRESETS[args.preset].num_worlds * racers
             raw = raw_batch(env, robots, 100)
             for (label, backend, physics), devices in itertools.product(_backends(args, task), args.devices):
-                rate, compile_s = train_rate(task, racers, args.updates, backend, devices, **physics)
+                rate, compile_s = train_rate(task, racers, args.updates, backend, devices, args.preset, **physics)
                 rows.append([task, racers, label, devices, f"{rate:,.0f}", f"{raw:,.0f}", f"{rate / raw:.2f}",
                              f"{compile_s:.1f}"])
                 print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
@@ -172,8 +174,10 @@ def train_table(args) -> None:
             print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
     headers = ["task", "N", "backend", "JAX devices", "training robot samples/s",
                "raw mujoco.batch, same robots", "train / raw", "compile s"]
-    print(f"\n10 seeds x 16 worlds x 256 steps, 15 full-batch epochs; raw batch: the c default's "
-          f"options, {os.cpu_count()} threads\n")
+    cfg = PRESETS[args.preset]
+    print(f"\n{SEEDS} seeds x {cfg.num_worlds} worlds x {cfg.rollout_length} steps, {cfg.num_minibatches} "
+          f"minibatches x {cfg.num_epochs} epochs ({args.preset}); raw batch: the c default's options, "
+          f"{os.cpu_count()} threads\n")
     print(tabulate(rows, headers, tablefmt="github"))
 
 
@@ -191,6 +195,8 @@ def main():
     parser.add_argument("--sb3", type=int, default=0, metavar="UPDATES",
                         help="train: add Stable-Baselines3 PPO's rate over this many of its updates")
     parser.add_argument("--updates", type=int, default=1)
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="table",
+                        help="train: the paper's full-batch update at the table shape, or the cpu preset")
     parser.add_argument("--mjx", action="store_true", help="add the MJX column (minutes of compiling)")
     args = parser.parse_args()
     if args.what == "physics":

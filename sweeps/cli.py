@@ -21,8 +21,8 @@ import ppo
 
 from ppo import checkpoint
 from sweeps import gym_eval, plan, report
-from sweeps.grids import GRIDS
-from sweeps.runner import make_cell, reuse_cell, run_cell
+from sweeps.grids import FINDINGS_GRIDS, GRIDS
+from sweeps.runner import finished_final, make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
 
 DISTRIBUTED_TIMEOUT_S = 120  # for every process of a multi-host run to reach the coordinator
@@ -198,10 +198,29 @@ def _setup(args) -> tuple:
     return tuple(devices[: args.devices or len(devices)])
 
 
-def _cells(args, only: str | None) -> list:
-    """The grid's cells the command line asks for (`only`: a glob on their names, or all)."""
-    return cells_of(args.grid, args.budget, args.seeds, only, args.backend, parse_overrides(args.set),
+def _cells(args, only: str | None, grid: str | None = None) -> list:
+    """The cells of `grid` (default the command's) that the command line asks for (`only`: a glob
+    on their names, or all), with its settings."""
+    return cells_of(grid or args.grid, args.budget, args.seeds, only, args.backend, parse_overrides(args.set),
                     parse_overrides(args.physics, "--physics"), args.gymnasium_physics)
+
+
+def _findings(args) -> str:
+    """Rewrites OUT/README.md (`sweeps.findings`) from the cells of the `table` and `ablation`
+    grids finished under this command's settings (a cell of other settings is an error)."""
+    from sweeps import findings  # scipy, statsmodels: imported where a report is written
+
+    cells, done, table_finals = {}, {}, []
+    for name in FINDINGS_GRIDS:
+        grid_cells = _cells(args, None, name)
+        folders = [(c, os.path.join(args.out, name, c.name)) for c in grid_cells]
+        finished = [(c, d, with_gym_eval(f, d)) for c, d in folders if (f := finished_final(c, d))]
+        done[name] = (len(finished), len(grid_cells))
+        table_finals += [f for _, _, f in finished if name == "table"]
+        for cell, folder, final in finished:
+            if final.get("finite", True):  # a run that produced NaN failed: it tests nothing
+                cells.setdefault((cell.task, cell.variant.name), (final, folder))
+    return findings.write_findings(args.out, cells, done, table_finals)
 
 
 def main(argv=None) -> dict:
@@ -242,6 +261,8 @@ def main(argv=None) -> dict:
     paths = report.write_report(out, args.grid, finals, videos=videos, cells_done=(done, len(whole)))
     print(report.table_markdown(finals))
     print(f"\nreport: {paths['report']}\nplots: {', '.join(paths['plots'])}")
+    if args.grid in FINDINGS_GRIDS:
+        print(f"claims: {_findings(args)}")
     if paths["videos"]:
         print(f"races: {', '.join(paths['videos'])}")
     return paths

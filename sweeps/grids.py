@@ -14,6 +14,7 @@ PAPER_DEFAULT_STEPS = 30_000_000
 PAPER_TABLE_TASKS = ("MultiAnt", "MultiWalker2d", "MultiHalfCheetah", "MultiHopper")
 ALL_TASKS = ("MultiHopper", "MultiWalker2d", "MultiHalfCheetah", "MultiAnt", "MultiSwimmer", "MultiHumanoid")
 BETA_TASKS = ("MultiHalfCheetah",)  # the paper's Beta policy
+FINDINGS_GRIDS = ("table", "ablation")  # whose cells results/README.md tests the paper's claims on
 
 
 def distribution_for(task: str) -> str:

@@ -99,7 +99,7 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
     final_path = os.path.join(folder, "final.json")
     if os.path.exists(final_path):
         final = _read_json(final_path)
-        _check_settings(final, cell, folder)
+        check_settings(final, cell, folder)
         return final
     _claim(cell, folder)
     ckpt_dir = os.path.join(folder, "ckpt")
@@ -139,6 +139,17 @@ def _records_so_far(folder: str, ckpt_dir: str) -> tuple[dict, dict]:
     return paths, {name: _read_records(path, done) for name, path in paths.items()}
 
 
+def finished_final(cell: Cell, folder: str) -> dict | None:
+    """The final record of `cell` finished in `folder` (None if it has not finished), checked to
+    have run `cell`'s settings (else ValueError naming what differs)."""
+    path = os.path.join(folder, "final.json")
+    if not os.path.exists(path):
+        return None
+    final = _read_json(path)
+    check_settings(final, cell, folder)
+    return final
+
+
 def reuse_cell(cell: Cell, source: str, folder: str) -> bool:
     """Copies `cell`, finished in `source` (the same cell of another grid, say `sa`'s SA cells for
     `table`), into `folder` instead of training it again; True if it did. `source` must have run
@@ -148,7 +159,7 @@ def reuse_cell(cell: Cell, source: str, folder: str) -> bool:
     if os.path.exists(folder) or not os.path.exists(final_path):
         return False
     final = _read_json(final_path)
-    _check_settings(final, cell, source)
+    check_settings(final, cell, source)
     if final.get("seeds") != cell.seeds:
         raise ValueError(f"{source} ran {final.get('seeds')} seeds, {cell.name} asks {cell.seeds}: "
                          f"pass --seeds {final.get('seeds')} or leave --reuse out")
@@ -171,7 +182,7 @@ def _claim(cell: Cell, folder: str) -> None:
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, "settings.json")
     if os.path.exists(path):
-        _check_settings(_read_json(path), cell, folder)
+        check_settings(_read_json(path), cell, folder)
     elif jax.process_index() == 0:
         settings = {"config": cell.cfg.to_record(), "code_version": _code_version(),
                     "env": {"backend": mjx_race.env.resolve_backend(cell.backend)},
@@ -179,7 +190,7 @@ def _claim(cell: Cell, folder: str) -> None:
         write_atomic(path, json.dumps(settings, indent=1))
 
 
-def _check_settings(final: dict, cell: Cell, folder: str) -> None:
+def check_settings(final: dict, cell: Cell, folder: str) -> None:
     """A finished (or started) cell is read back only if it ran on the backend, and with the PPO
     config, asked for now: a table never mixes runs of different settings."""
     done = final.get("env", {}).get("backend", "mjx")  # cells from before the `c` backend: MJX

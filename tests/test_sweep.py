@@ -319,3 +319,20 @@ def test_plan_lists_cells_in_run_order_with_what_is_done(smoke, tmp_path):
     report_md = (folder / "report.md").read_text()
     assert "Cells done: 2 of the grid's 2." in report_md
     assert "## Statistics" in report_md and "2A-Sh-Decent-Comp | 2A-Sh-Decent | env steps" in report_md
+
+
+@SWEEP
+def test_a_table_report_rewrites_the_claims_page_from_every_finished_cell(smoke, tmp_path, monkeypatch):
+    import shutil
+
+    folder, _ = smoke
+    shutil.copytree(folder, tmp_path / "smoke")
+    monkeypatch.setattr(cli, "FINDINGS_GRIDS", ("smoke", "table"))  # smoke's cells stand in for table's
+    cli.main(["smoke", "--out", str(tmp_path), "--report-only", "--no-video", "--no-progress"])
+    text = (tmp_path / "README.md").read_text()
+    assert "Cells done: `smoke` 2 of 2, `table` 0 of 40." in text
+    assert "backend `c`" in text and "Hopper euler newton 100/50" in text  # the c default, recorded
+    # a cell of other settings in a grid the page reads is an error, never a silent mix
+    other = cli.cells_of("smoke", "cpu", None, None, overrides={"gamma": 0.9})[0]
+    with pytest.raises(ValueError, match="other PPO settings: gamma"):
+        cli.finished_final(other, str(tmp_path / "smoke" / other.name))

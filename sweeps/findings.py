@@ -1,0 +1,223 @@
+"""`results/README.md`: each claim of the paper with our verdict and the numbers behind it.
+
+Written from the committed records of the `table` and `ablation` grids (`python -m sweep table`
+and `python -m sweep ablation` rewrite it after their own report), so every number in it is
+regenerated from `results/`. A claim is tested per task as "treatment beats control" on the final
+evaluations of 10 seeds each (equal env steps, as the paper compares): Welch's t-test and a
+bootstrap 95 % CI of the difference (`sweeps.stats.compare`), Holm-corrected over every test in
+the file. The same tests at equal robot samples are shown beside them.
+
+Verdicts, per test:
+- `supported`: the treatment is better, Holm p < 0.05;
+- `not supported`: the treatment is worse (Holm p < 0.05), or the CI's upper end is below the
+  effect the paper's table reports for that task (the paper's effect is ruled out at this budget);
+- `inconclusive`: neither;
+and for a claim of no improvement (Hopper's), `supported` where the CI's upper end is below the
+smallest gain the paper reports elsewhere for it, `not supported` where the treatment is
+significantly better. Claims the paper shows only in figures have no effect to rule out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+from tabulate import tabulate
+
+from mjx_race.atomic import write_atomic
+from sweeps import stats
+from sweeps.grids import PAPER_TABLE_TASKS
+from sweeps.report import paper_numbers, paper_setting, table_markdown
+from sweeps.variants import parse
+
+ALPHA = stats.ALPHA
+TABLE_TASKS = PAPER_TABLE_TASKS
+IMPROVED_TASKS = ("MultiAnt", "MultiWalker2d", "MultiHalfCheetah")  # where the paper sees a gain
+FINDINGS_FILE = "README.md"
+
+
+@dataclasses.dataclass(frozen=True)
+class Claim:
+    """One statement of the paper, as comparisons of two cells per task."""
+
+    text: str
+    """The paper's statement (its section in brackets)."""
+    treatment: str
+    control: str
+    tasks: tuple[str, ...]
+    improves: bool = True
+    """False for a claim of no improvement (Hopper's)."""
+    effect: float | None = None
+    """The relative effect a test must rule out to contradict the claim (or, for no improvement,
+    to support it); None: the paper's own effect on the task, from its table, where it has one."""
+
+
+CLAIMS = (
+    Claim("Competition improves a shared 3-racer policy: +13 % Ant, +16 % Walker2d, +11 % HalfCheetah "
+          "(Results)", "3A-Sh-Decent-Comp", "3A-Sh-Decent", IMPROVED_TASKS),
+    # the smallest gain of the claim above in the paper's table: Ant and HalfCheetah, +7.3 %
+    Claim("... but not on Hopper, whose potential is already explored (Results)",
+          "3A-Sh-Decent-Comp", "3A-Sh-Decent", ("MultiHopper",), improves=False, effect=0.073),
+    Claim("Agents learn from the rivals' information, beyond what noise of its size gives "
+          "(Learning from competition)", "3A-Sh-Decent-Comp", "3A-Sh-Decent-Noi", IMPROVED_TASKS),
+    Claim("Noise in that place already helps exploration (Learning from competition)",
+          "3A-Sh-Decent-Noi", "3A-Sh-Decent", IMPROVED_TASKS),
+    Claim("Competition helps with 2 racers (Discussion: regardless of racer number, except Hopper)",
+          "2A-Sh-Decent-Comp", "2A-Sh-Decent", IMPROVED_TASKS),
+    Claim("... with 4 racers", "4A-Sh-Decent-Comp", "4A-Sh-Decent", IMPROVED_TASKS),
+    Claim("... with 5 racers", "5A-Sh-Decent-Comp", "5A-Sh-Decent", IMPROVED_TASKS),
+    Claim("3 racers sharing a policy, without competition, beat one robot: more data (Results)",
+          "3A-Sh-Decent", "SA", IMPROVED_TASKS),
+    Claim("A shared policy beats one policy per racer, on every task (Ablation)",
+          "3A-Sh-Decent-Comp", "3A-Sp-Decent-Comp", TABLE_TASKS),
+    Claim("A centralised critic input harms (Ablation)", "3A-Sh-Decent-Comp", "3A-Sh-Cent-Comp", TABLE_TASKS),
+)
+
+
+def paper_effect(claim: Claim, task: str) -> float | None:
+    """The relative effect the claim needs ruled out on `task` (see `Claim.effect`)."""
+    if claim.effect is not None:
+        return claim.effect
+    paper = paper_numbers()
+    key = lambda v: (task.removeprefix("Multi"), paper_setting(v), parse(v).num_racers)  # noqa: E731
+    treat, ctrl = paper.get(key(claim.treatment)), paper.get(key(claim.control))
+    if not (treat and ctrl and treat[0] and ctrl[0]):
+        return None
+    return float(treat[0]) / float(ctrl[0]) - 1
+
+
+def verdict(claim: Claim, task: str, c: stats.Comparison) -> str:
+    """`supported`, `not supported` or `inconclusive` (the module's docstring says when)."""
+    better, worse = c.p_holm < ALPHA and c.difference > 0, c.p_holm < ALPHA and c.difference < 0
+    effect = paper_effect(claim, task)
+    ruled_out = effect is not None and effect > 0 and c.ci_high < effect * abs(c.control_mean)
+    if not claim.improves:
+        return "not supported" if better else "supported" if ruled_out else "inconclusive"
+    return "supported" if better else "not supported" if worse or ruled_out else "inconclusive"
+
+
+@dataclasses.dataclass(frozen=True)
+class Test:
+    """A claim on one task: final evaluations (equal env steps) and curves at equal robot samples."""
+
+    claim: Claim
+    env_steps: stats.Comparison
+    robot_samples: stats.Comparison
+
+    @property
+    def verdict(self) -> str:
+        return verdict(self.claim, self.env_steps.task, self.env_steps)
+
+
+Cells = dict  # {(task, variant): (final record, folder)} of finished, finite cells
+
+
+def _compare(task: str, treat: tuple, ctrl: tuple, basis: str) -> stats.Comparison:
+    (f_t, dir_t), (f_c, dir_c) = treat, ctrl
+    if basis == "env steps":
+        at, returns = f_t["env_steps"], [stats.seed_returns(d) for d in (dir_t, dir_c)]
+    else:  # the fewer robot samples of the two: where both curves are known
+        at = min(f_t["robot_samples"], f_c["robot_samples"])
+        returns = [stats.seed_returns(d, at) for d in (dir_t, dir_c)]
+    return stats.Comparison(task, f_t["variant"], f_c["variant"], basis, at, **stats.compare(*returns))
+
+
+def tests(cells: Cells) -> list[Test]:
+    """Every claim on every task whose two cells finished, Holm-corrected over the file per basis."""
+    pairs = [(claim, task) for claim in CLAIMS for task in claim.tasks
+             if (task, claim.treatment) in cells and (task, claim.control) in cells]
+    by_basis = {}
+    for basis in ("env steps", "robot samples"):
+        found = [_compare(task, cells[task, claim.treatment], cells[task, claim.control], basis)
+                 for claim, task in pairs]
+        by_basis[basis] = stats.holm(found)
+    return [Test(claim, e, r) for (claim, _), e, r in zip(pairs, by_basis["env steps"], by_basis["robot samples"])]
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:+.1f} %"
+
+
+def _claims_table(found: list[Test]) -> str:
+    rows = []
+    for t in found:
+        e, r, effect = t.env_steps, t.robot_samples, paper_effect(t.claim, t.env_steps.task)
+        rows.append([t.claim.text, e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}",
+                     f"{e.treatment_mean:.0f} vs {e.control_mean:.0f}", f"{e.difference:+.0f} ({_pct(e.relative)})",
+                     f"[{e.ci_low:+.0f}, {e.ci_high:+.0f}]", f"{e.p_holm:.3g}", _pct(effect) if effect is not None else "-",
+                     f"**{t.verdict}**", f"{_pct(r.relative)} at {r.at:,}, p {r.p_holm:.3g}"])
+    return tabulate(rows, ["claim (paper's section)", "task", "treatment vs control", "ours: means",
+                           "difference (relative)", "95 % CI", "p (Holm)", "paper's effect", "verdict",
+                           "at equal robot samples (Holm p)"], tablefmt="github")
+
+
+def _missing(cells: Cells) -> list[str]:
+    """The claims' tasks still waiting for a cell."""
+    out = []
+    for claim in CLAIMS:
+        waiting = [t.removeprefix("Multi") for t in claim.tasks
+                   if (t, claim.treatment) not in cells or (t, claim.control) not in cells]
+        if waiting:
+            out.append(f"- {claim.text}: {claim.treatment} vs {claim.control} on {', '.join(waiting)}")
+    return out
+
+
+def _settings(cells: Cells) -> str:
+    """What every cell ran with: the PPO preset's shape, the physics per task, the code versions."""
+    finals = [f for f, _ in cells.values()]
+    cfg = finals[0]["config"]
+    physics = {f["task"].removeprefix("Multi"): "{integrator} {solver} {iterations}/{ls_iterations}".format(**f["physics"])
+               for f in finals if "physics" in f}
+    versions = sorted({f.get("platform", {}).get("code_version", "?")[:12] for f in finals})
+    devices = sorted({f.get("platform", {}).get("devices", "?") for f in finals}, key=str)
+    return (f"Every cell: the `cpu` preset (`ppo.config.CPU_1M`): {cfg['total_env_steps']:,} env steps, "
+            f"{cfg['num_worlds']} worlds x {cfg['rollout_length']} steps per update, {cfg['num_minibatches']} "
+            f"minibatches x {cfg['num_epochs']} epochs, Adam {cfg['learning_rate']:g} annealed; "
+            f"{finals[0]['seeds']} seeds per cell; backend `{finals[0]['env']['backend']}`, JAX devices "
+            f"{', '.join(map(str, devices))}; physics (integrator, solver, iterations / line search): "
+            + ", ".join(f"{t} {p}" for t, p in physics.items())
+            + f". Code versions: {', '.join(versions)}. The runs read back refuse other settings "
+            "(`sweeps/runner.check_settings`), so none of them mixes settings.")
+
+
+PAPER_BUDGET_NOTE = (
+    "The paper trained each cell for 30M env steps (50M for Walker2d), 30-50x this budget, with its "
+    "full-batch PPO (`--budget paper`, a GPU job: the same commands with `--budget paper` on an "
+    "accelerator, where `auto` picks the MJX backend). At 1M steps every policy is still improving, "
+    "so these verdicts are about early learning: whether competition speeds learning up, not where "
+    "it converges. An effect that shows only near convergence, as the paper measured, is outside "
+    "what this budget can test; its claims stay open there.")
+
+
+def findings_markdown(cells: Cells, done: dict, table_finals: list[dict]) -> str:
+    """The whole of results/README.md; `done`: {grid: (cells done, cells in all)}."""
+    found = tests(cells)
+    progress = ", ".join(f"`{g}` {d} of {n}" for g, (d, n) in done.items())
+    counts = {v: sum(t.verdict == v for t in found) for v in ("supported", "not supported", "inconclusive")}
+    missing = _missing(cells)
+    parts = [
+        "# Does competition help? The paper's claims at the CPU budget",
+        f"Written by `python -m sweep table` and `python -m sweep ablation` from the records under "
+        f"`results/` (`sweeps/findings.py`). Cells done: {progress}.",
+        _settings(cells) if cells else "No cell has finished yet.",
+        "## The claims, tested",
+        (__doc__.split("\n\n", 1)[1].strip()),
+        f"Verdicts so far: {counts['supported']} supported, {counts['not supported']} not supported, "
+        f"{counts['inconclusive']} inconclusive, of {len(found)} tests.",
+        _claims_table(found) if found else "No claim has both of its cells yet.",
+    ]
+    if missing:
+        parts += ["Still to run:", "\n".join(missing)]
+    parts += ["## The table beside the paper's",
+              "Returns alone, with the real-Gymnasium ratio (the share of the return the same policy "
+              "keeps in Gymnasium's own v5 env); `table/report.md` has the curves against env steps and "
+              "robot samples and the per-grid statistics.",
+              table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
+              "## What the paper's budget would add", PAPER_BUDGET_NOTE]
+    return "\n\n".join(parts) + "\n"
+
+
+def write_findings(root: str, cells: Cells, done: dict, table_finals: list[dict]) -> str:
+    path = os.path.join(root, FINDINGS_FILE)
+    write_atomic(path, findings_markdown(cells, done, table_finals))
+    return path

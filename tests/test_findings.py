@@ -1,0 +1,78 @@
+"""results/README.md's verdicts on synthetic records whose answers are known."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ppo.config import CPU_1M
+from sweeps import findings
+
+SEEDS, UPDATES, STEPS_PER_UPDATE = 10, 4, 1000
+
+
+def _cell(root, task, variant, racers, finals):
+    """A finished cell whose seed s evaluates to finals[s] * update / UPDATES."""
+    folder = root / f"{task}__{variant}"
+    folder.mkdir()
+    lines = [json.dumps(dict(update=u, seed=s, env_steps=u * STEPS_PER_UPDATE,
+                             robot_samples=u * STEPS_PER_UPDATE * racers, eval_return=final * u / UPDATES))
+             for u in range(1, UPDATES + 1) for s, final in enumerate(finals)]
+    (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
+    final = dict(task=task, variant=variant, num_racers=racers, seeds=len(finals),
+                 eval_return_mean=float(np.mean(finals)), eval_return_std=float(np.std(finals)),
+                 env_steps=UPDATES * STEPS_PER_UPDATE, robot_samples=UPDATES * STEPS_PER_UPDATE * racers,
+                 config=CPU_1M.to_record(), env={"backend": "c"},
+                 physics=dict(integrator="euler", solver="newton", iterations=100, ls_iterations=50),
+                 platform=dict(code_version="abc123", devices=2), finite=True, nonfinite=0)
+    return (task, variant), (final, str(folder))
+
+
+@pytest.fixture()
+def cells(tmp_path):
+    z = np.random.default_rng(0).normal(size=SEEDS)
+    z = (z - z.mean()) / z.std()  # the seeds' spread, exactly mean 0 and std 1
+    draw = lambda mean, sd=20.0: mean + sd * z  # noqa: E731  (equal means: a difference of 0)
+    specs = [("MultiAnt", "3A-Sh-Decent-Comp", 3, draw(1500)), ("MultiAnt", "3A-Sh-Decent", 3, draw(1000)),
+             ("MultiWalker2d", "3A-Sh-Decent-Comp", 3, draw(900)), ("MultiWalker2d", "3A-Sh-Decent", 3, draw(1000)),
+             ("MultiHopper", "3A-Sh-Decent-Comp", 3, draw(1000)), ("MultiHopper", "3A-Sh-Decent", 3, draw(1000)),
+             ("MultiHalfCheetah", "3A-Sh-Decent-Comp", 3, draw(1000, 400)),
+             ("MultiHalfCheetah", "3A-Sh-Decent", 3, draw(1000, 400))]
+    return dict(_cell(tmp_path, *spec) for spec in specs)
+
+
+def test_each_claim_gets_the_verdict_its_numbers_give(cells):
+    found = {(t.claim.text[:20], t.env_steps.task): t for t in findings.tests(cells)}
+    first, hopper = findings.CLAIMS[0].text[:20], findings.CLAIMS[1].text[:20]
+    assert found[first, "MultiAnt"].verdict == "supported"  # +50 %, 10 seeds of sd 20
+    assert found[first, "MultiWalker2d"].verdict == "not supported"  # significantly worse
+    # equal means, sd 400: neither better nor ruling out the paper's +7.3 % (CI wider than 73)
+    assert found[first, "MultiHalfCheetah"].verdict == "inconclusive"
+    # equal means, sd 20: not better, and the CI rules out the smallest gain the paper reports
+    assert found[hopper, "MultiHopper"].verdict == "supported"
+    assert len(found) == 4  # the other claims' cells have not run
+    ant = found[first, "MultiAnt"]
+    assert ant.env_steps.p_holm >= ant.env_steps.p_value  # corrected over the file
+    # at equal robot samples both 3-racer cells are read at their own end
+    assert ant.robot_samples.at == UPDATES * STEPS_PER_UPDATE * 3
+    assert ant.robot_samples.difference == pytest.approx(ant.env_steps.difference)
+
+
+def test_the_papers_effect_comes_from_its_table():
+    comp = findings.CLAIMS[0]
+    assert findings.paper_effect(comp, "MultiWalker2d") == pytest.approx(7094 / 5902 - 1)
+    ablation = next(c for c in findings.CLAIMS if c.control == "3A-Sp-Decent-Comp")
+    assert findings.paper_effect(ablation, "MultiAnt") is None  # a figure only, no number
+
+
+def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tmp_path):
+    table = [final for final, _ in cells.values()]
+    path = findings.write_findings(str(tmp_path), cells, {"table": (8, 40), "ablation": (0, 20)}, table)
+    text = open(path).read()
+    assert "`table` 8 of 40, `ablation` 0 of 20" in text
+    assert "2 supported, 1 not supported, 1 inconclusive, of 4 tests" in text
+    assert "euler newton 100/50" in text and "abc123" in text and "1,024,000 env steps" in text
+    assert "2A-Sh-Decent-Comp vs 2A-Sh-Decent on Ant, Walker2d, HalfCheetah" in text  # still to run
+    assert "| Ant " in text and "paper (30M steps)" in text  # the table beside the paper's
