@@ -92,9 +92,8 @@ def state_offsets(model: mujoco.MjModel) -> dict:
 
 class _Batches:
     """`mujoco.batch.Batch`es per simulation count, made on first use: a Batch serves one call at
-    a time, and XLA runs the callbacks of several devices at once (per-device programs under
-    `shard_map`), so a call takes a free Batch or makes one. With `post_constraint`, steps go
-    through `_Loop` instead (see RNE_SITE)."""
+    a time and XLA may run several callbacks at once, so a call takes a free Batch or makes one.
+    With `post_constraint`, steps go through `_Loop` instead (see RNE_SITE)."""
 
     def __init__(self, model: mujoco.MjModel, nthread: int, post_constraint: bool):
         self.model, self.nthread, self.post_constraint = model, nthread, post_constraint

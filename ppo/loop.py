@@ -60,30 +60,18 @@ class SeedPrograms:
             lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), abstract, self.sharding)
         self.compile_seconds = 0.0
         self._compiled = {}
-        # host physics (the `c` backend) runs one callback per step: under plain sharding XLA
-        # would gather every device's worlds onto device 0 for it, so each device runs its own
-        # seeds' program (shard_map; seeds are independent) and calls the physics on its worlds
-        self.per_device = host_physics(trainer) and self.mesh.size > 1
-
-    def _local(self, fn, in_specs, out_specs):
-        """`fn` as one program per device over its seeds (host physics), else `fn` itself."""
-        if not self.per_device:
-            return fn
-        return jax.shard_map(fn, mesh=self.mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
 
     def jobs(self, num_updates: int) -> dict:
         """{name: (jitted function, abstract arguments)} of the programs this compiles on first use:
         `init`, `("run", num_updates)` and `evaluate` (benchmarks/compile_time.py stages them)."""
         index = jax.ShapeDtypeStruct((), np.int32, sharding=self.replicated)
-        seeds, whole = PartitionSpec(AXIS), PartitionSpec()
-        init = self._local(self._init_fn, (seeds, whole), seeds)
-        run = self._local(lambda state: jax.vmap(self.trainer.run, in_axes=(0, None))(state, num_updates),
-                          seeds, (seeds, seeds))
-        evaluate_all = self._local(jax.vmap(functools.partial(evaluate, self.trainer)), (seeds, seeds), seeds)
+        run = jax.vmap(self.trainer.run, in_axes=(0, None))
+        evaluate_all = jax.vmap(functools.partial(evaluate, self.trainer))
         return {
-            "init": (jax.jit(init, out_shardings=self.sharding), (self.keys_spec, index)),
+            "init": (jax.jit(self._init_fn, out_shardings=self.sharding), (self.keys_spec, index)),
             ("run", num_updates): (
-                jax.jit(run, out_shardings=(self.sharding, self.replicated)), (self.state_spec,)),
+                jax.jit(run, static_argnums=1, out_shardings=(self.sharding, self.replicated)),
+                (self.state_spec, num_updates)),
             "evaluate": (jax.jit(evaluate_all, out_shardings=self.replicated),
                          (self.state_spec, self.keys_spec)),
         }
@@ -114,7 +102,7 @@ class SeedPrograms:
 
     def run(self, state: TrainState, num_updates: int) -> tuple[TrainState, dict]:
         """(state, metrics [S, num_updates]) after `num_updates` more updates."""
-        return self.prepare(num_updates)(state)
+        return self.prepare(num_updates)(state)  # a compiled program takes no static argument
 
     def evaluate(self, state: TrainState, keys: jax.Array) -> dict:
         """{eval_return, eval_length, eval_distance: [S]} (`ppo.evaluate` of each seed)."""
@@ -124,29 +112,27 @@ class SeedPrograms:
 def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None) -> SeedPrograms:
     """One SeedPrograms per (trainer, S, devices) in this process: a rerun compiles nothing.
 
-    An env whose physics runs on the host (the `c` backend: one `pure_callback` per step) runs one
-    program per device over its own seeds (`shard_map`) when the seeds divide among the devices,
-    else on the first device alone: under plain sharding XLA gathered every callback's inputs onto
-    device 0 and, at the table grid's shape, device 1's all-reduce timed out waiting for it.
+    An env whose physics runs on the host (the `c` backend: one `pure_callback` per step, on all
+    CPU threads) gets the first device only. Sharded over 2 host devices, XLA gathers every
+    callback's inputs onto device 0 and, at the table grid's shape, device 1's all-reduce timed
+    out waiting for it (a fatal rendezvous error). One program per device over its own seeds
+    (`jax.shard_map`, one callback per device) ran with 1 seed per device but, at the cpu preset's
+    shape with 5 seeds per device (2 host devices on 2 cores), both devices' first callbacks hung
+    while reading their operands. One device trained at 0.56x raw `mujoco.batch` speed
+    (benchmarks/c_backend.py).
     """
-    return _seed_programs(trainer, num_seeds, program_devices(trainer, devices, num_seeds))
+    return _seed_programs(trainer, num_seeds, program_devices(trainer, devices))
 
 
-def host_physics(trainer: Trainer) -> bool:
-    """Whether `trainer`'s env steps its physics on the host (the `c` backend's callbacks)."""
-    return getattr(trainer.env, "backend", "mjx") == "c"
-
-
-def program_devices(trainer: Trainer, devices: tuple | None = None, num_seeds: int | None = None) -> tuple:
-    """The devices `trainer`'s programs over `num_seeds` seeds run on, of `devices` (default all):
-    see `seed_programs`."""
+def program_devices(trainer: Trainer, devices: tuple | None = None) -> tuple:
+    """The devices `trainer`'s programs run on, of `devices` (default all): see `seed_programs`."""
     devices = tuple(devices or jax.devices())
-    if not host_physics(trainer):
+    if getattr(trainer.env, "backend", "mjx") != "c":
         return devices
     if jax.process_count() > 1:  # its callbacks would gather every process's worlds onto one
         raise ValueError("the c physics backend runs in one process: run a multi-host sweep with "
                          "--backend mjx (or one process per host, each its own sweep)")
-    return devices if num_seeds is not None and num_seeds % len(devices) == 0 else devices[:1]
+    return devices[:1]
 
 
 @functools.cache

@@ -151,9 +151,8 @@ def test_c_backend_learner_is_deterministic_and_seed_and_chunk_independent(c_run
     # differently, which 4 updates of a real robot amplify to ~3e-6 (README: reproducibility).
     for a, b in zip(_leaves(two), _leaves(again)):
         np.testing.assert_array_equal(a, b)
-    # host physics: one program per device over its own seeds where they divide, else one device
-    assert {d for x in jax.tree.leaves(two) for d in x.sharding.device_set} == set(devices)
-    assert {d for x in jax.tree.leaves(single) for d in x.sharding.device_set} == {devices[0]}
+    # host physics runs on one device, whatever the caller offers (ppo.seed_programs says why)
+    assert {d for x in jax.tree.leaves(two) for d in x.sharding.device_set} == {devices[0]}
     learned = lambda s: _leaves((s.actor, s.critic, s.normalizer))  # noqa: E731  (floats)
     for a, c, d in zip(learned(two), learned(by_one), learned(single)):
         np.testing.assert_allclose(a, c, rtol=1e-3, atol=1e-4)
@@ -204,3 +203,23 @@ def test_every_blow_up_of_a_simulation_slot_is_a_fault():
 
 def test_old_specs_without_a_backend_build_the_mjx_env():
     assert mjx_race.from_spec({"task": "MultiHopper", "num_racers": 2}).backend == "mjx"
+
+
+def test_concurrent_callbacks_each_get_their_own_batch():
+    """Callbacks that run at once (XLA may run several) each take a free Batch or make one, and
+    give what the same calls give one after another."""
+    import concurrent.futures
+
+    from mjx_race import cphysics
+
+    physics = mjx_race.make("MultiHopper", 4, backend="c").physics
+    qpos = jnp.broadcast_to(jnp.asarray(physics.mj_model.qpos0, jnp.float32), (4, physics.nq))
+    rows = np.asarray(physics.init(qpos, jnp.zeros((4, physics.nv))).state).view(np.float64)
+    ctrls = [np.random.default_rng(k).uniform(-1, 1, (4, physics.nu)) for k in range(6)]
+    batches = cphysics._Batches(physics.mj_model, 1, False)
+    one_by_one = [cphysics._batch_step(batches, rows, c, 4)[0] for c in ctrls]
+    with concurrent.futures.ThreadPoolExecutor(3) as pool:
+        together = list(pool.map(lambda c: cphysics._batch_step(batches, rows, c, 4)[0], ctrls))
+    for a, b in zip(one_by_one, together):
+        np.testing.assert_array_equal(a, b)
+    assert 1 <= len(batches._free[4]) <= 3  # made on demand, at most one per concurrent caller
