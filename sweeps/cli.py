@@ -250,8 +250,11 @@ def main(argv=None) -> dict:
         raise SystemExit(str(err)) from None
     # every process: reading a checkpoint back is collective in a multi-host run (process 0 writes)
     finals = [with_gym_eval(final, os.path.join(out, cell.name)) for final, cell in zip(finals, cells)]
-    if jax.process_index() != 0:
-        return {}
+    return _report(args, out, finals) if jax.process_index() == 0 else {}
+
+
+def _report(args, out: str, finals: list[dict]) -> dict:
+    """Writes and prints the grid's report (and, for `table` and `ablation`, OUT/README.md)."""
     # a race video reads its checkpoint on process 0 alone: render it afterwards on one host
     videos = not args.no_video and jax.process_count() == 1
     whole = _cells(args, None)

@@ -27,17 +27,22 @@ MAX_STABLE_QVEL = 1e3
 
 
 # A converged solver (the `c` default, Gymnasium's options) costs more, RK4 4x Euler: the suite
-# steps a quarter of the worlds there; `benchmarks/stability.py --profile c` runs all 256.
-WORLDS_OF = {"mjx": WORLDS, "c": WORLDS // 4, "gymnasium": WORLDS // 4}
+# steps an eighth of the worlds there; `benchmarks/stability.py --profile c` runs all 256.
+WORLDS_OF = {"mjx": WORLDS, "c": WORLDS // 8, "gymnasium": WORLDS // 8}
 
 
 def _profile(task: str, name: str) -> PhysicsProfile:
     return TASKS[task].gymnasium_physics if name == "gymnasium" else default_physics(TASKS[task], name)
 
 
+# Gymnasium's exact options are checked where they differ from the `c` default (RK4 on Hopper,
+# Walker2d and Ant); elsewhere they are that default.
+PROFILES = [(t, p) for t in mjx_race.TASKS for p in ("mjx", "c", "gymnasium")
+            if p != "gymnasium" or TASKS[t].gymnasium_physics != TASKS[t].c_physics]
+
+
 @pytest.mark.parametrize("law", stability.LAWS)
-@pytest.mark.parametrize("profile", ["mjx", "c", "gymnasium"])
-@pytest.mark.parametrize("task", mjx_race.TASKS)
+@pytest.mark.parametrize(("task", "profile"), PROFILES)
 def test_default_profile_is_stable_in_c(task, profile, law):
     """Each backend's default profile (MJX: ours; C: Gymnasium's solver, Euler where measured) and
     Gymnasium's exact options (the `sa` grid's), stepped in C."""
