@@ -286,14 +286,15 @@ def platform_record(devices: tuple, backend: str) -> dict:
 
 
 @functools.cache
-def _code_version() -> str:
-    """The git commit of this checkout (`+dirty` with uncommitted changes), or the package's; read
-    once per process, when its first cell starts (the code it imported)."""
-    here = os.path.dirname(os.path.abspath(__file__))
+def _code_version(here: str = os.path.dirname(os.path.abspath(__file__))) -> str:
+    """The git commit of this checkout (`+dirty` with uncommitted changes outside `results/`, whose
+    records a running sweep keeps changing), or the package's; read once per process, when its
+    first cell starts (the code it imported)."""
     try:
         git = lambda *a: subprocess.run(["git", "-C", here, *a], capture_output=True, text=True,  # noqa: E731
                                         check=True, timeout=GIT_TIMEOUT_S).stdout.strip()
-        return git("rev-parse", "HEAD") + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+        changed = git("status", "--porcelain", "--untracked-files=no", "--", ":/", ":!/results")
+        return git("rev-parse", "HEAD") + ("+dirty" if changed else "")
     except (OSError, subprocess.SubprocessError):
         return importlib.metadata.version("mjx-race")
 

@@ -336,3 +336,26 @@ def test_a_table_report_rewrites_the_claims_page_from_every_finished_cell(smoke,
     other = cli.cells_of("smoke", "cpu", None, None, overrides={"gamma": 0.9})[0]
     with pytest.raises(ValueError, match="other PPO settings: gamma"):
         cli.finished_final(other, str(tmp_path / "smoke" / other.name))
+
+
+def test_code_version_is_dirty_for_code_changes_not_for_results(tmp_path):
+    """A running sweep rewrites results/: that is not a change of the code a cell runs."""
+    import subprocess
+
+    from sweeps import runner
+
+    repo = tmp_path / "repo"
+    (repo / "sweeps").mkdir(parents=True)
+    (repo / "results").mkdir()
+    git = lambda *a: subprocess.run(["git", "-C", str(repo), *a], check=True, capture_output=True)  # noqa: E731
+    git("init", "-q")
+    (repo / "sweeps" / "runner.py").write_text("code\n")
+    (repo / "results" / "evals.jsonl").write_text("{}\n")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c")
+    version = lambda: runner._code_version.__wrapped__(str(repo / "sweeps"))  # noqa: E731
+    assert not version().endswith("+dirty")
+    (repo / "results" / "evals.jsonl").write_text("{}\n{}\n")
+    assert not version().endswith("+dirty")
+    (repo / "sweeps" / "runner.py").write_text("changed\n")
+    assert version().endswith("+dirty")
