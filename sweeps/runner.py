@@ -101,6 +101,7 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
         final = _read_json(final_path)
         check_settings(final, cell, folder)
         return final
+    _code_version()  # now, before any later commit: the final record names the code that ran
     _claim(cell, folder)
     ckpt_dir = os.path.join(folder, "ckpt")
     paths, records = _records_so_far(folder, ckpt_dir)
