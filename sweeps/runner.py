@@ -96,10 +96,8 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
     `metrics.jsonl`: every update's training metrics per seed; `evals.jsonl`: every evaluation
     per seed, with env steps, robot samples, wall time and steps per second (compilation excluded).
     """
-    final_path = os.path.join(folder, "final.json")
-    if os.path.exists(final_path):
-        final = _read_json(final_path)
-        check_settings(final, cell, folder)
+    final = finished_final(cell, folder)
+    if final is not None:
         return final
     _code_version()  # now, before any later commit: the final record names the code that ran
     _claim(cell, folder)
@@ -128,7 +126,7 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
                   devices, desc=cell.name, competition=cell.variant.competition)
     final = _final_record(cell, records, compile_s[-1] if compile_s else 0.0, trainer, devices)
     if jax.process_index() == 0:
-        write_atomic(final_path, json.dumps(final, indent=1))
+        write_atomic(os.path.join(folder, "final.json"), json.dumps(final, indent=1))
     return final
 
 
