@@ -26,7 +26,7 @@ from tabulate import tabulate  # noqa: E402
 
 import mjx_race  # noqa: E402
 from mjx_race import stability  # noqa: E402
-from mjx_race.env import default_physics  # noqa: E402
+from mjx_race.env import PROFILE_NAMES, named_physics  # noqa: E402
 from mjx_race.tasks import TASKS  # noqa: E402
 
 
@@ -36,15 +36,14 @@ def main():
     parser.add_argument("--backends", nargs="+", default=list(stability.BACKENDS))
     parser.add_argument("--worlds", type=int, default=256)
     parser.add_argument("--steps", type=int, default=1000)
-    parser.add_argument("--profile", choices=("mjx", "c", "gymnasium"), default="mjx",
+    parser.add_argument("--profile", choices=PROFILE_NAMES, default="mjx",
                         help="a backend's default profile, or Gymnasium's exact options")
     parser.add_argument("--integrator", default=None,
                         help="replace the profile's integrator (e.g. --profile gymnasium --integrator euler)")
     args = parser.parse_args()
     rows = []
     for task in args.tasks:
-        profile = (TASKS[task].gymnasium_physics if args.profile == "gymnasium"
-                   else default_physics(TASKS[task], args.profile))
+        profile = named_physics(TASKS[task], args.profile)
         if args.integrator:
             profile = dataclasses.replace(profile, integrator=args.integrator)
         config = dataclasses.replace(TASKS[task], physics=profile)

@@ -317,6 +317,16 @@ def default_physics(task: TaskConfig, backend: str) -> PhysicsProfile:
     return task.c_physics if backend == "c" else task.physics
 
 
+PROFILE_NAMES = ("mjx", "c", "gymnasium")
+
+
+def named_physics(task: TaskConfig, name: str) -> PhysicsProfile:
+    """A profile by name: a backend's default (`mjx`, `c`) or Gymnasium's exact options."""
+    if name not in PROFILE_NAMES:
+        raise ValueError(f"unknown physics profile {name!r}; allowed: {list(PROFILE_NAMES)}")
+    return task.gymnasium_physics if name == "gymnasium" else default_physics(task, name)
+
+
 def gymnasium_options(task: TaskConfig | str) -> dict:
     """`mjx_race.make` overrides that run Gymnasium's exact physics options (on the `c` backend:
     Gymnasium's env, to float32 rounding)."""

@@ -131,9 +131,11 @@ _FAST = PhysicsProfile("euler", "newton", 1, 4)
 _STABLE = PhysicsProfile("euler", "newton", 4, 8)
 _RK4_GYM = PhysicsProfile("rk4", "newton", 100, 50)
 # In C, RK4 costs about 4x Euler and a converged Newton solver almost nothing. Trained under Euler
-# with Gymnasium's solver options, SA policies kept 0.99 (Hopper), 0.96 (Walker2d) and 1.13 (Ant)
-# of their return in Gymnasium's own RK4 env, and no world diverged under bang-bang controls
-# (README: a cheaper c profile). Swimmer and Humanoid, not measured, keep Gymnasium's options.
+# with Gymnasium's solver options, SA policies kept 0.99 (Hopper) and 0.96 (Walker2d) of their
+# return in Gymnasium's own RK4 env, and no world diverged under bang-bang controls (README: a
+# cheaper c profile). Ant keeps Gymnasium's RK4: at its 5x longer timestep, 10 Euler-trained SA
+# seeds walked 21 m where RK4-trained ones walked 70 m (Gymnasium return 1381 against 2019).
+# Swimmer and Humanoid, not measured, keep Gymnasium's options.
 _EULER_GYM = PhysicsProfile("euler", "newton", 100, 50)
 _HUMANOID_GYM = PhysicsProfile("rk4", "pgs", 50, 50)  # MJX has no PGS: Humanoid's mjx profile is Newton
 
@@ -218,7 +220,7 @@ TASKS: dict[str, TaskConfig] = {
         forward_measure="main_body_x",
         physics=_STABLE,
         gymnasium_physics=_RK4_GYM,
-        c_physics=_EULER_GYM,
+        c_physics=_RK4_GYM,
         lane_spacing=4.0,
     ),
     "MultiHumanoid": TaskConfig(

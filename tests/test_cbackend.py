@@ -45,7 +45,7 @@ EXACT = dict(exact_contact_forces=True)
 
 
 def test_the_c_default_is_gymnasiums_solver_with_euler_where_measured():
-    swapped = {"MultiHopper", "MultiWalker2d", "MultiAnt"}  # README: a cheaper c profile, measured
+    swapped = {"MultiHopper", "MultiWalker2d"}  # README: a cheaper c profile, measured
     for name, task in mjx_race.tasks.TASKS.items():
         assert task.c_physics == dataclasses.replace(task.gymnasium_physics, integrator=task.c_physics.integrator)
         assert task.c_physics.integrator == ("euler" if name in swapped else task.gymnasium_physics.integrator)

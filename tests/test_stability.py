@@ -2,7 +2,8 @@
 
 C MuJoCo: 256 worlds x 1000 steps per task and control law, no resets, for the default profile of
 each backend (MJX's, whose parity tests tie MJX to C with the same options; and the `c` backend's,
-Gymnasium's solver options with Euler where measured) and for Gymnasium's exact options. MJX: the same check at full size is
+Gymnasium's solver options with Euler where measured) and for Gymnasium's exact options. MJX:
+the same check at full size is
 `benchmarks/stability.py` (minutes per task on 2 cores; its table is in the README); here every
 task's compiled race world runs 1000 bang-bang steps with its falls and resets.
 """
@@ -16,7 +17,7 @@ import numpy as np
 import pytest
 
 import mjx_race
-from mjx_race.env import default_physics
+from mjx_race.env import named_physics
 from mjx_race import stability
 from mjx_race.tasks import TASKS, PhysicsProfile
 
@@ -31,12 +32,8 @@ MAX_STABLE_QVEL = 1e3
 WORLDS_OF = {"mjx": WORLDS, "c": WORLDS // 8, "gymnasium": WORLDS // 8}
 
 
-def _profile(task: str, name: str) -> PhysicsProfile:
-    return TASKS[task].gymnasium_physics if name == "gymnasium" else default_physics(TASKS[task], name)
-
-
-# Gymnasium's exact options are checked where they differ from the `c` default (RK4 on Hopper,
-# Walker2d and Ant); elsewhere they are that default.
+# Gymnasium's exact options are checked where they differ from the `c` default (RK4 on Hopper
+# and Walker2d); elsewhere they are that default.
 PROFILES = [(t, p) for t in mjx_race.TASKS for p in ("mjx", "c", "gymnasium")
             if p != "gymnasium" or TASKS[t].gymnasium_physics != TASKS[t].c_physics]
 
@@ -46,7 +43,7 @@ PROFILES = [(t, p) for t in mjx_race.TASKS for p in ("mjx", "c", "gymnasium")
 def test_default_profile_is_stable_in_c(task, profile, law):
     """Each backend's default profile (MJX: ours; C: Gymnasium's solver, Euler where measured) and
     Gymnasium's exact options (the `sa` grid's), stepped in C."""
-    task_config = dataclasses.replace(TASKS[task], physics=_profile(task, profile))
+    task_config = dataclasses.replace(TASKS[task], physics=named_physics(TASKS[task], profile))
     result = stability.check(task_config, "c", law, WORLDS_OF[profile], STEPS)
     assert result.diverged == 0 and result.max_abs_qvel < MAX_STABLE_QVEL, result
 
@@ -63,6 +60,8 @@ def test_check_names_bad_arguments():
         stability.check(TASKS["MultiHopper"], "gpu", "bang")
     with pytest.raises(ValueError, match="unknown control law 'wild'.*bang"):
         stability.check(TASKS["MultiHopper"], "c", "wild")
+    with pytest.raises(ValueError, match="unknown physics profile 'gym'.*gymnasium"):
+        named_physics(TASKS["MultiHopper"], "gym")
 
 
 def _groups():
