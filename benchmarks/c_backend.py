@@ -3,7 +3,8 @@
     python benchmarks/c_backend.py physics [--tasks MultiHopper ...] [--robots 512] [--steps 200] [--mjx]
                                            [--gymnasium]
     python benchmarks/c_backend.py train [--tasks MultiHopper MultiAnt] [--racers 1 3] [--updates 1] [--mjx]
-                                         [--gymnasium] [--devices 1 2] [--preset table|cpu] [--sb3 UPDATES]
+                                         [--gymnasium] [--euler] [--devices 1 2] [--preset table|cpu]
+                                         [--sb3 UPDATES]
 
 `physics`: env steps per second of B single-robot simulations with the `c` backend's default
 options (`--gymnasium`: Gymnasium's exact ones) under random controls: raw `mujoco.batch` (state rows in, `step`), the
@@ -15,8 +16,10 @@ worlds x 256 steps, 15 epochs on the whole batch; `--preset cpu`: the cpu budget
 128 steps, 32 minibatches x 10 epochs), compilation excluded, beside raw
 `mujoco.batch` stepping the same robots with the `c` default's options; with `--mjx` the MJX
 backend (its own default profile) too; `--gymnasium` adds the `c` backend under Gymnasium's exact
-options, `--devices 1 2` each row on 1 and on 2 JAX host devices (one program per device), and
-`--sb3 K` Stable-Baselines3's PPO on Gymnasium's env (K updates).
+options where they are not its default, `--euler` the `c` backend under Euler where its default
+is RK4, `--devices 1 2` each row on 1 and on 2 JAX host devices (`mjx`: one sharded program;
+`c`: one program per device over half the seeds), and `--sb3 K` Stable-Baselines3's PPO on
+Gymnasium's env (K updates).
 """
 
 from __future__ import annotations
@@ -119,17 +122,26 @@ def physics_table(args) -> None:
 def train_rate(task: str, racers: int, updates: int, backend: str, devices: int, preset: str,
                **physics) -> tuple[float, float]:
     """(robot samples/s, compile s) of `preset` x 10 seeds on `backend` (with `physics`
-    overrides) over the first `devices` JAX devices."""
+    overrides) over the first `devices` JAX devices: on `mjx` one program sharded over them; on
+    `c`, whose programs run on one device (`ppo.seed_programs`), one independent program per
+    device over its share of the seeds, all dispatched before any is waited for."""
     env = mjx_race.make(task, racers, backend=backend, **physics)
     cfg = PRESETS[preset]
     cfg = cfg.replace(total_env_steps=cfg.env_steps_per_update * updates)
-    programs = ppo.seed_programs(ppo.make_train(env, cfg), SEEDS, tuple(jax.devices()[:devices]))
-    state = programs.init(ppo.seed_keys(0, SEEDS), 0)
+    trainer = ppo.make_train(env, cfg)
+    if backend == "c":
+        share = SEEDS // devices
+        programs = [ppo.loop.SeedPrograms(trainer, share, (d,)) for d in jax.devices()[:devices]]
+        states = [p.init(ppo.seed_keys(k * share, share), 0) for k, p in enumerate(programs)]
+    else:
+        programs = [ppo.seed_programs(trainer, SEEDS, tuple(jax.devices()[:devices]))]
+        states = [programs[0].init(ppo.seed_keys(0, SEEDS), 0)]
     start = time.perf_counter()
-    programs.prepare(updates)
+    for p in programs:
+        p.prepare(updates)
     compile_s = time.perf_counter() - start
     start = time.perf_counter()
-    jax.block_until_ready(programs.run(state, updates))
+    jax.block_until_ready([p.run(s, updates) for p, s in zip(programs, states)])
     samples = SEEDS * cfg.env_steps_per_update * updates * racers
     return samples / (time.perf_counter() - start), compile_s
 
@@ -149,10 +161,13 @@ def sb3_rate(task: str, updates: int) -> float:
 
 def _backends(args, task: str) -> list[tuple[str, str, dict]]:
     """(label, backend, physics overrides) of each training row."""
-    c = mjx_race.tasks.TASKS[task].c_physics
+    task_config = mjx_race.tasks.TASKS[task]
+    c = task_config.c_physics
     rows = [(f"c (default, {c.integrator})", "c", {})]
-    if args.gymnasium:
+    if args.gymnasium and task_config.gymnasium_physics != c:
         rows.append(("c (Gymnasium's)", "c", mjx_race.gymnasium_options(task)))
+    if args.euler and c.integrator != "euler":
+        rows.append(("c (Euler)", "c", {"integrator": "euler"}))
     return rows + ([("mjx", "mjx", {})] if args.mjx else [])
 
 
@@ -198,6 +213,8 @@ def main():
     parser.add_argument("--preset", choices=sorted(PRESETS), default="table",
                         help="train: the paper's full-batch update at the table shape, or the cpu preset")
     parser.add_argument("--mjx", action="store_true", help="add the MJX column (minutes of compiling)")
+    parser.add_argument("--euler", action="store_true",
+                        help="train: add a c row with Euler where the c default is RK4 (Ant)")
     args = parser.parse_args()
     if args.what == "physics":
         args.tasks = args.tasks or ["MultiHopper", "MultiWalker2d", "MultiAnt", "MultiHumanoid"]

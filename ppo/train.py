@@ -237,6 +237,8 @@ class Trainer:
             return (optax.apply_updates(params, updates), opt), info
 
         def epoch(carry, k):
+            if c.num_minibatches == 1:  # a full-batch gradient does not depend on the order
+                return jax.lax.scan(sgd_step, carry, jax.tree.map(lambda x: x[None], batch))
             perm = jax.random.permutation(k, batch.weight.shape[0])
             shuffled = jax.tree.map(
                 lambda x: x[perm].reshape((c.num_minibatches, -1) + x.shape[1:]), batch)

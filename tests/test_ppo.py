@@ -8,6 +8,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 import ppo
@@ -229,6 +230,32 @@ def test_separate_policies_do_not_leak():
     assert updated.normalizer.mean.shape == (2, t.env.obs_size)
     assert not np.allclose(updated.normalizer.mean[0], updated.normalizer.mean[1])
     assert np.isfinite(float(metrics["policy_loss"][0]))
+
+
+def test_full_batch_epochs_are_plain_gradient_steps_and_minibatches_are_shuffled(shared_trainer):
+    """num_minibatches=1 (the paper's update) is num_epochs Adam steps on the whole batch, in any
+    order, so no key enters it; with minibatches the key reorders them."""
+    t = shared_trainer
+    assert t.cfg.num_minibatches == 1
+    start = t.init(jax.random.PRNGKey(0))
+    _, key, out = t._rollout(start)
+    flat = jax.tree.map(t.agent_major, t._batch(start, out, out.reward))
+    sgd = jax.jit(t._sgd)
+    actor, critic, _, _ = sgd(start.actor, start.critic, start.opt_state, flat, key)
+    params, opt = (start.actor, start.critic), start.opt_state
+    for _ in range(t.cfg.num_epochs):
+        grads = jax.grad(lambda p: t._loss(p, flat)[0])(params)
+        updates, opt = t.optimizer.update(grads, opt, params)
+        params = optax.apply_updates(params, updates)
+    for a, b in zip(_leaves((actor, critic)), _leaves(params)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    other = sgd(start.actor, start.critic, start.opt_state, flat, jax.random.PRNGKey(9))[0]
+    assert all(np.array_equal(a, b) for a, b in zip(_leaves(actor), _leaves(other)))
+    mini = ppo.make_train(t.env, t.cfg.replace(num_minibatches=4))
+    mini_sgd = jax.jit(mini._sgd)
+    first, second = (mini_sgd(start.actor, start.critic, start.opt_state, flat, k)[0]
+                     for k in (key, jax.random.PRNGKey(9)))
+    assert any(not np.array_equal(a, b) for a, b in zip(_leaves(first), _leaves(second)))
 
 
 def test_bad_configs_name_the_field():
