@@ -50,43 +50,58 @@ PRESETS = {"table": ppo.PPOConfig(rollout_length=256, num_worlds=16, num_epochs=
            "cpu": ppo.config.CPU_1M}
 
 
-def raw_batch(env, robots: int, steps: int) -> float:
-    """Env steps/s of `mujoco.batch` stepping `robots` simulations of env's model and options."""
+def raw_batch(env, robots: int, steps: int):
+    """A timer: each call returns env steps/s of `mujoco.batch` stepping `robots` simulations of
+    env's model and options from rest under the same random controls."""
     model = env.physics.mj_model
     batch = mj_batch.Batch(model, robots, os.cpu_count() or 1)
-    batch.state[:] = 0
-    batch.state[:, 1:1 + model.nq] = model.qpos0
+    ctrl = _controls(model, robots, steps)
+
+    def timed() -> float:
+        batch.state[:] = 0
+        batch.state[:, 1:1 + model.nq] = model.qpos0
+        start = time.perf_counter()
+        for u in ctrl:
+            batch.ctrl[:] = u
+            batch.step(nstep=env.task.frame_skip)
+        return robots * steps / (time.perf_counter() - start)
+
+    timed()  # warm: MuJoCo's threads and memory
+    return timed
+
+
+def _controls(model: mujoco.MjModel, robots: int, steps: int) -> np.ndarray:
+    """[steps, robots, nu] uniform random controls, the same for raw stepping and the backend."""
     low, high = model.actuator_ctrlrange.T
-    ctrl = np.random.default_rng(0).uniform(low, high, (steps, robots, model.nu))
-    batch.step(nstep=env.task.frame_skip)
-    start = time.perf_counter()
-    for u in ctrl:
-        batch.ctrl[:] = u
-        batch.step(nstep=env.task.frame_skip)
-    return robots * steps / (time.perf_counter() - start)
+    return np.random.default_rng(0).uniform(low, high, (steps, robots, model.nu))
 
 
-def _timed(fn, *args) -> float:
+def _timer(fn, samples: int, *args):
+    """A timer: each call returns `samples` / seconds of one run of `fn(*args)`, compiled once."""
     compiled = jax.jit(fn).lower(*args).compile()
     jax.block_until_ready(compiled(*args))
-    start = time.perf_counter()
-    jax.block_until_ready(compiled(*args))
-    return time.perf_counter() - start
+
+    def timed() -> float:
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        return samples / (time.perf_counter() - start)
+
+    return timed
 
 
-def jitted_physics(env, robots: int, steps: int, **options) -> float:
-    """Env steps/s of the `c` backend's physics step in a jitted scan (robots as racers)."""
+def jitted_physics(env, robots: int, steps: int, **options):
+    """A timer of env steps/s of the `c` backend's physics step in a jitted scan (robots as racers),
+    from rest under raw_batch's controls: the same trajectories."""
     physics = mjx_race.make(env.task_name, robots, backend="c", **options).physics
     qpos = jnp.broadcast_to(jnp.asarray(physics.mj_model.qpos0, jnp.float32), (robots, physics.nq))
     data = physics.init(qpos, jnp.zeros((robots, physics.nv)))
-    low, high = env.action_low, env.action_high
-    ctrl = jax.random.uniform(jax.random.PRNGKey(0), (steps, robots, env.action_size), minval=low, maxval=high)
+    ctrl = jnp.asarray(_controls(physics.mj_model, robots, steps), jnp.float32)
     run = lambda d, u: jax.lax.scan(lambda d, a: (physics.step(d, a), None), d, u)[0]  # noqa: E731
-    return robots * steps / _timed(run, data, ctrl)
+    return _timer(run, robots * steps, data, ctrl)
 
 
-def race_step(task: str, robots: int, steps: int, backend: str, **options) -> float:
-    """Env steps/s of the whole race step, `robots` one-racer worlds vmapped."""
+def race_step(task: str, robots: int, steps: int, backend: str, **options):
+    """A timer of env steps/s of the whole race step, `robots` one-racer worlds vmapped."""
     env = mjx_race.make(task, 1, backend=backend, **options)
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), robots))
     keys = jax.random.split(jax.random.PRNGKey(1), steps)
@@ -95,7 +110,17 @@ def race_step(task: str, robots: int, steps: int, backend: str, **options) -> fl
         a = jax.random.uniform(k, (robots, 1, env.action_size), minval=env.action_low, maxval=env.action_high)
         return jax.vmap(env.step)(s, a), None
 
-    return robots * steps / _timed(lambda s, k: jax.lax.scan(body, s, k)[0], states, keys)
+    return _timer(lambda s, k: jax.lax.scan(body, s, k)[0], robots * steps, states, keys)
+
+
+def _medians(timers: list, repeats: int) -> list[float]:
+    """Each timer's median over `repeats` rounds, the timers taking turns (so that a slow spell of
+    a shared machine falls on all of them alike)."""
+    rates = [[] for _ in timers]
+    for _ in range(repeats):
+        for r, timed in zip(rates, timers):
+            r.append(timed())
+    return [float(np.median(r)) for r in rates]
 
 
 def physics_table(args) -> None:
@@ -104,18 +129,19 @@ def physics_table(args) -> None:
         options = mjx_race.gymnasium_options(task) if args.gymnasium else {}
         env = mjx_race.make(task, 1, backend="c", **options)
         b = args.robots if task in ("MultiHopper", "MultiWalker2d") else args.robots // 2
-        raw = raw_batch(env, b, args.steps)
-        jitted = jitted_physics(env, b, args.steps, **options)
-        race = race_step(task, b, args.steps, "c", **options)
+        timers = [raw_batch(env, b, args.steps), jitted_physics(env, b, args.steps, **options),
+                  race_step(task, b, args.steps, "c", **options)]
         same = {f: getattr(env.task.physics, f) for f in ("integrator", "solver", "iterations", "ls_iterations")}
-        mjx = race_step(task, b, max(5, args.steps // 20), "mjx", **same) if args.mjx else None
+        if args.mjx:
+            timers.append(race_step(task, b, max(5, args.steps // 20), "mjx", **same))
+        raw, jitted, race, *mjx = _medians(timers, args.repeats)
         rows.append([task, b, f"{raw:,.0f}", f"{jitted:,.0f}", f"{jitted / raw:.2f}", f"{race:,.0f}",
-                     f"{race / raw:.2f}", f"{mjx:,.0f}" if mjx else "-"])
+                     f"{race / raw:.2f}", f"{mjx[0]:,.0f}" if mjx else "-"])
         print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
     headers = ["task", "B", "raw mujoco.batch", "c backend in jit", "jit / raw", "c race step",
                "race / raw", "MJX race step, same options"]
-    print(f"\nenv steps/s, 1 JAX device, {os.cpu_count()} MuJoCo threads, "
-          f"{'Gymnasium' if args.gymnasium else 'the c default'}'s physics options\n")
+    print(f"\nenv steps/s (medians of {args.repeats} interleaved rounds), 1 JAX device, {os.cpu_count()} "
+          f"MuJoCo threads, {'Gymnasium' if args.gymnasium else 'the c default'}'s physics options\n")
     print(tabulate(rows, headers, tablefmt="github"))
 
 
@@ -177,7 +203,7 @@ def train_table(args) -> None:
         env = mjx_race.make(task, 1, backend="c")
         for racers in args.racers:
             robots = SEEDS * PRESETS[args.preset].num_worlds * racers
-            raw = raw_batch(env, robots, 100)
+            raw = raw_batch(env, robots, 100)()
             for (label, backend, physics), devices in itertools.product(_backends(args, task), args.devices):
                 rate, compile_s = train_rate(task, racers, args.updates, backend, devices, args.preset, **physics)
                 rows.append([task, racers, label, devices, f"{rate:,.0f}", f"{raw:,.0f}", f"{rate / raw:.2f}",
@@ -210,6 +236,7 @@ def main():
     parser.add_argument("--sb3", type=int, default=0, metavar="UPDATES",
                         help="train: add Stable-Baselines3 PPO's rate over this many of its updates")
     parser.add_argument("--updates", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=5, help="physics: interleaved timing rounds")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="table",
                         help="train: the paper's full-batch update at the table shape, or the cpu preset")
     parser.add_argument("--mjx", action="store_true", help="add the MJX column (minutes of compiling)")
