@@ -18,7 +18,7 @@ worlds x 256 steps, 15 epochs on the whole batch; `--preset cpu`: the cpu budget
 backend (its own default profile) too; `--gymnasium` adds the `c` backend under Gymnasium's exact
 options where they are not its default, `--euler` the `c` backend under Euler where its default
 is RK4, `--devices 1 2` each row on 1 and on 2 JAX host devices (`mjx`: one sharded program;
-`c`: one program per device over half the seeds), and `--sb3 K` Stable-Baselines3's PPO on
+`c`: `ppo.DeviceGroups`, one program per device over half the seeds), and `--sb3 K` Stable-Baselines3's PPO on
 Gymnasium's env (K updates).
 """
 
@@ -148,26 +148,21 @@ def physics_table(args) -> None:
 def train_rate(task: str, racers: int, updates: int, backend: str, devices: int, preset: str,
                **physics) -> tuple[float, float]:
     """(robot samples/s, compile s) of `preset` x 10 seeds on `backend` (with `physics`
-    overrides) over the first `devices` JAX devices: on `mjx` one program sharded over them; on
-    `c`, whose programs run on one device (`ppo.seed_programs`), one independent program per
-    device over its share of the seeds, all dispatched before any is waited for."""
+    overrides) over the first `devices` JAX devices, as the sweep runs them (`ppo.seed_programs`:
+    on `mjx` one sharded program; on `c` one program per device over its share of the seeds)."""
+    if len(jax.devices()) < devices or SEEDS % devices:
+        raise SystemExit(f"--devices {devices}: needs that many JAX devices (have {len(jax.devices())}) "
+                         f"and to divide the {SEEDS} seeds")
     env = mjx_race.make(task, racers, backend=backend, **physics)
     cfg = PRESETS[preset]
     cfg = cfg.replace(total_env_steps=cfg.env_steps_per_update * updates)
-    trainer = ppo.make_train(env, cfg)
-    if backend == "c":
-        share = SEEDS // devices
-        programs = [ppo.loop.SeedPrograms(trainer, share, (d,)) for d in jax.devices()[:devices]]
-        states = [p.init(ppo.seed_keys(k * share, share), 0) for k, p in enumerate(programs)]
-    else:
-        programs = [ppo.seed_programs(trainer, SEEDS, tuple(jax.devices()[:devices]))]
-        states = [programs[0].init(ppo.seed_keys(0, SEEDS), 0)]
+    programs = ppo.seed_programs(ppo.make_train(env, cfg), SEEDS, tuple(jax.devices()[:devices]))
+    state = programs.init(ppo.seed_keys(0, SEEDS), 0)
     start = time.perf_counter()
-    for p in programs:
-        p.prepare(updates)
+    programs.prepare(updates)
     compile_s = time.perf_counter() - start
     start = time.perf_counter()
-    jax.block_until_ready([p.run(s, updates) for p, s in zip(programs, states)])
+    jax.block_until_ready(programs.run(state, updates))
     samples = SEEDS * cfg.env_steps_per_update * updates * racers
     return samples / (time.perf_counter() - start), compile_s
 
@@ -230,7 +225,8 @@ def main():
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--racers", type=int, nargs="+", default=[3], help="train: N of each row (e.g. 1 3)")
     parser.add_argument("--gymnasium", action="store_true",
-                        help="physics: Gymnasium's exact options; train: add a c row under them")
+                        help="physics: Gymnasium's exact options; train: add a c row under them "
+                             "where they differ from the c default")
     parser.add_argument("--devices", type=int, nargs="+", default=[1],
                         help="train: JAX host devices of each row (e.g. 1 2)")
     parser.add_argument("--sb3", type=int, default=0, metavar="UPDATES",

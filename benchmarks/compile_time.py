@@ -42,6 +42,8 @@ def stages(jitted, *args):
 def cell_rows(cell, seen: set) -> list[list]:
     trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg)
     programs = ppo.seed_programs(trainer, cell.seeds, tuple(jax.devices()))
+    # a host-physics env's DeviceGroups compile the same programs once per device: time the first
+    programs = getattr(programs, "groups", [programs])[0]
     if id(programs) in seen:  # what the sweep spends on this cell: its programs are built
         before = programs.compile_seconds
         programs.prepare(cell.chunk)

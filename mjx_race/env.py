@@ -383,7 +383,7 @@ def make(task: str, num_racers: int = 3, competition: str = "relative", backend:
       num_racers: N >= 1 robots in the world.
       competition: `relative` ([x_j - x_i, v_j - v_i]), `none` (zeros) or `noise` (N(0, 1) noise).
       backend: `mjx` (MJX, the accelerator path), `c` (MuJoCo's C engine through `mujoco.batch`,
-        by default with Gymnasium's solver options and, on the table tasks, Euler:
+        by default with Gymnasium's solver options and, on Hopper and Walker2d, Euler:
         `TaskConfig.c_physics`; `**gymnasium_options(task)` for Gymnasium's exact ones) or `auto`
         (`c` on a CPU-only JAX, else `mjx`).
       **overrides: any `TaskConfig` field (`ctrl_cost_weight=...`, `episode_length=...`), any

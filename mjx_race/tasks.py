@@ -100,7 +100,8 @@ class TaskConfig:
     """Gymnasium's settings for the same model: parity tests, the `sa` grid, reference."""
     c_physics: PhysicsProfile = PhysicsProfile("rk4", "newton", 100, 50)
     """The `c` backend's default: Gymnasium's solver options, with Euler where measured to keep
-    the return in Gymnasium (README: a cheaper c profile); Gymnasium's own options elsewhere."""
+    the return in Gymnasium and to learn as well (README: a cheaper c profile); Gymnasium's own
+    options elsewhere."""
     episode_length: int = 1000
     """Steps before a world is truncated."""
     lane_spacing: float = 2.0

@@ -3,8 +3,8 @@
 from ppo.config import PPOConfig
 from ppo.evaluate import evaluate
 from ppo.gae import gae
-from ppo.loop import SeedPrograms, fit, fit_seeds, seed_keys, seed_programs
+from ppo.loop import DeviceGroups, SeedPrograms, fit, fit_seeds, seed_keys, seed_programs
 from ppo.train import Trainer, TrainState, make_train
 
-__all__ = ["PPOConfig", "SeedPrograms", "Trainer", "TrainState", "evaluate", "fit", "fit_seeds", "gae",
+__all__ = ["DeviceGroups", "PPOConfig", "SeedPrograms", "Trainer", "TrainState", "evaluate", "fit", "fit_seeds", "gae",
            "make_train", "seed_keys", "seed_programs"]

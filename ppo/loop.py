@@ -9,6 +9,7 @@ uninterrupted one would.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import time
 from collections.abc import Callable, Sequence
@@ -109,35 +110,81 @@ class SeedPrograms:
         return self._program("evaluate")(state, self._put(keys))
 
 
-def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None) -> SeedPrograms:
-    """One SeedPrograms per (trainer, S, devices) in this process: a rerun compiles nothing.
+class DeviceGroups:
+    """S seeds of a host-physics trainer as one single-device `SeedPrograms` per device, each over
+    S / K of the seeds and called from its own thread: a program with host callbacks runs
+    synchronously on a CPU (its call returns when it is done), so threads are how K run at once.
+    SeedPrograms' interface; states and metrics come back as host arrays [S, ...]."""
 
-    An env whose physics runs on the host (the `c` backend: one `pure_callback` per step, on all
-    CPU threads) gets the first device only. Sharded over 2 host devices, XLA gathers every
-    callback's inputs onto device 0 and, at the table grid's shape, device 1's all-reduce timed
-    out waiting for it (a fatal rendezvous error). One program per device over its own seeds
-    (`jax.shard_map`, one callback per device) ran with 1 seed per device but, at the cpu preset's
-    shape with 5 seeds per device (2 host devices on 2 cores), both devices' first callbacks hung
-    while reading their operands. One device trained at 0.56x raw `mujoco.batch` speed
-    (benchmarks/c_backend.py).
+    def __init__(self, trainer: Trainer, num_seeds: int, devices: Sequence[jax.Device]):
+        self.trainer, self.num_seeds = trainer, num_seeds
+        self.groups = [SeedPrograms(trainer, num_seeds // len(devices), (d,)) for d in devices]
+        self._pool = concurrent.futures.ThreadPoolExecutor(len(devices), thread_name_prefix="device")
+
+    @property
+    def compile_seconds(self) -> float:
+        return sum(g.compile_seconds for g in self.groups)
+
+    def _each(self, call, *trees):
+        """call(group, *its seeds' slices of trees) in every group at once, joined on the seed axis."""
+        k = len(self.groups)
+        parts = [jax.tree.map(lambda x: np.split(np.asarray(x), k)[i], trees) for i in range(k)]
+        outs = list(self._pool.map(lambda job: jax.block_until_ready(call(*job)), zip(self.groups, *zip(*parts))))
+        return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
+
+    def init(self, keys: jax.Array, competition: int) -> TrainState:
+        return self._each(lambda g, k: g.init(k, competition), keys)
+
+    def prepare(self, num_updates: int) -> None:
+        for g in self.groups:
+            g.prepare(num_updates)
+
+    def run(self, state: TrainState, num_updates: int) -> tuple[TrainState, dict]:
+        return self._each(lambda g, s: g.run(jax.device_put(s, g.sharding), num_updates), state)
+
+    def evaluate(self, state: TrainState, keys: jax.Array) -> dict:
+        return self._each(lambda g, s, k: g.evaluate(jax.device_put(s, g.sharding), k), state, keys)
+
+
+def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None):
+    """One SeedPrograms (or DeviceGroups) per (trainer, S, devices) in this process: a rerun
+    compiles nothing.
+
+    An env whose physics runs on the host (the `c` backend: one `pure_callback` per step) runs
+    as DeviceGroups, one program per device over its share of the seeds, when the devices divide
+    S, else on the first device. Sharded in one program instead, XLA gathers every callback's
+    inputs onto device 0 and, at the table grid's shape, device 1's all-reduce timed out waiting
+    for it (a fatal rendezvous error); under `jax.shard_map`, at the cpu preset's shape with 5
+    seeds per device (2 host devices on 2 cores), both devices' first callbacks hung while reading
+    their operands. DeviceGroups on 2 host devices trained the cpu preset 1.2x (Hopper) and 1.5x
+    (Ant) faster than one device (benchmarks/c_backend.py train --devices 1 2; README).
     """
-    return _seed_programs(trainer, num_seeds, program_devices(trainer, devices))
+    devices = program_devices(trainer, devices, num_seeds)
+    if getattr(trainer.env, "backend", "mjx") == "c" and len(devices) > 1:
+        return _device_groups(trainer, num_seeds, devices)
+    return _seed_programs(trainer, num_seeds, devices)
 
 
-def program_devices(trainer: Trainer, devices: tuple | None = None) -> tuple:
-    """The devices `trainer`'s programs run on, of `devices` (default all): see `seed_programs`."""
+def program_devices(trainer: Trainer, devices: tuple | None, num_seeds: int) -> tuple:
+    """The devices `trainer`'s programs over `num_seeds` seeds run on, of `devices` (default
+    all): see `seed_programs`."""
     devices = tuple(devices or jax.devices())
     if getattr(trainer.env, "backend", "mjx") != "c":
         return devices
     if jax.process_count() > 1:  # its callbacks would gather every process's worlds onto one
         raise ValueError("the c physics backend runs in one process: run a multi-host sweep with "
                          "--backend mjx (or one process per host, each its own sweep)")
-    return devices[:1]
+    return devices if num_seeds % len(devices) == 0 else devices[:1]
 
 
 @functools.cache
 def _seed_programs(trainer: Trainer, num_seeds: int, devices: tuple) -> SeedPrograms:
     return SeedPrograms(trainer, num_seeds, devices)
+
+
+@functools.cache
+def _device_groups(trainer: Trainer, num_seeds: int, devices: tuple) -> DeviceGroups:
+    return DeviceGroups(trainer, num_seeds, devices)
 
 
 def fit_seeds(

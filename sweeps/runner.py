@@ -264,7 +264,7 @@ def _final_record(cell: Cell, records: dict, compile_s: float, trainer: ppo.Trai
         "eval_nonfinite": int(sum(r.get("eval_nonfinite", 0.0) for r in evals)),
         "config": dataclasses.asdict(cell.cfg), "env": trainer.env.spec(),
         "physics": dataclasses.asdict(trainer.env.task.physics),
-        "platform": platform_record(program_devices(trainer, devices), trainer.env.backend),
+        "platform": platform_record(program_devices(trainer, devices, cell.seeds), trainer.env.backend),
     }
 
 

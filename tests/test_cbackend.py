@@ -151,8 +151,13 @@ def test_c_backend_learner_is_deterministic_and_seed_and_chunk_independent(c_run
     # differently, which 4 updates of a real robot amplify to ~3e-6 (README: reproducibility).
     for a, b in zip(_leaves(two), _leaves(again)):
         np.testing.assert_array_equal(a, b)
-    # host physics runs on one device, whatever the caller offers (ppo.seed_programs says why)
-    assert {d for x in jax.tree.leaves(two) for d in x.sharding.device_set} == {devices[0]}
+    # host physics runs one program per device over its share of the seeds (ppo.seed_programs
+    # says why), on one device where the devices do not divide the seeds
+    groups = ppo.seed_programs(c_runs["trainer"], 2, devices)
+    assert isinstance(groups, ppo.DeviceGroups)
+    assert [g.mesh.devices.tolist() for g in groups.groups] == [[d] for d in devices]
+    odd = ppo.seed_programs(c_runs["trainer"], 1, devices)
+    assert isinstance(odd, ppo.SeedPrograms) and odd.mesh.devices.tolist() == [devices[0]]
     learned = lambda s: _leaves((s.actor, s.critic, s.normalizer))  # noqa: E731  (floats)
     for a, c, d in zip(learned(two), learned(by_one), learned(single)):
         np.testing.assert_allclose(a, c, rtol=1e-3, atol=1e-4)

@@ -242,11 +242,15 @@ def test_full_batch_epochs_are_plain_gradient_steps_and_minibatches_are_shuffled
     flat = jax.tree.map(t.agent_major, t._batch(start, out, out.reward))
     sgd = jax.jit(t._sgd)
     actor, critic, _, _ = sgd(start.actor, start.critic, start.opt_state, flat, key)
-    params, opt = (start.actor, start.critic), start.opt_state
-    for _ in range(t.cfg.num_epochs):
+    @jax.jit
+    def adam_step(params, opt):
         grads = jax.grad(lambda p: t._loss(p, flat)[0])(params)
         updates, opt = t.optimizer.update(grads, opt, params)
-        params = optax.apply_updates(params, updates)
+        return optax.apply_updates(params, updates), opt
+
+    params, opt = (start.actor, start.critic), start.opt_state
+    for _ in range(t.cfg.num_epochs):
+        params, opt = adam_step(params, opt)
     for a, b in zip(_leaves((actor, critic)), _leaves(params)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     other = sgd(start.actor, start.critic, start.opt_state, flat, jax.random.PRNGKey(9))[0]

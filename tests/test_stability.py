@@ -3,9 +3,9 @@
 C MuJoCo: 256 worlds x 1000 steps per task and control law, no resets, for the default profile of
 each backend (MJX's, whose parity tests tie MJX to C with the same options; and the `c` backend's,
 Gymnasium's solver options with Euler where measured) and for Gymnasium's exact options. MJX:
-the same check at full size is
-`benchmarks/stability.py` (minutes per task on 2 cores; its table is in the README); here every
-task's compiled race world runs 1000 bang-bang steps with its falls and resets.
+the same check at full size is `benchmarks/stability.py` (minutes per task on 2 cores; its table
+is in the README); here every task's compiled race world runs 1000 bang-bang steps with its falls
+and resets.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import mjx_race
-from mjx_race.env import named_physics
+from mjx_race.env import PROFILE_NAMES, named_physics
 from mjx_race import stability
 from mjx_race.tasks import TASKS, PhysicsProfile
 
@@ -34,7 +34,7 @@ WORLDS_OF = {"mjx": WORLDS, "c": WORLDS // 8, "gymnasium": WORLDS // 8}
 
 # Gymnasium's exact options are checked where they differ from the `c` default (RK4 on Hopper
 # and Walker2d); elsewhere they are that default.
-PROFILES = [(t, p) for t in mjx_race.TASKS for p in ("mjx", "c", "gymnasium")
+PROFILES = [(t, p) for t in mjx_race.TASKS for p in PROFILE_NAMES
             if p != "gymnasium" or TASKS[t].gymnasium_physics != TASKS[t].c_physics]
 
 
