@@ -123,7 +123,8 @@ class DeviceGroups:
 
     @property
     def compile_seconds(self) -> float:
-        return sum(g.compile_seconds for g in self.groups)
+        """Seconds spent compiling: the groups compile side by side, so the longest one's."""
+        return max(g.compile_seconds for g in self.groups)
 
     def _each(self, call, *trees):
         """call(group, *its seeds' slices of trees) in every group at once, joined on the seed axis."""
@@ -136,8 +137,7 @@ class DeviceGroups:
         return self._each(lambda g, k: g.init(k, competition), keys)
 
     def prepare(self, num_updates: int) -> None:
-        for g in self.groups:
-            g.prepare(num_updates)
+        list(self._pool.map(lambda g: g.prepare(num_updates), self.groups))  # compiled side by side
 
     def run(self, state: TrainState, num_updates: int) -> tuple[TrainState, dict]:
         return self._each(lambda g, s: g.run(jax.device_put(s, g.sharding), num_updates), state)
