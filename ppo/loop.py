@@ -2,7 +2,8 @@
 
 Seeds are a leading axis S of every state leaf (`jax.vmap` over `Trainer.init`/`run`), sharded
 over devices with `jax.sharding`: over seeds when S divides evenly among the devices, else over
-worlds, else replicated. Numbers do not depend on the chunk size (`Trainer.run(state, k)` scans
+worlds, else replicated. A host-physics env (the `c` backend) runs one program per device over
+its share of the seeds instead (`DeviceGroups`). Numbers do not depend on the chunk size (`Trainer.run(state, k)` scans
 the same update), so a run cut off and resumed from its latest checkpoint ends where an
 uninterrupted one would.
 """
