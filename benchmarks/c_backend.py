@@ -18,8 +18,8 @@ worlds x 256 steps, 15 epochs on the whole batch; `--preset cpu`: the cpu budget
 backend (its own default profile) too; `--gymnasium` adds the `c` backend under Gymnasium's exact
 options where they are not its default, `--euler` the `c` backend under Euler where its default
 is RK4, `--devices 1 2` each row on 1 and on 2 JAX host devices (`mjx`: one sharded program;
-`c`: `ppo.DeviceGroups`, one program per device over half the seeds), and `--sb3 K` Stable-Baselines3's PPO on
-Gymnasium's env (K updates).
+`c`: `ppo.DeviceGroups`, one program per device over half the seeds), and `--sb3 K`
+Stable-Baselines3's PPO on Gymnasium's env (K updates).
 """
 
 from __future__ import annotations

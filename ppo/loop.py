@@ -3,9 +3,9 @@
 Seeds are a leading axis S of every state leaf (`jax.vmap` over `Trainer.init`/`run`), sharded
 over devices with `jax.sharding`: over seeds when S divides evenly among the devices, else over
 worlds, else replicated. A host-physics env (the `c` backend) runs one program per device over
-its share of the seeds instead (`DeviceGroups`). Numbers do not depend on the chunk size (`Trainer.run(state, k)` scans
-the same update), so a run cut off and resumed from its latest checkpoint ends where an
-uninterrupted one would.
+its share of the seeds instead (`DeviceGroups`). Numbers do not depend on the chunk size
+(`Trainer.run(state, k)` scans the same update), so a run cut off and resumed from its latest
+checkpoint ends where an uninterrupted one would.
 """
 
 from __future__ import annotations
@@ -129,8 +129,8 @@ class DeviceGroups:
 
     def _each(self, call, *trees):
         """call(group, *its seeds' slices of trees) in every group at once, joined on the seed axis."""
-        k = len(self.groups)
-        parts = [jax.tree.map(lambda x: np.split(np.asarray(x), k)[i], trees) for i in range(k)]
+        host, n = jax.tree.map(np.asarray, trees), self.num_seeds // len(self.groups)
+        parts = [jax.tree.map(lambda x: x[i * n:(i + 1) * n], host) for i in range(len(self.groups))]
         outs = list(self._pool.map(lambda job: jax.block_until_ready(call(*job)), zip(self.groups, *zip(*parts))))
         return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
 
@@ -157,11 +157,11 @@ def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None
     inputs onto device 0 and, at the table grid's shape, device 1's all-reduce timed out waiting
     for it (a fatal rendezvous error); under `jax.shard_map`, at the cpu preset's shape with 5
     seeds per device (2 host devices on 2 cores), both devices' first callbacks hung while reading
-    their operands. DeviceGroups on 2 host devices trained the cpu preset 1.2x (Hopper) and 1.5x
-    (Ant) faster than one device (benchmarks/c_backend.py train --devices 1 2; README).
+    their operands. DeviceGroups on 2 host devices trained the cpu preset 1.2x faster than one
+    device, Hopper and Ant alike (benchmarks/c_backend.py train --devices 1 2; README).
     """
     devices = program_devices(trainer, devices, num_seeds)
-    if getattr(trainer.env, "backend", "mjx") == "c" and len(devices) > 1:
+    if _host_physics(trainer) and len(devices) > 1:
         return _device_groups(trainer, num_seeds, devices)
     return _seed_programs(trainer, num_seeds, devices)
 
@@ -170,12 +170,17 @@ def program_devices(trainer: Trainer, devices: tuple | None, num_seeds: int) -> 
     """The devices `trainer`'s programs over `num_seeds` seeds run on, of `devices` (default
     all): see `seed_programs`."""
     devices = tuple(devices or jax.devices())
-    if getattr(trainer.env, "backend", "mjx") != "c":
+    if not _host_physics(trainer):
         return devices
     if jax.process_count() > 1:  # its callbacks would gather every process's worlds onto one
         raise ValueError("the c physics backend runs in one process: run a multi-host sweep with "
                          "--backend mjx (or one process per host, each its own sweep)")
     return devices if num_seeds % len(devices) == 0 else devices[:1]
+
+
+def _host_physics(trainer: Trainer) -> bool:
+    """Whether `trainer`'s env steps its physics on the host (the `c` backend's callbacks)."""
+    return getattr(trainer.env, "backend", "mjx") == "c"
 
 
 @functools.cache
