@@ -18,6 +18,7 @@ import contextlib
 import functools
 import os
 import threading
+from collections.abc import Collection
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +34,7 @@ STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 WORDS = 2  # uint32 words per float64
 WARNING_COUNT = 1  # mjWarningStat's second entry: how many times the warning fired
 DERIVED = ("xpos", "xipos", "cinert", "cvel", "cfrc_ext", "qfrc_actuator")
+KINEMATIC = DERIVED[:4]  # the derived fields a reset computes (mj_forward to the velocity stage)
 # Gymnasium calls mj_rnePostConstraint after its steps for cfrc_ext; mujoco.batch has no such
 # call, so a sensor that needs it makes MuJoCo compute cfrc_ext within the last substep: the same
 # numbers under Euler (and the implicit integrators), but those of the substep's first stage
@@ -45,18 +47,19 @@ RK4 = mujoco.mjtIntegrator.mjINT_RK4
 
 @struct.dataclass
 class CData:
-    """One racer's C simulation (a leading racer axis N in the race state)."""
+    """One racer's C simulation (a leading racer axis N in the race state). Of the derived fields,
+    only those the task reads (`CPhysics.fields`) are computed; the others are None."""
 
     state: jax.Array  # [2 * nstate] uint32: the float64 integration state's bits
     qpos: jax.Array  # [nq] float32, as every field below
     qvel: jax.Array  # [nv]
-    xpos: jax.Array  # [nbody, 3]
-    xipos: jax.Array  # [nbody, 3]
-    cinert: jax.Array  # [nbody, 10]
-    cvel: jax.Array  # [nbody, 6]
-    cfrc_ext: jax.Array  # [nbody, 6]
-    qfrc_actuator: jax.Array  # [nv]
     fault: jax.Array  # [] bool: MuJoCo raised or warned in the last step
+    xpos: jax.Array | None = None  # [nbody, 3]
+    xipos: jax.Array | None = None  # [nbody, 3]
+    cinert: jax.Array | None = None  # [nbody, 10]
+    cvel: jax.Array | None = None  # [nbody, 6]
+    cfrc_ext: jax.Array | None = None  # [nbody, 6]
+    qfrc_actuator: jax.Array | None = None  # [nv]
 
 
 def f64_bits(x: jax.Array) -> jax.Array:
@@ -90,34 +93,45 @@ def state_offsets(model: mujoco.MjModel) -> dict:
                       mujoco.mjtState.mjSTATE_WARMSTART)}
 
 
-class _Batches:
-    """`mujoco.batch.Batch`es per simulation count, made on first use: a Batch serves one call at
-    a time and XLA may run several callbacks at once, so a call takes a free Batch or makes one.
-    With `post_constraint`, steps go through `_Loop` instead (see RNE_SITE)."""
+def cpu_count() -> int:
+    """CPUs this process may run on."""
+    return len(os.sched_getaffinity(0))
 
-    def __init__(self, model: mujoco.MjModel, nthread: int, post_constraint: bool):
+
+class _Batches:
+    """Steppers per (simulation count, thread count), made on first use: a `mujoco.batch.Batch`
+    and its bound derived `fields`, or with `post_constraint` a `_Loop` (see RNE_SITE). A stepper
+    serves one call at a time and XLA may run several callbacks at once, so a call takes a free
+    one or makes one. Only the fields read are bound: a Batch copies out every bound field after
+    each call, and Hopper's batch stepped 6 % slower with all six bound."""
+
+    def __init__(self, model: mujoco.MjModel, nthread: int, post_constraint: bool,
+                 fields: tuple[str, ...] = DERIVED):
         self.model, self.nthread, self.post_constraint = model, nthread, post_constraint
-        self.offsets = state_offsets(model)
+        self.fields, self.offsets = fields, state_offsets(model)
         self._free, self._lock = {}, threading.Lock()
 
+    def _make(self, nsim: int, nthread: int, loop: bool):
+        if loop:
+            return _Loop(self.model, nthread)
+        batch = mj_batch.Batch(self.model, nsim, nthread)
+        return batch, {f: batch.bind(f) for f in self.fields}
+
     @contextlib.contextmanager
-    def use(self, nsim: int):
-        """(Batch, its bound derived fields), for this call alone."""
+    def use(self, nsim: int, loop: bool | None = None):
+        """A stepper of nsim simulations on `nthread` threads, for this call alone: a `_Loop` if
+        `loop` (default: post_constraint), else a Batch and its bound fields."""
+        loop = self.post_constraint if loop is None else loop
+        key = (nsim, self.nthread, loop)
         with self._lock:
-            free = self._free.setdefault(nsim, [])
+            free = self._free.setdefault(key, [])
             entry = free.pop() if free else None
-        if entry is None:
-            batch = mj_batch.Batch(self.model, nsim, self.nthread)
-            entry = (batch, {f: batch.bind(f) for f in DERIVED})
+        entry = entry or self._make(*key)
         try:
             yield entry
         finally:
             with self._lock:
-                self._free[nsim].append(entry)
-
-    @functools.cached_property
-    def loop(self) -> "_Loop":
-        return _Loop(self.model, self.nthread)
+                self._free[key].append(entry)
 
 
 class _Loop:
@@ -128,7 +142,6 @@ class _Loop:
         self.model, self.nthread = model, nthread
         self._pool = concurrent.futures.ThreadPoolExecutor(nthread)
         self._datas = [mujoco.MjData(model) for _ in range(nthread)]
-        self._lock = threading.Lock()
 
     def _run(self, data, rows, ctrl, frame_skip, lo, hi, out):
         m = self.model
@@ -153,34 +166,50 @@ class _Loop:
         out = {"state": np.empty_like(rows), "fault": np.zeros(n, bool),
                **{f: np.empty((n,) + getattr(d0, f).shape) for f in DERIVED}}
         size = -(-n // self.nthread)
-        with self._lock:
-            jobs = [self._pool.submit(self._run, self._datas[k], rows, ctrl, frame_skip,
-                                      k * size, min(n, (k + 1) * size), out) for k in range(self.nthread)]
-            for job in jobs:
-                job.result()
+        jobs = [self._pool.submit(self._run, self._datas[k], rows, ctrl, frame_skip,
+                                  k * size, min(n, (k + 1) * size), out) for k in range(self.nthread)]
+        for job in jobs:
+            job.result()
         return out
 
 
-def _host_step(batches: _Batches, frame_skip: int, state: np.ndarray, ctrl: np.ndarray):
-    """numpy [..., 2 * nstate] uint32 and [..., nu] float32 -> the outputs of `CPhysics._step_one`."""
+def _host_step(batches: _Batches, frame_skip: int, fields: tuple[str, ...], state: np.ndarray,
+               ctrl: np.ndarray):
+    """numpy [..., 2 * nstate] uint32 and [..., nu] float32 -> the next state [..., 2 * nstate]
+    uint32, the packed float32 fields [..., nq + nv + ...] (qpos, qvel, then `fields`) and the
+    fault [...] (three outputs: each output of a callback cost ~15 us here)."""
     lead = state.shape[:-1]
     n = int(np.prod(lead))
     rows_in = np.ascontiguousarray(state.reshape(n, -1)).view(np.float64)
     if batches.post_constraint:
-        out = batches.loop.step(rows_in, ctrl.reshape(n, -1), frame_skip)
-        rows, fault, fields = out["state"], out["fault"], [out[f].astype(np.float32) for f in DERIVED]
+        with batches.use(n) as loop:
+            out = loop.step(rows_in, ctrl.reshape(n, -1), frame_skip)
+        rows, fault, floats = out["state"], out["fault"], _pack(batches, out["state"], out, fields)
     else:
-        rows, fault, fields = _batch_step(batches, rows_in, ctrl.reshape(n, -1), frame_skip)
-    qpos, qvel = (batches.offsets[c] for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL))
-    m = batches.model
-    out = [rows.view(np.uint32), rows[:, qpos:qpos + m.nq].astype(np.float32),
-           rows[:, qvel:qvel + m.nv].astype(np.float32), *fields, fault]
-    return tuple(x.reshape(lead + x.shape[1:]) for x in out)
+        rows, fault, floats = _batch_step(batches, rows_in, ctrl.reshape(n, -1), frame_skip, fields)
+    return tuple(x.reshape(lead + x.shape[1:]) for x in (rows.view(np.uint32), floats, fault))
 
 
-def _batch_step(batches: _Batches, rows: np.ndarray, ctrl: np.ndarray, frame_skip: int):
-    """(next rows [n, nstate], fault [n], derived fields) of one `mujoco.batch` call."""
-    with batches.use(rows.shape[0]) as (batch, derived):
+def _pack(batches: _Batches, rows: np.ndarray | None, derived: dict, fields: tuple[str, ...]) -> np.ndarray:
+    """[n, nq + nv + sizes of fields] float32: qpos and qvel of the state rows [n, nstate] (none
+    without rows), then the derived fields [n, ...]."""
+    m, parts = batches.model, []
+    if rows is not None:
+        qpos, qvel = (batches.offsets[c] for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL))
+        parts = [rows[:, qpos:qpos + m.nq], rows[:, qvel:qvel + m.nv]]
+    parts += [derived[f].reshape(derived[f].shape[0], -1) for f in fields]
+    out = np.empty((parts[0].shape[0], sum(p.shape[1] for p in parts)), np.float32)
+    start = 0
+    for p in parts:
+        out[:, start:start + p.shape[1]] = p
+        start += p.shape[1]
+    return out
+
+
+def _batch_step(batches: _Batches, rows: np.ndarray, ctrl: np.ndarray, frame_skip: int,
+                fields: tuple[str, ...]):
+    """(next rows [n, nstate], fault [n], packed floats) of one `mujoco.batch` call."""
+    with batches.use(rows.shape[0], loop=False) as (batch, derived):
         batch.state[:] = rows
         batch.ctrl[:] = ctrl
         # the counters persist per simulation slot and MuJoCo's auto-reset sets them to 1, so a
@@ -193,18 +222,20 @@ def _batch_step(batches: _Batches, rows: np.ndarray, ctrl: np.ndarray, frame_ski
             raised[err.ids] = True
         fault = raised | (batch.warning[..., WARNING_COUNT].sum(-1) > 0)
         fault |= batch.state[:, 0] <= rows[:, 0]  # time ran back: MuJoCo reset the simulation
-        return batch.state.copy(), fault, [derived[f].astype(np.float32) for f in DERIVED]
+        rows_out = batch.state.copy()
+        return rows_out, fault, _pack(batches, rows_out, derived, fields)
 
 
-def _host_kinematics(batches: _Batches, state: np.ndarray):
-    """Body poses, com inertias and velocities at the given states (a reset's observation)."""
+def _host_kinematics(batches: _Batches, fields: tuple[str, ...], state: np.ndarray):
+    """The packed float32 fields [..., sizes] (body poses, com inertias and velocities) at the
+    given states: a reset's observation."""
     lead = state.shape[:-1]
     n = int(np.prod(lead))
-    with batches.use(n) as (batch, derived):
+    with batches.use(n, loop=False) as (batch, derived):
         batch.state[:] = np.ascontiguousarray(state.reshape(n, -1)).view(np.float64)
         batch.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
-        fields = [derived[f].astype(np.float32) for f in DERIVED[:4]]
-    return tuple(x.reshape(lead + x.shape[1:]) for x in fields)
+        floats = _pack(batches, None, derived, fields)
+    return floats.reshape(lead + floats.shape[1:])
 
 
 class CPhysics:
@@ -213,28 +244,59 @@ class CPhysics:
     layout = "vmap"
     backend = "c"
 
-    def __init__(self, task: TaskConfig, num_racers: int, needs_cfrc: bool, nthread: int | None = None,
-                 exact_contact_forces: bool = False):
+    def __init__(self, task: TaskConfig, num_racers: int, fields: Collection[str] = DERIVED,
+                 nthread: int | None = None, exact_contact_forces: bool = False):
+        unknown = set(fields) - set(DERIVED)
+        if unknown:
+            raise ValueError(f"unknown derived fields {sorted(unknown)}; allowed: {list(DERIVED)}")
         self.task, self.num_racers = task, num_racers
+        self.fields = tuple(f for f in DERIVED if f in fields)  # computed each step, as float32
+        needs_cfrc = "cfrc_ext" in self.fields
         self.mj_model = c_model(task, needs_cfrc)
         m = self.mj_model
         self.nq, self.nv, self.nu, self.nbody = m.nq, m.nv, m.nu, m.nbody
         self.nstate = mujoco.mj_stateSize(m, STATE_SPEC)
+        self._shape = {"qpos": (m.nq,), "qvel": (m.nv,), "xpos": (m.nbody, 3), "xipos": (m.nbody, 3),
+                       "cinert": (m.nbody, 10), "cvel": (m.nbody, 6), "cfrc_ext": (m.nbody, 6),
+                       "qfrc_actuator": (m.nv,)}
         post = exact_contact_forces and needs_cfrc and m.opt.integrator == RK4
-        self._batches = _Batches(m, nthread or len(os.sched_getaffinity(0)), post)
+        self._batches = _Batches(m, nthread or cpu_count(), post, self.fields)
         self._offset = self._batches.offsets
         # the integration state after mj_resetData (zeros but for model defaults such as eq_active)
         data = mujoco.MjData(m)
         template = np.zeros(self.nstate)
         mujoco.mj_getState(m, data, template, STATE_SPEC)
         self._template = jnp.asarray(template.view(np.uint32))
-        self._kinematics_at_reset = task.forward_measure != "root_x" or bool(task.obs_extras)
 
-    def _shapes(self):
-        f32 = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)  # noqa: E731
-        return (jax.ShapeDtypeStruct((WORDS * self.nstate,), jnp.uint32), f32(self.nq), f32(self.nv),
-                f32(self.nbody, 3), f32(self.nbody, 3), f32(self.nbody, 10), f32(self.nbody, 6),
-                f32(self.nbody, 6), f32(self.nv), jax.ShapeDtypeStruct((), jnp.bool_))
+    @contextlib.contextmanager
+    def threads(self, n: int):
+        """Within the block, each physics call runs on n MuJoCo threads (the caller's included;
+        default: one per CPU). For K programs stepping this physics side by side
+        (`ppo.DeviceGroups`), n = CPUs / K: a batch's threads spin for about a millisecond after
+        each call, so K batches of one thread per CPU each kept the CPUs busy spinning instead of
+        running the other programs' physics (2 programs on 2 CPUs trained 1.17x faster at one
+        thread each: benchmarks/c_backend.py train --devices 2)."""
+        if n < 1:
+            raise ValueError(f"threads({n}): a physics call needs at least 1 thread")
+        before, self._batches.nthread = self._batches.nthread, n
+        try:
+            yield
+        finally:
+            self._batches.nthread = before
+
+    def _packed(self, names: tuple[str, ...], lead: tuple = ()) -> jax.ShapeDtypeStruct:
+        """The float32 [*lead, K] that packs the fields `names` (the host's `_pack`)."""
+        return jax.ShapeDtypeStruct(lead + (sum(int(np.prod(self._shape[f])) for f in names),), jnp.float32)
+
+    def _unpack(self, floats: jax.Array, names: tuple[str, ...]) -> dict:
+        """{name: [..., *shape]} of the packed floats [..., K]."""
+        out, start = {}, 0
+        for name in names:
+            shape = self._shape[name]
+            size = int(np.prod(shape))
+            out[name] = floats[..., start:start + size].reshape(floats.shape[:-1] + shape)
+            start += size
+        return out
 
     def _write(self, state: jax.Array, component, values: jax.Array, current: jax.Array | None = None):
         """state [.., 2 * nstate] with `component`'s entries set to float32 values [.., k]; an entry
@@ -247,9 +309,12 @@ class CPhysics:
         return state.at[..., start:start + WORDS * k].set(bits.reshape(values.shape[:-1] + (-1,)))
 
     def _step_one(self, state: jax.Array, ctrl: jax.Array) -> CData:
-        host = functools.partial(_host_step, self._batches, self.task.frame_skip)
-        out = jax.pure_callback(host, self._shapes(), state, ctrl, vmap_method="broadcast_all")
-        return CData(*out)
+        names = ("qpos", "qvel") + self.fields
+        host = functools.partial(_host_step, self._batches, self.task.frame_skip, self.fields)
+        shapes = (jax.ShapeDtypeStruct((WORDS * self.nstate,), jnp.uint32), self._packed(names),
+                  jax.ShapeDtypeStruct((), jnp.bool_))
+        state, floats, fault = jax.pure_callback(host, shapes, state, ctrl, vmap_method="broadcast_all")
+        return CData(state=state, fault=fault, **self._unpack(floats, names))
 
     def step(self, data: CData, ctrl: jax.Array) -> CData:
         """One environment step (frame_skip substeps) of every racer under ctrl [N, nu]."""
@@ -257,21 +322,19 @@ class CPhysics:
 
     def init(self, qpos: jax.Array, qvel: jax.Array) -> CData:
         """Racers at qpos [N, nq], qvel [N, nv], as Gymnasium's reset leaves them (no warm start,
-        contact and actuator forces zero); body poses only where the task's reset obs reads them."""
+        contact and actuator forces zero, body poses and velocities computed)."""
         state = jnp.broadcast_to(self._template, (qpos.shape[0],) + self._template.shape)
         state = self._write(self._write(state, mujoco.mjtState.mjSTATE_QPOS, qpos),
                             mujoco.mjtState.mjSTATE_QVEL, qvel)
         n = qpos.shape[0]
-        zeros = lambda *s: jnp.zeros((n,) + s, jnp.float32)  # noqa: E731
-        if self._kinematics_at_reset:
-            shapes = self._shapes()[3:7]
-            kin = jax.pure_callback(functools.partial(_host_kinematics, self._batches),
-                                    tuple(jax.ShapeDtypeStruct((n,) + s.shape, s.dtype) for s in shapes),
-                                    state, vmap_method="broadcast_all")
-        else:
-            kin = (zeros(self.nbody, 3), zeros(self.nbody, 3), zeros(self.nbody, 10), zeros(self.nbody, 6))
-        return CData(state, qpos.astype(jnp.float32), qvel.astype(jnp.float32), *kin,
-                     zeros(self.nbody, 6), zeros(self.nv), jnp.zeros(n, bool))
+        kinematic = tuple(f for f in self.fields if f in KINEMATIC)
+        fields = {f: jnp.zeros((n,) + self._shape[f], jnp.float32) for f in self.fields}
+        if kinematic:
+            floats = jax.pure_callback(functools.partial(_host_kinematics, self._batches, kinematic),
+                                       self._packed(kinematic, (n,)), state, vmap_method="broadcast_all")
+            fields.update(self._unpack(floats, kinematic))
+        return CData(state=state, qpos=qpos.astype(jnp.float32), qvel=qvel.astype(jnp.float32),
+                     fault=jnp.zeros(n, bool), **fields)
 
     def set_state(self, data: CData, qpos: jax.Array, qvel: jax.Array,
                   clear_warmstart: jax.Array | None = None) -> CData:

@@ -58,8 +58,7 @@ class RaceEnv(Env):
         self.competition, self.layout, self.noise_scale = competition, layout, noise_scale
         self.obs_slots = num_racers if obs_slots is None else obs_slots
         self.backend, self.exact_contact_forces = backend, exact_contact_forces
-        needs_cfrc = "cfrc_ext" in "".join(task.obs_extras) or task.contact_cost_weight > 0
-        self.physics = physics_lib.make_physics(task, num_racers, layout, needs_cfrc, backend,
+        self.physics = physics_lib.make_physics(task, num_racers, layout, read_fields(task), backend,
                                                 exact_contact_forces)
         single = physics_lib.single_model(task)
         self.nq, self.nv, self.action_size = single.nq, single.nv, single.nu
@@ -264,6 +263,15 @@ def proprio_obs(task: TaskConfig, view: RacerView) -> jax.Array:
     return jnp.concatenate(blocks).astype(jnp.float32)
 
 
+def read_fields(task: TaskConfig) -> frozenset[str]:
+    """The RacerView fields beyond qpos and qvel that the task's observation and reward read
+    (`proprio_obs`, `forward_position`, `reward_terms`): the `c` backend computes only these."""
+    measure = {"main_body_x": {"xpos"}, "mass_center_x": {"xipos"}}.get(task.forward_measure, set())
+    extras = {"cfrc_ext" if name.startswith("cfrc_ext") else name for name in task.obs_extras}
+    contact = {"cfrc_ext"} if task.contact_cost_weight > 0 else set()
+    return frozenset(measure | extras | contact)
+
+
 def forward_position(task: TaskConfig, view: RacerView, body_mass: jax.Array) -> jax.Array:
     """[N] forward position of each racer, measured as the task's Gymnasium reward measures it."""
     if task.forward_measure == "main_body_x":
@@ -297,8 +305,10 @@ def reward_terms(
     task: TaskConfig, view: RacerView, action: jax.Array, velocity: jax.Array, healthy: jax.Array
 ) -> RewardTerms:
     """Gymnasium v5's weighted reward terms for racers [N] (costs are negative terms)."""
-    sq_forces = jnp.square(jnp.clip(view.cfrc_ext, *task.contact_force_range))
-    contact_cost = task.contact_cost_weight * jnp.sum(sq_forces, axis=(1, 2))
+    contact_cost = jnp.zeros_like(velocity)  # tasks without a contact cost need no contact forces
+    if task.contact_cost_weight > 0:
+        sq_forces = jnp.square(jnp.clip(view.cfrc_ext, *task.contact_force_range))
+        contact_cost = task.contact_cost_weight * jnp.sum(sq_forces, axis=(1, 2))
     return RewardTerms(
         forward=task.forward_reward_weight * velocity,
         ctrl=-task.ctrl_cost_weight * jnp.sum(jnp.square(action), axis=-1),

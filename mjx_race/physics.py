@@ -29,7 +29,8 @@ LANE_PREFIX = "racer"  # racer k's bodies in the shared model are named f"racer{
 
 @struct.dataclass
 class RacerView:
-    """Per-racer physics quantities, each with a leading racer axis [N, ...]."""
+    """Per-racer physics quantities, each with a leading racer axis [N, ...]. The `c` backend
+    computes only the fields the task reads (`mjx_race.env.read_fields`): the others are None."""
 
     qpos: jax.Array  # [N, nq]
     qvel: jax.Array  # [N, nv]
@@ -258,9 +259,11 @@ class SharedPhysics(_MJXPhysics):
         )
 
 
-def make_physics(task: TaskConfig, num_racers: int, layout: str, needs_cfrc: bool, backend: str = "mjx",
+def make_physics(task: TaskConfig, num_racers: int, layout: str, fields: frozenset[str], backend: str = "mjx",
                  exact_contact_forces: bool = False):
-    """The world's physics: MJX in the `vmap` or `shared` layout, or the C engine (`vmap` only)."""
+    """The world's physics: MJX in the `vmap` or `shared` layout, or the C engine (`vmap` only).
+    `fields`: the derived RacerView fields the task reads; MJX computes every field (cfrc_ext
+    only if read), the C engine only these."""
     layouts = {"vmap": VmapPhysics, "shared": SharedPhysics}
     if layout not in layouts:
         raise ValueError(f"unknown layout {layout!r}; allowed: {sorted(layouts)}")
@@ -270,5 +273,5 @@ def make_physics(task: TaskConfig, num_racers: int, layout: str, needs_cfrc: boo
                              f"'vmap', got {layout!r}")
         from mjx_race.cphysics import CPhysics  # imports physics: kept out of this module's import
 
-        return CPhysics(task, num_racers, needs_cfrc, exact_contact_forces=exact_contact_forces)
-    return layouts[layout](task, num_racers, needs_cfrc)
+        return CPhysics(task, num_racers, fields, exact_contact_forces=exact_contact_forces)
+    return layouts[layout](task, num_racers, "cfrc_ext" in fields)

@@ -20,6 +20,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
+import mjx_race
 from mjx_race import COMPETITION_MODES
 from ppo import checkpoint
 from ppo.evaluate import evaluate
@@ -121,6 +122,8 @@ class DeviceGroups:
         self.trainer, self.num_seeds = trainer, num_seeds
         self.groups = [SeedPrograms(trainer, num_seeds // len(devices), (d,)) for d in devices]
         self._pool = concurrent.futures.ThreadPoolExecutor(len(devices), thread_name_prefix="device")
+        # the CPUs split among the groups' physics, which run side by side
+        self.physics_threads = max(1, mjx_race.cpu_count() // len(devices))
 
     @property
     def compile_seconds(self) -> float:
@@ -131,7 +134,8 @@ class DeviceGroups:
         """call(group, *its seeds' slices of trees) in every group at once, joined on the seed axis."""
         host, n = jax.tree.map(np.asarray, trees), self.num_seeds // len(self.groups)
         parts = [jax.tree.map(lambda x: x[i * n:(i + 1) * n], host) for i in range(len(self.groups))]
-        outs = list(self._pool.map(lambda job: jax.block_until_ready(call(*job)), zip(self.groups, *zip(*parts))))
+        with self.trainer.env.physics.threads(self.physics_threads):
+            outs = list(self._pool.map(lambda job: jax.block_until_ready(call(*job)), zip(self.groups, *zip(*parts))))
         return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
 
     def init(self, keys: jax.Array, competition: int) -> TrainState:

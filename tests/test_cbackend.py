@@ -121,6 +121,38 @@ def test_racers_of_a_world_are_independent():
         np.testing.assert_array_equal(np.asarray(run(one, alone, actions[:, i:i + 1]))[:, 0], together[:, i])
 
 
+def test_the_c_backend_computes_only_the_fields_its_task_reads():
+    """What the race reads (`read_fields`) is what MuJoCo's outputs are copied for; the parity
+    test above shows it is enough. Unread fields are None, so reading one fails loudly."""
+    fields = {name: mjx_race.make(name, 1, backend="c").physics.fields for name in mjx_race.TASKS}
+    assert fields["MultiHopper"] == fields["MultiWalker2d"] == fields["MultiHalfCheetah"] == ()
+    assert fields["MultiAnt"] == ("xpos", "cfrc_ext")
+    assert fields["MultiHumanoid"] == ("xipos", "cinert", "cvel", "cfrc_ext", "qfrc_actuator")
+    env = mjx_race.make("MultiHopper", 1, backend="c")
+    view = env.physics.view(jax.jit(env.reset)(jax.random.PRNGKey(0)).data)
+    assert view.xpos is None and view.qpos.shape == (1, env.nq)
+    with pytest.raises(ValueError, match=r"unknown derived fields \['xpoz'\]"):
+        mjx_race.cphysics.CPhysics(env.task, 1, ("xpoz",))
+
+
+def test_physics_threads_set_each_calls_mujoco_threads_and_keep_its_results():
+    env = mjx_race.make("MultiHalfCheetah", 1, backend="c")
+    step = jax.jit(env.step)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    action = jnp.full((1, env.action_size), 0.5)
+    default = step(state, action)
+    with env.physics.threads(1):
+        one = jax.block_until_ready(step(state, action))
+    batches = env.physics._batches
+    assert {k[1] for k in batches._free} == {1, batches.nthread} == {1, mjx_race.cpu_count()}
+    assert [b.nthread for key, free in batches._free.items() for b, _ in free if key[1] == 1] == [1]
+    for a, b in zip(_leaves(default), _leaves(one)):  # MuJoCo: bit-identical at any thread count
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match=r"threads\(0\)"):
+        with env.physics.threads(0):
+            pass
+
+
 # ---------------------------------------------------------------- the learner on the C backend
 
 CFG = ppo.PPOConfig(rollout_length=8, num_worlds=2, total_env_steps=8 * 2 * 4, num_epochs=2,
@@ -156,6 +188,10 @@ def test_c_backend_learner_is_deterministic_and_seed_and_chunk_independent(c_run
     groups = ppo.seed_programs(c_runs["trainer"], 2, devices)
     assert isinstance(groups, ppo.DeviceGroups)
     assert [g.mesh.devices.tolist() for g in groups.groups] == [[d] for d in devices]
+    # side by side, each group's physics runs on its share of the CPUs
+    assert groups.physics_threads == max(1, mjx_race.cpu_count() // len(devices))
+    made = {k[1] for k in c_runs["trainer"].env.physics._batches._free}
+    assert groups.physics_threads in made
     odd = ppo.seed_programs(c_runs["trainer"], 1, devices)
     assert isinstance(odd, ppo.SeedPrograms) and odd.mesh.devices.tolist() == [devices[0]]
     learned = lambda s: _leaves((s.actor, s.critic, s.normalizer))  # noqa: E731  (floats)
@@ -222,9 +258,9 @@ def test_concurrent_callbacks_each_get_their_own_batch():
     rows = np.asarray(physics.init(qpos, jnp.zeros((4, physics.nv))).state).view(np.float64)
     ctrls = [np.random.default_rng(k).uniform(-1, 1, (4, physics.nu)) for k in range(6)]
     batches = cphysics._Batches(physics.mj_model, 1, False)
-    one_by_one = [cphysics._batch_step(batches, rows, c, 4)[0] for c in ctrls]
+    one_by_one = [cphysics._batch_step(batches, rows, c, 4, ())[0] for c in ctrls]
     with concurrent.futures.ThreadPoolExecutor(3) as pool:
-        together = list(pool.map(lambda c: cphysics._batch_step(batches, rows, c, 4)[0], ctrls))
+        together = list(pool.map(lambda c: cphysics._batch_step(batches, rows, c, 4, ())[0], ctrls))
     for a, b in zip(one_by_one, together):
         np.testing.assert_array_equal(a, b)
-    assert 1 <= len(batches._free[4]) <= 3  # made on demand, at most one per concurrent caller
+    assert 1 <= len(batches._free[4, 1, False]) <= 3  # made on demand, at most one per concurrent caller
