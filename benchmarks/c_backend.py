@@ -4,7 +4,7 @@
                                            [--gymnasium]
     python benchmarks/c_backend.py train [--tasks MultiHopper MultiAnt] [--racers 1 3] [--updates 1] [--mjx]
                                          [--gymnasium] [--euler] [--devices 1 2] [--preset table|cpu]
-                                         [--sb3 UPDATES]
+                                         [--group-threads 1 2] [--sb3 UPDATES]
 
 `physics`: env steps per second of B single-robot simulations with the `c` backend's default
 options (`--gymnasium`: Gymnasium's exact ones) under random controls: raw `mujoco.batch` (state rows in, `step`), the
@@ -18,7 +18,8 @@ worlds x 256 steps, 15 epochs on the whole batch; `--preset cpu`: the cpu budget
 backend (its own default profile) too; `--gymnasium` adds the `c` backend under Gymnasium's exact
 options where they are not its default, `--euler` the `c` backend under Euler where its default
 is RK4, `--devices 1 2` each row on 1 and on 2 JAX host devices (`mjx`: one sharded program;
-`c`: `ppo.DeviceGroups`, one program per device over half the seeds), and `--sb3 K`
+`c`: `ppo.DeviceGroups`, one program per device over half the seeds; `--group-threads 1 2`: each
+such row per MuJoCo thread count of a group, default CPUs / devices), and `--sb3 K`
 Stable-Baselines3's PPO on Gymnasium's env (K updates).
 """
 
@@ -146,10 +147,11 @@ def physics_table(args) -> None:
 
 
 def train_rate(task: str, racers: int, updates: int, backend: str, devices: int, preset: str,
-               **physics) -> tuple[float, float]:
+               group_threads: int | None = None, **physics) -> tuple[float, float]:
     """(robot samples/s, compile s) of `preset` x 10 seeds on `backend` (with `physics`
     overrides) over the first `devices` JAX devices, as the sweep runs them (`ppo.seed_programs`:
-    on `mjx` one sharded program; on `c` one program per device over its share of the seeds)."""
+    on `mjx` one sharded program; on `c` one program per device over its share of the seeds,
+    each group's physics on `group_threads` MuJoCo threads, default CPUs / devices)."""
     if len(jax.devices()) < devices or SEEDS % devices:
         raise SystemExit(f"--devices {devices}: needs that many JAX devices (have {len(jax.devices())}) "
                          f"and to divide the {SEEDS} seeds")
@@ -157,6 +159,8 @@ def train_rate(task: str, racers: int, updates: int, backend: str, devices: int,
     cfg = PRESETS[preset]
     cfg = cfg.replace(total_env_steps=cfg.env_steps_per_update * updates)
     programs = ppo.seed_programs(ppo.make_train(env, cfg), SEEDS, tuple(jax.devices()[:devices]))
+    if group_threads is not None:
+        programs.physics_threads = group_threads
     state = programs.init(ppo.seed_keys(0, SEEDS), 0)
     start = time.perf_counter()
     programs.prepare(updates)
@@ -192,6 +196,12 @@ def _backends(args, task: str) -> list[tuple[str, str, dict]]:
     return rows + ([("mjx", "mjx", {})] if args.mjx else [])
 
 
+def _group_threads(args, backend: str, devices: int) -> list:
+    """The MuJoCo thread counts per device group of a row: --group-threads on `c` with several
+    devices (DeviceGroups), else the default (None)."""
+    return (args.group_threads or [None]) if backend == "c" and devices > 1 else [None]
+
+
 def train_table(args) -> None:
     rows = []
     for task in args.tasks:
@@ -200,15 +210,17 @@ def train_table(args) -> None:
             robots = SEEDS * PRESETS[args.preset].num_worlds * racers
             raw = raw_batch(env, robots, 100)()
             for (label, backend, physics), devices in itertools.product(_backends(args, task), args.devices):
-                rate, compile_s = train_rate(task, racers, args.updates, backend, devices, args.preset, **physics)
-                rows.append([task, racers, label, devices, f"{rate:,.0f}", f"{raw:,.0f}", f"{rate / raw:.2f}",
-                             f"{compile_s:.1f}"])
+                for threads in _group_threads(args, backend, devices):
+                    rate, compile_s = train_rate(task, racers, args.updates, backend, devices, args.preset,
+                                                 threads, **physics)
+                    rows.append([task, racers, label, devices, threads or "-", f"{rate:,.0f}", f"{raw:,.0f}",
+                                 f"{rate / raw:.2f}", f"{compile_s:.1f}"])
                 print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
         if args.sb3:
             rate = sb3_rate(task, args.sb3)
-            rows.append([task, 1, "SB3 PPO (torch, Gymnasium's env)", "-", f"{rate:,.0f}", "-", "-", "-"])
+            rows.append([task, 1, "SB3 PPO (torch, Gymnasium's env)", "-", "-", f"{rate:,.0f}", "-", "-", "-"])
             print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
-    headers = ["task", "N", "backend", "JAX devices", "training robot samples/s",
+    headers = ["task", "N", "backend", "JAX devices", "MuJoCo threads per device", "training robot samples/s",
                "raw mujoco.batch, same robots", "train / raw", "compile s"]
     cfg = PRESETS[args.preset]
     print(f"\n{SEEDS} seeds x {cfg.num_worlds} worlds x {cfg.rollout_length} steps, {cfg.num_minibatches} "
@@ -229,6 +241,9 @@ def main():
                              "where they differ from the c default")
     parser.add_argument("--devices", type=int, nargs="+", default=[1],
                         help="train: JAX host devices of each row (e.g. 1 2)")
+    parser.add_argument("--group-threads", type=int, nargs="+", default=None,
+                        help="train: with --devices > 1 on c, each row once per MuJoCo thread count "
+                             "per device (default: CPUs / devices)")
     parser.add_argument("--sb3", type=int, default=0, metavar="UPDATES",
                         help="train: add Stable-Baselines3 PPO's rate over this many of its updates")
     parser.add_argument("--updates", type=int, default=1)

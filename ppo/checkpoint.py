@@ -99,7 +99,9 @@ def restore(path: str, like: TrainState) -> TrainState:
         names = {k: _saved_name(k, shapes) for k in payload}
         stored = {names[k]: x for k, x in payload.items()}
         _check_leaves(path, shapes, stored)
-        saved = ckpt.restore(where, jax.tree.map(target, stored))
+        dropped = {k: jax.ShapeDtypeStruct(shapes[k], np.float32, sharding=here)  # read, then left
+                   for k in DROPPED_LEAVES & set(shapes) - set(stored)}
+        saved = ckpt.restore(where, {**jax.tree.map(target, stored), **dropped})
     saved = {k: saved[names[k]] for k in payload}
     flat, treedef = jax.tree_util.tree_flatten_with_path(like)
     return jax.tree.unflatten(treedef, [saved.get(_key(p), x) for p, x in flat])
@@ -113,6 +115,10 @@ def _saved_name(key: str, shapes: dict[str, tuple]) -> str:
 
 # {leaf key: its key in checkpoints written before the leaf was renamed}: they still resume
 RENAMED_LEAVES = {"env_state.raced": "env_state.active"}
+# leaves that older checkpoints hold and states no longer carry, ignored on restore: the `c`
+# backend's derived fields that its task does not read (computed every step until 0e0b9ae)
+DROPPED_LEAVES = frozenset(f"env_state.data.{f}" for f in
+                           ("xpos", "xipos", "cinert", "cvel", "cfrc_ext", "qfrc_actuator"))
 
 
 class CheckpointMismatch(ValueError):
@@ -152,7 +158,7 @@ class _DropLog(logging.Filter):
 def _check_leaves(path: str, shapes: dict[str, tuple], payload: dict) -> None:
     """Raises CheckpointMismatch unless the saved {key: shape} are exactly the keys and shapes of
     `payload` (the state restored into, as `_payload` keys it)."""
-    missing, extra = sorted(set(payload) - set(shapes)), sorted(set(shapes) - set(payload))
+    missing, extra = sorted(set(payload) - set(shapes)), sorted(set(shapes) - set(payload) - DROPPED_LEAVES)
     wrong = [f"{k} {shapes[k]} saved, {np.shape(x)} expected" for k, x in sorted(payload.items())
              if k in shapes and shapes[k] != np.shape(x)]
     problems = [f"{what}: {_listed(names)}" for what, names in (

@@ -111,6 +111,24 @@ def test_a_checkpoint_from_before_a_rename_still_restores(trainer, tmp_path, mon
         np.testing.assert_array_equal(a, b)
 
 
+def test_a_checkpoint_with_leaves_no_longer_kept_still_restores(trainer, tmp_path, monkeypatch):
+    """DROPPED_LEAVES: a checkpoint holding the c backend's unread derived fields (kept until
+    0e0b9ae) restores into a state without them; any other extra leaf is still a mismatch."""
+    state = _host_state(trainer)
+    keyed = checkpoint._payload
+    extra = {"env_state.data.cinert": np.ones((2, 3, 10), np.float32)}
+    monkeypatch.setattr(checkpoint, "_payload", lambda s: {**keyed(s), **extra})
+    path = checkpoint.save(str(tmp_path / "old"), state, TINY, step=1)
+    extra["env_state.velocity"] = np.ones(2, np.float32)
+    other = checkpoint.save(str(tmp_path / "other"), state, TINY, step=1)
+    monkeypatch.setattr(checkpoint, "_payload", keyed)
+    restored = checkpoint.restore(path, _zeros_like(state))
+    for a, b in zip(_leaves(state), _leaves(restored)):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(checkpoint.CheckpointMismatch, match=r"in the checkpoint only: env_state\.velocity$"):
+        checkpoint.restore(other, _zeros_like(state))
+
+
 # ---------------------------------------------------------------- 2. host leaves on a local device
 
 
