@@ -20,7 +20,9 @@ options where they are not its default, `--euler` the `c` backend under Euler wh
 is RK4, `--devices 1 2` each row on 1 and on 2 JAX host devices (`mjx`: one sharded program;
 `c`: `ppo.DeviceGroups`, one program per device over half the seeds; `--group-threads 1 2`: each
 such row per MuJoCo thread count of a group, default CPUs / devices), and `--sb3 K`
-Stable-Baselines3's PPO on Gymnasium's env (K updates).
+Stable-Baselines3's PPO on Gymnasium's env (K updates). The rows of a task and N are compiled
+first, then timed in `--repeats` interleaved rounds (medians), so that a slow spell of a shared
+machine falls on all of them alike.
 """
 
 from __future__ import annotations
@@ -146,12 +148,13 @@ def physics_table(args) -> None:
     print(tabulate(rows, headers, tablefmt="github"))
 
 
-def train_rate(task: str, racers: int, updates: int, backend: str, devices: int, preset: str,
-               group_threads: int | None = None, **physics) -> tuple[float, float]:
-    """(robot samples/s, compile s) of `preset` x 10 seeds on `backend` (with `physics`
-    overrides) over the first `devices` JAX devices, as the sweep runs them (`ppo.seed_programs`:
-    on `mjx` one sharded program; on `c` one program per device over its share of the seeds,
-    each group's physics on `group_threads` MuJoCo threads, default CPUs / devices)."""
+def train_timer(task: str, racers: int, updates: int, backend: str, devices: int, preset: str,
+                group_threads: int | None = None, **physics):
+    """(timer, compile s): each call of the timer returns robot samples/s of `updates` updates of
+    `preset` x 10 seeds on `backend` (with `physics` overrides) from the same start, over the
+    first `devices` JAX devices as the sweep runs them (`ppo.seed_programs`: on `mjx` one sharded
+    program; on `c` one program per device over its share of the seeds, each group's physics on
+    `group_threads` MuJoCo threads, default CPUs / devices)."""
     if len(jax.devices()) < devices or SEEDS % devices:
         raise SystemExit(f"--devices {devices}: needs that many JAX devices (have {len(jax.devices())}) "
                          f"and to divide the {SEEDS} seeds")
@@ -165,10 +168,14 @@ def train_rate(task: str, racers: int, updates: int, backend: str, devices: int,
     start = time.perf_counter()
     programs.prepare(updates)
     compile_s = time.perf_counter() - start
-    start = time.perf_counter()
-    jax.block_until_ready(programs.run(state, updates))
     samples = SEEDS * cfg.env_steps_per_update * updates * racers
-    return samples / (time.perf_counter() - start), compile_s
+
+    def timed() -> float:
+        start = time.perf_counter()
+        jax.block_until_ready(programs.run(state, updates))
+        return samples / (time.perf_counter() - start)
+
+    return timed, compile_s
 
 
 def sb3_rate(task: str, updates: int) -> float:
@@ -208,13 +215,17 @@ def train_table(args) -> None:
         env = mjx_race.make(task, 1, backend="c")
         for racers in args.racers:
             robots = SEEDS * PRESETS[args.preset].num_worlds * racers
-            raw = raw_batch(env, robots, 100)()
+            labels, timers = ["raw"], [raw_batch(env, robots, 100)]
             for (label, backend, physics), devices in itertools.product(_backends(args, task), args.devices):
                 for threads in _group_threads(args, backend, devices):
-                    rate, compile_s = train_rate(task, racers, args.updates, backend, devices, args.preset,
-                                                 threads, **physics)
-                    rows.append([task, racers, label, devices, threads or "-", f"{rate:,.0f}", f"{raw:,.0f}",
-                                 f"{rate / raw:.2f}", f"{compile_s:.1f}"])
+                    timed, compile_s = train_timer(task, racers, args.updates, backend, devices, args.preset,
+                                                   threads, **physics)
+                    labels.append((label, devices, threads or "-", compile_s))
+                    timers.append(timed)
+            raw, *rates = _medians(timers, args.repeats)
+            for (label, devices, threads, compile_s), rate in zip(labels[1:], rates):
+                rows.append([task, racers, label, devices, threads, f"{rate:,.0f}", f"{raw:,.0f}",
+                             f"{rate / raw:.2f}", f"{compile_s:.1f}"])
                 print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
         if args.sb3:
             rate = sb3_rate(task, args.sb3)
@@ -224,8 +235,8 @@ def train_table(args) -> None:
                "raw mujoco.batch, same robots", "train / raw", "compile s"]
     cfg = PRESETS[args.preset]
     print(f"\n{SEEDS} seeds x {cfg.num_worlds} worlds x {cfg.rollout_length} steps, {cfg.num_minibatches} "
-          f"minibatches x {cfg.num_epochs} epochs ({args.preset}); raw batch: the c default's options, "
-          f"{os.cpu_count()} threads\n")
+          f"minibatches x {cfg.num_epochs} epochs ({args.preset}); medians of {args.repeats} interleaved "
+          f"rounds; raw batch: the c default's options, {os.cpu_count()} threads\n")
     print(tabulate(rows, headers, tablefmt="github"))
 
 
@@ -247,7 +258,7 @@ def main():
     parser.add_argument("--sb3", type=int, default=0, metavar="UPDATES",
                         help="train: add Stable-Baselines3 PPO's rate over this many of its updates")
     parser.add_argument("--updates", type=int, default=1)
-    parser.add_argument("--repeats", type=int, default=5, help="physics: interleaved timing rounds")
+    parser.add_argument("--repeats", type=int, default=5, help="interleaved timing rounds (each row once a round)")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="table",
                         help="train: the paper's full-batch update at the table shape, or the cpu preset")
     parser.add_argument("--mjx", action="store_true", help="add the MJX column (minutes of compiling)")

@@ -1,0 +1,116 @@
+"""Where a `c` physics step's time goes inside jit, beside raw `mujoco.batch` in the same run.
+
+    python benchmarks/c_callback_cost.py [--tasks MultiHopper MultiWalker2d] [--robots 512]
+                                         [--steps 100] [--repeats 9]
+
+For each task: B simulations from rest under the same random controls (the same trajectories),
+stepped `--steps` times by raw `mujoco.batch` (controls in, `step`) and by the backend's physics
+step in a jitted `lax.scan`. The jitted run's wall time is split by timers wrapped around the
+host function (`cphysics._host_step`) and around `Batch.step` inside it: outside the host
+function (XLA, the callback's way into Python and back), in it around the step (state rows in
+and out, faults, packing), and the step itself. Medians of `--repeats` rounds, ms per step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import batch as mj_batch
+from tabulate import tabulate
+
+import mjx_race
+from mjx_race import cphysics
+
+SPENT = {"host": 0.0, "step": 0.0}  # seconds in the host function and in Batch.step, this round
+
+
+class _TimedBatch(mj_batch.Batch):
+    def step(self, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return super().step(*args, **kwargs)
+        finally:
+            SPENT["step"] += time.perf_counter() - start
+
+
+def _timed_host_step(*args):
+    start = time.perf_counter()
+    try:
+        return _HOST_STEP(*args)
+    finally:
+        SPENT["host"] += time.perf_counter() - start
+
+
+_HOST_STEP = cphysics._host_step
+
+
+def _instrument() -> None:
+    """Timers around the backend's host function and its batch's step (its own module's names)."""
+    cphysics._host_step = _timed_host_step
+    cphysics.mj_batch = type("TimedBatchModule", (), {"Batch": _TimedBatch,
+                                                      "SimulationError": mj_batch.SimulationError})
+
+
+def measure(task: str, robots: int, steps: int, repeats: int) -> list[float]:
+    """[raw, jit wall, outside the host fn, in it around the step, the step] in ms per step."""
+    physics = mjx_race.make(task, robots, backend="c").physics
+    model, frame_skip = physics.mj_model, physics.task.frame_skip
+    ctrl = np.random.default_rng(0).uniform(*model.actuator_ctrlrange.T, (steps, robots, model.nu))
+    ctrl = ctrl.astype(np.float32)
+    qpos = jnp.broadcast_to(jnp.asarray(model.qpos0, jnp.float32), (robots, physics.nq))
+    start_data = physics.init(qpos, jnp.zeros((robots, physics.nv)))
+    rows = np.asarray(start_data.state).view(np.float64)
+    raw_batch = mj_batch.Batch(model, robots, mjx_race.cpu_count())
+
+    def raw() -> float:
+        raw_batch.state[:] = rows
+        start = time.perf_counter()
+        for u in ctrl:
+            raw_batch.ctrl[:] = u
+            raw_batch.step(nstep=frame_skip)
+        return time.perf_counter() - start
+
+    run = jax.jit(lambda d, u: jax.lax.scan(lambda d, a: (physics.step(d, a), None), d, u)[0])
+    controls = jnp.asarray(ctrl)
+    jax.block_until_ready(run(start_data, controls))
+    raw()
+    rounds = []
+    for _ in range(repeats):
+        before = raw()
+        SPENT.update(host=0.0, step=0.0)
+        start = time.perf_counter()
+        jax.block_until_ready(run(start_data, controls))
+        wall = time.perf_counter() - start
+        host, step = SPENT["host"], SPENT["step"]
+        rounds.append([(before + raw()) / 2, wall, wall - host, host - step, step])
+    return list(np.median(np.array(rounds), axis=0) * 1e3 / steps)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", nargs="+", default=["MultiHopper", "MultiWalker2d"])
+    parser.add_argument("--robots", type=int, default=512)
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=9)
+    args = parser.parse_args()
+    _instrument()
+    rows = []
+    for task in args.tasks:
+        raw, wall, outside, around, step = measure(task, args.robots, args.steps, args.repeats)
+        rows.append([task, args.robots, f"{raw:.2f}", f"{wall:.2f}", f"{outside:.2f}", f"{around:.2f}",
+                     f"{step:.2f}", f"{raw / wall:.2f}"])
+        print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
+    headers = ["task", "B", "raw mujoco.batch", "c backend in jit", "outside the host fn",
+               "host fn around the step", "Batch.step in the host fn", "jit / raw"]
+    print(f"\nms per step, medians of {args.repeats} rounds of {args.steps} steps, the c default's options, "
+          f"{mjx_race.cpu_count()} MuJoCo threads, {os.environ.get('JAX_PLATFORMS') or 'default'} JAX platform\n")
+    print(tabulate(rows, headers, tablefmt="github"))
+
+
+if __name__ == "__main__":
+    main()
