@@ -1,7 +1,7 @@
 """Where a `c` physics step's time goes inside jit, beside raw `mujoco.batch` in the same run.
 
     python benchmarks/c_callback_cost.py [--tasks MultiHopper MultiWalker2d] [--robots 512]
-                                         [--steps 100] [--repeats 9]
+                                         [--steps 100] [--repeats 9] [--spin]
 
 For each task: B simulations from rest under the same random controls (the same trajectories),
 stepped `--steps` times by raw `mujoco.batch` (controls in, `step`) and by the backend's physics
@@ -9,12 +9,15 @@ step in a jitted `lax.scan`. The jitted run's wall time is split by timers wrapp
 host function (`cphysics._host_step`) and around `Batch.step` inside it: outside the host
 function (XLA, the callback's way into Python and back), in it around the step (state rows in
 and out, faults, packing), and the step itself. Medians of `--repeats` rounds, ms per step.
+`--spin` instead: the CPUs a batch's threads keep busy while the caller sleeps right after a
+step (process CPU time / wall time of the sleep), for 1 thread and for one per CPU.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import time
 
 import jax
@@ -91,13 +94,45 @@ def measure(task: str, robots: int, steps: int, repeats: int) -> list[float]:
     return list(np.median(np.array(rounds), axis=0) * 1e3 / steps)
 
 
+SLEEPS_MS = (1, 5, 20)
+
+
+def spin(task: str, robots: int, repeats: int) -> None:
+    """Prints CPUs busy during a sleep of each SLEEPS_MS right after a step, per thread count."""
+    model = mjx_race.make(task, 1, backend="c").physics.mj_model
+
+    def cpu_seconds() -> float:
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        return usage.ru_utime + usage.ru_stime
+
+    rows = []
+    for nthread in sorted({1, mjx_race.cpu_count()}):
+        batch = mj_batch.Batch(model, robots, nthread)
+        busy = []
+        for ms in SLEEPS_MS:
+            spent = 0.0
+            for _ in range(repeats):
+                batch.step(nstep=4)
+                start = cpu_seconds()
+                time.sleep(ms / 1e3)
+                spent += cpu_seconds() - start
+            busy.append(f"{spent / repeats / (ms / 1e3):.2f}")
+        rows.append([task, robots, nthread, *busy])
+    headers = ["task", "B", "MuJoCo threads", *(f"CPUs busy in the {ms} ms after a step" for ms in SLEEPS_MS)]
+    print(tabulate(rows, headers, tablefmt="github"))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", nargs="+", default=["MultiHopper", "MultiWalker2d"])
     parser.add_argument("--robots", type=int, default=512)
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=9)
+    parser.add_argument("--spin", action="store_true", help="the batch threads' spinning after a step")
     args = parser.parse_args()
+    if args.spin:
+        spin(args.tasks[0], args.robots, 4 * args.repeats)
+        return
     _instrument()
     rows = []
     for task in args.tasks:

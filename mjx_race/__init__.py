@@ -23,7 +23,7 @@ from mjx_race.env import (  # noqa: E402
     gymnasium_options,
     make,
 )
-from mjx_race.cphysics import cpu_count  # noqa: E402
+from mjx_race.cphysics import cpu_count, threads  # noqa: E402
 from mjx_race.tasks import TASKS as _TASK_CONFIGS  # noqa: E402
 from mjx_race.tasks import PhysicsProfile, TaskConfig  # noqa: E402
 
@@ -32,5 +32,5 @@ TASKS: tuple[str, ...] = tuple(_TASK_CONFIGS)
 __all__ = [
     "BACKENDS", "COMPETITION_MODES", "LAYOUTS", "TASKS", "AutoReset", "Env", "EpisodeStatistics",
     "EpisodeStats", "PhysicsProfile", "RaceEnv", "RaceState", "RewardTerms", "TaskConfig", "Wrapper",
-    "competitive_obs", "cpu_count", "from_spec", "gymnasium_options", "make", "wrap",
+    "competitive_obs", "cpu_count", "from_spec", "gymnasium_options", "make", "threads", "wrap",
 ]

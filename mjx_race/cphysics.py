@@ -98,8 +98,38 @@ def cpu_count() -> int:
     return len(os.sched_getaffinity(0))
 
 
+_OVERRIDES: list[list[int]] = []  # the thread counts of the open `threads` blocks, newest last
+_OVERRIDES_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def threads(n: int):
+    """Within the block, every `c` physics call of this process runs on n MuJoCo threads (a
+    Batch's count, the caller's included; the exact-contact-forces loop's workers; default: one
+    per CPU). For K programs stepping physics side by side (`ppo.DeviceGroups`), n = CPUs / K:
+    a batch's threads spin for about a millisecond after each call, so K batches of one thread
+    per CPU spent the CPUs on spinning that the other programs' physics needed (2 programs on 2
+    CPUs, one thread each, trained 1.06x faster than two each: README, "MuJoCo's threads per
+    device"). Blocks may overlap; the newest open one counts."""
+    if n < 1:
+        raise ValueError(f"threads({n}): a physics call needs at least 1 thread")
+    token = [n]  # its own object, so that its exit removes this block's entry, whatever the order
+    with _OVERRIDES_LOCK:
+        _OVERRIDES.append(token)
+    try:
+        yield
+    finally:
+        with _OVERRIDES_LOCK:
+            _OVERRIDES.remove(token)
+
+
+def _thread_count(default: int) -> int:
+    with _OVERRIDES_LOCK:
+        return _OVERRIDES[-1][0] if _OVERRIDES else default
+
+
 class _Batches:
-    """Steppers per (simulation count, thread count), made on first use: a `mujoco.batch.Batch`
+    """Steppers per (simulation count, thread count, kind), made on first use: a `mujoco.batch.Batch`
     and its bound derived `fields`, or with `post_constraint` a `_Loop` (see RNE_SITE). A stepper
     serves one call at a time and XLA may run several callbacks at once, so a call takes a free
     one or makes one. Only the fields read are bound: a Batch copies out every bound field after
@@ -119,10 +149,10 @@ class _Batches:
 
     @contextlib.contextmanager
     def use(self, nsim: int, loop: bool | None = None):
-        """A stepper of nsim simulations on `nthread` threads, for this call alone: a `_Loop` if
-        `loop` (default: post_constraint), else a Batch and its bound fields."""
+        """A stepper of nsim simulations on `threads`' count (default `nthread`), for this call
+        alone: a `_Loop` if `loop` (default: post_constraint), else a Batch and its bound fields."""
         loop = self.post_constraint if loop is None else loop
-        key = (nsim, self.nthread, loop)
+        key = (nsim, _thread_count(self.nthread), loop)
         with self._lock:
             free = self._free.setdefault(key, [])
             entry = free.pop() if free else None
@@ -268,22 +298,6 @@ class CPhysics:
         mujoco.mj_getState(m, data, template, STATE_SPEC)
         self._template = jnp.asarray(template.view(np.uint32))
 
-    @contextlib.contextmanager
-    def threads(self, n: int):
-        """Within the block, each physics call runs on n MuJoCo threads (the caller's included;
-        default: one per CPU). For K programs stepping this physics side by side
-        (`ppo.DeviceGroups`), n = CPUs / K: a batch's threads spin for about a millisecond after
-        each call, so K batches of one thread per CPU each kept the CPUs busy spinning instead of
-        running the other programs' physics (2 programs on 2 CPUs trained 1.17x faster at one
-        thread each: benchmarks/c_backend.py train --devices 2)."""
-        if n < 1:
-            raise ValueError(f"threads({n}): a physics call needs at least 1 thread")
-        before, self._batches.nthread = self._batches.nthread, n
-        try:
-            yield
-        finally:
-            self._batches.nthread = before
-
     def _packed(self, names: tuple[str, ...], lead: tuple = ()) -> jax.ShapeDtypeStruct:
         """The float32 [*lead, K] that packs the fields `names` (the host's `_pack`)."""
         return jax.ShapeDtypeStruct(lead + (sum(int(np.prod(self._shape[f])) for f in names),), jnp.float32)
@@ -321,8 +335,9 @@ class CPhysics:
         return jax.vmap(self._step_one)(data.state, ctrl)
 
     def init(self, qpos: jax.Array, qvel: jax.Array) -> CData:
-        """Racers at qpos [N, nq], qvel [N, nv], as Gymnasium's reset leaves them (no warm start,
-        contact and actuator forces zero, body poses and velocities computed)."""
+        """Racers at qpos [N, nq], qvel [N, nv], as Gymnasium's reset leaves them (no warm start;
+        of the fields the task reads, contact and actuator forces zero, body poses and velocities
+        computed; the others None)."""
         state = jnp.broadcast_to(self._template, (qpos.shape[0],) + self._template.shape)
         state = self._write(self._write(state, mujoco.mjtState.mjSTATE_QPOS, qpos),
                             mujoco.mjtState.mjSTATE_QVEL, qvel)

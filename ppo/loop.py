@@ -134,7 +134,7 @@ class DeviceGroups:
         """call(group, *its seeds' slices of trees) in every group at once, joined on the seed axis."""
         host, n = jax.tree.map(np.asarray, trees), self.num_seeds // len(self.groups)
         parts = [jax.tree.map(lambda x: x[i * n:(i + 1) * n], host) for i in range(len(self.groups))]
-        with self.trainer.env.physics.threads(self.physics_threads):
+        with mjx_race.threads(self.physics_threads):  # evaluation's env too: every physics call
             outs = list(self._pool.map(lambda job: jax.block_until_ready(call(*job)), zip(self.groups, *zip(*parts))))
         return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
 
@@ -161,8 +161,9 @@ def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None
     inputs onto device 0 and, at the table grid's shape, device 1's all-reduce timed out waiting
     for it (a fatal rendezvous error); under `jax.shard_map`, at the cpu preset's shape with 5
     seeds per device (2 host devices on 2 cores), both devices' first callbacks hung while reading
-    their operands. DeviceGroups on 2 host devices trained the cpu preset 1.2x faster than one
-    device, Hopper and Ant alike (benchmarks/c_backend.py train --devices 1 2; README).
+    their operands. DeviceGroups on 2 host devices, one MuJoCo thread each, trained the cpu
+    preset 1.49x (Hopper) and 1.16x (Ant) faster than one device (benchmarks/c_backend.py train
+    --devices 1 2; README).
     """
     devices = program_devices(trainer, devices, num_seeds)
     if _host_physics(trainer) and len(devices) > 1:

@@ -135,21 +135,22 @@ def test_the_c_backend_computes_only_the_fields_its_task_reads():
         mjx_race.cphysics.CPhysics(env.task, 1, ("xpoz",))
 
 
-def test_physics_threads_set_each_calls_mujoco_threads_and_keep_its_results():
+def test_threads_set_each_physics_calls_mujoco_threads_and_keep_its_results():
     env = mjx_race.make("MultiHalfCheetah", 1, backend="c")
     step = jax.jit(env.step)
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     action = jnp.full((1, env.action_size), 0.5)
-    default = step(state, action)
-    with env.physics.threads(1):
+    default = jax.block_until_ready(step(state, action))
+    with mjx_race.threads(3), mjx_race.threads(1):  # overlapping blocks: the newest counts
         one = jax.block_until_ready(step(state, action))
     batches = env.physics._batches
-    assert {k[1] for k in batches._free} == {1, batches.nthread} == {1, mjx_race.cpu_count()}
+    assert {k[1] for k in batches._free} == {1, mjx_race.cpu_count()}
     assert [b.nthread for key, free in batches._free.items() for b, _ in free if key[1] == 1] == [1]
     for a, b in zip(_leaves(default), _leaves(one)):  # MuJoCo: bit-identical at any thread count
         np.testing.assert_array_equal(a, b)
+    assert mjx_race.cphysics._OVERRIDES == []
     with pytest.raises(ValueError, match=r"threads\(0\)"):
-        with env.physics.threads(0):
+        with mjx_race.threads(0):
             pass
 
 
@@ -174,9 +175,12 @@ def _leaves(tree):
 
 
 @pytest.mark.xdist_group("c_learner")
-def test_c_backend_learner_is_deterministic_and_seed_and_chunk_independent(c_runs):
+def test_c_backend_learner_is_deterministic_and_seed_and_chunk_independent(c_runs, monkeypatch):
     fit, devices, (two, _) = c_runs["fit"], c_runs["devices"], c_runs["two"]
+    counts, count = [], mjx_race.cphysics._thread_count
+    monkeypatch.setattr(mjx_race.cphysics, "_thread_count", lambda d: counts.append(count(d)) or counts[-1])
     again, _ = fit(ppo.seed_keys(0, 2), devices)
+    monkeypatch.undo()
     by_one, _ = fit(ppo.seed_keys(0, 2), devices[:1], chunk=1)  # chunks of 1
     single, _ = fit(ppo.seed_keys(0, 1), devices)
     # Bitwise for the same program; other programs (device count, chunk, seed count) round
@@ -188,10 +192,9 @@ def test_c_backend_learner_is_deterministic_and_seed_and_chunk_independent(c_run
     groups = ppo.seed_programs(c_runs["trainer"], 2, devices)
     assert isinstance(groups, ppo.DeviceGroups)
     assert [g.mesh.devices.tolist() for g in groups.groups] == [[d] for d in devices]
-    # side by side, each group's physics runs on its share of the CPUs
+    # side by side, each group's physics (training's and evaluation's) runs on its share of the CPUs
     assert groups.physics_threads == max(1, mjx_race.cpu_count() // len(devices))
-    made = {k[1] for k in c_runs["trainer"].env.physics._batches._free}
-    assert groups.physics_threads in made
+    assert len(counts) > 0 and set(counts) == {groups.physics_threads}
     odd = ppo.seed_programs(c_runs["trainer"], 1, devices)
     assert isinstance(odd, ppo.SeedPrograms) and odd.mesh.devices.tolist() == [devices[0]]
     learned = lambda s: _leaves((s.actor, s.critic, s.normalizer))  # noqa: E731  (floats)
