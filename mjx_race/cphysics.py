@@ -143,7 +143,7 @@ class _Batches:
 
     def _make(self, nsim: int, nthread: int, loop: bool):
         if loop:
-            return _Loop(self.model, nthread)
+            return _Loop(self.model, nthread, self.fields)
         batch = mj_batch.Batch(self.model, nsim, nthread)
         return batch, {f: batch.bind(f) for f in self.fields}
 
@@ -168,8 +168,8 @@ class _Loop:
     """Steps simulations as Gymnasium does (mj_step, then mj_rnePostConstraint), one MjData per
     thread; a MuJoCo warning during a simulation's step is its fault."""
 
-    def __init__(self, model: mujoco.MjModel, nthread: int):
-        self.model, self.nthread = model, nthread
+    def __init__(self, model: mujoco.MjModel, nthread: int, fields: tuple[str, ...] = DERIVED):
+        self.model, self.nthread, self.fields = model, nthread, fields  # the derived fields copied out
         self._pool = concurrent.futures.ThreadPoolExecutor(nthread)
         self._datas = [mujoco.MjData(model) for _ in range(nthread)]
 
@@ -187,14 +187,14 @@ class _Loop:
                 mujoco.mj_setState(m, data, rows[i], STATE_SPEC)
                 raised = True
             mujoco.mj_getState(m, data, out["state"][i], STATE_SPEC)
-            for f in DERIVED:
+            for f in self.fields:
                 out[f][i] = getattr(data, f)
             out["fault"][i] = raised or data.warning.number.sum() > 0
 
     def step(self, rows: np.ndarray, ctrl: np.ndarray, frame_skip: int) -> dict:
         n, d0 = rows.shape[0], self._datas[0]
         out = {"state": np.empty_like(rows), "fault": np.zeros(n, bool),
-               **{f: np.empty((n,) + getattr(d0, f).shape) for f in DERIVED}}
+               **{f: np.empty((n,) + getattr(d0, f).shape) for f in self.fields}}
         size = -(-n // self.nthread)
         jobs = [self._pool.submit(self._run, self._datas[k], rows, ctrl, frame_skip,
                                   k * size, min(n, (k + 1) * size), out) for k in range(self.nthread)]
