@@ -12,6 +12,8 @@ normalised by the task's SA mean, with stratified bootstrap CIs (rliable, Agarwa
 
 from __future__ import annotations
 
+import contextlib
+
 import dataclasses
 import os
 
@@ -136,9 +138,24 @@ def normalized_iqm(out: str, finals: list[dict]) -> dict[str, tuple[float, float
             scores[variant] = np.stack(runs, axis=1)  # [seeds, tasks]
     if not scores:
         return {}
-    point, ci = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]),
-                                           reps=BOOTSTRAP_RESAMPLES, confidence_interval_size=CONFIDENCE)
-    return {v: (float(point[v][0]), float(ci[v][0, 0]), float(ci[v][1, 0])) for v in scores}
+    iqm = {}
+    for variant, score in scores.items():  # each alone: its CI must not depend on the other cells
+        with _global_numpy_seed(BOOTSTRAP_SEED):  # rliable resamples with np.random's global state
+            point, ci = rly.get_interval_estimates({variant: score}, lambda x: np.array([metrics.aggregate_iqm(x)]),
+                                                   reps=BOOTSTRAP_RESAMPLES, confidence_interval_size=CONFIDENCE)
+        iqm[variant] = (float(point[variant][0]), float(ci[variant][0, 0]), float(ci[variant][1, 0]))
+    return iqm
+
+
+@contextlib.contextmanager
+def _global_numpy_seed(seed: int):
+    """np.random's global state seeded within the block, and as it was after it."""
+    before = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(before)
 
 
 def stats_markdown(out: str, finals: list[dict]) -> str:

@@ -80,6 +80,11 @@ def test_normalized_iqm_is_one_for_sa_and_above_for_a_better_variant(grid):
     assert iqm["2A-Sh-Decent-Comp"][1] > iqm["SA"][2]  # CIs apart
     text = stats.stats_markdown(str(root), finals)
     assert "p (Holm)" in text and "IQM" in text and "2A-Sh-Decent-Comp" in text
+    np.random.seed(1)  # the global state must not matter: the report is regenerated from the records
+    expected = np.random.random()
+    np.random.seed(1)
+    assert stats.normalized_iqm(str(root), finals) == iqm and stats.stats_markdown(str(root), finals) == text
+    assert np.random.random() == expected  # and is left as it was
 
 
 def test_tuning_table_reads_each_candidates_cells(tmp_path):
