@@ -220,8 +220,10 @@ def sb3_rate(task: str, updates: int) -> float:
     minibatches of 64, 10 epochs, torch on the CPU) learning Gymnasium's own v5 env of `task`."""
     import gymnasium
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
 
     model = PPO("MlpPolicy", gymnasium.make(mjx_race.tasks.TASKS[task].name), device="cpu", seed=0)
+    model.set_logger(Logger(None, []))  # SB3's default logger makes a folder under /tmp per run
     model.learn(total_timesteps=model.n_steps)  # warm-up: the first update allocates
     start = time.perf_counter()
     model.learn(total_timesteps=model.n_steps * updates, reset_num_timesteps=False)

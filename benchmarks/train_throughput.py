@@ -54,9 +54,11 @@ def sb3(steps: int) -> float | None:
     try:
         import gymnasium
         from stable_baselines3 import PPO
+        from stable_baselines3.common.logger import Logger
     except ImportError:
         return None
     model = PPO("MlpPolicy", gymnasium.make("Walker2d-v5"), device="cpu", verbose=0)
+    model.set_logger(Logger(None, []))  # SB3's default logger makes a folder under /tmp per run
     model.learn(total_timesteps=2048)  # warm up
     start = time.perf_counter()
     model.learn(total_timesteps=steps)

@@ -80,9 +80,11 @@ def test_vector_env_resets_each_world_in_the_same_step():
 @ADAPTERS
 def test_stable_baselines3_ppo_trains_on_the_gymnasium_adapter():
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
 
     env = RaceGymEnv(TASK, backend="c")
     model = PPO("MlpPolicy", env, n_steps=512, batch_size=64, n_epochs=2, seed=0, device="cpu")
+    model.set_logger(Logger(None, []))  # SB3's default logger makes a folder under /tmp per run
     model.learn(total_timesteps=2048)
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)
