@@ -150,7 +150,7 @@ def _medians(timers: list, repeats: int) -> list[float]:
 
 def _exact_differs(task: str, options: dict) -> bool:
     """Whether `exact_contact_forces` steps the task otherwise (RK4 and cfrc_ext read)."""
-    return mjx_race.make(task, 1, backend="c", exact_contact_forces=True, **options).physics._batches.post_constraint
+    return mjx_race.make(task, 1, backend="c", exact_contact_forces=True, **options).physics.exact
 
 
 def physics_table(args) -> None:

@@ -327,6 +327,7 @@ class CPhysics:
                        "cinert": (m.nbody, 10), "cvel": (m.nbody, 6), "cfrc_ext": (m.nbody, 6),
                        "qfrc_actuator": (m.nv,)}
         post = exact_contact_forces and needs_cfrc and m.opt.integrator == RK4
+        self.exact = post  # whether steps end in mj_rnePostConstraint (it changes only RK4's cfrc_ext)
         self._batches = _Batches(m, nthread or cpu_count(), post, self.fields)
         self._offset = self._batches.offsets
         self.call = ffi.resolve_call(call)

@@ -13,7 +13,6 @@ normalised by the task's SA mean, with stratified bootstrap CIs (rliable, Agarwa
 from __future__ import annotations
 
 import contextlib
-
 import dataclasses
 import os
 

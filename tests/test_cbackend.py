@@ -188,7 +188,7 @@ def test_the_ffi_and_callback_calls_give_the_same_bits(task, exact):
     runs = []
     for call in ("ffi", "callback"):
         physics = mjx_race.cphysics.CPhysics(config, 3, fields, call=call, exact_contact_forces=exact)
-        assert physics.call == call and physics._batches.post_constraint == exact
+        assert physics.call == call and physics.exact == exact
         rng = np.random.default_rng(0)
         qpos = physics.mj_model.qpos0 + rng.uniform(-0.01, 0.01, (4, 3, physics.nq))
         ctrl = rng.uniform(-1, 1, (12, 4, 3, physics.nu)).astype(np.float32)
