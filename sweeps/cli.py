@@ -228,7 +228,7 @@ def main(argv=None) -> dict:
     cells = _cells(args, args.only)
     out = os.path.join(args.out, args.grid)
     if args.plan:
-        text = plan.plan_text(args.grid, cells, out)
+        text = plan.plan_text(args.grid, cells, out, args.reuse)
         print(text)
         return {"plan": text}
     if args.report_only:

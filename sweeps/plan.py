@@ -33,28 +33,50 @@ def robot_sample_rates(finals: list[dict]) -> dict[str, float]:
     return {task: sum(r) / len(r) for task, r in rates.items()}
 
 
-def plan_rows(cells: list, out: str) -> tuple[list[list], float | None]:
+def _finished_in(folder: str) -> list[dict]:
+    """The final records of every cell finished under `folder` (a grid's output)."""
+    names = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
+    return [s[2] for s in (cell_status(os.path.join(folder, n)) for n in names) if s[0] == "done"]
+
+
+def _statuses(cells: list, out: str, reuse: str | None) -> list[tuple[str, int, dict | None]]:
+    """cell_status of each cell, where a cell not begun under `out` but finished in `reuse` (the
+    `--reuse` grid, whose copy costs no training) reads "reused"."""
+    statuses = []
+    for cell in cells:
+        status = cell_status(os.path.join(out, cell.name))
+        if reuse and status[0] == "to do" and cell_status(os.path.join(reuse, cell.name))[0] == "done":
+            status = ("reused", 0, None)
+        statuses.append(status)
+    return statuses
+
+
+def plan_rows(cells: list, out: str, reuse: str | None = None) -> tuple[list[list], float | None]:
     """Rows (cell, robot samples, status, ETA) and the hours left over all cells (None if a task
-    has no finished cell to measure its speed by)."""
-    statuses = [cell_status(os.path.join(out, c.name)) for c in cells]
-    rates = robot_sample_rates([final for _, _, final in statuses if final])
+    has no finished cell, here or in `reuse`, to measure its speed by)."""
+    statuses = _statuses(cells, out, reuse)
+    rates = robot_sample_rates([f for _, _, f in statuses if f] + (_finished_in(reuse) if reuse else []))
     rows, left_s = [], 0.0
     for cell, (status, done, _) in zip(cells, statuses):
         samples = cell.cfg.total_env_steps * cell.variant.num_racers * cell.seeds
-        remaining = 0 if status == "done" else samples * (1 - done * cell.cfg.env_steps_per_update
-                                                          / cell.cfg.total_env_steps)
+        remaining = 0 if status in ("done", "reused") else samples * (
+            1 - done * cell.cfg.env_steps_per_update / cell.cfg.total_env_steps)
         rate = rates.get(cell.task)
         eta = remaining / rate if rate else None
         left_s = None if left_s is None or (remaining and eta is None) else left_s + (eta or 0.0)
-        label = status if status != "started" else f"started (update {done} of {cell.cfg.num_updates})"
+        label = {"started": f"started (update {done} of {cell.cfg.num_updates})",
+                 "reused": f"done in {reuse} (reused)"}.get(status, status)
         rows.append([cell.name, f"{samples:,}", label, UNKNOWN if eta is None else f"{eta / 3600:.2f} h"])
     return rows, None if left_s is None else left_s / 3600
 
 
-def plan_text(grid_name: str, cells: list, out: str) -> str:
-    rows, hours = plan_rows(cells, out)
-    done = sum(r[2] == "done" for r in rows)
+def plan_text(grid_name: str, cells: list, out: str, reuse: str | None = None) -> str:
+    """The `--plan` page; with `reuse` (`--reuse DIR`), DIR's finished cells count as done and
+    measure speed too."""
+    rows, hours = plan_rows(cells, out, reuse)
+    done = sum(r[2] == "done" or r[2].endswith("(reused)") for r in rows)
     table = tabulate(rows, ["cell (in run order)", "robot samples", "status", "time left"], tablefmt="github")
     total = UNKNOWN if hours is None else f"{hours:.1f} h"
+    where = "its finished cells" + (f" and {reuse}'s" if reuse else "")
     return (f"grid {grid_name}: {done} of {len(rows)} cells done, about {total} left at the speed of "
-            f"its finished cells (per task; {UNKNOWN} where a task has none yet)\n\n{table}")
+            f"{where} (per task; {UNKNOWN} where a task has none yet)\n\n{table}")

@@ -323,6 +323,25 @@ def test_plan_lists_cells_in_run_order_with_what_is_done(smoke, tmp_path):
 
 
 @SWEEP
+def test_plan_with_reuse_counts_the_copied_cells_done_and_their_speed(smoke, tmp_path):
+    """`--plan --reuse DIR`: DIR's finished cells need no training, and their measured speed
+    estimates the cells left (so `ablation --reuse results/table` has an ETA before its own
+    first cell finishes)."""
+    import shutil
+
+    folder, _ = smoke
+    names = sorted(c.name for c in cli.cells_of("smoke", "cpu", None, None))
+    source = tmp_path / "source"
+    shutil.copytree(folder, source)
+    text = cli.main(["smoke", "--out", str(tmp_path / "out"), "--reuse", str(source), "--plan"])["plan"]
+    assert text.startswith("grid smoke: 2 of 2 cells done, about 0.0 h left") and "(reused)" in text
+    shutil.rmtree(source / names[0])  # the same task's other cell still measures the speed
+    text = cli.main(["smoke", "--out", str(tmp_path / "out"), "--reuse", str(source), "--plan"])["plan"]
+    row = next(line for line in text.splitlines() if line.startswith(f"| {names[0]} "))
+    assert "| to do " in row and "?" not in row and text.startswith("grid smoke: 1 of 2 cells done")
+
+
+@SWEEP
 def test_a_table_report_rewrites_the_claims_page_from_every_finished_cell(smoke, tmp_path, monkeypatch):
     import shutil
 
