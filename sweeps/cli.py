@@ -20,7 +20,7 @@ import mjx_race
 import ppo
 
 from ppo import checkpoint
-from sweeps import gym_eval, plan, report
+from sweeps import gym_eval, plan, race_eval, report
 from sweeps.grids import FINDINGS_GRIDS, GRIDS
 from sweeps.runner import finished_final, make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
@@ -97,11 +97,17 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, b
     return cells
 
 
-def with_gym_eval(final: dict, folder: str) -> dict:
-    """`final` with its policies' return in Gymnasium's own env (`sweeps.gym_eval`, cached)."""
+def with_policy_evals(final: dict, folder: str) -> dict:
+    """`final` with its policies' return in Gymnasium's own env (`sweeps.gym_eval`) and, for N > 1,
+    in their own race (`sweeps.race_eval`); both cached in the cell's folder."""
     r = gym_eval.evaluate_cell(folder)
-    return dict(final, gym_return_mean=r["gym_return_mean"], gym_return_std=r["gym_return_std"],
-                gym_ratio=r["ratio"])
+    final = dict(final, gym_return_mean=r["gym_return_mean"], gym_return_std=r["gym_return_std"],
+                 gym_ratio=r["ratio"])
+    race = race_eval.evaluate_cell(folder)
+    if race is None:
+        return final
+    return dict(final, race_return_mean=race["race_return_mean"], race_return_std=race["race_return_std"],
+                race_ratio=race["ratio"])
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -214,7 +220,7 @@ def _findings(args) -> str:
     for name in FINDINGS_GRIDS:
         grid_cells = _cells(args, None, name)
         folders = [(c, os.path.join(args.out, name, c.name)) for c in grid_cells]
-        finished = [(c, d, with_gym_eval(f, d)) for c, d in folders if (f := finished_final(c, d))]
+        finished = [(c, d, with_policy_evals(f, d)) for c, d in folders if (f := finished_final(c, d))]
         done[name] = (len(finished), len(grid_cells))
         table_finals += [f for _, _, f in finished if name == "table"]
         for cell, folder, final in finished:
@@ -249,7 +255,7 @@ def main(argv=None) -> dict:
     except checkpoint.CheckpointUnreadable as err:  # its message says what to delete
         raise SystemExit(str(err)) from None
     # every process: reading a checkpoint back is collective in a multi-host run (process 0 writes)
-    finals = [with_gym_eval(final, os.path.join(out, cell.name)) for final, cell in zip(finals, cells)]
+    finals = [with_policy_evals(final, os.path.join(out, cell.name)) for final, cell in zip(finals, cells)]
     return _report(args, out, finals) if jax.process_index() == 0 else {}
 
 

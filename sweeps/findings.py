@@ -180,6 +180,26 @@ def _settings(cells: Cells) -> str:
             "(`sweeps/runner.check_settings`), so none of them mixes settings.")
 
 
+RACE_NOTE = (
+    "The paper evaluates alone, the competitive part of the input zero, so a `Comp` or `Noi` policy "
+    "meets at evaluation an input it never saw in training, while a `Decent` one saw zeros all along. "
+    "The same final policies, run deterministically in their own training race (`python -m "
+    "sweeps.race_eval`: N racers, the cell's competition mode, the mean over racers): race / alone "
+    "near 1 says zeroing the input costs the policy nothing; well below 1, that the verdicts above, "
+    "on solo returns as the paper's, understate what the policy does in the race.")
+
+
+def _race_table(cells: Cells) -> str:
+    rows = []
+    order = lambda item: PAPER_TABLE_TASKS.index(item[0][0]) if item[0][0] in PAPER_TABLE_TASKS else len(PAPER_TABLE_TASKS)  # noqa: E731
+    for (task, variant), (f, _) in sorted(cells.items(), key=order):  # by task, each in run order
+        if "race_return_mean" in f:
+            rows.append([task.removeprefix("Multi"), variant, f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
+                         f"{f['race_return_mean']:.0f} ± {f['race_return_std']:.0f}", f"{f['race_ratio']:.2f}"])
+    return tabulate(rows, ["task", "variant", "alone (the paper's evaluation)", "in its own race",
+                           "race / alone"], tablefmt="github") if rows else "No cell of several racers has finished yet."
+
+
 PAPER_BUDGET_NOTE = (
     "The paper trained each cell for 30M env steps (50M for Walker2d), 30-50x this budget, with its "
     "full-batch PPO (`--budget paper`, a GPU job: the same commands with `--budget paper` on an "
@@ -213,6 +233,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict]) -> str
               "keeps in Gymnasium's own v5 env); `table/report.md` has the curves against env steps and "
               "robot samples and the per-grid statistics.",
               table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
+              "## Alone and in the race", RACE_NOTE, _race_table(cells),
               "## What the paper's budget would add", PAPER_BUDGET_NOTE]
     return "\n\n".join(parts) + "\n"
 

@@ -22,7 +22,8 @@ PAPER_TABLE = os.path.join(os.path.dirname(__file__), "paper_table.csv")
 PUBLISHED_PPO = os.path.join(os.path.dirname(__file__), "ppo_baselines.csv")
 PUBLISHED_STEPS = 1_000_000  # the published PPO scores shown: those at the cpu budget's length
 SUMMARY_FIELDS = ("task", "variant", "num_racers", "seeds", "eval_return_mean", "eval_return_std",
-                  "gym_return_mean", "gym_return_std", "gym_ratio", "env_steps", "robot_samples", "wall_s",
+                  "gym_return_mean", "gym_return_std", "gym_ratio", "race_return_mean", "race_return_std",
+                  "race_ratio", "env_steps", "robot_samples", "wall_s",
                   "compile_s", "steps_per_second", "finite", "nonfinite", "eval_nonfinite")
 X_AXES = {"env_steps": "environment steps", "robot_samples": "robot samples"}
 

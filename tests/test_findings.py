@@ -69,6 +69,8 @@ def test_the_papers_effect_comes_from_its_table():
 
 def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tmp_path):
     table = [final for final, _ in cells.values()]
+    cells["MultiAnt", "3A-Sh-Decent-Comp"][0].update(race_return_mean=1400.0, race_return_std=30.0,
+                                                    race_ratio=1400 / 1500)  # `sweeps.race_eval`'s
     path = findings.write_findings(str(tmp_path), cells, {"table": (8, 40), "ablation": (0, 20)}, table)
     text = open(path).read()
     assert "`table` 8 of 40, `ablation` 0 of 20" in text
@@ -76,3 +78,7 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     assert "euler newton 100/50" in text and "abc123" in text and "1,024,000 env steps" in text
     assert "2A-Sh-Decent-Comp vs 2A-Sh-Decent on Ant, Walker2d, HalfCheetah" in text  # still to run
     assert "| Ant " in text and "paper (30M steps)" in text  # the table beside the paper's
+    race = text.split("## Alone and in the race")[1].split("##")[0]
+    rows = [line for line in race.splitlines() if line.startswith("| ") and "variant" not in line]
+    assert len(rows) == 1 and "3A-Sh-Decent-Comp" in rows[0] and "1500 ± 20" in rows[0]
+    assert "1400 ± 30" in rows[0] and rows[0].endswith(" 0.93 |")  # only the cell that ran in its race

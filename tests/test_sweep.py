@@ -323,6 +323,32 @@ def test_plan_lists_cells_in_run_order_with_what_is_done(smoke, tmp_path):
 
 
 @SWEEP
+def test_race_eval_runs_each_policy_in_its_own_race(smoke):
+    """`sweeps.race_eval`, which the smoke grid's report ran: deterministic, its record what the
+    summary shows, and the race's own competition mode fed to the policy (the rivals' gaps)."""
+    import jax.numpy as jnp
+
+    from ppo import checkpoint
+    from sweeps import race_eval
+
+    folder, _ = smoke
+    comp = folder / "MultiHopper__2A-Sh-Decent-Comp"
+    result = json.loads((comp / race_eval.RESULT_FILE).read_text())
+    assert result["num_racers"] == 2 and len(result["race_return"]) == len(result["alone_return"]) == 2
+    with open(folder / "summary.csv") as f:
+        row = next(r for r in csv.DictReader(f) if r["variant"] == "2A-Sh-Decent-Comp")
+    assert float(row["race_ratio"]) == pytest.approx(result["ratio"])
+    trainer, state, _ = checkpoint.load(str(comp))
+    race, nonfinite = race_eval.race_returns(trainer, state)
+    assert race.tolist() == result["race_return"] and not nonfinite.any()  # the same key, the same bits
+    none = mjx_race.env.COMPETITION_MODES.index("none")
+    blind = state.replace(env_state=state.env_state.replace(
+        competition=jnp.full_like(state.env_state.competition, none)))
+    assert not np.allclose(race_eval.race_returns(trainer, blind)[0], race)  # the gaps reach the policy
+    assert race_eval.main([str(comp)]) == [result]  # read back, not rerun
+
+
+@SWEEP
 def test_plan_with_reuse_counts_the_copied_cells_done_and_their_speed(smoke, tmp_path):
     """`--plan --reuse DIR`: DIR's finished cells need no training, and their measured speed
     estimates the cells left (so `ablation --reuse results/table` has an ETA before its own

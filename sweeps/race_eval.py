@@ -1,0 +1,98 @@
+"""A trained cell's policy in the race it trained in, beside its solo evaluation (the paper's).
+
+The paper evaluates a policy alone, the competitive part of its input zero (`RaceEnv.eval_env`),
+so a policy trained on its rivals' gaps (`Comp`) or on noise (`Noi`) meets there an input it never
+saw in training; a `Decent` policy saw zeros all along. `python -m sweeps.race_eval CELL [CELL ...]`
+runs every seed's final policy deterministically in its training race (N racers, the cell's own
+competition mode, the solo evaluation's episodes: `ppo.evaluate` with solo=False, the mean over
+racers) and writes CELL/race_eval.json, read back while the cell's final update is unchanged.
+race / alone near 1 says the zero input costs the policy nothing; below it, that the solo number
+understates what the policy learned in the race.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+
+import jax
+import numpy as np
+
+from mjx_race.atomic import write_atomic
+from ppo import checkpoint
+from ppo.evaluate import evaluate
+from sweeps.records import final_evaluations
+
+RESULT_FILE = "race_eval.json"
+RACE_EVAL_KEY = 0
+"""Seed s's race starts from split(key(RACE_EVAL_KEY), S)[s]: the same starts for every cell."""
+
+
+def race_returns(trainer, state) -> tuple[np.ndarray, np.ndarray]:
+    """([S] mean return over racers and episodes, [S] non-finite racers) of each seed's policy
+    (`state` seed-batched [S, ...]) in its own race."""
+    seeds = int(np.asarray(state.update).shape[0])
+    keys = jax.random.split(jax.random.key(RACE_EVAL_KEY), seeds)
+    out = jax.vmap(functools.partial(evaluate, trainer, solo=False))(state, keys)
+    return np.asarray(out["eval_return"], np.float64), np.asarray(out["eval_nonfinite"])
+
+
+def evaluate_cell(folder: str) -> dict | None:
+    """The cell's race returns per seed beside its solo ones, and their ratio (None for a cell of
+    one racer, whose race is its solo run); cached in `folder/race_eval.json` for the final update."""
+    update, finals = final_evaluations(folder)
+    if _racers(folder) == 1:
+        return None
+    cached = _cached(folder, update)
+    if cached:
+        return cached
+    path = checkpoint.resolve(folder)
+    if checkpoint.update_of(path) != update:
+        raise ValueError(f"{path} is at update {checkpoint.update_of(path)}, but {folder}/evals.jsonl "
+                         f"ends at update {update}: finish the cell first")
+    trainer, state, _ = checkpoint.load(path)
+    race, nonfinite = race_returns(trainer, state)
+    alone = np.array([r["eval_return"] for r in finals])
+    result = {"update": update, "num_racers": trainer.env.num_racers, "episodes": trainer.cfg.eval_episodes,
+              "race_return": race.tolist(), "race_return_mean": float(race.mean()),
+              "race_return_std": float(race.std()), "alone_return": alone.tolist(),
+              "alone_return_mean": float(alone.mean()), "ratio": float(race.mean() / alone.mean()),
+              "race_nonfinite": float(nonfinite.sum())}
+    if jax.process_index() == 0:
+        write_atomic(os.path.join(folder, RESULT_FILE), json.dumps(result, indent=1))
+    return result
+
+
+def _racers(folder: str) -> int:
+    with open(os.path.join(folder, "final.json")) as f:
+        return int(json.load(f)["num_racers"])
+
+
+def _cached(folder: str, update: int) -> dict | None:
+    path = os.path.join(folder, RESULT_FILE)
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        result = json.load(f)
+    return result if result["update"] == update else None
+
+
+def main(argv=None) -> list[dict | None]:
+    parser = argparse.ArgumentParser(prog="python -m sweeps.race_eval", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("cells", nargs="+", help="sweep cell folders, e.g. results/table/MultiAnt__2A-Sh-Decent-Comp")
+    args = parser.parse_args(argv)
+    results = [evaluate_cell(folder) for folder in args.cells]
+    for folder, r in zip(args.cells, results):
+        if r is None:
+            print(f"{folder}: one racer, no race to run")
+            continue
+        print(f"{folder}: in the race {r['race_return_mean']:.0f} ± {r['race_return_std']:.0f}, "
+              f"alone {r['alone_return_mean']:.0f}, race / alone {r['ratio']:.3f}")
+    return results
+
+
+if __name__ == "__main__":
+    main()
