@@ -197,7 +197,7 @@ def _race_table(cells: Cells) -> str:
             rows.append([task.removeprefix("Multi"), variant, f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
                          f"{f['race_return_mean']:.0f} ± {f['race_return_std']:.0f}", f"{f['race_ratio']:.2f}"])
     return tabulate(rows, ["task", "variant", "alone (the paper's evaluation)", "in its own race",
-                           "race / alone"], tablefmt="github") if rows else "No cell of several racers has finished yet."
+                           "race / alone"], tablefmt="github", disable_numparse=True) if rows else "No cell of several racers has finished yet."
 
 
 PAPER_BUDGET_NOTE = (
