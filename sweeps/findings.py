@@ -196,8 +196,10 @@ def _race_table(cells: Cells) -> str:
         if "race_return_mean" in f:
             rows.append([task.removeprefix("Multi"), variant, f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
                          f"{f['race_return_mean']:.0f} ± {f['race_return_std']:.0f}", f"{f['race_ratio']:.2f}"])
-    return tabulate(rows, ["task", "variant", "alone (the paper's evaluation)", "in its own race",
-                           "race / alone"], tablefmt="github", disable_numparse=True) if rows else "No cell of several racers has finished yet."
+    if not rows:
+        return "No cell of several racers has finished yet."
+    return tabulate(rows, ["task", "variant", "alone (the paper's evaluation)", "in its own race", "race / alone"],
+                    tablefmt="github", disable_numparse=True, colalign=("left", "left", "right", "right", "right"))
 
 
 PAPER_BUDGET_NOTE = (
