@@ -22,10 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ppo import checkpoint
 from mjx_race.atomic import write_atomic
 from ppo.evaluate import policy_action
-from sweeps.records import final_evaluations
+from sweeps.records import cached, final_evaluations, final_policies
 
 GYM_EPISODES = 10
 """Episodes per seed: the Gymnasium env's own reset noise, reset seeds 0..E-1 for every policy."""
@@ -72,14 +71,10 @@ def evaluate_cell(folder: str, episodes: int = GYM_EPISODES) -> dict:
     cached in `folder/gym_eval.json` for the cell's final update (so a committed cell, whose
     checkpoints are not, still reports it)."""
     update, ours = _own_evaluation(folder)
-    cached = _cached(folder, update, episodes)
-    if cached:
-        return cached
-    path = checkpoint.resolve(folder)
-    if checkpoint.update_of(path) != update:
-        raise ValueError(f"{path} is at update {checkpoint.update_of(path)}, but {folder}/evals.jsonl "
-                         f"ends at update {update}: finish the cell first")
-    trainer, state, _ = checkpoint.load(path)
+    done = cached(folder, RESULT_FILE, update=update, episodes=episodes)
+    if done:
+        return done
+    trainer, state = final_policies(folder, update)
     gym = gym_returns(trainer, state, episodes)
     result = {
         "task": trainer.env.task.name, "update": update, "episodes": episodes,
@@ -92,15 +87,6 @@ def evaluate_cell(folder: str, episodes: int = GYM_EPISODES) -> dict:
     if jax.process_index() == 0:
         write_atomic(os.path.join(folder, RESULT_FILE), json.dumps(result, indent=1))
     return result
-
-
-def _cached(folder: str, update: int, episodes: int) -> dict | None:
-    path = os.path.join(folder, RESULT_FILE)
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        result = json.load(f)
-    return result if (result["update"], result["episodes"]) == (update, episodes) else None
 
 
 def _own_evaluation(folder: str) -> tuple[int, list[float]]:

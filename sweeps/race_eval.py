@@ -21,9 +21,8 @@ import jax
 import numpy as np
 
 from mjx_race.atomic import write_atomic
-from ppo import checkpoint
 from ppo.evaluate import evaluate
-from sweeps.records import final_evaluations
+from sweeps.records import cached, final_evaluations, final_policies
 
 RESULT_FILE = "race_eval.json"
 RACE_EVAL_KEY = 0
@@ -45,14 +44,10 @@ def evaluate_cell(folder: str) -> dict | None:
     update, finals = final_evaluations(folder)
     if _racers(folder) == 1:
         return None
-    cached = _cached(folder, update)
-    if cached:
-        return cached
-    path = checkpoint.resolve(folder)
-    if checkpoint.update_of(path) != update:
-        raise ValueError(f"{path} is at update {checkpoint.update_of(path)}, but {folder}/evals.jsonl "
-                         f"ends at update {update}: finish the cell first")
-    trainer, state, _ = checkpoint.load(path)
+    done = cached(folder, RESULT_FILE, update=update)
+    if done:
+        return done
+    trainer, state = final_policies(folder, update)
     race, nonfinite = race_returns(trainer, state)
     alone = np.array([r["eval_return"] for r in finals])
     result = {"update": update, "num_racers": trainer.env.num_racers, "episodes": trainer.cfg.eval_episodes,
@@ -68,15 +63,6 @@ def evaluate_cell(folder: str) -> dict | None:
 def _racers(folder: str) -> int:
     with open(os.path.join(folder, "final.json")) as f:
         return int(json.load(f)["num_racers"])
-
-
-def _cached(folder: str, update: int) -> dict | None:
-    path = os.path.join(folder, RESULT_FILE)
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        result = json.load(f)
-    return result if result["update"] == update else None
 
 
 def main(argv=None) -> list[dict | None]:

@@ -22,3 +22,27 @@ def final_evaluations(folder: str) -> tuple[int, list[dict]]:
     records = evaluations(folder)
     last = max(r["update"] for r in records)
     return last, sorted((r for r in records if r["update"] == last), key=lambda r: r["seed"])
+
+
+def cached(folder: str, name: str, **expected) -> dict | None:
+    """The cell's JSON result `name` (as `gym_eval.json`), if its fields hold `expected` (the
+    update and settings it was computed for), else None: absent or stale."""
+    path = os.path.join(folder, name)
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        result = json.load(f)
+    return result if all(result.get(k) == v for k, v in expected.items()) else None
+
+
+def final_policies(folder: str, update: int):
+    """(trainer, seed-batched state) of the cell's newest checkpoint, which must be at `update`, the
+    last one its records evaluate (else ValueError: the cell has not finished)."""
+    from ppo import checkpoint  # orbax: loaded only where a checkpoint is read
+
+    path = checkpoint.resolve(folder)
+    if checkpoint.update_of(path) != update:
+        raise ValueError(f"{path} is at update {checkpoint.update_of(path)}, but {folder}/evals.jsonl "
+                         f"ends at update {update}: finish the cell first")
+    trainer, state, _ = checkpoint.load(path)
+    return trainer, state
