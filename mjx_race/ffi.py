@@ -88,11 +88,14 @@ def library() -> ctypes.CDLL | None:
 def _load_or_rebuild() -> ctypes.CDLL:
     """The cached library, loaded; built anew once where the cached file does not load (the new
     one replaces it atomically: a process that loaded the old one keeps its mapping)."""
-    target = _target()
+    cxx = compiler()
+    if cxx is None:
+        raise RuntimeError("no C++ compiler found (set $CXX)")
+    target = _target(cxx)
     try:
-        return _load(_built(target))
+        return _load(_built(target, cxx))
     except OSError:
-        return _load(_built(target, force=True))
+        return _load(_built(target, cxx, force=True))
 
 
 def compiler() -> list[str] | None:
@@ -122,11 +125,9 @@ def _command(cxx: list[str], output: str) -> list[str]:
             f"-L{_wheel()}", f"-l:{libmujoco[-1].name}", f"-Wl,-rpath,{_wheel()}", "-o", output]
 
 
-def _target() -> Path:
-    """Where this source, build and machine's library lives in the cache."""
-    cxx = compiler()
-    if cxx is None:
-        raise RuntimeError("no C++ compiler found (set $CXX)")
+def _target(cxx: list[str]) -> Path:
+    """Where this source, build (by the compiler command cxx) and machine's library lives in the
+    cache."""
     try:
         version = subprocess.run([*cxx, "--version"], capture_output=True, text=True, timeout=60).stdout
     except OSError as err:
@@ -136,8 +137,8 @@ def _target() -> Path:
     return cache_dir() / f"ffi-{hashlib.sha256(key.encode()).hexdigest()[:16]}" / "libmjx_race_ffi.so"
 
 
-def _built(target: Path, force: bool = False) -> Path:
-    """target, compiled first where it is not there (or `force`): into a file of its own, renamed
+def _built(target: Path, cxx: list[str], force: bool = False) -> Path:
+    """target, compiled by cxx first where it is not there (or `force`): into a file of its own, renamed
     into place (parallel builds, as pytest's workers may start, each publish a whole library)."""
     if target.exists() and not force:
         return target
@@ -145,7 +146,7 @@ def _built(target: Path, force: bool = False) -> Path:
     handle, partial = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
     os.close(handle)
     try:
-        command = _command(compiler(), partial)
+        command = _command(cxx, partial)
         done = subprocess.run(command, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S)
         if done.returncode != 0:
             tail = "\n".join((done.stdout + done.stderr).strip().splitlines()[-_ERROR_LINES:])

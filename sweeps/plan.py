@@ -51,9 +51,10 @@ def _statuses(cells: list, out: str, reuse: str | None) -> list[tuple[str, int, 
     return statuses
 
 
-def plan_rows(cells: list, out: str, reuse: str | None = None) -> tuple[list[list], float | None]:
-    """Rows (cell, robot samples, status, ETA) and the hours left over all cells (None if a task
-    has no finished cell, here or in `reuse`, to measure its speed by)."""
+def plan_rows(cells: list, out: str, reuse: str | None = None) -> tuple[list[list], int, float | None]:
+    """Rows (cell, robot samples, status, ETA), the count of cells done (reused ones included) and
+    the hours left over all cells (None if a task has no finished cell, here or in `reuse`, to
+    measure its speed by)."""
     statuses = _statuses(cells, out, reuse)
     rates = robot_sample_rates([f for _, _, f in statuses if f] + (_finished_in(reuse) if reuse else []))
     rows, left_s = [], 0.0
@@ -67,14 +68,14 @@ def plan_rows(cells: list, out: str, reuse: str | None = None) -> tuple[list[lis
         label = {"started": f"started (update {done} of {cell.cfg.num_updates})",
                  "reused": f"done in {reuse} (reused)"}.get(status, status)
         rows.append([cell.name, f"{samples:,}", label, UNKNOWN if eta is None else f"{eta / 3600:.2f} h"])
-    return rows, None if left_s is None else left_s / 3600
+    done_cells = sum(status in ("done", "reused") for status, _, _ in statuses)
+    return rows, done_cells, None if left_s is None else left_s / 3600
 
 
 def plan_text(grid_name: str, cells: list, out: str, reuse: str | None = None) -> str:
     """The `--plan` page; with `reuse` (`--reuse DIR`), DIR's finished cells count as done and
     measure speed too."""
-    rows, hours = plan_rows(cells, out, reuse)
-    done = sum(r[2] == "done" or r[2].endswith("(reused)") for r in rows)
+    rows, done, hours = plan_rows(cells, out, reuse)
     table = tabulate(rows, ["cell (in run order)", "robot samples", "status", "time left"], tablefmt="github")
     total = UNKNOWN if hours is None else f"{hours:.1f} h"
     where = "its finished cells" + (f" and {reuse}'s" if reuse else "")
