@@ -107,13 +107,15 @@ def _diverged(env, data, world, racer):
 
 
 @pytest.mark.xdist_group("nonfinite")
-@pytest.mark.parametrize("backend", ["mjx", "c"])
-def test_faults_in_a_training_run_never_reach_the_learner(backend):
+def test_faults_in_a_training_run_never_reach_the_learner():
     """Two seeds vmapped; world 1's racer 0 acts NaN at step 3 and world 2's racer 1 starts from a
     diverged velocity. After the update every leaf is finite, each seed counts 2 non-finite
-    events, and (on the `c` backend) worlds 0 and 3 made exactly the transitions of a run without
-    faults (the worlds are vmapped alike on both backends)."""
-    env = mjx_race.make(TASK, 2, backend=backend)
+    events, and worlds 0 and 3 made exactly the transitions of a run without faults.
+
+    On the `c` backend only: the learner's handling is the same code for both backends, and MJX's
+    own part (the racer put out, its warm start cleared, its rivals untouched) is the test above;
+    MJX's rollout and update programs cost over two minutes of the suite's compiling."""
+    env = mjx_race.make(TASK, 2, backend="c")
     clean_t = ppo.make_train(env, CFG)
     faulty_t = ppo.make_train(NaNAction(env, NAN_WORLD, NAN_RACER, NAN_STEP), CFG)
     start = jax.jit(jax.vmap(clean_t.init))(jax.random.split(jax.random.PRNGKey(0), SEEDS))
@@ -128,7 +130,6 @@ def test_faults_in_a_training_run_never_reach_the_learner(backend):
         assert np.all(np.isfinite(np.asarray(getattr(out, name)))), name
     hits = np.argwhere(np.asarray(out.nonfinite))  # [seed, t, world, racer]
     assert {(int(w), int(r)) for _, _, w, r in hits} == {(NAN_WORLD, NAN_RACER), (QVEL_WORLD, QVEL_RACER)}
-    if backend == "c":  # the clean run is one more rollout program: on MJX, minutes of compiling
-        _, _, clean = jax.jit(jax.vmap(clean_t._rollout))(start)
-        for name in ("raw_obs", "action", "reward", "terminated", "raced"):
-            np.testing.assert_array_equal(np.asarray(getattr(out, name))[:, :, [0, 3]], np.asarray(getattr(clean, name))[:, :, [0, 3]])
+    _, _, clean = jax.jit(jax.vmap(clean_t._rollout))(start)
+    for name in ("raw_obs", "action", "reward", "terminated", "raced"):
+        np.testing.assert_array_equal(np.asarray(getattr(out, name))[:, :, [0, 3]], np.asarray(getattr(clean, name))[:, :, [0, 3]])
