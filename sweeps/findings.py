@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
+import numpy as np
 from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
@@ -189,10 +190,16 @@ RACE_NOTE = (
     "on solo returns as the paper's, understate what the policy does in the race.")
 
 
+def _task_order(item) -> int:
+    """Sort key of a Cells item: by task in the paper's order (the sort is stable: each task's
+    cells stay in run order)."""
+    task = item[0][0]
+    return PAPER_TABLE_TASKS.index(task) if task in PAPER_TABLE_TASKS else len(PAPER_TABLE_TASKS)
+
+
 def _race_table(cells: Cells) -> str:
     rows = []
-    order = lambda item: PAPER_TABLE_TASKS.index(item[0][0]) if item[0][0] in PAPER_TABLE_TASKS else len(PAPER_TABLE_TASKS)  # noqa: E731
-    for (task, variant), (f, _) in sorted(cells.items(), key=order):  # by task, each in run order
+    for (task, variant), (f, _) in sorted(cells.items(), key=_task_order):
         if "race_return_mean" in f:
             rows.append([task.removeprefix("Multi"), variant, f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
                          f"{f['race_return_mean']:.0f} ± {f['race_return_std']:.0f}", f"{f['race_ratio']:.2f}"])
@@ -205,10 +212,39 @@ def _race_table(cells: Cells) -> str:
 PAPER_BUDGET_NOTE = (
     "The paper trained each cell for 30M env steps (50M for Walker2d), 30-50x this budget, with its "
     "full-batch PPO (`--budget paper`, a GPU job: the same commands with `--budget paper` on an "
-    "accelerator, where `auto` picks the MJX backend). At 1M steps every policy is still improving, "
-    "so these verdicts are about early learning: whether competition speeds learning up, not where "
+    "accelerator, where `auto` picks the MJX backend).")
+TREND_NOTE = (
+    "So most verdicts are about early learning: whether competition speeds learning up, not where "
     "it converges. An effect that shows only near convergence, as the paper measured, is outside "
     "what this budget can test; its claims stay open there.")
+LEVELLED_NOTE = ("Most cells had levelled off, so the verdicts are nearer to where learning converges "
+                 "with these settings, though not with the paper's.")
+
+
+def _trend_section(cells: Cells) -> str:
+    """The paper's budget, and whether each finished cell was still learning at ours
+    (`sweeps.stats.trend`), with the table behind it."""
+    if not cells:
+        return PAPER_BUDGET_NOTE
+    rows, levelled = [], []
+    for (task, variant), (_, folder) in sorted(cells.items(), key=_task_order):
+        t = stats.trend(folder)
+        if not t.still_rising:
+            levelled.append(f"{task.removeprefix('Multi')} {variant} ({_pct(t.relative)})")
+        rows.append([task.removeprefix("Multi"), variant, f"{t.first_update}-{t.last_update}", f"{t.before:.0f}",
+                     f"{t.after:.0f}", _pct(t.relative), f"{t.rising} of {t.seeds}",
+                     "-" if np.isnan(t.p_value) else f"{t.p_value:.2g}"])
+    share = f"{100 * stats.TREND_SHARE:.0f} %"
+    sentence = (f"At this budget {len(rows) - len(levelled)} of {len(rows)} finished cells were still rising "
+                f"when they ended (each seed's mean evaluation return over the last {share} of its "
+                f"evaluations against the {share} before: paired t-test over seeds, one-sided p < {ALPHA})"
+                + (f"; levelled off: {', '.join(levelled)}" if levelled else "") + ". "
+                + (TREND_NOTE if 2 * len(levelled) < len(rows) else LEVELLED_NOTE))
+    table = tabulate(rows, ["task", "variant", f"last {share} (updates)", f"mean return, the {share} before",
+                            f"mean return, last {share}",
+                            "change", "seeds rising", "p"], tablefmt="github", disable_numparse=True,
+                     colalign=("left", "left", "right", "right", "right", "right", "right", "right"))
+    return "\n\n".join([PAPER_BUDGET_NOTE, sentence, table])
 
 
 def findings_markdown(cells: Cells, done: dict, table_finals: list[dict]) -> str:
@@ -236,7 +272,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict]) -> str
               "robot samples and the per-grid statistics.",
               table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
               "## Alone and in the race", RACE_NOTE, _race_table(cells),
-              "## What the paper's budget would add", PAPER_BUDGET_NOTE]
+              "## What the paper's budget would add", _trend_section(cells)]
     return "\n\n".join(parts) + "\n"
 
 

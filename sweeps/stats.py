@@ -8,6 +8,8 @@ at equal env steps (the final evaluation, as the paper compares) and at equal ro
 (each seed's curve read at the SA cell's robot samples, so that N racers do not win by seeing N
 times the data), where the Comp cell is also compared with SA. Across tasks: the IQM of returns
 normalised by the task's SA mean, with stratified bootstrap CIs (rliable, Agarwal et al. 2021).
+And per cell, whether it was still learning when it ended (`trend`: its last fifth of evaluations
+against the fifth before, a paired t-test over seeds).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 0  # the CIs are reproducible from the records
 ALPHA = 0.05
+TREND_SHARE = 0.2  # a cell's trend: the last fifth of its evaluations against the fifth before
 CONTROLS = {"none": "no competition", "noise": "noise"}
 
 
@@ -63,6 +66,42 @@ def seed_returns(folder: str, robot_samples: int | None = None) -> np.ndarray:
             raise ValueError(f"{folder} ends at {x[-1]:,} robot samples, before {robot_samples:,}")
         out.append(np.interp(robot_samples, x, y))
     return np.array(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trend:
+    """Whether a cell was still learning when it ended: each seed's mean evaluation return over
+    the last TREND_SHARE of its evaluations against the same number of evaluations before them."""
+
+    first_update: int  # the last window's first and last update
+    last_update: int
+    before: float  # the earlier window's return, the mean over seeds
+    after: float  # the last window's
+    relative: float  # (after - before) / |before|
+    rising: int  # seeds whose return rose
+    seeds: int
+    p_value: float  # paired t-test over seeds, one-sided (after > before); nan where no seed moved
+
+    @property
+    def still_rising(self) -> bool:
+        return bool(self.p_value < ALPHA)  # nan: False
+
+
+def trend(folder: str) -> Trend:
+    """The cell's Trend, from its evaluation records."""
+    records = evaluations(folder)
+    updates = sorted({r["update"] for r in records})
+    k = max(1, int(len(updates) * TREND_SHARE))
+    if len(updates) < 2 * k:
+        raise ValueError(f"{folder}: {len(updates)} evaluation(s), too few to tell a trend")
+    returns = {(r["seed"], r["update"]): r["eval_return"] for r in records}
+    seeds = sorted({r["seed"] for r in records})
+    window = lambda us: np.array([np.mean([returns[s, u] for u in us]) for s in seeds])  # noqa: E731
+    before, after = window(updates[-2 * k:-k]), window(updates[-k:])
+    p = sps.ttest_rel(after, before, alternative="greater").pvalue if np.any(after != before) else np.nan
+    return Trend(updates[-k], updates[-1], float(before.mean()), float(after.mean()),
+                 float((after.mean() - before.mean()) / abs(before.mean())) if before.mean() else float("nan"),
+                 int(np.sum(after > before)), len(seeds), float(p))
 
 
 def compare(treatment: np.ndarray, control: np.ndarray) -> dict:

@@ -13,12 +13,12 @@ from sweeps import findings
 SEEDS, UPDATES, STEPS_PER_UPDATE = 10, 4, 1000
 
 
-def _cell(root, task, variant, racers, finals):
-    """A finished cell whose seed s evaluates to finals[s] * update / UPDATES."""
+def _cell(root, task, variant, racers, finals, slope=1.0):
+    """A finished cell whose seed s evaluates to finals[s] * (update / UPDATES) ** slope."""
     folder = root / f"{task}__{variant}"
     folder.mkdir()
     lines = [json.dumps(dict(update=u, seed=s, env_steps=u * STEPS_PER_UPDATE,
-                             robot_samples=u * STEPS_PER_UPDATE * racers, eval_return=final * u / UPDATES))
+                             robot_samples=u * STEPS_PER_UPDATE * racers, eval_return=final * (u / UPDATES) ** slope))
              for u in range(1, UPDATES + 1) for s, final in enumerate(finals)]
     (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
     final = dict(task=task, variant=variant, num_racers=racers, seeds=len(finals),
@@ -82,3 +82,17 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     rows = [line for line in race.splitlines() if line.startswith("| ") and "variant" not in line]
     assert len(rows) == 1 and "3A-Sh-Decent-Comp" in rows[0] and "1500 ± 20" in rows[0]
     assert "1400 ± 30" in rows[0] and rows[0].endswith(" 0.93 |")  # only the cell that ran in its race
+
+
+def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
+    (tmp_path / "flat").mkdir()
+    cells.update([_cell(tmp_path / "flat", "MultiHopper", "3A-Sh-Decent", 3, 1000.0 + np.arange(SEEDS),
+                        slope=0.0)])  # a cell that had levelled off: every seed flat
+    text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()])
+    budget = text.split("## What the paper's budget would add")[1]
+    assert "7 of 8 finished cells were still rising" in budget
+    assert "levelled off: Hopper 3A-Sh-Decent (+0.0 %). So most verdicts are about early learning" in budget
+    rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in budget.splitlines() if line.startswith("| ")}
+    assert [c.strip() for c in rows["Hopper", "3A-Sh-Decent"].split("|")][-3:-1] == ["0 of 10", "-"]
+    ant = [c.strip() for c in rows["Ant", "3A-Sh-Decent-Comp"].split("|")]
+    assert ant[3:8] == ["4-4", "1125", "1500", "+33.3 %", "10 of 10"]  # linear: 3/4 of the final, then all

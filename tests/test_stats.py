@@ -106,3 +106,31 @@ def test_tuning_table_reads_each_candidates_cells(tmp_path):
     assert len(rows) == 2 and "the preset" in rows[0] and "3050 ± 50" in rows[0] and "3000, 3100" in rows[0]
     assert "gamma=0.99" in rows[1] and "2050" in rows[1]
     assert (tmp_path / "tuning.md").read_text().count("Hopper") == 2
+
+
+def _curves(folder, returns):
+    """A cell whose seed s evaluates to returns[s][u - 1] after update u."""
+    folder.mkdir()
+    lines = [json.dumps(dict(update=u + 1, seed=s, eval_return=float(r))) for s, curve in enumerate(returns)
+             for u, r in enumerate(curve)]
+    (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
+    return str(folder)
+
+
+def test_a_cells_trend_is_its_last_fifth_against_the_fifth_before(tmp_path):
+    rng = np.random.default_rng(0)
+    curves = np.cumsum(rng.normal(10, 5, (4, 10)), axis=1)  # 4 seeds, 10 evaluations, rising
+    t = stats.trend(_curves(tmp_path / "rising", curves))
+    before, after = curves[:, 6:8].mean(axis=1), curves[:, 8:].mean(axis=1)  # a fifth: 2 of 10
+    assert (t.first_update, t.last_update, t.seeds) == (9, 10, 4)
+    assert t.before == pytest.approx(before.mean()) and t.after == pytest.approx(after.mean())
+    assert t.relative == pytest.approx(after.mean() / before.mean() - 1)
+    assert t.rising == int(np.sum(after > before))
+    assert t.p_value == pytest.approx(sps.ttest_rel(after, before, alternative="greater").pvalue)
+    assert t.still_rising
+    flat = stats.trend(_curves(tmp_path / "flat", np.full((4, 10), 500.0)))
+    assert np.isnan(flat.p_value) and not flat.still_rising and flat.rising == 0 and flat.relative == 0
+    falling = stats.trend(_curves(tmp_path / "falling", curves[:, ::-1]))
+    assert falling.relative < 0 and falling.p_value > 0.5 and not falling.still_rising
+    with pytest.raises(ValueError, match="1 evaluation\\(s\\), too few to tell a trend"):
+        stats.trend(_curves(tmp_path / "short", curves[:, :1]))
