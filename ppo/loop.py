@@ -201,17 +201,12 @@ def _device_groups(trainer: Trainer, num_seeds: int, devices: tuple) -> DeviceGr
 
 
 def fit_seeds(
-    trainer: Trainer,
-    keys: jax.Array,
-    chunk: int = 10,
-    ckpt_dir: str | None = None,
-    on_chunk: Callable[[dict], None] | None = None,
-    progress: bool = True,
-    devices: tuple | None = None,
-    desc: str | None = None,
-    competition: str | None = None,
+    trainer: Trainer, keys: jax.Array, chunk: int = 10, ckpt_dir: str | None = None,
+    on_chunk: Callable[[dict], None] | None = None, progress: bool = True, devices: tuple | None = None,
+    desc: str | None = None, competition: str | None = None, until: int | None = None,
 ) -> tuple[TrainState, list[dict]]:
-    """Trains S = len(keys) seeds to `cfg.num_updates`, evaluating after every chunk of updates;
+    """Trains S = len(keys) seeds to `cfg.num_updates` (or to update `until`, the schedules still
+    spanning cfg.num_updates: a run's beginning), evaluating after every chunk of updates;
     resumes from the newest checkpoint in `ckpt_dir` (if any) and saves one after every chunk.
 
     A chunk's record: `update` (updates done), `metrics` {name: [S, k]}, `evaluation` {name: [S]},
@@ -221,16 +216,17 @@ def fit_seeds(
     is data: one env's trainers serve every mode with the same programs. Returns (state [S], records).
     """
     cfg = trainer.cfg
+    until = _last_update(cfg, until)
     programs = seed_programs(trainer, len(keys), devices)
     compiled_before = programs.compile_seconds
     competition = competition or trainer.env.competition
     state, done, eval_keys = _start(programs, keys, competition, ckpt_dir)
     meta = {"env": {**trainer.env.spec(), "competition": competition}, "seeds": len(keys)}
     records = []
-    with tqdm(total=cfg.num_updates, initial=done, unit="update", desc=desc, leave=desc is None,
+    with tqdm(total=until, initial=done, unit="update", desc=desc, leave=desc is None,
               disable=not progress) as bar:
-        while done < cfg.num_updates:
-            k = min(chunk, cfg.num_updates - done)
+        while done < until:
+            k = min(chunk, until - done)
             state, record = _chunk(programs, state, done, k, _fold_keys(eval_keys, done + k))
             done += k
             record["compile_seconds"] = programs.compile_seconds - compiled_before
@@ -241,6 +237,13 @@ def fit_seeds(
                 checkpoint.save(ckpt_dir, state, cfg, step=done, extra=meta)
             _advance(bar, k, record)
     return state, records
+
+
+def _last_update(cfg, until: int | None) -> int:
+    """The update a `fit_seeds` call trains to: `until`, checked, or the config's last."""
+    if until is not None and not 1 <= until <= cfg.num_updates:
+        raise ValueError(f"until={until}: must be in 1..{cfg.num_updates} (the config's updates)")
+    return cfg.num_updates if until is None else until
 
 
 # each evaluation's keys [S]: the seeds' evaluation keys folded with the update it follows

@@ -20,14 +20,16 @@ significantly better. Claims the paper shows only in figures have no effect to r
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 
 import numpy as np
 from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
-from sweeps import stats
+from sweeps import reproduce, stats
 from sweeps.grids import PAPER_TABLE_TASKS
+from sweeps.records import short_version
 from sweeps.report import paper_numbers, paper_setting, table_markdown
 from sweeps.variants import parse
 
@@ -169,7 +171,7 @@ def _settings(cells: Cells) -> str:
     cfg = finals[0]["config"]
     physics = {f["task"].removeprefix("Multi"): "{integrator} {solver} {iterations}/{ls_iterations}".format(**f["physics"])
                for f in finals if "physics" in f}
-    versions = sorted({f.get("platform", {}).get("code_version", "?")[:12] for f in finals})
+    versions = sorted({short_version(f.get("platform", {}).get("code_version", "?")) for f in finals})
     devices = sorted({f.get("platform", {}).get("devices", "?") for f in finals}, key=str)
     return (f"Every cell: the `cpu` preset (`ppo.config.CPU_1M`): {cfg['total_env_steps']:,} env steps, "
             f"{cfg['num_worlds']} worlds x {cfg['rollout_length']} steps per update, {cfg['num_minibatches']} "
@@ -178,7 +180,30 @@ def _settings(cells: Cells) -> str:
             f"{', '.join(map(str, devices))}; physics (integrator, solver, iterations / line search): "
             + ", ".join(f"{t} {p}" for t, p in physics.items())
             + f". Code versions: {', '.join(versions)}. The runs read back refuse other settings "
-            "(`sweeps/runner.check_settings`), so none of them mixes settings.")
+            "(`sweeps/runner.check_settings`), so none of them mixes settings. " + _reproduced(cells))
+
+
+def _reproduced(cells: Cells) -> str:
+    """What `python -m sweeps.reproduce` found: which cells the code of a later version retrained
+    the beginning of and matched, bit for bit (their `reproduce.json`)."""
+    found, missing = {}, []
+    for (task, variant), (_, folder) in sorted(cells.items(), key=_task_order):
+        name, path = f"{task.removeprefix('Multi')} {variant}", os.path.join(folder, reproduce.RESULT_FILE)
+        if os.path.exists(path):
+            with open(path) as f:
+                found[name] = json.load(f)
+        else:
+            missing.append(name)
+    if not found:
+        return "No cell has been retrained to check it (`python -m sweeps.reproduce CELL`)."
+    versions = sorted({short_version(r["code_version"]) for r in found.values()})
+    updates = sorted({r["updates"] for r in found.values()})
+    same = [name for name, r in found.items() if r["identical"]]
+    differ = [f"{name} ({', '.join(r['differs'])})" for name, r in found.items() if not r["identical"]]
+    return (f"Retrained by code version {', '.join(versions)} for their first {'/'.join(map(str, updates))} updates "
+            f"(`python -m sweeps.reproduce`), {len(same)} of {len(found)} cells matched their records bit for bit"
+            + (f"; differ: {'; '.join(differ)}" if differ else "")
+            + (f"; not retrained: {', '.join(missing)}" if missing else "") + ".")
 
 
 RACE_NOTE = (

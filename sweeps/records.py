@@ -7,6 +7,11 @@ import json
 import os
 
 
+def short_version(version: str) -> str:
+    """A code version as reports print it: 12 hex digits, and `+dirty` where the record has it."""
+    return version[:12] + ("+dirty" if version.endswith("+dirty") else "")
+
+
 def read_jsonl(path: str) -> list[dict]:
     with open(path) as f:
         return [json.loads(line) for line in f]

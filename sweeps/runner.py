@@ -99,7 +99,7 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
     final = finished_final(cell, folder)
     if final is not None:
         return final
-    _code_version()  # now, before any later commit: the final record names the code that ran
+    code_version()  # now, before any later commit: the final record names the code that ran
     _claim(cell, folder)
     ckpt_dir = os.path.join(folder, "ckpt")
     paths, records = _records_so_far(folder, ckpt_dir)
@@ -183,7 +183,7 @@ def _claim(cell: Cell, folder: str) -> None:
     if os.path.exists(path):
         check_settings(_read_json(path), cell, folder)
     elif jax.process_index() == 0:
-        settings = {"config": cell.cfg.to_record(), "code_version": _code_version(),
+        settings = {"config": cell.cfg.to_record(), "code_version": code_version(),
                     "env": {"backend": mjx_race.env.resolve_backend(cell.backend)},
                     "physics": cell.physics_record()}
         write_atomic(path, json.dumps(settings, indent=1))
@@ -279,7 +279,7 @@ def platform_record(devices: tuple, backend: str, call: str | None = None) -> di
     import mujoco
 
     return {
-        "code_version": _code_version(), "jax": jax.__version__, "mujoco": mujoco.__version__,
+        "code_version": code_version(), "jax": jax.__version__, "mujoco": mujoco.__version__,
         "mujoco_mjx": importlib.metadata.version("mujoco-mjx"), "physics_backend": backend,
         "physics_call": call,
         "platform": devices[0].platform, "device_kind": devices[0].device_kind,
@@ -288,7 +288,7 @@ def platform_record(devices: tuple, backend: str, call: str | None = None) -> di
 
 
 @functools.cache
-def _code_version(here: str = os.path.dirname(os.path.abspath(__file__))) -> str:
+def code_version(here: str = os.path.dirname(os.path.abspath(__file__))) -> str:
     """The git commit of this checkout (`+dirty` with uncommitted changes outside `results/`, whose
     records a running sweep keeps changing), or the package's; read once per process, when its
     first cell starts (the code it imported)."""

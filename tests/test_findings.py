@@ -96,3 +96,16 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     assert [c.strip() for c in rows["Hopper", "3A-Sh-Decent"].split("|")][-3:-1] == ["0 of 10", "-"]
     ant = [c.strip() for c in rows["Ant", "3A-Sh-Decent-Comp"].split("|")]
     assert ant[3:8] == ["4-4", "1125", "1500", "+33.3 %", "10 of 10"]  # linear: 3/4 of the final, then all
+
+
+def test_the_settings_say_which_cells_a_rerun_reproduced(cells):
+    from sweeps import reproduce
+
+    for key, record in ((("MultiAnt", "3A-Sh-Decent"), dict(identical=True, differs={})),
+                        (("MultiHopper", "3A-Sh-Decent"), dict(identical=False, differs={"value_loss": 3}))):
+        with open(f"{cells[key][1]}/{reproduce.RESULT_FILE}", "w") as f:
+            json.dump(dict(code_version="f00d" * 10 + "+dirty", ran="abc123", updates=20, seeds=SEEDS, **record), f)
+    text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()])
+    assert ("Retrained by code version f00df00df00d+dirty for their first 20 updates (`python -m "
+            "sweeps.reproduce`), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent "
+            "(value_loss); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,") in text

@@ -349,6 +349,38 @@ def test_race_eval_runs_each_policy_in_its_own_race(smoke):
 
 
 @SWEEP
+def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_path):
+    """`sweeps.reproduce`: this code retrains a smoke cell's first evaluation interval from its
+    recorded settings and matches its records bit for bit; a record changed by one ulp is found."""
+    import shutil
+
+    from sweeps import reproduce
+
+    folder, _ = smoke
+    cell = tmp_path / "MultiHopper__2A-Sh-Decent-Comp"
+    shutil.copytree(folder / cell.name, cell)
+    every = min(r["update"] for r in _jsonl(cell / "evals.jsonl"))
+    [result] = reproduce.main([str(cell)])
+    assert result["identical"] and result["updates"] == every and result["differs"] == {}
+    assert json.loads((cell / reproduce.RESULT_FILE).read_text()) == result
+    metrics = _jsonl(cell / "metrics.jsonl")
+    target = next(r for r in metrics if r["update"] == every and r["seed"] == 1)
+    target["value_loss"] = float(np.nextafter(target["value_loss"], np.inf))
+    (cell / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in metrics))
+    evals = [r for r in _jsonl(cell / "evals.jsonl") if r["update"] != every or r["seed"] != 0]
+    (cell / "evals.jsonl").write_text("".join(json.dumps(r) + "\n" for r in evals))  # seed 0's went missing
+    [changed] = reproduce.main([str(cell)])
+    assert not changed["identical"]
+    assert changed["differs"]["value_loss"] == every and changed["differs"]["eval_return"] == every
+    assert set(changed["differs"]) == {"value_loss"} | {k for k in _jsonl(folder / cell.name / "evals.jsonl")[0]
+                                                        if k.startswith("eval_")}
+    last = max(r["update"] for r in _jsonl(folder / cell.name / "evals.jsonl"))
+    assert reproduce.main([str(folder / cell.name), "--updates", str(last)])[0]["identical"]  # every chunk
+    with pytest.raises(SystemExit, match=f"--updates {last + 1}: the cell has {last} updates"):
+        reproduce.main([str(cell), "--updates", str(last + 1)])
+
+
+@SWEEP
 def test_plan_with_reuse_counts_the_copied_cells_done_and_their_speed(smoke, tmp_path):
     """`--plan --reuse DIR`: DIR's finished cells need no training, and their measured speed
     estimates the cells left (so `ablation --reuse results/table` has an ETA before its own
@@ -399,7 +431,7 @@ def test_code_version_is_dirty_for_code_changes_not_for_results(tmp_path):
     (repo / "results" / "evals.jsonl").write_text("{}\n")
     git("add", "-A")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c")
-    version = lambda: runner._code_version.__wrapped__(str(repo / "sweeps"))  # noqa: E731
+    version = lambda: runner.code_version.__wrapped__(str(repo / "sweeps"))  # noqa: E731
     assert not version().endswith("+dirty")
     (repo / "results" / "evals.jsonl").write_text("{}\n{}\n")
     assert not version().endswith("+dirty")

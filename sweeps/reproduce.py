@@ -1,0 +1,123 @@
+"""Does the code here reproduce a finished cell? `python -m sweeps.reproduce CELL [CELL ...]`.
+
+A campaign runs for days, and its cells are trained by the code of the day: `results/README.md`
+names several code versions. A cell's records are only comparable with the others' if the code
+that trained them computed the same thing. This retrains the cell's seeds from their keys, with the
+settings its `final.json` records (env and physics, PPO config, seeds, devices), up to its first
+evaluation (or `--updates K`, a multiple of it). It then compares every training metric and
+evaluation recorded up to there with the committed ones, bit for bit. It writes
+CELL/reproduce.json: the code version that reran it, the updates compared, and each field that
+differs, with the first update where it does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import jax
+import numpy as np
+
+import mjx_race
+import ppo
+from mjx_race.atomic import write_atomic
+from mjx_race.host_devices import request_host_devices
+from sweeps.cli import COMPILE_CACHE
+from sweeps.records import evaluations, read_jsonl, short_version
+from sweeps.runner import code_version
+from sweeps.variants import parse
+
+RESULT_FILE = "reproduce.json"
+SKIPPED = ("wall_s", "steps_per_second")  # the machine's speed, not the computation's
+KEYS = ("update", "seed")  # which record: a record missing counts as each of its values differing
+SEED_ROOT = 0  # the key of seed s is ppo.seed_keys(SEED_ROOT, S)[s], as `runner.run_cell` trains
+
+
+def _final(folder: str) -> dict:
+    with open(os.path.join(folder, "final.json")) as f:
+        return json.load(f)
+
+
+def rerun(folder: str, updates: int) -> tuple[list[dict], list[dict]]:
+    """(metrics, evaluations) of the cell's first `updates` updates, trained again here, as records
+    of the cell's files hold them (one per update or evaluation, and seed)."""
+    final = _final(folder)
+    env = mjx_race.from_spec({**final["env"], **final["physics"]})
+    trainer = ppo.make_train(env, ppo.PPOConfig.from_dict(final["config"]))
+    devices = jax.devices()
+    if len(devices) < final["platform"]["devices"]:
+        raise SystemExit(f"{folder} ran on {final['platform']['devices']} devices; JAX sees {len(devices)} here")
+    every = min(r["update"] for r in evaluations(folder))  # the cell's chunk
+    _, chunks = ppo.fit_seeds(trainer, ppo.seed_keys(SEED_ROOT, final["seeds"]), every, progress=False,
+                              devices=tuple(devices[: final["platform"]["devices"]]), until=updates,
+                              competition=parse(final["variant"]).competition)
+    metrics, evals = [], []
+    for chunk in chunks:
+        seeds, k = next(iter(chunk["metrics"].values())).shape
+        first = chunk["update"] - k + 1
+        metrics += [{"update": first + i, "seed": s, **{n: float(v[s, i]) for n, v in chunk["metrics"].items()}}
+                    for i in range(k) for s in range(seeds)]
+        evals += [{"update": chunk["update"], "seed": s, **{n: float(v[s]) for n, v in chunk["evaluation"].items()}}
+                  for s in range(seeds)]
+    return metrics, evals
+
+
+def differences(committed: list[dict], rerun_records: list[dict]) -> dict[str, int]:
+    """{field: first update where it differs} between the committed records and the rerun's, of
+    every (update, seed) the rerun has; a field the rerun lacks, or a record, counts as differing."""
+    have = {(r["update"], r["seed"]): r for r in committed}
+    found: dict[str, int] = {}
+    for r in sorted(rerun_records, key=lambda r: r["update"]):
+        old = have.get((r["update"], r["seed"]))
+        for name, value in r.items():
+            if name in SKIPPED or name in KEYS or name in found:
+                continue
+            if old is None or name not in old or not np.array_equal(np.float64(old[name]), np.float64(value),
+                                                                    equal_nan=True):
+                found[name] = r["update"]
+    return found
+
+
+def reproduce(folder: str, updates: int | None = None) -> dict:
+    """Reruns the cell's first `updates` (default: to its first evaluation), compares, and writes
+    folder/reproduce.json (its record is returned)."""
+    done = sorted({r["update"] for r in evaluations(folder)})
+    updates = updates or done[0]
+    if updates > done[-1]:
+        raise SystemExit(f"--updates {updates}: the cell has {done[-1]} updates")
+    if updates % done[0]:
+        raise SystemExit(f"--updates {updates}: must be a multiple of {done[0]}, the cell's evaluation interval")
+    metrics, evals = rerun(folder, updates)
+    differ = {**differences(read_jsonl(os.path.join(folder, "metrics.jsonl")), metrics),
+              **differences(evaluations(folder), evals)}
+    result = {"code_version": code_version(), "ran": _final(folder)["platform"]["code_version"],
+              "updates": updates, "seeds": _final(folder)["seeds"], "identical": not differ,
+              "differs": differ}
+    if jax.process_index() == 0:
+        write_atomic(os.path.join(folder, RESULT_FILE), json.dumps(result, indent=1))
+    return result
+
+
+def main(argv=None) -> list[dict]:
+    parser = argparse.ArgumentParser(prog="python -m sweeps.reproduce", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("cells", nargs="+", help="finished cell folders, e.g. results/table/MultiHopper__SA")
+    parser.add_argument("--updates", type=int, default=None,
+                        help="updates to rerun (a multiple of the cell's evaluation interval; default one)")
+    args = parser.parse_args(argv)
+    request_host_devices()  # as `python -m sweep` does: one CPU device per core (a no-op once JAX has started)
+    if not jax.config.jax_compilation_cache_dir:  # the sweep's compiled programs, where it has them
+        jax.config.update("jax_compilation_cache_dir", COMPILE_CACHE)
+    results = []
+    for folder in args.cells:
+        r = reproduce(folder, args.updates)
+        results.append(r)
+        verdict = "bit for bit" if r["identical"] else "NOT: " + ", ".join(f"{k} (update {u})" for k, u in r["differs"].items())
+        print(f"{folder}: trained by {short_version(r['ran'])}, rerun by {short_version(r['code_version'])} "
+              f"for {r['updates']} updates x {r['seeds']} seeds: reproduced {verdict}")
+    return results
+
+
+if __name__ == "__main__":
+    main()
