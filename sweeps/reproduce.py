@@ -111,6 +111,9 @@ def main(argv=None) -> list[dict]:
         jax.config.update("jax_compilation_cache_dir", COMPILE_CACHE)
     results = []
     for folder in args.cells:
+        if not os.path.exists(os.path.join(folder, "final.json")):
+            print(f"{folder}: not a finished cell (no final.json), skipped")
+            continue
         r = reproduce(folder, args.updates)
         results.append(r)
         verdict = "bit for bit" if r["identical"] else "NOT: " + ", ".join(f"{k} (update {u})" for k, u in r["differs"].items())

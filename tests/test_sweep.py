@@ -378,6 +378,7 @@ def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_pa
     assert reproduce.main([str(folder / cell.name), "--updates", str(last)])[0]["identical"]  # every chunk
     with pytest.raises(SystemExit, match=f"--updates {last + 1}: the cell has {last} updates"):
         reproduce.main([str(cell), "--updates", str(last + 1)])
+    assert reproduce.main([str(tmp_path)]) == []  # not a cell: skipped
 
 
 @SWEEP
