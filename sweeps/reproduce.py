@@ -25,13 +25,12 @@ from mjx_race.atomic import write_atomic
 from mjx_race.host_devices import request_host_devices
 from sweeps.cli import COMPILE_CACHE
 from sweeps.records import evaluations, read_jsonl, short_version
-from sweeps.runner import code_version
+from sweeps.runner import SEED_ROOT, code_version, update_records
 from sweeps.variants import parse
 
 RESULT_FILE = "reproduce.json"
 SKIPPED = ("wall_s", "steps_per_second")  # the machine's speed, not the computation's
 KEYS = ("update", "seed")  # which record: a record missing counts as each of its values differing
-SEED_ROOT = 0  # the key of seed s is ppo.seed_keys(SEED_ROOT, S)[s], as `runner.run_cell` trains
 
 
 def _final(folder: str) -> dict:
@@ -52,14 +51,9 @@ def rerun(folder: str, updates: int) -> tuple[list[dict], list[dict]]:
     _, chunks = ppo.fit_seeds(trainer, ppo.seed_keys(SEED_ROOT, final["seeds"]), every, progress=False,
                               devices=tuple(devices[: final["platform"]["devices"]]), until=updates,
                               competition=parse(final["variant"]).competition)
-    metrics, evals = [], []
-    for chunk in chunks:
-        seeds, k = next(iter(chunk["metrics"].values())).shape
-        first = chunk["update"] - k + 1
-        metrics += [{"update": first + i, "seed": s, **{n: float(v[s, i]) for n, v in chunk["metrics"].items()}}
-                    for i in range(k) for s in range(seeds)]
-        evals += [{"update": chunk["update"], "seed": s, **{n: float(v[s]) for n, v in chunk["evaluation"].items()}}
-                  for s in range(seeds)]
+    metrics = [r for chunk in chunks for r in update_records(chunk)]
+    evals = [{"update": chunk["update"], "seed": s, **{n: float(v[s]) for n, v in chunk["evaluation"].items()}}
+             for chunk in chunks for s in range(final["seeds"])]
     return metrics, evals
 
 
@@ -106,6 +100,7 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--updates", type=int, default=None,
                         help="updates to rerun (a multiple of the cell's evaluation interval; default one)")
     args = parser.parse_args(argv)
+    code_version()  # now: the record names the code this process imported, not a later commit's
     request_host_devices()  # as `python -m sweep` does: one CPU device per core (a no-op once JAX has started)
     if not jax.config.jax_compilation_cache_dir:  # the sweep's compiled programs, where it has them
         jax.config.update("jax_compilation_cache_dir", COMPILE_CACHE)

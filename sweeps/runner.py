@@ -32,6 +32,7 @@ from sweeps.variants import Variant
 
 
 GIT_TIMEOUT_S = 10
+SEED_ROOT = 0  # seed s of every cell trains from ppo.seed_keys(SEED_ROOT, S)[s]: cells share seeds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,7 +115,7 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
             for name in records:
                 records[name] = [r for r in records[name] if r["update"] <= resumed]
             wall0 = records["evals"][-1]["wall_s"] if records["evals"] else 0.0
-        records["metrics"] += _update_records(chunk)
+        records["metrics"] += update_records(chunk)
         records["evals"] += _eval_records(chunk, cell, wall0 + time.perf_counter() - start)
         compile_s.append(chunk["compile_seconds"])
         if jax.process_index() == 0:
@@ -122,7 +123,7 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
                 _write_records(path, records[name])
 
     trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg, cell.backend, cell.physics)
-    ppo.fit_seeds(trainer, ppo.seed_keys(0, cell.seeds), cell.chunk, ckpt_dir, on_chunk, progress,
+    ppo.fit_seeds(trainer, ppo.seed_keys(SEED_ROOT, cell.seeds), cell.chunk, ckpt_dir, on_chunk, progress,
                   devices, desc=cell.name, competition=cell.variant.competition)
     final = _final_record(cell, records, compile_s[-1] if compile_s else 0.0, trainer, devices)
     if jax.process_index() == 0:
@@ -224,7 +225,7 @@ def _resumed_from(chunk: dict) -> int:
     return chunk["update"] - next(iter(chunk["metrics"].values())).shape[1]
 
 
-def _update_records(chunk: dict) -> list[dict]:
+def update_records(chunk: dict) -> list[dict]:
     """One record per update of the chunk and seed."""
     metrics = chunk["metrics"]
     seeds, k = next(iter(metrics.values())).shape
