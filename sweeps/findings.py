@@ -183,6 +183,16 @@ def _settings(cells: Cells) -> str:
             "(`sweeps/runner.check_settings`), so none of them mixes settings. " + _reproduced(cells))
 
 
+def _difference(name: str, record: dict) -> str:
+    """A cell that did not reproduce: which code trained it, and where and by how much its records
+    first differ from the rerun's (`sweeps.reproduce.differences`)."""
+    first = min(d["update"] for d in record["differs"].values())
+    there = [d["relative"] for d in record["differs"].values() if d["update"] == first]
+    size = "a record missing" if None in there else f"relative differences up to {max(there):.1g}"
+    trained = record.get("trained_by", record.get("ran", "?"))
+    return f"{name}, trained by {short_version(trained)} (from update {first}: {size})"
+
+
 def _reproduced(cells: Cells) -> str:
     """What `python -m sweeps.reproduce` found: which cells the code of a later version retrained
     the beginning of and matched, bit for bit (their `reproduce.json`)."""
@@ -199,7 +209,7 @@ def _reproduced(cells: Cells) -> str:
     versions = sorted({short_version(r["code_version"]) for r in found.values()})
     updates = sorted({r["updates"] for r in found.values()})
     same = [name for name, r in found.items() if r["identical"]]
-    differ = [f"{name} ({', '.join(r['differs'])})" for name, r in found.items() if not r["identical"]]
+    differ = [_difference(name, r) for name, r in found.items() if not r["identical"]]
     return (f"Retrained by code version {', '.join(versions)} for their first {'/'.join(map(str, updates))} updates "
             f"(`python -m sweeps.reproduce`), {len(same)} of {len(found)} cells matched their records bit for bit"
             + (f"; differ: {'; '.join(differ)}" if differ else "")

@@ -29,13 +29,24 @@ from sweeps.runner import SEED_ROOT, code_version, update_records
 from sweeps.variants import parse
 
 RESULT_FILE = "reproduce.json"
-SKIPPED = ("wall_s", "steps_per_second")  # the machine's speed, not the computation's
+SKIPPED = ("wall_s", "steps_per_second", "code_version")  # the machine's speed, and the code's name
 KEYS = ("update", "seed")  # which record: a record missing counts as each of its values differing
 
 
 def _final(folder: str) -> dict:
     with open(os.path.join(folder, "final.json")) as f:
         return json.load(f)
+
+
+def trained_by(folder: str, updates: int) -> str:
+    """The code version that trained the cell's first `updates`: its evaluation records there say
+    (records since they name it), else the one that started the cell (`settings.json`; a cell
+    resumed by later code names the finishing one in final.json)."""
+    named = {r["code_version"] for r in evaluations(folder) if r["update"] <= updates and "code_version" in r}
+    if named:
+        return ", ".join(sorted(named))
+    with open(os.path.join(folder, "settings.json")) as f:
+        return json.load(f)["code_version"]
 
 
 def rerun(folder: str, updates: int) -> tuple[list[dict], list[dict]]:
@@ -57,19 +68,34 @@ def rerun(folder: str, updates: int) -> tuple[list[dict], list[dict]]:
     return metrics, evals
 
 
-def differences(committed: list[dict], rerun_records: list[dict]) -> dict[str, int]:
-    """{field: first update where it differs} between the committed records and the rerun's, of
-    every (update, seed) the rerun has; a field the rerun lacks, or a record, counts as differing."""
+def _relative(old, new) -> float | None:
+    """|old - new| / max(|old|, |new|) (0 where equal, NaNs included); None for a missing value."""
+    if old is None:
+        return None
+    a, b = np.float64(old), np.float64(new)
+    if np.array_equal(a, b, equal_nan=True):
+        return 0.0
+    scale = max(abs(a), abs(b))
+    return float(abs(a - b) / scale) if np.isfinite(scale) and scale > 0 else float("inf")
+
+
+def differences(committed: list[dict], rerun_records: list[dict]) -> dict[str, dict]:
+    """{field: {"update": the first where it differs, "relative": the largest relative difference
+    over seeds there (None: a record or field missing)}} between the committed records and the
+    rerun's, of every (update, seed) the rerun has. The first difference tells float rounding
+    (about 1e-7 in float32) from a change of what is computed; later ones grow by chaos."""
     have = {(r["update"], r["seed"]): r for r in committed}
-    found: dict[str, int] = {}
+    found: dict[str, dict] = {}
     for r in sorted(rerun_records, key=lambda r: r["update"]):
-        old = have.get((r["update"], r["seed"]))
+        old = have.get((r["update"], r["seed"]), {})
         for name, value in r.items():
-            if name in SKIPPED or name in KEYS or name in found:
+            if name in SKIPPED or name in KEYS or found.get(name, {"update": r["update"]})["update"] != r["update"]:
                 continue
-            if old is None or name not in old or not np.array_equal(np.float64(old[name]), np.float64(value),
-                                                                    equal_nan=True):
-                found[name] = r["update"]
+            rel = _relative(old.get(name), value)
+            if rel != 0.0:
+                first = found.setdefault(name, {"update": r["update"], "relative": rel})
+                if first["relative"] is not None:
+                    first["relative"] = None if rel is None else max(first["relative"], rel)
     return found
 
 
@@ -85,7 +111,8 @@ def reproduce(folder: str, updates: int | None = None) -> dict:
     metrics, evals = rerun(folder, updates)
     differ = {**differences(read_jsonl(os.path.join(folder, "metrics.jsonl")), metrics),
               **differences(evaluations(folder), evals)}
-    result = {"code_version": code_version(), "ran": _final(folder)["platform"]["code_version"],
+    result = {"code_version": code_version(), "trained_by": trained_by(folder, updates),
+              "finished_by": _final(folder)["platform"]["code_version"],
               "updates": updates, "seeds": _final(folder)["seeds"], "identical": not differ,
               "differs": differ}
     if jax.process_index() == 0:
@@ -111,8 +138,10 @@ def main(argv=None) -> list[dict]:
             continue
         r = reproduce(folder, args.updates)
         results.append(r)
-        verdict = "bit for bit" if r["identical"] else "NOT: " + ", ".join(f"{k} (update {u})" for k, u in r["differs"].items())
-        print(f"{folder}: trained by {short_version(r['ran'])}, rerun by {short_version(r['code_version'])} "
+        verdict = "bit for bit" if r["identical"] else "NOT: " + ", ".join(
+            f"{k} (update {d['update']}, " + ("missing" if d["relative"] is None else f"relative {d['relative']:.1e}") + ")"
+            for k, d in r["differs"].items())
+        print(f"{folder}: trained by {short_version(r['trained_by'])}, rerun by {short_version(r['code_version'])} "
               f"for {r['updates']} updates x {r['seeds']} seeds: reproduced {verdict}")
     return results
 

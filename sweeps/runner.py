@@ -241,7 +241,7 @@ def _eval_records(chunk: dict, cell: Cell, wall: float) -> list[dict]:
     for s in range(cell.seeds):
         rec = {"update": u, "seed": s, **cell.cfg.samples_after(u, cell.variant.num_racers)}
         rec.update({n: float(v[s]) for n, v in chunk["evaluation"].items()})
-        rec.update(wall_s=wall, steps_per_second=chunk["steps_per_second"])
+        rec.update(wall_s=wall, steps_per_second=chunk["steps_per_second"], code_version=code_version())
         out.append(rec)
     return out
 

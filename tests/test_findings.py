@@ -102,10 +102,10 @@ def test_the_settings_say_which_cells_a_rerun_reproduced(cells):
     from sweeps import reproduce
 
     for key, record in ((("MultiAnt", "3A-Sh-Decent"), dict(identical=True, differs={})),
-                        (("MultiHopper", "3A-Sh-Decent"), dict(identical=False, differs={"value_loss": 3}))):
+                        (("MultiHopper", "3A-Sh-Decent"), dict(identical=False, differs={"value_loss": {"update": 3, "relative": 2e-7}}))):
         with open(f"{cells[key][1]}/{reproduce.RESULT_FILE}", "w") as f:
-            json.dump(dict(code_version="f00d" * 10 + "+dirty", ran="abc123", updates=20, seeds=SEEDS, **record), f)
+            json.dump(dict(code_version="f00d" * 10 + "+dirty", trained_by="abc123", finished_by="abc123", updates=20, seeds=SEEDS, **record), f)
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()])
     assert ("Retrained by code version f00df00df00d+dirty for their first 20 updates (`python -m "
-            "sweeps.reproduce`), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent "
-            "(value_loss); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,") in text
+            "sweeps.reproduce`), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
+            "trained by abc123 (from update 3: relative differences up to 2e-07); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,") in text

@@ -362,6 +362,7 @@ def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_pa
     every = min(r["update"] for r in _jsonl(cell / "evals.jsonl"))
     [result] = reproduce.main([str(cell)])
     assert result["identical"] and result["updates"] == every and result["differs"] == {}
+    assert result["trained_by"] == result["code_version"] == result["finished_by"]  # the records name it
     assert json.loads((cell / reproduce.RESULT_FILE).read_text()) == result
     metrics = _jsonl(cell / "metrics.jsonl")
     target = next(r for r in metrics if r["update"] == every and r["seed"] == 1)
@@ -371,7 +372,9 @@ def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_pa
     (cell / "evals.jsonl").write_text("".join(json.dumps(r) + "\n" for r in evals))  # seed 0's went missing
     [changed] = reproduce.main([str(cell)])
     assert not changed["identical"]
-    assert changed["differs"]["value_loss"] == every and changed["differs"]["eval_return"] == every
+    ulp = changed["differs"]["value_loss"]
+    assert ulp["update"] == every and 0 < ulp["relative"] < 1e-15  # one float64 ulp
+    assert changed["differs"]["eval_return"] == {"update": every, "relative": None}  # missing
     assert set(changed["differs"]) == {"value_loss"} | {k for k in _jsonl(folder / cell.name / "evals.jsonl")[0]
                                                         if k.startswith("eval_")}
     last = max(r["update"] for r in _jsonl(folder / cell.name / "evals.jsonl"))
