@@ -183,14 +183,28 @@ def _settings(cells: Cells) -> str:
             "(`sweeps/runner.check_settings`), so none of them mixes settings. " + _reproduced(cells))
 
 
+ROUNDING_NOTE = (
+    "Records that first differ in an update's learning, its rollout equal, and there by about "
+    "float32's rounding (1e-7) in smooth metrics (value loss, entropy) but more in those of "
+    "thresholds and cancellations (clip fraction, KL, policy loss), look like a learner program "
+    "that rounds otherwise (the same sums in another order; the code change that did it is not "
+    "isolated), not another computation: the settings are the same (`check_settings`), and from "
+    "there the runs part, as two runs a rounding apart do.")
+
+
 def _difference(name: str, record: dict) -> str:
     """A cell that did not reproduce: which code trained it, and where and by how much its records
     first differ from the rerun's (`sweeps.reproduce.differences`)."""
     first = min(d["update"] for d in record["differs"].values())
-    there = [d["relative"] for d in record["differs"].values() if d["update"] == first]
-    size = "a record missing" if None in there else f"relative differences up to {max(there):.1g}"
+    there = {k: d["relative"] for k, d in record["differs"].items() if d["update"] == first}
+    if None in there.values():
+        size = "a record missing"
+    else:
+        low, high = min(there, key=there.get), max(there, key=there.get)
+        size = f"relative differences from {there[low]:.1g} ({low}) to {there[high]:.1g} ({high})"
+    where = "in its learning only, its rollout equal" if set(there) <= set(reproduce.LEARNING) else "in its rollout"
     trained = record.get("trained_by", record.get("ran", "?"))
-    return f"{name}, trained by {short_version(trained)} (from update {first}: {size})"
+    return f"{name}, trained by {short_version(trained)} (from update {first}, {where}: {size})"
 
 
 def _reproduced(cells: Cells) -> str:
@@ -213,7 +227,8 @@ def _reproduced(cells: Cells) -> str:
     return (f"Retrained by code version {', '.join(versions)} for their first {'/'.join(map(str, updates))} updates "
             f"(`python -m sweeps.reproduce`), {len(same)} of {len(found)} cells matched their records bit for bit"
             + (f"; differ: {'; '.join(differ)}" if differ else "")
-            + (f"; not retrained: {', '.join(missing)}" if missing else "") + ".")
+            + (f"; not retrained: {', '.join(missing)}" if missing else "") + "."
+            + (" " + ROUNDING_NOTE if any("its rollout equal" in d for d in differ) else ""))
 
 
 RACE_NOTE = (

@@ -30,6 +30,9 @@ from sweeps.variants import parse
 
 RESULT_FILE = "reproduce.json"
 SKIPPED = ("wall_s", "steps_per_second", "code_version")  # the machine's speed, and the code's name
+LEARNING = ("approx_kl", "clip_fraction", "entropy", "policy_loss", "value_loss")
+"""The metrics of an update's epochs (`ppo.train`'s loss info); the others describe its rollout,
+or the evaluation after it."""
 KEYS = ("update", "seed")  # which record: a record missing counts as each of its values differing
 
 

@@ -108,4 +108,6 @@ def test_the_settings_say_which_cells_a_rerun_reproduced(cells):
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()])
     assert ("Retrained by code version f00df00df00d+dirty for their first 20 updates (`python -m "
             "sweeps.reproduce`), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
-            "trained by abc123 (from update 3: relative differences up to 2e-07); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,") in text
+            "trained by abc123 (from update 3, in its learning only, its rollout equal: relative differences from "
+            "2e-07 (value_loss) to 2e-07 (value_loss)); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,") in text
+    assert findings.ROUNDING_NOTE in text
