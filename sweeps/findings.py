@@ -186,10 +186,11 @@ def _settings(cells: Cells) -> str:
 ROUNDING_NOTE = (
     "Records that first differ in an update's learning, its rollout equal, and there by about "
     "float32's rounding (1e-7) in smooth metrics (value loss, entropy) but more in those of "
-    "thresholds and cancellations (clip fraction, KL, policy loss), look like a learner program "
-    "that rounds otherwise (the same sums in another order; the code change that did it is not "
-    "isolated), not another computation: the settings are the same (`check_settings`), and from "
-    "there the runs part, as two runs a rounding apart do.")
+    "thresholds and cancellations (clip fraction, KL, policy loss), come from a learner program "
+    "that rounds otherwise, not from another computation: the settings are the same "
+    "(`check_settings`), and from there the runs part, as two runs a rounding apart do. On "
+    "HalfCheetah SA this was bisected to `ppo.DeviceGroups` (the top README, \"Does the code here "
+    "still compute what trained a cell?\").")
 
 
 def _difference(name: str, record: dict) -> str:
