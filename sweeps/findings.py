@@ -180,7 +180,7 @@ def _settings(cells: Cells) -> str:
             f"{', '.join(map(str, devices))}; physics (integrator, solver, iterations / line search): "
             + ", ".join(f"{t} {p}" for t, p in physics.items())
             + f". Code versions: {', '.join(versions)}. The runs read back refuse other settings "
-            "(`sweeps/runner.check_settings`), so none of them mixes settings. " + _reproduced(cells))
+            "(`sweeps/runner.check_settings`), so none of them mixes settings.")
 
 
 ROUNDING_NOTE = (
@@ -309,6 +309,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict]) -> str
         f"Written by `python -m sweep table` and `python -m sweep ablation` from the records under "
         f"`results/` (`sweeps/findings.py`). Cells done: {progress}.",
         _settings(cells) if cells else "No cell has finished yet.",
+        *([_reproduced(cells)] if cells else []),
         "## The claims, tested",
         (__doc__.split("\n\n", 1)[1].strip()),
         f"Verdicts so far: {counts['supported']} supported, {counts['not supported']} not supported, "
