@@ -177,13 +177,16 @@ def _read_json(path: str) -> dict:
 
 
 def _claim(cell: Cell, folder: str) -> None:
-    """Records the cell's settings in `settings.json` on a fresh start; a resume checks them, so a
-    checkpoint never continues under other settings."""
+    """Records the cell's settings in `settings.json` on a fresh start (and on a start again from
+    update 0, with no checkpoint: this code trains it all); a resume checks them, so a checkpoint
+    never continues under other settings."""
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, "settings.json")
     if os.path.exists(path):
         check_settings(_read_json(path), cell, folder)
-    elif jax.process_index() == 0:
+        if checkpoint.latest(os.path.join(folder, "ckpt")):
+            return
+    if jax.process_index() == 0:
         settings = {"config": cell.cfg.to_record(), "code_version": code_version(),
                     "env": {"backend": mjx_race.env.resolve_backend(cell.backend)},
                     "physics": cell.physics_record()}

@@ -204,6 +204,7 @@ def test_a_finished_cell_is_not_read_back_for_another_backend(smoke):
 def test_a_cell_is_not_read_back_or_resumed_under_other_settings(smoke, tmp_path):
     import shutil
 
+    from sweeps import runner
     from sweeps.runner import run_cell
 
     folder, _ = smoke
@@ -223,6 +224,14 @@ def test_a_cell_is_not_read_back_or_resumed_under_other_settings(smoke, tmp_path
     (started / "final.json").unlink()
     with pytest.raises(ValueError, match=other):
         run_cell(cell, str(started), progress=False)
+    again = tmp_path / "again" / same.name  # begun before, no checkpoint left: trained anew, by this code
+    shutil.copytree(folder / same.name, again)
+    (again / "final.json").unlink()
+    shutil.rmtree(again / "ckpt")
+    settings = json.loads((again / "settings.json").read_text())
+    (again / "settings.json").write_text(json.dumps({**settings, "code_version": "0" * 40}))
+    run_cell(same, str(again), progress=False)
+    assert json.loads((again / "settings.json").read_text())["code_version"] == runner.code_version()
 
 
 @SWEEP
