@@ -22,7 +22,7 @@ import numpy as np
 
 from mjx_race.atomic import write_atomic
 from ppo.evaluate import evaluate
-from sweeps.records import cached, final_evaluations, final_policies
+from sweeps.records import cached, final_evaluations, final_policies, final_record
 
 RESULT_FILE = "race_eval.json"
 RACE_EVAL_KEY = 0
@@ -61,8 +61,7 @@ def evaluate_cell(folder: str) -> dict | None:
 
 
 def _racers(folder: str) -> int:
-    with open(os.path.join(folder, "final.json")) as f:
-        return int(json.load(f)["num_racers"])
+    return int(final_record(folder)["num_racers"])
 
 
 def main(argv=None) -> list[dict | None]:

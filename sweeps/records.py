@@ -17,6 +17,12 @@ def read_jsonl(path: str) -> list[dict]:
         return [json.loads(line) for line in f]
 
 
+def final_record(folder: str) -> dict:
+    """A finished cell's `final.json`."""
+    with open(os.path.join(folder, "final.json")) as f:
+        return json.load(f)
+
+
 def evaluations(folder: str) -> list[dict]:
     """Every evaluation record of a cell (`evals.jsonl`: one per evaluation and seed)."""
     return read_jsonl(os.path.join(folder, "evals.jsonl"))

@@ -23,8 +23,8 @@ import mjx_race
 import ppo
 from mjx_race.atomic import write_atomic
 from mjx_race.host_devices import request_host_devices
-from sweeps.cli import COMPILE_CACHE
-from sweeps.records import evaluations, read_jsonl, short_version
+from sweeps.cli import use_compile_cache
+from sweeps.records import evaluations, final_record, read_jsonl, short_version
 from sweeps.runner import SEED_ROOT, code_version, update_records
 from sweeps.variants import parse
 
@@ -36,32 +36,27 @@ or the evaluation after it."""
 KEYS = ("update", "seed")  # which record: a record missing counts as each of its values differing
 
 
-def _final(folder: str) -> dict:
-    with open(os.path.join(folder, "final.json")) as f:
-        return json.load(f)
-
-
-def trained_by(folder: str, updates: int) -> str:
-    """The code version that trained the cell's first `updates`: its evaluation records there say
-    (records since they name it), else the one that started the cell (`settings.json`; a cell
-    resumed by later code names the finishing one in final.json)."""
-    named = {r["code_version"] for r in evaluations(folder) if r["update"] <= updates and "code_version" in r}
+def trained_by(folder: str, evals: list[dict], updates: int) -> str:
+    """The code version that trained the cell's first `updates`: its evaluation records `evals`
+    there say (records since they name it), else the one that started the cell (`settings.json`;
+    a cell resumed by later code names the finishing one in final.json)."""
+    named = {r["code_version"] for r in evals if r["update"] <= updates and "code_version" in r}
     if named:
         return ", ".join(sorted(named))
     with open(os.path.join(folder, "settings.json")) as f:
         return json.load(f)["code_version"]
 
 
-def rerun(folder: str, updates: int) -> tuple[list[dict], list[dict]]:
-    """(metrics, evaluations) of the cell's first `updates` updates, trained again here, as records
-    of the cell's files hold them (one per update or evaluation, and seed)."""
-    final = _final(folder)
+def rerun(final: dict, every: int, updates: int) -> tuple[list[dict], list[dict]]:
+    """(metrics, evaluations) of the first `updates` updates of the cell that `final` (its
+    final.json) records, evaluated every `every` as it was, trained again here, as records of the
+    cell's files hold them (one per update or evaluation, and seed)."""
     env = mjx_race.from_spec({**final["env"], **final["physics"]})
     trainer = ppo.make_train(env, ppo.PPOConfig.from_dict(final["config"]))
     devices = jax.devices()
     if len(devices) < final["platform"]["devices"]:
-        raise SystemExit(f"{folder} ran on {final['platform']['devices']} devices; JAX sees {len(devices)} here")
-    every = min(r["update"] for r in evaluations(folder))  # the cell's chunk
+        raise SystemExit(f"{final['task']}__{final['variant']} ran on {final['platform']['devices']} devices; "
+                         f"JAX sees {len(devices)} here")
     _, chunks = ppo.fit_seeds(trainer, ppo.seed_keys(SEED_ROOT, final["seeds"]), every, progress=False,
                               devices=tuple(devices[: final["platform"]["devices"]]), until=updates,
                               competition=parse(final["variant"]).competition)
@@ -105,18 +100,19 @@ def differences(committed: list[dict], rerun_records: list[dict]) -> dict[str, d
 def reproduce(folder: str, updates: int | None = None) -> dict:
     """Reruns the cell's first `updates` (default: to its first evaluation), compares, and writes
     folder/reproduce.json (its record is returned)."""
-    done = sorted({r["update"] for r in evaluations(folder)})
+    final, evals = final_record(folder), evaluations(folder)
+    done = sorted({r["update"] for r in evals})  # its first: the cell's evaluation interval
     updates = updates or done[0]
     if updates > done[-1]:
         raise SystemExit(f"--updates {updates}: the cell has {done[-1]} updates")
     if updates % done[0]:
         raise SystemExit(f"--updates {updates}: must be a multiple of {done[0]}, the cell's evaluation interval")
-    metrics, evals = rerun(folder, updates)
+    metrics, rerun_evals = rerun(final, done[0], updates)
     differ = {**differences(read_jsonl(os.path.join(folder, "metrics.jsonl")), metrics),
-              **differences(evaluations(folder), evals)}
-    result = {"code_version": code_version(), "trained_by": trained_by(folder, updates),
-              "finished_by": _final(folder)["platform"]["code_version"],
-              "updates": updates, "seeds": _final(folder)["seeds"], "identical": not differ,
+              **differences(evals, rerun_evals)}
+    result = {"code_version": code_version(), "trained_by": trained_by(folder, evals, updates),
+              "finished_by": final["platform"]["code_version"],
+              "updates": updates, "seeds": final["seeds"], "identical": not differ,
               "differs": differ}
     if jax.process_index() == 0:
         write_atomic(os.path.join(folder, RESULT_FILE), json.dumps(result, indent=1))
@@ -132,8 +128,7 @@ def main(argv=None) -> list[dict]:
     args = parser.parse_args(argv)
     code_version()  # now: the record names the code this process imported, not a later commit's
     request_host_devices()  # as `python -m sweep` does: one CPU device per core (a no-op once JAX has started)
-    if not jax.config.jax_compilation_cache_dir:  # the sweep's compiled programs, where it has them
-        jax.config.update("jax_compilation_cache_dir", COMPILE_CACHE)
+    use_compile_cache()  # the sweep's compiled programs, where it has them
     results = []
     for folder in args.cells:
         if not os.path.exists(os.path.join(folder, "final.json")):
