@@ -192,12 +192,17 @@ def _reuse(cells: list, source: str, out: str, show: bool) -> None:
         print(f"reused from {source}: {', '.join(copied)}")
 
 
+def use_compile_cache() -> None:
+    """The sweeps' persistent compilation cache, COMPILE_CACHE (JAX_COMPILATION_CACHE_DIR wins where set)."""
+    if not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", COMPILE_CACHE)
+
+
 def _setup(args) -> tuple:
     """Multi-host start, the persistent compilation cache, and the devices to shard over."""
     if args.distributed:
         _initialize_distributed(args.coordinator, args.num_processes, args.process_id)
-    if not jax.config.jax_compilation_cache_dir:  # JAX_COMPILATION_CACHE_DIR wins where set
-        jax.config.update("jax_compilation_cache_dir", COMPILE_CACHE)
+    use_compile_cache()
     devices = jax.devices()
     if args.devices is not None and not 1 <= args.devices <= len(devices):
         raise SystemExit(f"--devices must be in 1..{len(devices)} (the devices JAX sees), got {args.devices}")
