@@ -193,19 +193,29 @@ ROUNDING_NOTE = (
     "still compute what trained a cell?\").")
 
 
+def _first_difference(record: dict) -> tuple[int, dict]:
+    """(the first update where a `reproduce.json` record's fields differ, {field: relative
+    difference there}) (`sweeps.reproduce.differences`)."""
+    first = min(d["update"] for d in record["differs"].values())
+    return first, {k: d["relative"] for k, d in record["differs"].items() if d["update"] == first}
+
+
+def _learning_only(record: dict) -> bool:
+    """Whether the record's first difference is in its update's learning alone."""
+    return set(_first_difference(record)[1]) <= set(reproduce.LEARNING)
+
+
 def _difference(name: str, record: dict) -> str:
     """A cell that did not reproduce: which code trained it, and where and by how much its records
-    first differ from the rerun's (`sweeps.reproduce.differences`)."""
-    first = min(d["update"] for d in record["differs"].values())
-    there = {k: d["relative"] for k, d in record["differs"].items() if d["update"] == first}
+    first differ from the rerun's."""
+    first, there = _first_difference(record)
     if None in there.values():
         size = "a record missing"
     else:
         low, high = min(there, key=there.get), max(there, key=there.get)
         size = f"relative differences from {there[low]:.1g} ({low}) to {there[high]:.1g} ({high})"
-    where = "in its learning only, its rollout equal" if set(there) <= set(reproduce.LEARNING) else "in its rollout"
-    trained = record.get("trained_by", record.get("ran", "?"))
-    return f"{name}, trained by {short_version(trained)} (from update {first}, {where}: {size})"
+    where = "in its learning only, its rollout equal" if _learning_only(record) else "in its rollout"
+    return f"{name}, trained by {short_version(record['trained_by'])} (from update {first}, {where}: {size})"
 
 
 def _reproduced(cells: Cells) -> str:
@@ -224,12 +234,13 @@ def _reproduced(cells: Cells) -> str:
     versions = sorted({short_version(r["code_version"]) for r in found.values()})
     updates = sorted({r["updates"] for r in found.values()})
     same = [name for name, r in found.items() if r["identical"]]
-    differ = [_difference(name, r) for name, r in found.items() if not r["identical"]]
+    differing = {name: r for name, r in found.items() if not r["identical"]}
+    differ = [_difference(name, r) for name, r in differing.items()]
     return (f"Retrained by code version {', '.join(versions)} for their first {'/'.join(map(str, updates))} updates "
             f"(`python -m sweeps.reproduce`), {len(same)} of {len(found)} cells matched their records bit for bit"
             + (f"; differ: {'; '.join(differ)}" if differ else "")
             + (f"; not retrained: {', '.join(missing)}" if missing else "") + "."
-            + (" " + ROUNDING_NOTE if any("its rollout equal" in d for d in differ) else ""))
+            + (" " + ROUNDING_NOTE if any(map(_learning_only, differing.values())) else ""))
 
 
 RACE_NOTE = (
