@@ -30,7 +30,7 @@ from mjx_race.atomic import write_atomic
 from sweeps import reproduce, stats
 from sweeps.grids import PAPER_TABLE_TASKS
 from sweeps.records import short_version
-from sweeps.report import paper_numbers, paper_setting, table_markdown
+from sweeps.report import X_AXES, curve_path, paper_numbers, paper_setting, table_markdown
 from sweeps.variants import parse
 
 ALPHA = stats.ALPHA
@@ -252,11 +252,15 @@ RACE_NOTE = (
     "on solo returns as the paper's, understate what the policy does in the race.")
 
 
+def _task_key(key: tuple[str, str]) -> int:
+    """Sort key of a (task, variant): by task in the paper's order (the sort is stable: each
+    task's cells stay in run order)."""
+    return PAPER_TABLE_TASKS.index(key[0]) if key[0] in PAPER_TABLE_TASKS else len(PAPER_TABLE_TASKS)
+
+
 def _task_order(item) -> int:
-    """Sort key of a Cells item: by task in the paper's order (the sort is stable: each task's
-    cells stay in run order)."""
-    task = item[0][0]
-    return PAPER_TABLE_TASKS.index(task) if task in PAPER_TABLE_TASKS else len(PAPER_TABLE_TASKS)
+    """Sort key of a Cells item, by `_task_key`."""
+    return _task_key(item[0])
 
 
 def _race_table(cells: Cells) -> str:
@@ -269,6 +273,46 @@ def _race_table(cells: Cells) -> str:
         return "No cell of several racers has finished yet."
     return tabulate(rows, ["task", "variant", "alone (the paper's evaluation)", "in its own race", "race / alone"],
                     tablefmt="github", disable_numparse=True, colalign=("left", "left", "right", "right", "right"))
+
+
+IQM_NOTE = (
+    "Each seed's final return divided by its task's SA mean, pooled over the tasks that have both "
+    "cells, and the interquartile mean (IQM) of those scores with a 95 % stratified-bootstrap CI "
+    "(rliable's method, `sweeps.stats.iqm_over_tasks`). 1 is SA's level; a variant's row is "
+    "comparable with another's where both cover the same tasks.")
+
+
+def _iqm_table(cells: Cells) -> str:
+    iqm = stats.iqm_over_tasks(cells)
+    if not iqm:
+        return "No variant has finished beside SA on a task yet."
+    sa_tasks = [t for t, v in cells if v == "SA"]
+    rows = [[variant, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]",
+             ", ".join(t.removeprefix("Multi") for t, v in sorted(cells, key=_task_key) if v == variant and t in sa_tasks)]
+            for variant, (m, lo, hi) in iqm.items()]
+    return tabulate(rows, ["variant", "IQM (score 1: SA)", f"{stats.CONFIDENCE:.0%} CI", "tasks"], tablefmt="github",
+                    disable_numparse=True)
+
+
+CURVES_NOTE = (
+    "Evaluation return alone, mean over seeds (shaded: ± std), one line per variant, against env "
+    "steps (the paper's axis: what each cell's verdict compares) and against robot samples (the "
+    "data a shared policy learned from: N per env step). Drawn by each grid's report.")
+
+
+def _curves_table(cells: Cells, root: str) -> str:
+    """Each grid's curve PNGs under `root`, a row per task: links relative to results/README.md."""
+    rows = []
+    for grid_dir in dict.fromkeys(os.path.dirname(d) for _, d in cells.values()):
+        for task in dict.fromkeys(t for (t, _), (_, d) in sorted(cells.items(), key=_task_order)
+                                  if os.path.dirname(d) == grid_dir):
+            paths = [curve_path(grid_dir, task, x) for x in X_AXES]
+            if all(map(os.path.exists, paths)):
+                links = [f"![{os.path.basename(p)}]({os.path.relpath(p, root)})" for p in paths]
+                rows.append([f"{task.removeprefix('Multi')} (`{os.path.basename(grid_dir)}`)", *links])
+    if not rows:
+        return "No grid's report has drawn curves yet."
+    return tabulate(rows, ["task (grid)", *(f"against {label}" for label in X_AXES.values())], tablefmt="github")
 
 
 PAPER_BUDGET_NOTE = (
@@ -309,8 +353,8 @@ def _trend_section(cells: Cells) -> str:
     return "\n\n".join([PAPER_BUDGET_NOTE, sentence, table])
 
 
-def findings_markdown(cells: Cells, done: dict, table_finals: list[dict]) -> str:
-    """The whole of results/README.md; `done`: {grid: (cells done, cells in all)}."""
+def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: str) -> str:
+    """The whole of results/README.md, which lies in `root`; `done`: {grid: (cells done, cells in all)}."""
     found = tests(cells)
     progress = ", ".join(f"`{g}` {d} of {n}" for g, (d, n) in done.items())
     counts = {v: sum(t.verdict == v for t in found) for v in ("supported", "not supported", "inconclusive")}
@@ -331,9 +375,10 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict]) -> str
         parts += ["Still to run:", "\n".join(missing)]
     parts += ["## The table beside the paper's",
               "Returns alone, with the real-Gymnasium ratio (the share of the return the same policy "
-              "keeps in Gymnasium's own v5 env); `table/report.md` has the curves against env steps and "
-              "robot samples and the per-grid statistics.",
+              "keeps in Gymnasium's own v5 env); `table/report.md` has the per-grid statistics.",
               table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
+              "## Across tasks", IQM_NOTE, _iqm_table(cells),
+              "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
               "## Alone and in the race", RACE_NOTE, _race_table(cells),
               "## What the paper's budget would add", _trend_section(cells)]
     return "\n\n".join(parts) + "\n"
@@ -341,5 +386,5 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict]) -> str
 
 def write_findings(root: str, cells: Cells, done: dict, table_finals: list[dict]) -> str:
     path = os.path.join(root, FINDINGS_FILE)
-    write_atomic(path, findings_markdown(cells, done, table_finals))
+    write_atomic(path, findings_markdown(cells, done, table_finals, root))
     return path

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import os
@@ -17,6 +18,7 @@ from tabulate import tabulate  # noqa: E402
 from mjx_race.atomic import atomic_path, write_atomic  # noqa: E402
 from sweeps.gym_eval import GYM_EPISODES  # noqa: E402
 from sweeps.records import evaluations  # noqa: E402
+from sweeps.variants import parse  # noqa: E402
 
 PAPER_TABLE = os.path.join(os.path.dirname(__file__), "paper_table.csv")
 PUBLISHED_PPO = os.path.join(os.path.dirname(__file__), "ppo_baselines.csv")
@@ -26,6 +28,8 @@ SUMMARY_FIELDS = ("task", "variant", "num_racers", "seeds", "eval_return_mean", 
                   "race_ratio", "env_steps", "robot_samples", "wall_s",
                   "compile_s", "steps_per_second", "finite", "nonfinite", "eval_nonfinite")
 X_AXES = {"env_steps": "environment steps", "robot_samples": "robot samples"}
+LINE_STYLES = {"none": "-", "relative": "--", "noise": ":"}  # per competition mode: Decent, Comp, Noi
+BAND_ALPHA = 0.12  # the +- std bands: light, as up to ten of them overlap
 
 
 def paper_numbers() -> dict:
@@ -84,21 +88,37 @@ def _gym_cell(final: dict) -> str:
     return f"{final['gym_return_mean']:.0f} ± {final['gym_return_std']:.0f} ({final['gym_ratio']:.2f})"
 
 
+def curve_path(out: str, task: str, x_key: str) -> str:
+    """The PNG of a task's learning curves against `x_key` (one of X_AXES) in grid folder `out`."""
+    return os.path.join(out, f"curves_{task}_{x_key}.png")
+
+
+def line_style(variant: str, colours: dict) -> dict:
+    """A variant's line: one colour per variant without its competition part (`colours`, filled
+    as met: 3A-Sh-Decent and 3A-Sh-Decent-Comp share one) and a style per competition mode."""
+    v = parse(variant)
+    base = dataclasses.replace(v, competition="none").name
+    colour = colours.setdefault(base, f"C{len(colours) % 10}")
+    return dict(color=colour, linestyle=LINE_STYLES[v.competition])
+
+
 def plot_curves(out: str, task: str, curves: dict) -> list[str]:
     """One PNG per x axis: a line per variant (mean over seeds), shaded +- std."""
     paths = []
     for x_key, label in X_AXES.items():
-        fig, ax = plt.subplots(figsize=(6, 4))
+        fig, ax = plt.subplots(figsize=(7, 4))
+        colours = {}
         for variant, records in curves.items():
             updates = sorted({r["update"] for r in records})
             x = [next(r[x_key] for r in records if r["update"] == u) for u in updates]
             y = np.array([[r["eval_return"] for r in records if r["update"] == u] for u in updates])
-            ax.plot(x, y.mean(1), label=variant)
-            ax.fill_between(x, y.mean(1) - y.std(1), y.mean(1) + y.std(1), alpha=0.2)
+            style = line_style(variant, colours)
+            ax.plot(x, y.mean(1), label=variant, **style)
+            ax.fill_between(x, y.mean(1) - y.std(1), y.mean(1) + y.std(1), alpha=BAND_ALPHA, color=style["color"])
         ax.set(xlabel=label, ylabel="evaluation return (alone)", title=task)
-        ax.legend()
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize="small")
         fig.tight_layout()
-        path = os.path.join(out, f"curves_{task}_{x_key}.png")
+        path = curve_path(out, task, x_key)
         with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=100)
         plt.close(fig)

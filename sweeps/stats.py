@@ -161,21 +161,24 @@ def comparisons(out: str, finals: list[dict]) -> list[Comparison]:
 
 
 def normalized_iqm(out: str, finals: list[dict]) -> dict[str, tuple[float, float, float]]:
+    """`iqm_over_tasks` of one grid's finished cells (`finals`, each under out/TASK__VARIANT)."""
+    return iqm_over_tasks({(f["task"], f["variant"]): (f, os.path.join(out, f"{f['task']}__{f['variant']}"))
+                           for f in finals})
+
+
+def iqm_over_tasks(cells: dict) -> dict[str, tuple[float, float, float]]:
     """{variant: (IQM, CI low, CI high)} of final returns / the task's SA mean, over every task
     that has both the variant and SA, seeds stratified by task (rliable); variants whose tasks
-    have unequal seed counts are left out."""
+    have unequal seed counts are left out. `cells`: {(task, variant): (final record, folder)}."""
     from rliable import library as rly
     from rliable import metrics
 
-    sa = {f["task"]: f["eval_return_mean"] for f in finals if f["variant"] == "SA"}
+    sa = {task: f["eval_return_mean"] for (task, variant), (f, _) in cells.items() if variant == "SA"}
     scores = {}
-    for variant in dict.fromkeys(f["variant"] for f in finals):
-        cells = [f for f in finals if f["variant"] == variant and f["task"] in sa]
-        runs = [seed_returns(os.path.join(out, f"{f['task']}__{variant}")) / sa[f["task"]] for f in cells]
-        if cells and len({len(r) for r in runs}) == 1:
+    for variant in dict.fromkeys(v for _, v in cells):
+        runs = [seed_returns(d) / sa[task] for (task, v), (_, d) in cells.items() if v == variant and task in sa]
+        if runs and len({len(r) for r in runs}) == 1:
             scores[variant] = np.stack(runs, axis=1)  # [seeds, tasks]
-    if not scores:
-        return {}
     iqm = {}
     for variant, score in scores.items():  # each alone: its CI must not depend on the other cells
         with _global_numpy_seed(BOOTSTRAP_SEED):  # rliable resamples with np.random's global state

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ppo.config import CPU_1M
-from sweeps import findings
+from sweeps import findings, stats
 
 SEEDS, UPDATES, STEPS_PER_UPDATE = 10, 4, 1000
 
@@ -88,7 +88,7 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     (tmp_path / "flat").mkdir()
     cells.update([_cell(tmp_path / "flat", "MultiHopper", "3A-Sh-Decent", 3, 1000.0 + np.arange(SEEDS),
                         slope=0.0)])  # a cell that had levelled off: every seed flat
-    text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()])
+    text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
     budget = text.split("## What the paper's budget would add")[1]
     assert "7 of 8 finished cells were still rising" in budget
     assert "levelled off: Hopper 3A-Sh-Decent (+0.0 %). So most verdicts are about early learning" in budget
@@ -98,16 +98,44 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     assert ant[3:8] == ["4-4", "1125", "1500", "+33.3 %", "10 of 10"]  # linear: 3/4 of the final, then all
 
 
-def test_the_settings_say_which_cells_a_rerun_reproduced(cells):
+def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
     from sweeps import reproduce
 
     for key, record in ((("MultiAnt", "3A-Sh-Decent"), dict(identical=True, differs={})),
                         (("MultiHopper", "3A-Sh-Decent"), dict(identical=False, differs={"value_loss": {"update": 3, "relative": 2e-7}}))):
         with open(f"{cells[key][1]}/{reproduce.RESULT_FILE}", "w") as f:
             json.dump(dict(code_version="f00d" * 10 + "+dirty", trained_by="abc123", finished_by="abc123", updates=20, seeds=SEEDS, **record), f)
-    text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()])
+    text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
     assert ("Retrained by code version f00df00df00d+dirty for their first 20 updates (`python -m "
             "sweeps.reproduce`), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
             "trained by abc123 (from update 3, in its learning only, its rollout equal: relative differences from "
             "2e-07 (value_loss) to 2e-07 (value_loss)); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,") in text
     assert findings.ROUNDING_NOTE in text
+
+
+def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path):
+    from scipy.stats import trim_mean
+
+    from sweeps.report import X_AXES, curve_path
+
+    sa = 1000.0 + 20.0 * np.linspace(-1.5, 1.5, SEEDS)
+    cells.update([_cell(tmp_path, task, "SA", 1, sa) for task in ("MultiAnt", "MultiWalker2d")])
+    for x_key in X_AXES:  # only Ant's report drew its curves
+        open(curve_path(str(tmp_path), "MultiAnt", x_key), "wb").close()
+    root = tmp_path.parent
+    text = findings.findings_markdown(cells, {"table": (10, 40)}, [final for final, _ in cells.values()], str(root))
+    across = text.split("## Across tasks")[1].split("##")[0]
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in across.splitlines() if line.startswith("| ") and "variant" not in line}
+    comp = np.concatenate([stats.seed_returns(cells[t, "3A-Sh-Decent-Comp"][1]) / np.mean(sa)
+                           for t in ("MultiAnt", "MultiWalker2d")])
+    assert rows["3A-Sh-Decent-Comp"][0] == f"{trim_mean(comp, 0.25):.3f}"  # about (1.5 + 0.9) / 2
+    assert rows["3A-Sh-Decent-Comp"][2] == "Ant, Walker2d" and rows["SA"][2] == "Ant, Walker2d"
+    low, high = map(float, rows["3A-Sh-Decent-Comp"][1].strip("[]").split(","))
+    assert low < float(rows["3A-Sh-Decent-Comp"][0]) < high
+    assert set(rows) == {"SA", "3A-Sh-Decent-Comp", "3A-Sh-Decent"}  # HalfCheetah and Hopper have no SA
+    curves = text.split("## Learning curves")[1].split("\n## ")[0]
+    grid = tmp_path.name
+    assert f"| Ant (`{grid}`) " in curves and "Walker2d (" not in curves  # no PNGs drawn for it
+    assert f"({grid}/curves_MultiAnt_env_steps.png)" in curves and f"({grid}/curves_MultiAnt_robot_samples.png)" in curves
+
