@@ -1,14 +1,17 @@
 """`python -m sweep GRID --plan`: the grid's cells in the order they run, what each costs in robot
-samples, what is done, and how long the rest will take at the speed measured so far."""
+samples, what is done, and how long the rest will take at the speed measured so far (`step_costs`)."""
 
 from __future__ import annotations
 
 import json
 import os
 
+import numpy as np
+from scipy import optimize
 from tabulate import tabulate
 
 from ppo import checkpoint
+from sweeps.records import evaluations
 
 UNKNOWN = "?"
 
@@ -24,19 +27,40 @@ def cell_status(folder: str) -> tuple[str, int, dict | None]:
     return ("started", checkpoint.update_of(latest), None) if latest else ("to do", 0, None)
 
 
-def robot_sample_rates(finals: list[dict]) -> dict[str, float]:
-    """{task: robot samples per second} of the grid's finished cells, all seeds together,
-    compilation excluded (the median over chunks that `final.json` records, times N)."""
-    rates: dict[str, list[float]] = {}
-    for f in finals:
-        rates.setdefault(f["task"], []).append(f["steps_per_second"] * f["num_racers"])
-    return {task: sum(r) / len(r) for task, r in rates.items()}
+def step_cost(folder: str, seeds: int) -> float:
+    """Seconds per env step and seed (all seeds step together) of a finished cell: the median over
+    its evaluation intervals of wall time per env step, so evaluations and checkpoints count and
+    compilation does not, nor a pause of the process (each lands in one interval)."""
+    records = sorted((r for r in evaluations(folder) if r["seed"] == 0), key=lambda r: r["update"])
+    wall, steps = (np.array([r[k] for r in records], dtype=float) for k in ("wall_s", "env_steps"))
+    return float(np.median(np.diff(wall) / np.diff(steps))) / seeds
 
 
-def _finished_in(folder: str) -> list[dict]:
-    """The final records of every cell finished under `folder` (a grid's output)."""
+def step_costs(finished: list[tuple[dict, str]]) -> dict[str, tuple[float, float]]:
+    """{task: (a, b)}: `step_cost` as a + b * N for N racers, fitted per task by non-negative least
+    squares over its finished cells ((final record, folder) each): a part that does not grow with
+    the racers and one that does (physics, the policy and the learner on each racer's samples).
+    Contention on the machine while a cell ran shows up as its cost. A task measured at one N only
+    is taken as all per racer (a = 0)."""
+    rows: dict[str, list[tuple[int, float]]] = {}
+    for final, folder in finished:
+        rows.setdefault(final["task"], []).append((final["num_racers"], step_cost(folder, final["seeds"])))
+    costs = {}
+    for task, points in rows.items():
+        racers, seconds = np.array(points, dtype=float).T
+        if len(set(racers)) == 1:
+            costs[task] = (0.0, float(np.mean(seconds / racers)))
+        else:
+            (a, b), _ = optimize.nnls(np.stack([np.ones_like(racers), racers], axis=1), seconds)
+            costs[task] = (float(a), float(b))
+    return costs
+
+
+def _finished_in(folder: str) -> list[tuple[dict, str]]:
+    """(final record, folder) of every cell finished under `folder` (a grid's output)."""
     names = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
-    return [s[2] for s in (cell_status(os.path.join(folder, n)) for n in names) if s[0] == "done"]
+    found = [(cell_status(os.path.join(folder, n)), os.path.join(folder, n)) for n in names]
+    return [(status[2], d) for status, d in found if status[0] == "done"]
 
 
 def _statuses(cells: list, out: str, reuse: str | None) -> list[tuple[str, int, dict | None]]:
@@ -56,15 +80,16 @@ def plan_rows(cells: list, out: str, reuse: str | None = None) -> tuple[list[lis
     the hours left over all cells (None if a task has no finished cell, here or in `reuse`, to
     measure its speed by)."""
     statuses = _statuses(cells, out, reuse)
-    rates = robot_sample_rates([f for _, _, f in statuses if f] + (_finished_in(reuse) if reuse else []))
+    finished = [(f, os.path.join(out, c.name)) for c, (_, _, f) in zip(cells, statuses) if f]
+    costs = step_costs(finished + (_finished_in(reuse) if reuse else []))
     rows, left_s = [], 0.0
     for cell, (status, done, _) in zip(cells, statuses):
         samples = cell.cfg.total_env_steps * cell.variant.num_racers * cell.seeds
-        remaining = 0 if status in ("done", "reused") else samples * (
-            1 - done * cell.cfg.env_steps_per_update / cell.cfg.total_env_steps)
-        rate = rates.get(cell.task)
-        eta = remaining / rate if rate else None
-        left_s = None if left_s is None or (remaining and eta is None) else left_s + (eta or 0.0)
+        steps_left = 0 if status in ("done", "reused") else cell.seeds * (
+            cell.cfg.total_env_steps - done * cell.cfg.env_steps_per_update)
+        cost = costs.get(cell.task)
+        eta = steps_left * (cost[0] + cost[1] * cell.variant.num_racers) if cost else None
+        left_s = None if left_s is None or (steps_left and eta is None) else left_s + (eta or 0.0)
         label = {"started": f"started (update {done} of {cell.cfg.num_updates})",
                  "reused": f"done in {reuse} (reused)"}.get(status, status)
         rows.append([cell.name, f"{samples:,}", label, UNKNOWN if eta is None else f"{eta / 3600:.2f} h"])
