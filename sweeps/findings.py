@@ -9,12 +9,14 @@ the file. The same tests at equal robot samples are shown beside them.
 
 Verdicts, per test:
 - `supported`: the treatment is better, Holm p < 0.05;
-- `not supported`: the treatment is worse (Holm p < 0.05), or the CI's upper end is below the
-  effect the paper's table reports for that task (the paper's effect is ruled out at this budget);
+- `not supported`: the treatment is worse (Holm p < 0.05), or its mean is below the control's
+  times 1 + the effect the paper's table reports for that task (one-sided Welch test against the
+  control's seeds so scaled, Holm-corrected over the file's tests of that kind, p < 0.05: the
+  paper's effect is ruled out at this budget);
 - `inconclusive`: neither;
-and for a claim of no improvement (Hopper's), `supported` where the CI's upper end is below the
-smallest gain the paper reports elsewhere for it, `not supported` where the treatment is
-significantly better. Claims the paper shows only in figures have no effect to rule out.
+and for a claim of no improvement (Hopper's), `supported` where the smallest gain the paper
+reports elsewhere for it is ruled out so, `not supported` where the treatment is significantly
+better. Claims the paper shows only in figures have no effect to rule out.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ import json
 import os
 
 import numpy as np
+from scipy import stats as sps
+from statsmodels.stats.multitest import multipletests
 from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
@@ -89,14 +93,21 @@ def paper_effect(claim: Claim, task: str) -> float | None:
     return float(treat[0]) / float(ctrl[0]) - 1
 
 
-def verdict(claim: Claim, task: str, c: stats.Comparison) -> str:
-    """`supported`, `not supported` or `inconclusive` (the module's docstring says when)."""
+def verdict(claim: Claim, c: stats.Comparison, p_ruled_out: float | None) -> str:
+    """`supported`, `not supported` or `inconclusive` (the module's docstring says when);
+    `p_ruled_out`: `ruled_out_p` Holm-corrected, None where the claim has no effect to rule out."""
     better, worse = c.p_holm < ALPHA and c.difference > 0, c.p_holm < ALPHA and c.difference < 0
-    effect = paper_effect(claim, task)
-    ruled_out = effect is not None and effect > 0 and c.ci_high < effect * abs(c.control_mean)
+    ruled_out = p_ruled_out is not None and p_ruled_out < ALPHA
     if not claim.improves:
         return "not supported" if better else "supported" if ruled_out else "inconclusive"
     return "supported" if better else "not supported" if worse or ruled_out else "inconclusive"
+
+
+def ruled_out_p(treatment: np.ndarray, control: np.ndarray, effect: float) -> float:
+    """One-sided Welch p of "the treatment's mean is below (1 + effect) x the control's" (for a
+    positive control mean): Welch's t-test of the treatment's seeds against the control's scaled
+    by 1 + effect, so the control's spread counts as the effect's scale."""
+    return float(sps.ttest_ind(treatment, (1 + effect) * control, equal_var=False, alternative="less").pvalue)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,10 +117,13 @@ class Test:
     claim: Claim
     env_steps: stats.Comparison
     robot_samples: stats.Comparison
+    p_ruled_out: float | None = None
+    """`ruled_out_p` of the paper's effect at equal env steps, Holm-corrected over the file's
+    tests that have one; None where the claim has no effect to rule out."""
 
     @property
     def verdict(self) -> str:
-        return verdict(self.claim, self.env_steps.task, self.env_steps)
+        return verdict(self.claim, self.env_steps, self.p_ruled_out)
 
 
 Cells = dict  # {(task, variant): (final record, folder)} of finished, finite cells
@@ -126,7 +140,8 @@ def _compare(task: str, treat: tuple, ctrl: tuple, basis: str) -> stats.Comparis
 
 
 def tests(cells: Cells) -> list[Test]:
-    """Every claim on every task whose two cells finished, Holm-corrected over the file per basis."""
+    """Every claim on every task whose two cells finished, Holm-corrected over the file per basis,
+    and the paper's effect ruled out (`ruled_out_p`) corrected as a family of its own."""
     pairs = [(claim, task) for claim in CLAIMS for task in claim.tasks
              if (task, claim.treatment) in cells and (task, claim.control) in cells]
     by_basis = {}
@@ -134,7 +149,15 @@ def tests(cells: Cells) -> list[Test]:
         found = [_compare(task, cells[task, claim.treatment], cells[task, claim.control], basis)
                  for claim, task in pairs]
         by_basis[basis] = stats.holm(found)
-    return [Test(claim, e, r) for (claim, _), e, r in zip(pairs, by_basis["env steps"], by_basis["robot samples"])]
+    ruled = {}
+    for i, (claim, task) in enumerate(pairs):
+        effect = paper_effect(claim, task)
+        if effect is not None and effect > 0:
+            returns = [stats.seed_returns(cells[task, v][1]) for v in (claim.treatment, claim.control)]
+            ruled[i] = ruled_out_p(*returns, effect)
+    corrected = dict(zip(ruled, multipletests(list(ruled.values()), method="holm")[1])) if ruled else {}
+    return [Test(claim, e, r, float(corrected[i]) if i in corrected else None)
+            for i, ((claim, _), e, r) in enumerate(zip(pairs, by_basis["env steps"], by_basis["robot samples"]))]
 
 
 def _pct(x: float) -> str:
@@ -145,12 +168,15 @@ def _claims_table(found: list[Test]) -> str:
     rows = []
     for t in found:
         e, r, effect = t.env_steps, t.robot_samples, paper_effect(t.claim, t.env_steps.task)
+        below = f" (p {t.p_ruled_out:.3g})" if t.p_ruled_out is not None else ""
         rows.append([t.claim.text, e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}",
                      f"{e.treatment_mean:.0f} vs {e.control_mean:.0f}", f"{e.difference:+.0f} ({_pct(e.relative)})",
-                     f"[{e.ci_low:+.0f}, {e.ci_high:+.0f}]", f"{e.p_holm:.3g}", _pct(effect) if effect is not None else "-",
+                     f"[{e.ci_low:+.0f}, {e.ci_high:+.0f}]", f"{e.p_holm:.3g}",
+                     _pct(effect) + below if effect is not None else "-",
                      f"**{t.verdict}**", f"{_pct(r.relative)} at {r.at:,}, p {r.p_holm:.3g}"])
     return tabulate(rows, ["claim (paper's section)", "task", "treatment vs control", "ours: means",
-                           "difference (relative)", "95 % CI", "p (Holm)", "paper's effect", "verdict",
+                           "difference (relative)", "95 % CI", "p (Holm)",
+                           "paper's effect (Holm p that ours is below it)", "verdict",
                            "at equal robot samples (Holm p)"], tablefmt="github")
 
 

@@ -139,3 +139,24 @@ def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path
     assert f"| Ant (`{grid}`) " in curves and "Walker2d (" not in curves  # no PNGs drawn for it
     assert f"({grid}/curves_MultiAnt_env_steps.png)" in curves and f"({grid}/curves_MultiAnt_robot_samples.png)" in curves
 
+
+
+def test_the_papers_effect_is_ruled_out_by_a_one_sided_welch_test_corrected_over_the_file(cells):
+    from scipy.stats import t as student
+
+    rng = np.random.default_rng(1)
+    treat, ctrl, effect = rng.normal(1000, 30, SEEDS), rng.normal(1000, 50, SEEDS), 0.073
+    vt, vc = treat.var(ddof=1) / SEEDS, (1 + effect) ** 2 * ctrl.var(ddof=1) / SEEDS
+    t = (treat.mean() - (1 + effect) * ctrl.mean()) / np.sqrt(vt + vc)
+    df = (vt + vc) ** 2 / (vt ** 2 / (SEEDS - 1) + vc ** 2 / (SEEDS - 1))  # Welch-Satterthwaite
+    assert findings.ruled_out_p(treat, ctrl, effect) == pytest.approx(student.cdf(t, df))
+    found = findings.tests(cells)
+    ruled = [t for t in found if t.p_ruled_out is not None]
+    assert len(ruled) == 4  # every claim here has the paper's number for its task
+    raw = {t.env_steps.task: findings.ruled_out_p(*(stats.seed_returns(cells[t.env_steps.task, v][1])
+                                                    for v in (t.claim.treatment, t.claim.control)),
+                                                  findings.paper_effect(t.claim, t.env_steps.task)) for t in ruled}
+    order, m, running = sorted(raw, key=raw.get), len(raw), 0.0
+    for k, task in enumerate(order):  # Holm by hand: the k-th smallest times m - k, kept monotone
+        running = min(1.0, max(running, (m - k) * raw[task]))
+        assert next(t for t in ruled if t.env_steps.task == task).p_ruled_out == pytest.approx(running)
