@@ -5,7 +5,9 @@ and `python -m sweep ablation` rewrite it after their own report), so every numb
 regenerated from `results/`. A claim is tested per task as "treatment beats control" on the final
 evaluations of 10 seeds each (equal env steps, as the paper compares): Welch's t-test and a
 bootstrap 95 % CI of the difference (`sweeps.stats.compare`), Holm-corrected over every test in
-the file. The same tests at equal robot samples are shown beside them.
+the file. The same tests at equal robot samples are shown beside them. Each of the two kinds of
+test below (better or worse; the paper's effect ruled out) is its own Holm family, so each kind's
+error rate over the file is held at 5 %.
 
 Verdicts, per test:
 - `supported`: the treatment is better, Holm p < 0.05;
@@ -103,10 +105,13 @@ def verdict(claim: Claim, c: stats.Comparison, p_ruled_out: float | None) -> str
     return "supported" if better else "not supported" if worse or ruled_out else "inconclusive"
 
 
-def ruled_out_p(treatment: np.ndarray, control: np.ndarray, effect: float) -> float:
-    """One-sided Welch p of "the treatment's mean is below (1 + effect) x the control's" (for a
-    positive control mean): Welch's t-test of the treatment's seeds against the control's scaled
-    by 1 + effect, so the control's spread counts as the effect's scale."""
+def ruled_out_p(treatment: np.ndarray, control: np.ndarray, effect: float) -> float | None:
+    """One-sided Welch p of "the treatment's mean is below (1 + effect) x the control's": Welch's
+    t-test of the treatment's seeds against the control's scaled by 1 + effect, so the control's
+    spread counts as the effect's scale. None for a control mean <= 0, where a relative effect
+    has no such reading."""
+    if control.mean() <= 0:
+        return None
     return float(sps.ttest_ind(treatment, (1 + effect) * control, equal_var=False, alternative="less").pvalue)
 
 
@@ -154,7 +159,8 @@ def tests(cells: Cells) -> list[Test]:
         effect = paper_effect(claim, task)
         if effect is not None and effect > 0:
             returns = [stats.seed_returns(cells[task, v][1]) for v in (claim.treatment, claim.control)]
-            ruled[i] = ruled_out_p(*returns, effect)
+            if (p := ruled_out_p(*returns, effect)) is not None:
+                ruled[i] = p
     corrected = dict(zip(ruled, multipletests(list(ruled.values()), method="holm")[1])) if ruled else {}
     return [Test(claim, e, r, float(corrected[i]) if i in corrected else None)
             for i, ((claim, _), e, r) in enumerate(zip(pairs, by_basis["env steps"], by_basis["robot samples"]))]

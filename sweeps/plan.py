@@ -27,12 +27,18 @@ def cell_status(folder: str) -> tuple[str, int, dict | None]:
     return ("started", checkpoint.update_of(latest), None) if latest else ("to do", 0, None)
 
 
-def step_cost(folder: str, seeds: int) -> float:
+MIN_INTERVALS = 3  # evaluation intervals a cell needs to measure its speed: a median of 3 leaves out one pause
+
+
+def step_cost(folder: str, seeds: int) -> float | None:
     """Seconds per env step and seed (all seeds step together) of a finished cell: the median over
     its evaluation intervals of wall time per env step, so evaluations and checkpoints count and
-    compilation does not, nor a pause of the process (each lands in one interval)."""
+    compilation does not, nor a pause of the process (each lands in one interval); None for a
+    cell of fewer than MIN_INTERVALS intervals."""
     records = sorted((r for r in evaluations(folder) if r["seed"] == 0), key=lambda r: r["update"])
     wall, steps = (np.array([r[k] for r in records], dtype=float) for k in ("wall_s", "env_steps"))
+    if len(records) < MIN_INTERVALS + 1:
+        return None
     return float(np.median(np.diff(wall) / np.diff(steps))) / seeds
 
 
@@ -41,10 +47,13 @@ def step_costs(finished: list[tuple[dict, str]]) -> dict[str, tuple[float, float
     squares over its finished cells ((final record, folder) each): a part that does not grow with
     the racers and one that does (physics, the policy and the learner on each racer's samples).
     Contention on the machine while a cell ran shows up as its cost. A task measured at one N only
-    is taken as all per racer (a = 0)."""
+    is taken as all per racer (a = 0): an upper bound for larger N, as the fixed part was as large
+    as the per-racer one or larger on every task of the `table` grid."""
     rows: dict[str, list[tuple[int, float]]] = {}
     for final, folder in finished:
-        rows.setdefault(final["task"], []).append((final["num_racers"], step_cost(folder, final["seeds"])))
+        cost = step_cost(folder, final["seeds"])
+        if cost is not None:
+            rows.setdefault(final["task"], []).append((final["num_racers"], cost))
     costs = {}
     for task, points in rows.items():
         racers, seconds = np.array(points, dtype=float).T
@@ -81,7 +90,9 @@ def plan_rows(cells: list, out: str, reuse: str | None = None) -> tuple[list[lis
     measure its speed by)."""
     statuses = _statuses(cells, out, reuse)
     finished = [(f, os.path.join(out, c.name)) for c, (_, _, f) in zip(cells, statuses) if f]
-    costs = step_costs(finished + (_finished_in(reuse) if reuse else []))
+    here = {os.path.basename(d) for _, d in finished}  # a reused cell copied here counts once
+    costs = step_costs(finished + [(f, d) for f, d in (_finished_in(reuse) if reuse else [])
+                                   if os.path.basename(d) not in here])
     rows, left_s = [], 0.0
     for cell, (status, done, _) in zip(cells, statuses):
         samples = cell.cfg.total_env_steps * cell.variant.num_racers * cell.seeds

@@ -93,12 +93,19 @@ def curve_path(out: str, task: str, x_key: str) -> str:
     return os.path.join(out, f"curves_{task}_{x_key}.png")
 
 
-def line_style(variant: str, colours: dict) -> dict:
-    """A variant's line: one colour per variant without its competition part (`colours`, filled
-    as met: 3A-Sh-Decent and 3A-Sh-Decent-Comp share one) and a style per competition mode."""
+# one colour per variant without its competition part (3A-Sh-Decent and 3A-Sh-Decent-Comp share
+# one), the same on every task's and every grid's plots
+BASE_COLOURS = {"SA": "C0", "2A-Sh-Decent": "C1", "3A-Sh-Decent": "C2", "4A-Sh-Decent": "C3",
+                "5A-Sh-Decent": "C4", "3A-Sh-Cent": "C5", "3A-Sp-Decent": "C6", "3A-Sp-Cent": "C7"}
+OTHER_COLOURS = ("C8", "C9")  # for variants of no grid here, in the order a plot meets them
+
+
+def line_style(variant: str, others: dict) -> dict:
+    """A variant's line: its BASE_COLOURS colour (else one of OTHER_COLOURS, kept in `others` per
+    plot) and a style per competition mode."""
     v = parse(variant)
     base = dataclasses.replace(v, competition="none").name
-    colour = colours.setdefault(base, f"C{len(colours) % 10}")
+    colour = BASE_COLOURS.get(base) or others.setdefault(base, OTHER_COLOURS[len(others) % len(OTHER_COLOURS)])
     return dict(color=colour, linestyle=LINE_STYLES[v.competition])
 
 
@@ -107,12 +114,12 @@ def plot_curves(out: str, task: str, curves: dict) -> list[str]:
     paths = []
     for x_key, label in X_AXES.items():
         fig, ax = plt.subplots(figsize=(7, 4))
-        colours = {}
+        others = {}
         for variant, records in curves.items():
             updates = sorted({r["update"] for r in records})
             x = [next(r[x_key] for r in records if r["update"] == u) for u in updates]
             y = np.array([[r["eval_return"] for r in records if r["update"] == u] for u in updates])
-            style = line_style(variant, colours)
+            style = line_style(variant, others)
             ax.plot(x, y.mean(1), label=variant, **style)
             ax.fill_between(x, y.mean(1) - y.std(1), y.mean(1) + y.std(1), alpha=BAND_ALPHA, color=style["color"])
         ax.set(xlabel=label, ylabel="evaluation return (alone)", title=task)

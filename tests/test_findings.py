@@ -48,9 +48,9 @@ def test_each_claim_gets_the_verdict_its_numbers_give(cells):
     first, hopper = findings.CLAIMS[0].text[:20], findings.CLAIMS[1].text[:20]
     assert found[first, "MultiAnt"].verdict == "supported"  # +50 %, 10 seeds of sd 20
     assert found[first, "MultiWalker2d"].verdict == "not supported"  # significantly worse
-    # equal means, sd 400: neither better nor ruling out the paper's +7.3 % (CI wider than 73)
+    # equal means, sd 400: neither better nor below 1.073 x the control (the paper's +7.3 %)
     assert found[first, "MultiHalfCheetah"].verdict == "inconclusive"
-    # equal means, sd 20: not better, and the CI rules out the smallest gain the paper reports
+    # equal means, sd 20: not better, and below 1.073 x the control, the smallest gain the paper reports
     assert found[hopper, "MultiHopper"].verdict == "supported"
     assert len(found) == 4  # the other claims' cells have not run
     ant = found[first, "MultiAnt"]
@@ -139,6 +139,17 @@ def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path
     assert f"| Ant (`{grid}`) " in curves and "Walker2d (" not in curves  # no PNGs drawn for it
     assert f"({grid}/curves_MultiAnt_env_steps.png)" in curves and f"({grid}/curves_MultiAnt_robot_samples.png)" in curves
 
+
+
+def test_the_papers_effect_ruled_out_makes_a_claim_not_supported_though_not_significantly_worse(cells, tmp_path):
+    z = np.linspace(-1.5, 1.5, SEEDS)
+    (tmp_path / "hc").mkdir()
+    for variant in ("3A-Sh-Decent-Comp", "3A-Sh-Decent"):  # HalfCheetah: equal means, now sd 20
+        cells.update([_cell(tmp_path / "hc", "MultiHalfCheetah", variant, 3, 1000.0 + 20 * z)])
+    test = next(t for t in findings.tests(cells) if t.env_steps.task == "MultiHalfCheetah")
+    assert test.env_steps.p_holm > 0.05 and test.p_ruled_out < 0.05
+    assert test.verdict == "not supported"
+    assert findings.ruled_out_p(np.ones(3), -np.ones(3), 0.1) is None  # no relative effect below 0
 
 
 def test_the_papers_effect_is_ruled_out_by_a_one_sided_welch_test_corrected_over_the_file(cells):

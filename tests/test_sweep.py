@@ -455,13 +455,13 @@ def test_code_version_is_dirty_for_code_changes_not_for_results(tmp_path):
 def test_plan_fits_each_tasks_cost_as_a_fixed_part_and_one_per_racer(tmp_path):
     from sweeps import plan
 
-    def cell(folder, task, racers, seconds_per_step, pause_at=None):  # per env step and seed
+    def cell(folder, task, racers, seconds_per_step, pause_at=None, evals=5):  # per env step and seed
         """A finished cell of 10 seeds evaluated every 1000 env steps; the process paused an hour
         in the interval ending at update `pause_at`, and compiled 60 s before its first."""
         folder.mkdir(parents=True)
-        wall = np.cumsum([60.0] + [10 * 1000 * seconds_per_step + 3600.0 * (u == pause_at) for u in range(2, 6)])
+        wall = np.cumsum([60.0] + [10 * 1000 * seconds_per_step + 3600.0 * (u == pause_at) for u in range(2, evals + 1)])
         lines = [json.dumps(dict(update=u, seed=s, env_steps=1000 * u, wall_s=w))
-                 for u, w in zip(range(1, 6), wall) for s in range(10)]
+                 for u, w in zip(range(1, evals + 1), wall) for s in range(10)]
         (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
         final = dict(task=task, num_racers=racers, seeds=10)
         (folder / "final.json").write_text(json.dumps(final))
@@ -470,11 +470,12 @@ def test_plan_fits_each_tasks_cost_as_a_fixed_part_and_one_per_racer(tmp_path):
     finished = [cell(tmp_path / "a" / f"{n}", "MultiAnt", n, 2e-4 + 3e-4 * n, pause_at=n + 1) for n in (1, 2, 3)]
     finished += [cell(tmp_path / "h" / f"{i}", "MultiHopper", 1, c) for i, c in enumerate((4e-5, 6e-5))]
     finished += [cell(tmp_path / "w" / f"{n}", "MultiWalker2d", n, c) for n, c in ((1, 2e-4), (3, 1e-4))]
-    costs = plan.step_costs(finished)  # Walker2d: slowed at N = 1
+    costs = plan.step_costs(finished + [cell(tmp_path / "short", "MultiSwimmer", 1, 1e-4, evals=3)])  # Walker2d: slowed at N = 1
     assert costs["MultiAnt"] == pytest.approx((2e-4, 3e-4))  # neither the pause nor the compile
     assert costs["MultiHopper"] == pytest.approx((0.0, 5e-5))  # one N: all of it per racer
     a, b = costs["MultiWalker2d"]  # a falling cost has no negative part per racer
     assert b == 0.0 and a == pytest.approx(1.5e-4)
+    assert "MultiSwimmer" not in costs  # too few intervals to measure by
     cells = cli.cells_of("table", "cpu", 10, "MultiAnt__*")
     out = tmp_path / "out"
     rows, _, hours = plan.plan_rows(cells, str(out), None)
@@ -488,3 +489,16 @@ def test_plan_fits_each_tasks_cost_as_a_fixed_part_and_one_per_racer(tmp_path):
     assert eta["MultiAnt__5A-Sh-Decent"] == f"{steps * (2e-4 + 5 * 3e-4) / 3600:.2f} h"
     left = sum(steps * (2e-4 + c.variant.num_racers * 3e-4) for c in cells if c.name not in ("MultiAnt__SA", "MultiAnt__3A-Sh-Decent"))
     assert hours == pytest.approx(left / 3600)
+
+
+def test_curves_keep_a_variants_colour_on_every_plot_and_style_its_competition():
+    bases = {dataclasses.replace(parse(v), competition="none").name for g in grids.GRIDS.values() for v in g.variants}
+    assert bases <= set(report.BASE_COLOURS)  # every grid's variants: the same colour on every plot
+    assert len(set(report.BASE_COLOURS.values())) == len(report.BASE_COLOURS)
+    decent, comp, noi = (report.line_style(v, {}) for v in ("3A-Sh-Decent", "3A-Sh-Decent-Comp", "3A-Sh-Decent-Noi"))
+    assert decent["color"] == comp["color"] == noi["color"] != report.line_style("SA", {})["color"]
+    assert len({decent["linestyle"], comp["linestyle"], noi["linestyle"]}) == 3
+    others = {}
+    assert report.line_style("7A-Sp-Cent-Comp", others)["color"] == report.OTHER_COLOURS[0]
+    assert report.line_style("7A-Sp-Cent", others)["color"] == report.OTHER_COLOURS[0]
+    assert report.line_style("6A-Sh-Decent", others)["color"] == report.OTHER_COLOURS[1]
