@@ -28,6 +28,7 @@ import json
 import os
 
 import numpy as np
+from scipy import optimize
 from scipy import stats as sps
 from statsmodels.stats.multitest import multipletests
 from tabulate import tabulate
@@ -184,6 +185,67 @@ def _claims_table(found: list[Test]) -> str:
                            "difference (relative)", "95 % CI", "p (Holm)",
                            "paper's effect (Holm p that ours is below it)", "verdict",
                            "at equal robot samples (Holm p)"], tablefmt="github")
+
+
+POWER = 0.8  # the power of the detectable-effect table
+MIN_SEEDS = 2  # a two-sample t-test's fewest per sample
+MAX_SEEDS = 10_000_000
+MAX_SIZE = 100.0  # standard deviations: beyond any detectable size of two seeds or more
+POWER_NOTE = (
+    "How large a difference these seeds can tell apart: the smallest one a two-sided two-sample "
+    "t-test at p < 0.05 (before Holm's correction) finds 4 times in 5 (80 % power), at the two "
+    "cells' pooled spread (noncentral t, `findings.t_test_power`), and the seeds per cell the same test "
+    "would need for the paper's effect. An inconclusive verdict whose paper's effect is far below "
+    "what the seeds can detect says only that: more seeds, not more evidence against the claim, "
+    "would settle it.")
+
+
+def _power_row(t: Test, cells: Cells) -> list[str]:
+    e = t.env_steps
+    treat, ctrl = (stats.seed_returns(cells[e.task, v][1]) for v in (e.treatment, e.control))
+    spread = float(np.sqrt((treat.var(ddof=1) + ctrl.var(ddof=1)) / 2))
+    detectable = detectable_size(len(treat)) * spread
+    effect = paper_effect(t.claim, e.task)
+    needed = "-"
+    if effect is not None and effect != 0 and spread > 0:
+        needed = _seeds_needed(abs(effect * e.control_mean) / spread)
+    return [e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}", f"{len(treat)}, {len(ctrl)}",
+            f"{spread:.0f}", f"{detectable:.0f} ({100 * detectable / abs(e.control_mean):.1f} %)",
+            _pct(effect) if effect is not None else "-", needed]
+
+
+def t_test_power(size: float, n: int) -> float:
+    """Power of a two-sided two-sample t-test at level ALPHA, n seeds per cell, for a difference
+    of `size` standard deviations (noncentral t; the lower tail's NaN, which scipy gives for
+    a large noncentrality, is that tail's 0)."""
+    df, nc = 2 * n - 2, size * np.sqrt(n / 2)
+    critical = sps.t.isf(ALPHA / 2, df)
+    lower = sps.nct.cdf(-critical, df, nc)
+    return float(sps.nct.sf(critical, df, nc) + (0.0 if np.isnan(lower) else lower))
+
+
+def detectable_size(n: int) -> float:
+    """The difference, in standard deviations, that n seeds per cell detect with POWER."""
+    return float(optimize.brentq(lambda size: t_test_power(size, n) - POWER, 0.0, MAX_SIZE))
+
+
+def _seeds_needed(size: float) -> str:
+    """Seeds per cell for POWER at `size` standard deviations: the least n >= MIN_SEEDS, by
+    bisection on n (the power grows with it), or more than MAX_SEEDS."""
+    low, high = MIN_SEEDS, MAX_SEEDS
+    if t_test_power(size, high) < POWER:
+        return f"> {MAX_SEEDS:,}"
+    while low < high:  # the least n in [low, high] with enough power
+        mid = (low + high) // 2
+        low, high = (low, mid) if t_test_power(size, mid) >= POWER else (mid + 1, high)
+    return f"{low:,}"
+
+
+def _power_table(found: list[Test], cells: Cells) -> str:
+    rows = [_power_row(t, cells) for t in found]
+    return tabulate(rows, ["task", "treatment vs control", "seeds", "pooled std",
+                           f"detectable difference ({POWER:.0%} power)", "paper's effect",
+                           "seeds per cell for the paper's effect"], tablefmt="github", disable_numparse=True)
 
 
 def _missing(cells: Cells) -> list[str]:
@@ -405,6 +467,8 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
     ]
     if missing:
         parts += ["Still to run:", "\n".join(missing)]
+    if found:
+        parts += ["### What the seeds can tell apart", POWER_NOTE, _power_table(found, cells)]
     parts += ["## The table beside the paper's",
               "Returns alone, with the real-Gymnasium ratio (the share of the return the same policy "
               "keeps in Gymnasium's own v5 env); `table/report.md` has the per-grid statistics.",

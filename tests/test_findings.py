@@ -171,3 +171,27 @@ def test_the_papers_effect_is_ruled_out_by_a_one_sided_welch_test_corrected_over
     for k, task in enumerate(order):  # Holm by hand: the k-th smallest times m - k, kept monotone
         running = min(1.0, max(running, (m - k) * raw[task]))
         assert next(t for t in ruled if t.env_steps.task == task).p_ruled_out == pytest.approx(running)
+
+
+def test_the_page_says_what_difference_the_seeds_can_detect(cells, tmp_path):
+    from statsmodels.stats.power import TTestIndPower
+
+    reference = TTestIndPower()  # statsmodels' power, where its noncentral t is finite
+    for size, n in ((0.35, 130), (1.3, 10), (3.0, 4), (6.0, 2)):
+        assert findings.t_test_power(size, n) == pytest.approx(reference.power(size, n, 0.05), abs=1e-9)
+    assert findings.detectable_size(SEEDS) == pytest.approx(reference.solve_power(nobs1=SEEDS, alpha=0.05, power=0.8))
+    text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
+    power = text.split("### What the seeds can tell apart")[1].split("##")[0]
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in power.splitlines() if line.startswith("| ") and "treatment" not in line}
+    spread = 20 * np.sqrt(SEEDS / (SEEDS - 1))  # both cells: std 20 exactly, pooled with ddof 1
+    d = findings.detectable_size(SEEDS)  # about 1.32 sds
+    ant, hopper = rows["Ant"], rows["Hopper"]
+    assert ant[:3] == ["3A-Sh-Decent-Comp vs 3A-Sh-Decent", "10, 10", f"{spread:.0f}"]
+    assert ant[3] == f"{d * spread:.0f} ({100 * d * spread / 1000:.1f} %)"
+    effect = findings.paper_effect(findings.CLAIMS[0], "MultiAnt")
+    size = effect * 1000 / spread  # the paper's +7.3 % on Ant: 3.5 sds
+    assert ant[4] == f"{100 * effect:+.1f} %" and ant[5] == "3"
+    assert reference.power(size, 2, 0.05) < 0.8 <= reference.power(size, 3, 0.05)  # the least n
+    assert hopper[4:] == ["+7.3 %", "3"]  # Hopper's claim of no gain: the smallest gain the paper reports
+    assert set(rows) == {"Ant", "Walker2d", "HalfCheetah", "Hopper"}
