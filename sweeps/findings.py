@@ -200,16 +200,22 @@ POWER_NOTE = (
     "would settle it.")
 
 
-def _power_row(t: Test, cells: Cells) -> list[str]:
+def _detectable(t: Test, cells: Cells) -> tuple[int, int, float, float]:
+    """(treatment seeds, control seeds, pooled std, the difference they detect with POWER)."""
     e = t.env_steps
     treat, ctrl = (stats.seed_returns(cells[e.task, v][1]) for v in (e.treatment, e.control))
     spread = float(np.sqrt((treat.var(ddof=1) + ctrl.var(ddof=1)) / 2))
-    detectable = detectable_size(len(treat)) * spread
+    return len(treat), len(ctrl), spread, detectable_size(len(treat)) * spread
+
+
+def _power_row(t: Test, cells: Cells) -> list[str]:
+    e = t.env_steps
+    n_treat, n_ctrl, spread, detectable = _detectable(t, cells)
     effect = paper_effect(t.claim, e.task)
     needed = "-"
     if effect is not None and effect != 0 and spread > 0:
         needed = _seeds_needed(abs(effect * e.control_mean) / spread)
-    return [e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}", f"{len(treat)}, {len(ctrl)}",
+    return [e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}", f"{n_treat}, {n_ctrl}",
             f"{spread:.0f}", f"{detectable:.0f} ({100 * detectable / abs(e.control_mean):.1f} %)",
             _pct(effect) if effect is not None else "-", needed]
 
@@ -447,6 +453,33 @@ def _trend_section(cells: Cells) -> str:
     return "\n\n".join([PAPER_BUDGET_NOTE, sentence, table])
 
 
+def _short(t: Test) -> str:
+    """"Ant **supported** (+74.2 %; at equal robot samples -8.8 %)": the second part only where
+    the two cells' racers differ, so that equal robot samples is another comparison."""
+    e, r = t.env_steps, t.robot_samples
+    other = parse(e.treatment).num_racers != parse(e.control).num_racers
+    return (f"{e.task.removeprefix('Multi')} **{t.verdict}** ({_pct(e.relative)}"
+            + (f"; at equal robot samples {_pct(r.relative)}" if other else "") + ")")
+
+
+def _in_short(found: list[Test], cells: Cells) -> str:
+    """One line per claim tested: its verdict and relative difference per task; then what the
+    seeds could detect beside the paper's effects."""
+    lines = []
+    for claim in CLAIMS:
+        mine = [t for t in found if t.claim is claim]
+        if mine:
+            lines.append(f"- {claim.text}: " + ", ".join(map(_short, mine)) + ".")
+    detectable = [d / abs(t.env_steps.control_mean) for t in found for *_, d in [_detectable(t, cells)]]
+    effects = [e for t in found if (e := paper_effect(t.claim, t.env_steps.task)) is not None]
+    if detectable and effects:
+        lines.append(f"- At these seeds' spread a t-test finds, 4 times in 5, a difference of "
+                     f"{100 * min(detectable):.0f} to {100 * max(detectable):.0f} % of the control; the paper's "
+                     f"effects on the same tests are {_pct(min(effects))} to {_pct(max(effects))} "
+                     "(below, \"What the seeds can tell apart\").")
+    return "\n".join(lines)
+
+
 def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: str) -> str:
     """The whole of results/README.md, which lies in `root`; `done`: {grid: (cells done, cells in all)}."""
     found = tests(cells)
@@ -457,6 +490,8 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         "# Does competition help? The paper's claims at the CPU budget",
         f"Written by `python -m sweep table` and `python -m sweep ablation` from the records under "
         f"`results/` (`sweeps/findings.py`). Cells done: {progress}.",
+        *(["## In short", _in_short(found, cells)] if found else []),
+        "## What ran",
         _settings(cells) if cells else "No cell has finished yet.",
         *([_reproduced(cells)] if cells else []),
         "## The claims, tested",

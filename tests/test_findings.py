@@ -75,6 +75,10 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     text = open(path).read()
     assert "`table` 8 of 40, `ablation` 0 of 20" in text
     assert "2 supported, 1 not supported, 1 inconclusive, of 4 tests" in text
+    short = text.split("## In short")[1].split("## What ran")[0]
+    assert (f"- {findings.CLAIMS[0].text}: Ant **supported** (+50.0 %), Walker2d **not supported** (-10.0 %), "
+            "HalfCheetah **inconclusive** (+0.0 %).") in short  # the same racers: no robot-sample part
+    assert "a difference of 3 to 56 % of the control" in short  # 1.32 x 21 of 1000 (Ant) to x 422 (HalfCheetah)
     assert "euler newton 100/50" in text and "abc123" in text and "1,024,000 env steps" in text
     assert "2A-Sh-Decent-Comp vs 2A-Sh-Decent on Ant, Walker2d, HalfCheetah" in text  # still to run
     assert "| Ant " in text and "paper (30M steps)" in text  # the table beside the paper's
