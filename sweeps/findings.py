@@ -63,8 +63,9 @@ class Claim:
 
 
 CLAIMS = (
-    Claim("Competition improves a shared 3-racer policy: +13 % Ant, +16 % Walker2d, +11 % HalfCheetah "
-          "(Results)", "3A-Sh-Decent-Comp", "3A-Sh-Decent", IMPROVED_TASKS),
+    Claim("Competition improves a shared 3-racer policy (Results; its text says about +13 % Ant, +16 % "
+          "Walker2d, +11 % HalfCheetah, its table gives the effects tested)", "3A-Sh-Decent-Comp", "3A-Sh-Decent",
+          IMPROVED_TASKS),
     # the smallest gain of the claim above in the paper's table: Ant and HalfCheetah, +7.3 %
     Claim("... but not on Hopper, whose potential is already explored (Results)",
           "3A-Sh-Decent-Comp", "3A-Sh-Decent", ("MultiHopper",), improves=False, effect=0.073),
@@ -192,52 +193,72 @@ MIN_SEEDS = 2  # a two-sample t-test's fewest per sample
 MAX_SEEDS = 10_000_000
 MAX_SIZE = 100.0  # standard deviations: beyond any detectable size of two seeds or more
 POWER_NOTE = (
-    "How large a difference these seeds can tell apart: the smallest one a two-sided two-sample "
-    "t-test at p < 0.05 (before Holm's correction) finds 4 times in 5 (80 % power), at the two "
-    "cells' pooled spread (noncentral t, `findings.t_test_power`), and the seeds per cell the same test "
-    "would need for the paper's effect. An inconclusive verdict whose paper's effect is far below "
-    "what the seeds can detect says only that: more seeds, not more evidence against the claim, "
-    "would settle it.")
+    f"How large a difference these seeds can tell apart: the smallest one a two-sided two-sample "
+    f"t-test at p < {ALPHA} (before Holm's correction, which asks for more) finds with "
+    f"{100 * POWER:.0f} % power, at the two cells' pooled spread (noncentral t, "
+    f"`sweeps.findings.t_test_power`), and the seeds per cell the same test would need for the "
+    f"paper's effect. An inconclusive verdict whose paper's effect is far below what the seeds can "
+    f"detect says only that: more seeds, not more evidence against the claim, would settle it.")
 
 
-def _detectable(t: Test, cells: Cells) -> tuple[int, int, float, float]:
-    """(treatment seeds, control seeds, pooled std, the difference they detect with POWER)."""
+@dataclasses.dataclass(frozen=True)
+class Power:
+    """What a test's seeds can detect (`power_of`)."""
+
+    seeds: tuple[int, int]
+    """(treatment, control)."""
+    spread: float
+    """The pooled standard deviation of the two cells' final returns (ddof 1)."""
+    detectable: float
+    """The difference they detect with POWER (`detectable_size` x spread)."""
+    relative: float | None
+    """detectable / |control mean|; None for a control mean of 0."""
+    effect: float | None
+    """The paper's relative effect (`paper_effect`)."""
+    needed: str
+    """Seeds per cell for the paper's effect (`_seeds_needed`), "-" where it has none."""
+
+
+def power_of(t: Test, cells: Cells) -> Power:
     e = t.env_steps
     treat, ctrl = (stats.seed_returns(cells[e.task, v][1]) for v in (e.treatment, e.control))
-    spread = float(np.sqrt((treat.var(ddof=1) + ctrl.var(ddof=1)) / 2))
-    return len(treat), len(ctrl), spread, detectable_size(len(treat)) * spread
-
-
-def _power_row(t: Test, cells: Cells) -> list[str]:
-    e = t.env_steps
-    n_treat, n_ctrl, spread, detectable = _detectable(t, cells)
+    n, m = len(treat), len(ctrl)
+    spread = float(np.sqrt(((n - 1) * treat.var(ddof=1) + (m - 1) * ctrl.var(ddof=1)) / (n + m - 2)))
+    detectable = detectable_size(n, m) * spread
     effect = paper_effect(t.claim, e.task)
     needed = "-"
     if effect is not None and effect != 0 and spread > 0:
         needed = _seeds_needed(abs(effect * e.control_mean) / spread)
-    return [e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}", f"{n_treat}, {n_ctrl}",
-            f"{spread:.0f}", f"{detectable:.0f} ({100 * detectable / abs(e.control_mean):.1f} %)",
-            _pct(effect) if effect is not None else "-", needed]
+    relative = detectable / abs(e.control_mean) if e.control_mean else None
+    return Power((n, m), spread, detectable, relative, effect, needed)
 
 
-def t_test_power(size: float, n: int) -> float:
-    """Power of a two-sided two-sample t-test at level ALPHA, n seeds per cell, for a difference
-    of `size` standard deviations (noncentral t; the lower tail's NaN, which scipy gives for
-    a large noncentrality, is that tail's 0)."""
-    df, nc = 2 * n - 2, size * np.sqrt(n / 2)
+def _power_row(t: Test, p: Power) -> list[str]:
+    e = t.env_steps
+    relative = f" ({100 * p.relative:.1f} %)" if p.relative is not None else ""
+    return [e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}", f"{p.seeds[0]}, {p.seeds[1]}",
+            f"{p.spread:.0f}", f"{p.detectable:.0f}{relative}", _pct(p.effect) if p.effect is not None else "-",
+            p.needed]
+
+
+def t_test_power(size: float, n: int, m: int | None = None) -> float:
+    """Power of a two-sided two-sample t-test at level ALPHA with n and m seeds (m: default n)
+    for a difference of `size` standard deviations (noncentral t, both tails)."""
+    m = n if m is None else m
+    df, nc = n + m - 2, size * np.sqrt(n * m / (n + m))
     critical = sps.t.isf(ALPHA / 2, df)
-    lower = sps.nct.cdf(-critical, df, nc)
-    return float(sps.nct.sf(critical, df, nc) + (0.0 if np.isnan(lower) else lower))
+    return float(sps.nct.sf(critical, df, nc) + sps.nct.sf(critical, df, -nc))
 
 
-def detectable_size(n: int) -> float:
-    """The difference, in standard deviations, that n seeds per cell detect with POWER."""
-    return float(optimize.brentq(lambda size: t_test_power(size, n) - POWER, 0.0, MAX_SIZE))
+def detectable_size(n: int, m: int | None = None) -> float:
+    """The smallest difference, in standard deviations, that a two-sided t-test at level ALPHA
+    with n and m seeds (m: default n) detects with POWER."""
+    return float(optimize.brentq(lambda size: t_test_power(size, n, m) - POWER, 0.0, MAX_SIZE))
 
 
 def _seeds_needed(size: float) -> str:
-    """Seeds per cell for POWER at `size` standard deviations: the least n >= MIN_SEEDS, by
-    bisection on n (the power grows with it), or more than MAX_SEEDS."""
+    """Seeds per cell (both cells alike) for POWER at `size` standard deviations: the least
+    n >= MIN_SEEDS, by bisection on n (the power grows with it), or more than MAX_SEEDS."""
     low, high = MIN_SEEDS, MAX_SEEDS
     if t_test_power(size, high) < POWER:
         return f"> {MAX_SEEDS:,}"
@@ -248,9 +269,9 @@ def _seeds_needed(size: float) -> str:
 
 
 def _power_table(found: list[Test], cells: Cells) -> str:
-    rows = [_power_row(t, cells) for t in found]
+    rows = [_power_row(t, power_of(t, cells)) for t in found]
     return tabulate(rows, ["task", "treatment vs control", "seeds", "pooled std",
-                           f"detectable difference ({POWER:.0%} power)", "paper's effect",
+                           f"detectable difference ({100 * POWER:.0f} % power)", "paper's effect",
                            "seeds per cell for the paper's effect"], tablefmt="github", disable_numparse=True)
 
 
@@ -470,13 +491,15 @@ def _in_short(found: list[Test], cells: Cells) -> str:
         mine = [t for t in found if t.claim is claim]
         if mine:
             lines.append(f"- {claim.text}: " + ", ".join(map(_short, mine)) + ".")
-    detectable = [d / abs(t.env_steps.control_mean) for t in found for *_, d in [_detectable(t, cells)]]
-    effects = [e for t in found if (e := paper_effect(t.claim, t.env_steps.task)) is not None]
-    if detectable and effects:
-        lines.append(f"- At these seeds' spread a t-test finds, 4 times in 5, a difference of "
-                     f"{100 * min(detectable):.0f} to {100 * max(detectable):.0f} % of the control; the paper's "
-                     f"effects on the same tests are {_pct(min(effects))} to {_pct(max(effects))} "
-                     "(below, \"What the seeds can tell apart\").")
+    powers = [power_of(t, cells) for t in found]
+    relative = [p.relative for p in powers if p.relative is not None]
+    with_effect = [p for p in powers if p.effect is not None and p.relative is not None]
+    if relative:
+        below = sum(abs(p.effect) < p.relative for p in with_effect)
+        lines.append(f"- At these seeds' spread a two-sided t-test (p < {ALPHA}, before Holm's correction) finds "
+                     f"with {100 * POWER:.0f} % power a difference of {100 * min(relative):.1f} to "
+                     f"{100 * max(relative):.1f} % of the control; the paper's effect is smaller than that on "
+                     f"{below} of the {len(with_effect)} tests that have one (below, \"What the seeds can tell apart\").")
     return "\n".join(lines)
 
 

@@ -30,16 +30,17 @@ def cell_status(folder: str) -> tuple[str, int, dict | None]:
 MIN_INTERVALS = 3  # evaluation intervals a cell needs to measure its speed: a median of 3 leaves out one pause
 
 
-def step_cost(folder: str, seeds: int) -> float | None:
+def step_cost(folder: str, final: dict) -> float | None:
     """Seconds per env step and seed (all seeds step together) of a finished cell: the median over
     its evaluation intervals of wall time per env step, so evaluations and checkpoints count and
-    compilation does not, nor a pause of the process (each lands in one interval); None for a
-    cell of fewer than MIN_INTERVALS intervals."""
+    compilation does not, nor a pause of the process (each lands in one interval). A cell of
+    fewer than MIN_INTERVALS intervals gives its training speed instead (`final.json`'s
+    `steps_per_second`, evaluations left out), or None without one."""
     records = sorted((r for r in evaluations(folder) if r["seed"] == 0), key=lambda r: r["update"])
-    wall, steps = (np.array([r[k] for r in records], dtype=float) for k in ("wall_s", "env_steps"))
     if len(records) < MIN_INTERVALS + 1:
-        return None
-    return float(np.median(np.diff(wall) / np.diff(steps))) / seeds
+        return 1.0 / final["steps_per_second"] if final.get("steps_per_second") else None
+    wall, steps = (np.array([r[k] for r in records], dtype=float) for k in ("wall_s", "env_steps"))
+    return float(np.median(np.diff(wall) / np.diff(steps))) / final["seeds"]
 
 
 def step_costs(finished: list[tuple[dict, str]]) -> dict[str, tuple[float, float]]:
@@ -51,7 +52,7 @@ def step_costs(finished: list[tuple[dict, str]]) -> dict[str, tuple[float, float
     as the per-racer one or larger on every task of the `table` grid."""
     rows: dict[str, list[tuple[int, float]]] = {}
     for final, folder in finished:
-        cost = step_cost(folder, final["seeds"])
+        cost = step_cost(folder, final)
         if cost is not None:
             rows.setdefault(final["task"], []).append((final["num_racers"], cost))
     costs = {}

@@ -78,7 +78,10 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     short = text.split("## In short")[1].split("## What ran")[0]
     assert (f"- {findings.CLAIMS[0].text}: Ant **supported** (+50.0 %), Walker2d **not supported** (-10.0 %), "
             "HalfCheetah **inconclusive** (+0.0 %).") in short  # the same racers: no robot-sample part
-    assert "a difference of 3 to 56 % of the control" in short  # 1.32 x 21 of 1000 (Ant) to x 422 (HalfCheetah)
+    # 1.32 x 21 of 1000 (Ant, Walker2d, Hopper) to x 422 of 1000 (HalfCheetah); the paper's effects (+7.3 %,
+    # +20.2 %, Hopper's least gain +7.3 %, +7.3 %) are below what the seeds detect on HalfCheetah only
+    assert ("a difference of 2.8 to 55.9 % of the control; the paper's effect is smaller than that on 1 of the "
+            "4 tests that have one") in short
     assert "euler newton 100/50" in text and "abc123" in text and "1,024,000 env steps" in text
     assert "2A-Sh-Decent-Comp vs 2A-Sh-Decent on Ant, Walker2d, HalfCheetah" in text  # still to run
     assert "| Ant " in text and "paper (30M steps)" in text  # the table beside the paper's
@@ -115,6 +118,15 @@ def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
             "trained by abc123 (from update 3, in its learning only, its rollout equal: relative differences from "
             "2e-07 (value_loss) to 2e-07 (value_loss)); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,") in text
     assert findings.ROUNDING_NOTE in text
+
+
+def test_in_short_gives_the_difference_at_equal_robot_samples_where_the_racers_differ(cells, tmp_path):
+    (tmp_path / "sa").mkdir()
+    cells.update([_cell(tmp_path / "sa", "MultiAnt", "SA", 1, 1000.0 + 20 * np.linspace(-1.5, 1.5, SEEDS))])
+    text = findings.findings_markdown(cells, {"table": (9, 40)}, [final for final, _ in cells.values()], str(tmp_path))
+    line = next(line for line in text.split("## In short")[1].splitlines() if line.startswith("- 3 racers"))
+    # equal means, the paper's +11.2 % ruled out; at SA's robot samples the 3-racer curve is a third of the way
+    assert line.endswith("Ant **not supported** (-0.0 %; at equal robot samples -66.7 %).")
 
 
 def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path):
@@ -183,7 +195,13 @@ def test_the_page_says_what_difference_the_seeds_can_detect(cells, tmp_path):
     reference = TTestIndPower()  # statsmodels' power, where its noncentral t is finite
     for size, n in ((0.35, 130), (1.3, 10), (3.0, 4), (6.0, 2)):
         assert findings.t_test_power(size, n) == pytest.approx(reference.power(size, n, 0.05), abs=1e-9)
+    assert findings.t_test_power(1.3, 10, 5) == pytest.approx(reference.power(1.3, 10, 0.05, ratio=0.5), abs=1e-9)
+    assert findings.t_test_power(30.0, 10) == 1.0  # large noncentrality: no NaN from either tail
     assert findings.detectable_size(SEEDS) == pytest.approx(reference.solve_power(nobs1=SEEDS, alpha=0.05, power=0.8))
+    assert findings.detectable_size(10, 5) == pytest.approx(reference.solve_power(nobs1=10, ratio=0.5, alpha=0.05, power=0.8))
+    assert findings._seeds_needed(10.0) == "2" and findings._seeds_needed(1e-4) == "> 10,000,000"
+    least = int(np.ceil(reference.solve_power(effect_size=0.05, alpha=0.05, power=0.8)))  # a large answer
+    assert findings._seeds_needed(0.05) == f"{least:,}"
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
     power = text.split("### What the seeds can tell apart")[1].split("##")[0]
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]

@@ -455,7 +455,7 @@ def test_code_version_is_dirty_for_code_changes_not_for_results(tmp_path):
 def test_plan_fits_each_tasks_cost_as_a_fixed_part_and_one_per_racer(tmp_path):
     from sweeps import plan
 
-    def cell(folder, task, racers, seconds_per_step, pause_at=None, evals=5):  # per env step and seed
+    def cell(folder, task, racers, seconds_per_step, pause_at=None, evals=5, **final):  # per env step and seed
         """A finished cell of 10 seeds evaluated every 1000 env steps; the process paused an hour
         in the interval ending at update `pause_at`, and compiled 60 s before its first."""
         folder.mkdir(parents=True)
@@ -463,19 +463,22 @@ def test_plan_fits_each_tasks_cost_as_a_fixed_part_and_one_per_racer(tmp_path):
         lines = [json.dumps(dict(update=u, seed=s, env_steps=1000 * u, wall_s=w))
                  for u, w in zip(range(1, evals + 1), wall) for s in range(10)]
         (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
-        final = dict(task=task, num_racers=racers, seeds=10)
+        final = dict(task=task, num_racers=racers, seeds=10, **final)
         (folder / "final.json").write_text(json.dumps(final))
         return final, str(folder)
 
     finished = [cell(tmp_path / "a" / f"{n}", "MultiAnt", n, 2e-4 + 3e-4 * n, pause_at=n + 1) for n in (1, 2, 3)]
     finished += [cell(tmp_path / "h" / f"{i}", "MultiHopper", 1, c) for i, c in enumerate((4e-5, 6e-5))]
     finished += [cell(tmp_path / "w" / f"{n}", "MultiWalker2d", n, c) for n, c in ((1, 2e-4), (3, 1e-4))]
-    costs = plan.step_costs(finished + [cell(tmp_path / "short", "MultiSwimmer", 1, 1e-4, evals=3)])  # Walker2d: slowed at N = 1
+    short = [cell(tmp_path / "short", "MultiSwimmer", 1, 1e-4, evals=3, steps_per_second=2e4),
+             cell(tmp_path / "shorter", "MultiHumanoid", 1, 1e-4, evals=2)]  # no training speed either
+    costs = plan.step_costs(finished + short)  # Walker2d: slowed at N = 1
     assert costs["MultiAnt"] == pytest.approx((2e-4, 3e-4))  # neither the pause nor the compile
     assert costs["MultiHopper"] == pytest.approx((0.0, 5e-5))  # one N: all of it per racer
     a, b = costs["MultiWalker2d"]  # a falling cost has no negative part per racer
     assert b == 0.0 and a == pytest.approx(1.5e-4)
-    assert "MultiSwimmer" not in costs  # too few intervals to measure by
+    assert costs["MultiSwimmer"] == (0.0, 5e-5)  # too few intervals: its training speed instead
+    assert "MultiHumanoid" not in costs
     cells = cli.cells_of("table", "cpu", 10, "MultiAnt__*")
     out = tmp_path / "out"
     rows, _, hours = plan.plan_rows(cells, str(out), None)
