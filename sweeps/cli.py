@@ -254,13 +254,15 @@ def main(argv=None) -> dict:
     show = not args.no_progress and jax.process_index() == 0
     if args.reuse:
         _reuse(cells, args.reuse, out, show)
+    # each cell's policy evaluations right after it, while its checkpoint is surely there (a later
+    # session's fresh machine has none); every process: reading a checkpoint back is collective in
+    # a multi-host run (process 0 writes)
     try:
-        finals = [run_cell(cell, os.path.join(out, cell.name), show, devices)
+        finals = [with_policy_evals(run_cell(cell, os.path.join(out, cell.name), show, devices),
+                                    os.path.join(out, cell.name))
                   for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=not show)]
     except checkpoint.CheckpointUnreadable as err:  # its message says what to delete
         raise SystemExit(str(err)) from None
-    # every process: reading a checkpoint back is collective in a multi-host run (process 0 writes)
-    finals = [with_policy_evals(final, os.path.join(out, cell.name)) for final, cell in zip(finals, cells)]
     return _report(args, out, finals) if jax.process_index() == 0 else {}
 
 

@@ -505,3 +505,14 @@ def test_curves_keep_a_variants_colour_on_every_plot_and_style_its_competition()
     assert report.line_style("7A-Sp-Cent-Comp", others)["color"] == report.OTHER_COLOURS[0]
     assert report.line_style("7A-Sp-Cent", others)["color"] == report.OTHER_COLOURS[0]
     assert report.line_style("6A-Sh-Decent", others)["color"] == report.OTHER_COLOURS[1]
+
+
+def test_each_cells_policies_are_evaluated_right_after_it_trains(tmp_path, monkeypatch):
+    """While its checkpoint is surely there: a later session's fresh machine has none to read."""
+    log = []
+    monkeypatch.setattr(cli, "run_cell", lambda cell, folder, *a: log.append(("train", cell.name)) or {})
+    monkeypatch.setattr(cli, "with_policy_evals", lambda final, folder: log.append(("evaluate", os.path.basename(folder))) or final)
+    monkeypatch.setattr(cli, "_report", lambda args, out, finals: {"finals": finals})
+    cli.main(["smoke", "--out", str(tmp_path), "--no-progress"])
+    names = [c.name for c in cli.cells_of("smoke", "cpu", None, None)]
+    assert log == [(step, name) for name in names for step in ("train", "evaluate")]
