@@ -268,8 +268,8 @@ def _seeds_needed(size: float) -> str:
     return f"{low:,}"
 
 
-def _power_table(found: list[Test], cells: Cells) -> str:
-    rows = [_power_row(t, power_of(t, cells)) for t in found]
+def _power_table(found: list[Test], powers: list[Power]) -> str:
+    rows = [_power_row(t, p) for t, p in zip(found, powers)]
     return tabulate(rows, ["task", "treatment vs control", "seeds", "pooled std",
                            f"detectable difference ({100 * POWER:.0f} % power)", "paper's effect",
                            "seeds per cell for the paper's effect"], tablefmt="github", disable_numparse=True)
@@ -483,15 +483,14 @@ def _short(t: Test) -> str:
             + (f"; at equal robot samples {_pct(r.relative)}" if other else "") + ")")
 
 
-def _in_short(found: list[Test], cells: Cells) -> str:
+def _in_short(found: list[Test], powers: list[Power]) -> str:
     """One line per claim tested: its verdict and relative difference per task; then what the
-    seeds could detect beside the paper's effects."""
+    seeds could detect beside the paper's effects (`powers`: `power_of` each test)."""
     lines = []
     for claim in CLAIMS:
         mine = [t for t in found if t.claim is claim]
         if mine:
             lines.append(f"- {claim.text}: " + ", ".join(map(_short, mine)) + ".")
-    powers = [power_of(t, cells) for t in found]
     relative = [p.relative for p in powers if p.relative is not None]
     with_effect = [p for p in powers if p.effect is not None and p.relative is not None]
     if relative:
@@ -506,6 +505,7 @@ def _in_short(found: list[Test], cells: Cells) -> str:
 def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: str) -> str:
     """The whole of results/README.md, which lies in `root`; `done`: {grid: (cells done, cells in all)}."""
     found = tests(cells)
+    powers = [power_of(t, cells) for t in found]  # for "In short" and the power table
     progress = ", ".join(f"`{g}` {d} of {n}" for g, (d, n) in done.items())
     counts = {v: sum(t.verdict == v for t in found) for v in ("supported", "not supported", "inconclusive")}
     missing = _missing(cells)
@@ -513,7 +513,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         "# Does competition help? The paper's claims at the CPU budget",
         f"Written by `python -m sweep table` and `python -m sweep ablation` from the records under "
         f"`results/` (`sweeps/findings.py`). Cells done: {progress}.",
-        *(["## In short", _in_short(found, cells)] if found else []),
+        *(["## In short", _in_short(found, powers)] if found else []),
         "## What ran",
         _settings(cells) if cells else "No cell has finished yet.",
         *([_reproduced(cells)] if cells else []),
@@ -526,7 +526,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
     if missing:
         parts += ["Still to run:", "\n".join(missing)]
     if found:
-        parts += ["### What the seeds can tell apart", POWER_NOTE, _power_table(found, cells)]
+        parts += ["### What the seeds can tell apart", POWER_NOTE, _power_table(found, powers)]
     parts += ["## The table beside the paper's",
               "Returns alone, with the real-Gymnasium ratio (the share of the return the same policy "
               "keeps in Gymnasium's own v5 env); `table/report.md` has the per-grid statistics.",
