@@ -4,21 +4,29 @@ Written from the committed records of the `table` and `ablation` grids (`python 
 and `python -m sweep ablation` rewrite it after their own report), so every number in it is
 regenerated from `results/`. A claim is tested per task as "treatment beats control" on the final
 evaluations of 10 seeds each (equal env steps, as the paper compares): Welch's t-test and a
-bootstrap 95 % CI of the difference (`sweeps.stats.compare`), Holm-corrected over every test in
-the file. The same tests at equal robot samples are shown beside them. Each of the two kinds of
-test below (better or worse; the paper's effect ruled out) is its own Holm family, so each kind's
-error rate over the file is held at 5 %.
+bootstrap 95 % CI of the difference (`sweeps.stats.compare`; the CI is not adjusted for the
+file's many tests, so it may exclude 0 where the Holm p is above 0.05). Where the two cells'
+racer counts differ (N racers against SA) the test is run again at equal robot samples: the
+N-racer curve is read where it had as many robot samples as the other cell at its end, partway
+through its own run, with fewer updates and its learning rate not yet annealed, so that test
+weighs data together with update count and schedule. Where the counts are equal the two bases
+are one comparison, and it is not repeated.
+
+Each kind of test (better or worse at equal env steps; the paper's effect ruled out; at equal
+robot samples) is its own Holm family over the file, held at 5 %. A `not supported` may come from
+either of the first two, so its error rate over the file is at most 10 %.
 
 Verdicts, per test:
 - `supported`: the treatment is better, Holm p < 0.05;
 - `not supported`: the treatment is worse (Holm p < 0.05), or its mean is below the control's
   times 1 + the effect the paper's table reports for that task (one-sided Welch test against the
-  control's seeds so scaled, Holm-corrected over the file's tests of that kind, p < 0.05: the
-  paper's effect is ruled out at this budget);
+  control's seeds so scaled, Holm p < 0.05: the paper's effect is ruled out at this budget);
 - `inconclusive`: neither;
-and for a claim of no improvement (Hopper's), `supported` where the smallest gain the paper
-reports elsewhere for it is ruled out so, `not supported` where the treatment is significantly
-better. Claims the paper shows only in figures have no effect to rule out.
+and for a claim of no improvement (Hopper's), `supported` where a margin gain is ruled out so
+(the smallest gain the paper's table gives for competition on the other tasks; its own Hopper
+number is shown beside it), `not supported` where the treatment is significantly better. An
+effect of the paper's table against the claim, and a claim the paper shows only in figures, have
+no effect to rule out.
 """
 
 from __future__ import annotations
@@ -85,16 +93,27 @@ CLAIMS = (
 )
 
 
-def paper_effect(claim: Claim, task: str) -> float | None:
-    """The relative effect the claim needs ruled out on `task` (see `Claim.effect`)."""
-    if claim.effect is not None:
-        return claim.effect
+def table_effect(claim: Claim, task: str) -> float | None:
+    """The relative effect of the claim's treatment over its control in the paper's table on
+    `task`; None where the table has no number for either."""
     paper = paper_numbers()
     key = lambda v: (task.removeprefix("Multi"), paper_setting(v), parse(v).num_racers)  # noqa: E731
     treat, ctrl = paper.get(key(claim.treatment)), paper.get(key(claim.control))
     if not (treat and ctrl and treat[0] and ctrl[0]):
         return None
     return float(treat[0]) / float(ctrl[0]) - 1
+
+
+def paper_effect(claim: Claim, task: str) -> float | None:
+    """The relative effect the claim needs ruled out on `task` (see `Claim.effect`)."""
+    return claim.effect if claim.effect is not None else table_effect(claim, task)
+
+
+def claimed_effect(claim: Claim, task: str) -> float | None:
+    """The paper's own gain for the claim on `task`: its table's effect where that is a gain the
+    claim states; None for a margin (`Claim.effect`), an effect against the claim, or none."""
+    effect = table_effect(claim, task)
+    return effect if claim.improves and claim.effect is None and effect is not None and effect > 0 else None
 
 
 def verdict(claim: Claim, c: stats.Comparison, p_ruled_out: float | None) -> str:
@@ -119,11 +138,13 @@ def ruled_out_p(treatment: np.ndarray, control: np.ndarray, effect: float) -> fl
 
 @dataclasses.dataclass(frozen=True)
 class Test:
-    """A claim on one task: final evaluations (equal env steps) and curves at equal robot samples."""
+    """A claim on one task: final evaluations (equal env steps) and, where the cells' racer counts
+    differ, curves at equal robot samples."""
 
     claim: Claim
     env_steps: stats.Comparison
-    robot_samples: stats.Comparison
+    robot_samples: stats.Comparison | None
+    """None where both cells have the same racers: then it is the env-steps comparison."""
     p_ruled_out: float | None = None
     """`ruled_out_p` of the paper's effect at equal env steps, Holm-corrected over the file's
     tests that have one; None where the claim has no effect to rule out."""
@@ -146,16 +167,8 @@ def _compare(task: str, treat: tuple, ctrl: tuple, basis: str) -> stats.Comparis
     return stats.Comparison(task, f_t["variant"], f_c["variant"], basis, at, **stats.compare(*returns))
 
 
-def tests(cells: Cells) -> list[Test]:
-    """Every claim on every task whose two cells finished, Holm-corrected over the file per basis,
-    and the paper's effect ruled out (`ruled_out_p`) corrected as a family of its own."""
-    pairs = [(claim, task) for claim in CLAIMS for task in claim.tasks
-             if (task, claim.treatment) in cells and (task, claim.control) in cells]
-    by_basis = {}
-    for basis in ("env steps", "robot samples"):
-        found = [_compare(task, cells[task, claim.treatment], cells[task, claim.control], basis)
-                 for claim, task in pairs]
-        by_basis[basis] = stats.holm(found)
+def _holm_ruled_out(cells: Cells, pairs: list) -> dict[int, float]:
+    """{index in `pairs`: Holm-corrected `ruled_out_p`} over the pairs whose paper's effect is a gain."""
     ruled = {}
     for i, (claim, task) in enumerate(pairs):
         effect = paper_effect(claim, task)
@@ -163,27 +176,58 @@ def tests(cells: Cells) -> list[Test]:
             returns = [stats.seed_returns(cells[task, v][1]) for v in (claim.treatment, claim.control)]
             if (p := ruled_out_p(*returns, effect)) is not None:
                 ruled[i] = p
-    corrected = dict(zip(ruled, multipletests(list(ruled.values()), method="holm")[1])) if ruled else {}
-    return [Test(claim, e, r, float(corrected[i]) if i in corrected else None)
-            for i, ((claim, _), e, r) in enumerate(zip(pairs, by_basis["env steps"], by_basis["robot samples"]))]
+    return dict(zip(ruled, map(float, multipletests(list(ruled.values()), method="holm")[1]))) if ruled else {}
+
+
+def tests(cells: Cells) -> list[Test]:
+    """Every claim on every task whose two cells finished, Holm-corrected over the file per kind
+    of test (the module's docstring)."""
+    pairs = [(claim, task) for claim in CLAIMS for task in claim.tasks
+             if (task, claim.treatment) in cells and (task, claim.control) in cells]
+    compare = lambda claim, task, basis: _compare(task, cells[task, claim.treatment],  # noqa: E731
+                                                  cells[task, claim.control], basis)
+    env = stats.holm([compare(claim, task, "env steps") for claim, task in pairs])
+    differ = {i: (claim, task) for i, (claim, task) in enumerate(pairs)
+              if parse(claim.treatment).num_racers != parse(claim.control).num_racers}
+    robot = dict(zip(differ, stats.holm([compare(claim, task, "robot samples") for claim, task in differ.values()])))
+    ruled = _holm_ruled_out(cells, pairs)
+    return [Test(claim, e, robot.get(i), ruled.get(i)) for i, ((claim, _), e) in enumerate(zip(pairs, env))]
 
 
 def _pct(x: float) -> str:
     return f"{100 * x:+.1f} %"
 
 
+def _effect_cell(claim: Claim, task: str, p_ruled_out: float | None = None) -> str:
+    """The paper's effect as the tables show it: a margin beside the paper's own number, an
+    effect against the claim marked so; with the Holm p that ours is below it, where tested."""
+    effect, table = paper_effect(claim, task), table_effect(claim, task)
+    if effect is None:
+        return "-"
+    below = f" (p {p_ruled_out:.3g})" if p_ruled_out is not None else ""
+    if claim.effect is not None:
+        own = f"; the paper's table here: {_pct(table)}" if table is not None else ""
+        return f"margin {_pct(effect)}{below}{own}"
+    if claim.improves and effect <= 0:
+        return f"{_pct(effect)}, against the claim"
+    return _pct(effect) + below
+
+
+def _robot_cell(t: Test) -> str:
+    r = t.robot_samples
+    return f"{_pct(r.relative)} at {r.at:,}, p {r.p_holm:.3g}" if r is not None else "as at env steps (same racers)"
+
+
 def _claims_table(found: list[Test]) -> str:
     rows = []
     for t in found:
-        e, r, effect = t.env_steps, t.robot_samples, paper_effect(t.claim, t.env_steps.task)
-        below = f" (p {t.p_ruled_out:.3g})" if t.p_ruled_out is not None else ""
+        e = t.env_steps
         rows.append([t.claim.text, e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}",
                      f"{e.treatment_mean:.0f} vs {e.control_mean:.0f}", f"{e.difference:+.0f} ({_pct(e.relative)})",
                      f"[{e.ci_low:+.0f}, {e.ci_high:+.0f}]", f"{e.p_holm:.3g}",
-                     _pct(effect) + below if effect is not None else "-",
-                     f"**{t.verdict}**", f"{_pct(r.relative)} at {r.at:,}, p {r.p_holm:.3g}"])
+                     _effect_cell(t.claim, e.task, t.p_ruled_out), f"**{t.verdict}**", _robot_cell(t)])
     return tabulate(rows, ["claim (paper's section)", "task", "treatment vs control", "ours: means",
-                           "difference (relative)", "95 % CI", "p (Holm)",
+                           "difference (relative)", "95 % CI (unadjusted)", "p (Holm)",
                            "paper's effect (Holm p that ours is below it)", "verdict",
                            "at equal robot samples (Holm p)"], tablefmt="github")
 
@@ -191,14 +235,16 @@ def _claims_table(found: list[Test]) -> str:
 POWER = 0.8  # the power of the detectable-effect table
 MIN_SEEDS = 2  # a two-sample t-test's fewest per sample
 MAX_SEEDS = 10_000_000
-MAX_SIZE = 100.0  # standard deviations: beyond any detectable size of two seeds or more
+MAX_SIZE = 100.0  # standard errors: beyond any detectable difference of two seeds or more
 POWER_NOTE = (
-    f"How large a difference these seeds can tell apart: the smallest one a two-sided two-sample "
-    f"t-test at p < {ALPHA} (before Holm's correction, which asks for more) finds with "
-    f"{100 * POWER:.0f} % power, at the two cells' pooled spread (noncentral t, "
-    f"`sweeps.findings.t_test_power`), and the seeds per cell the same test would need for the "
-    f"paper's effect. An inconclusive verdict whose paper's effect is far below what the seeds can "
-    f"detect says only that: more seeds, not more evidence against the claim, would settle it.")
+    f"How large a difference these seeds can tell apart: the smallest one the verdicts' test, "
+    f"Welch's two-sided t-test at p < {ALPHA} (before Holm's correction, which asks for more), finds "
+    f"with {100 * POWER:.0f} % power at the two cells' own spreads (noncentral t on the "
+    f"Welch-Satterthwaite degrees of freedom, `sweeps.findings.welch_power`), and the seeds per cell "
+    f"(both alike) it would need for the paper's effect: only where that is a gain the claim states, "
+    f"or the margin Hopper's claim is tested by. An inconclusive verdict whose paper's effect is far "
+    f"below what the seeds can detect says only that: more seeds, not more evidence against the "
+    f"claim, would settle it. Stds here are over seeds with ddof 1, as the tests use.")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -207,70 +253,74 @@ class Power:
 
     seeds: tuple[int, int]
     """(treatment, control)."""
-    spread: float
-    """The pooled standard deviation of the two cells' final returns (ddof 1)."""
+    stds: tuple[float, float]
+    """The two cells' standard deviations of their final returns over seeds (ddof 1)."""
     detectable: float
-    """The difference they detect with POWER (`detectable_size` x spread)."""
+    """The difference they detect with POWER (`detectable_difference`)."""
     relative: float | None
     """detectable / |control mean|; None for a control mean of 0."""
-    effect: float | None
-    """The paper's relative effect (`paper_effect`)."""
+    claimed: float | None
+    """The paper's own gain for the claim (`claimed_effect`)."""
     needed: str
-    """Seeds per cell for the paper's effect (`_seeds_needed`), "-" where it has none."""
+    """Seeds per cell for the effect tested (`paper_effect`) where it is a gain, else "-"."""
 
 
 def power_of(t: Test, cells: Cells) -> Power:
     e = t.env_steps
     treat, ctrl = (stats.seed_returns(cells[e.task, v][1]) for v in (e.treatment, e.control))
-    n, m = len(treat), len(ctrl)
-    spread = float(np.sqrt(((n - 1) * treat.var(ddof=1) + (m - 1) * ctrl.var(ddof=1)) / (n + m - 2)))
-    detectable = detectable_size(n, m) * spread
+    seeds, stds = (len(treat), len(ctrl)), (float(treat.std(ddof=1)), float(ctrl.std(ddof=1)))
+    detectable = detectable_difference(stds, seeds)
     effect = paper_effect(t.claim, e.task)
-    needed = "-"
-    if effect is not None and effect != 0 and spread > 0:
-        needed = _seeds_needed(abs(effect * e.control_mean) / spread)
+    needed = _seeds_needed(effect * abs(e.control_mean), stds) if effect is not None and effect > 0 else "-"
     relative = detectable / abs(e.control_mean) if e.control_mean else None
-    return Power((n, m), spread, detectable, relative, effect, needed)
+    return Power(seeds, stds, detectable, relative, claimed_effect(t.claim, e.task), needed)
 
 
 def _power_row(t: Test, p: Power) -> list[str]:
     e = t.env_steps
     relative = f" ({100 * p.relative:.1f} %)" if p.relative is not None else ""
     return [e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}", f"{p.seeds[0]}, {p.seeds[1]}",
-            f"{p.spread:.0f}", f"{p.detectable:.0f}{relative}", _pct(p.effect) if p.effect is not None else "-",
+            f"{p.stds[0]:.0f}, {p.stds[1]:.0f}", f"{p.detectable:.0f}{relative}", _effect_cell(t.claim, e.task),
             p.needed]
 
 
-def t_test_power(size: float, n: int, m: int | None = None) -> float:
-    """Power of a two-sided two-sample t-test at level ALPHA with n and m seeds (m: default n)
-    for a difference of `size` standard deviations (noncentral t, both tails)."""
-    m = n if m is None else m
-    df, nc = n + m - 2, size * np.sqrt(n * m / (n + m))
-    critical = sps.t.isf(ALPHA / 2, df)
+def welch_power(difference: float, stds: tuple[float, float], seeds: tuple[int, int]) -> float:
+    """Power of Welch's two-sided t-test at level ALPHA for a true difference of means
+    `difference`, the two samples' standard deviations `stds` and sizes `seeds` (noncentral t on
+    the Welch-Satterthwaite degrees of freedom, both tails)."""
+    (s1, s2), (n, m) = stds, seeds
+    v1, v2 = s1 ** 2 / n, s2 ** 2 / m
+    if v1 + v2 == 0:
+        return 1.0 if difference else ALPHA
+    df = (v1 + v2) ** 2 / (v1 ** 2 / (n - 1) + v2 ** 2 / (m - 1))
+    nc, critical = difference / np.sqrt(v1 + v2), sps.t.isf(ALPHA / 2, df)
     return float(sps.nct.sf(critical, df, nc) + sps.nct.sf(critical, df, -nc))
 
 
-def detectable_size(n: int, m: int | None = None) -> float:
-    """The smallest difference, in standard deviations, that a two-sided t-test at level ALPHA
-    with n and m seeds (m: default n) detects with POWER."""
-    return float(optimize.brentq(lambda size: t_test_power(size, n, m) - POWER, 0.0, MAX_SIZE))
+def detectable_difference(stds: tuple[float, float], seeds: tuple[int, int]) -> float:
+    """The smallest difference of means that Welch's test (`welch_power`) detects with POWER."""
+    se = float(np.sqrt(stds[0] ** 2 / seeds[0] + stds[1] ** 2 / seeds[1]))
+    if se == 0:
+        return 0.0
+    return float(optimize.brentq(lambda d: welch_power(d, stds, seeds) - POWER, 0.0, MAX_SIZE * se))
 
 
-def _seeds_needed(size: float) -> str:
-    """Seeds per cell (both cells alike) for POWER at `size` standard deviations: the least
+def _seeds_needed(difference: float, stds: tuple[float, float]) -> str:
+    """Seeds per cell (both cells alike) for POWER at `difference` with these `stds`: the least
     n >= MIN_SEEDS, by bisection on n (the power grows with it), or more than MAX_SEEDS."""
+    power = lambda n: welch_power(difference, stds, (n, n))  # noqa: E731
     low, high = MIN_SEEDS, MAX_SEEDS
-    if t_test_power(size, high) < POWER:
+    if power(high) < POWER:
         return f"> {MAX_SEEDS:,}"
     while low < high:  # the least n in [low, high] with enough power
         mid = (low + high) // 2
-        low, high = (low, mid) if t_test_power(size, mid) >= POWER else (mid + 1, high)
+        low, high = (low, mid) if power(mid) >= POWER else (mid + 1, high)
     return f"{low:,}"
 
 
 def _power_table(found: list[Test], powers: list[Power]) -> str:
     rows = [_power_row(t, p) for t, p in zip(found, powers)]
-    return tabulate(rows, ["task", "treatment vs control", "seeds", "pooled std",
+    return tabulate(rows, ["task", "treatment vs control", "seeds", "std (treatment, control)",
                            f"detectable difference ({100 * POWER:.0f} % power)", "paper's effect",
                            "seeds per cell for the paper's effect"], tablefmt="github", disable_numparse=True)
 
@@ -292,7 +342,6 @@ def _settings(cells: Cells) -> str:
     cfg = finals[0]["config"]
     physics = {f["task"].removeprefix("Multi"): "{integrator} {solver} {iterations}/{ls_iterations}".format(**f["physics"])
                for f in finals if "physics" in f}
-    versions = sorted({short_version(f.get("platform", {}).get("code_version", "?")) for f in finals})
     devices = sorted({f.get("platform", {}).get("devices", "?") for f in finals}, key=str)
     return (f"Every cell: the `cpu` preset (`ppo.config.CPU_1M`): {cfg['total_env_steps']:,} env steps, "
             f"{cfg['num_worlds']} worlds x {cfg['rollout_length']} steps per update, {cfg['num_minibatches']} "
@@ -300,8 +349,35 @@ def _settings(cells: Cells) -> str:
             f"{finals[0]['seeds']} seeds per cell; backend `{finals[0]['env']['backend']}`, JAX devices "
             f"{', '.join(map(str, devices))}; physics (integrator, solver, iterations / line search): "
             + ", ".join(f"{t} {p}" for t, p in physics.items())
-            + f". Code versions: {', '.join(versions)}. The runs read back refuse other settings "
-            "(`sweeps/runner.check_settings`), so none of them mixes settings.")
+            + ". The runs read back refuse other settings (`sweeps/runner.check_settings`), so none of "
+            "them mixes settings.")
+
+
+def _started_by(folder: str) -> str | None:
+    """The code version that started a cell: its settings.json's, written at update 0."""
+    path = os.path.join(folder, "settings.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return json.load(f).get("code_version")
+
+
+def _provenance(cells: Cells) -> str:
+    """The code versions that trained the cells: each one's first (`_started_by`) and last (its
+    final record), by name where a cell was resumed under a later version or finished with
+    uncommitted changes."""
+    versions, resumed, dirty = set(), [], []
+    for (task, variant), (f, folder) in sorted(cells.items(), key=_task_order):
+        name, last = f"{task.removeprefix('Multi')} {variant}", f.get("platform", {}).get("code_version", "?")
+        first = _started_by(folder) or last
+        versions |= {short_version(first), short_version(last)}
+        if short_version(first) != short_version(last):
+            resumed.append(f"{name} ({short_version(first)} to {short_version(last)})")
+        if last.endswith("+dirty"):
+            dirty.append(name)
+    return (f"Code versions: {', '.join(sorted(versions))}"
+            + (f"; resumed under a later version than started them: {', '.join(resumed)}" if resumed else "")
+            + (f"; finished with uncommitted changes (`+dirty`): {', '.join(dirty)}" if dirty else "") + ".")
 
 
 ROUNDING_NOTE = (
@@ -358,7 +434,9 @@ def _reproduced(cells: Cells) -> str:
     differing = {name: r for name, r in found.items() if not r["identical"]}
     differ = [_difference(name, r) for name, r in differing.items()]
     return (f"Retrained by code version {', '.join(versions)} for their first {'/'.join(map(str, updates))} updates "
-            f"(`python -m sweeps.reproduce`), {len(same)} of {len(found)} cells matched their records bit for bit"
+            f"(`python -m sweeps.reproduce`, which so checks the code that started each cell; a resumed cell's "
+            f"later updates are checked by its settings only), {len(same)} of {len(found)} cells matched their "
+            f"records bit for bit"
             + (f"; differ: {'; '.join(differ)}" if differ else "")
             + (f"; not retrained: {', '.join(missing)}" if missing else "") + "."
             + (" " + ROUNDING_NOTE if any(map(_learning_only, differing.values())) else ""))
@@ -370,7 +448,8 @@ RACE_NOTE = (
     "The same final policies, run deterministically in their own training race (`python -m "
     "sweeps.race_eval`: N racers, the cell's competition mode, the mean over racers): race / alone "
     "near 1 says zeroing the input costs the policy nothing; well below 1, that the verdicts above, "
-    "on solo returns as the paper's, understate what the policy does in the race.")
+    "on solo returns as the paper's, understate what the policy does in the race. ± is the std over "
+    "seeds (ddof 0).")
 
 
 def _task_key(key: tuple[str, str]) -> int:
@@ -400,7 +479,10 @@ IQM_NOTE = (
     "Each seed's final return divided by its task's SA mean, pooled over the tasks that have both "
     "cells, and the interquartile mean (IQM) of those scores with a 95 % stratified-bootstrap CI "
     "(rliable's method, `sweeps.stats.iqm_over_tasks`). 1 is SA's level; a variant's row is "
-    "comparable with another's where both cover the same tasks.")
+    "comparable with another's where both cover the same tasks. The SA means divide as fixed "
+    "numbers, as rliable's reference scores do, so the CI is conditional on them and leaves out "
+    "SA's own seed spread. At these equal env steps an N-racer variant learned from N times SA's "
+    "robot samples.")
 
 
 def _iqm_table(cells: Cells) -> str:
@@ -441,36 +523,48 @@ PAPER_BUDGET_NOTE = (
     "full-batch PPO (`--budget paper`, a GPU job: the same commands with `--budget paper` on an "
     "accelerator, where `auto` picks the MJX backend).")
 TREND_NOTE = (
-    "So most verdicts are about early learning: whether competition speeds learning up, not where "
-    "it converges. An effect that shows only near convergence, as the paper measured, is outside "
-    "what this budget can test; its claims stay open there.")
-LEVELLED_NOTE = ("Most cells had levelled off, so the verdicts are nearer to where learning converges "
-                 "with these settings, though not with the paper's.")
+    "So the verdicts on the cells still rising are about early learning: whether competition "
+    "speeds learning up, not where it converges. An effect that shows only near convergence, as "
+    "the paper measured, is outside what this budget can test; its claims stay open there.")
+UNSHOWN_NOTE = ("Most cells were not shown to be still rising: where their change is small too, the "
+                "verdicts are nearer to where learning converges with these settings, though not with the "
+                "paper's.")
+
+
+def _holm_trends(trends: list[stats.Trend]) -> list[float]:
+    """Each trend's p, Holm-corrected over the cells whose seeds moved (nan stays nan)."""
+    moved = [i for i, t in enumerate(trends) if not np.isnan(t.p_value)]
+    out = [float("nan")] * len(trends)
+    if moved:
+        for i, p in zip(moved, multipletests([trends[i].p_value for i in moved], method="holm")[1]):
+            out[i] = float(p)
+    return out
 
 
 def _trend_section(cells: Cells) -> str:
     """The paper's budget, and whether each finished cell was still learning at ours
-    (`sweeps.stats.trend`), with the table behind it."""
+    (`sweeps.stats.trend`, Holm-corrected over the cells), with the table behind it."""
     if not cells:
         return PAPER_BUDGET_NOTE
-    rows, levelled = [], []
-    for (task, variant), (_, folder) in sorted(cells.items(), key=_task_order):
-        t = stats.trend(folder)
-        if not t.still_rising:
-            levelled.append(f"{task.removeprefix('Multi')} {variant} ({_pct(t.relative)})")
+    ordered = sorted(cells.items(), key=_task_order)
+    trends = [stats.trend(folder) for _, (_, folder) in ordered]
+    rows, unshown = [], []
+    for ((task, variant), _), t, p in zip(ordered, trends, _holm_trends(trends)):
+        if not p < ALPHA:  # nan: no seed moved
+            unshown.append(f"{task.removeprefix('Multi')} {variant} ({_pct(t.relative)})")
         rows.append([task.removeprefix("Multi"), variant, f"{t.first_update}-{t.last_update}", f"{t.before:.0f}",
                      f"{t.after:.0f}", _pct(t.relative), f"{t.rising} of {t.seeds}",
-                     "-" if np.isnan(t.p_value) else f"{t.p_value:.2g}"])
+                     "-" if np.isnan(t.p_value) else f"{t.p_value:.2g}", "-" if np.isnan(p) else f"{p:.2g}"])
     share = f"{100 * stats.TREND_SHARE:.0f} %"
-    sentence = (f"At this budget {len(rows) - len(levelled)} of {len(rows)} finished cells were still rising "
+    sentence = (f"At this budget {len(rows) - len(unshown)} of {len(rows)} finished cells were still rising "
                 f"when they ended (each seed's mean evaluation return over the last {share} of its "
-                f"evaluations against the {share} before: paired t-test over seeds, one-sided p < {ALPHA})"
-                + (f"; levelled off: {', '.join(levelled)}" if levelled else "") + ". "
-                + (TREND_NOTE if 2 * len(levelled) < len(rows) else LEVELLED_NOTE))
+                f"evaluations against the {share} before: paired t-test over seeds, one-sided, Holm-corrected "
+                f"over the cells, p < {ALPHA}; a small rise can be significant, so read the change beside it)"
+                + (f"; not shown to rise: {', '.join(unshown)}" if unshown else "") + ". "
+                + (TREND_NOTE if 2 * len(unshown) < len(rows) else UNSHOWN_NOTE))
     table = tabulate(rows, ["task", "variant", f"last {share} (updates)", f"mean return, the {share} before",
-                            f"mean return, last {share}",
-                            "change", "seeds rising", "p"], tablefmt="github", disable_numparse=True,
-                     colalign=("left", "left", "right", "right", "right", "right", "right", "right"))
+                            f"mean return, last {share}", "change", "seeds rising", "p", "p (Holm)"],
+                     tablefmt="github", disable_numparse=True, colalign=("left", "left", *["right"] * 7))
     return "\n\n".join([PAPER_BUDGET_NOTE, sentence, table])
 
 
@@ -478,27 +572,27 @@ def _short(t: Test) -> str:
     """"Ant **supported** (+74.2 %; at equal robot samples -8.8 %)": the second part only where
     the two cells' racers differ, so that equal robot samples is another comparison."""
     e, r = t.env_steps, t.robot_samples
-    other = parse(e.treatment).num_racers != parse(e.control).num_racers
     return (f"{e.task.removeprefix('Multi')} **{t.verdict}** ({_pct(e.relative)}"
-            + (f"; at equal robot samples {_pct(r.relative)}" if other else "") + ")")
+            + (f"; at equal robot samples {_pct(r.relative)}" if r is not None else "") + ")")
 
 
 def _in_short(found: list[Test], powers: list[Power]) -> str:
     """One line per claim tested: its verdict and relative difference per task; then what the
-    seeds could detect beside the paper's effects (`powers`: `power_of` each test)."""
+    seeds could detect beside the paper's own gains (`powers`: `power_of` each test)."""
     lines = []
     for claim in CLAIMS:
         mine = [t for t in found if t.claim is claim]
         if mine:
             lines.append(f"- {claim.text}: " + ", ".join(map(_short, mine)) + ".")
     relative = [p.relative for p in powers if p.relative is not None]
-    with_effect = [p for p in powers if p.effect is not None and p.relative is not None]
+    claimed = [p for p in powers if p.claimed is not None and p.relative is not None]
     if relative:
-        below = sum(abs(p.effect) < p.relative for p in with_effect)
-        lines.append(f"- At these seeds' spread a two-sided t-test (p < {ALPHA}, before Holm's correction) finds "
-                     f"with {100 * POWER:.0f} % power a difference of {100 * min(relative):.1f} to "
-                     f"{100 * max(relative):.1f} % of the control; the paper's effect is smaller than that on "
-                     f"{below} of the {len(with_effect)} tests that have one (below, \"What the seeds can tell apart\").")
+        below = sum(p.claimed < p.relative for p in claimed)
+        lines.append(f"- At these seeds' spread Welch's two-sided t-test (p < {ALPHA}, before Holm's correction) "
+                     f"finds with {100 * POWER:.0f} % power a difference of {100 * min(relative):.1f} to "
+                     f"{100 * max(relative):.1f} % of the control; the paper's own gain is smaller than that on "
+                     f"{below} of the {len(claimed)} tests where its table gives a gain the claim states "
+                     f"(below, \"What the seeds can tell apart\").")
     return "\n".join(lines)
 
 
@@ -516,7 +610,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         *(["## In short", _in_short(found, powers)] if found else []),
         "## What ran",
         _settings(cells) if cells else "No cell has finished yet.",
-        *([_reproduced(cells)] if cells else []),
+        *([_provenance(cells), _reproduced(cells)] if cells else []),
         "## The claims, tested",
         (__doc__.split("\n\n", 1)[1].strip()),
         f"Verdicts so far: {counts['supported']} supported, {counts['not supported']} not supported, "
@@ -529,7 +623,8 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         parts += ["### What the seeds can tell apart", POWER_NOTE, _power_table(found, powers)]
     parts += ["## The table beside the paper's",
               "Returns alone, with the real-Gymnasium ratio (the share of the return the same policy "
-              "keeps in Gymnasium's own v5 env); `table/report.md` has the per-grid statistics.",
+              "keeps in Gymnasium's own v5 env); ± is the std over seeds (ddof 0, as the records keep it); "
+              "`table/report.md` has the per-grid statistics.",
               table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
               "## Across tasks", IQM_NOTE, _iqm_table(cells),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),

@@ -55,9 +55,7 @@ def test_each_claim_gets_the_verdict_its_numbers_give(cells):
     assert len(found) == 4  # the other claims' cells have not run
     ant = found[first, "MultiAnt"]
     assert ant.env_steps.p_holm >= ant.env_steps.p_value  # corrected over the file
-    # at equal robot samples both 3-racer cells are read at their own end
-    assert ant.robot_samples.at == UPDATES * STEPS_PER_UPDATE * 3
-    assert ant.robot_samples.difference == pytest.approx(ant.env_steps.difference)
+    assert ant.robot_samples is None  # both 3 racers: equal robot samples is the same comparison
 
 
 def test_the_papers_effect_comes_from_its_table():
@@ -78,10 +76,10 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     short = text.split("## In short")[1].split("## What ran")[0]
     assert (f"- {findings.CLAIMS[0].text}: Ant **supported** (+50.0 %), Walker2d **not supported** (-10.0 %), "
             "HalfCheetah **inconclusive** (+0.0 %).") in short  # the same racers: no robot-sample part
-    # 1.32 x 21 of 1000 (Ant, Walker2d, Hopper) to x 422 of 1000 (HalfCheetah); the paper's effects (+7.3 %,
-    # +20.2 %, Hopper's least gain +7.3 %, +7.3 %) are below what the seeds detect on HalfCheetah only
-    assert ("a difference of 2.8 to 55.9 % of the control; the paper's effect is smaller than that on 1 of the "
-            "4 tests that have one") in short
+    # 1.32 x 21 of 1000 (Ant, Walker2d, Hopper) to x 422 of 1000 (HalfCheetah); the paper's gains (+7.3 %,
+    # +20.2 %, +7.3 %; Hopper's is a margin, not its own) are below what the seeds detect on HalfCheetah only
+    assert ("a difference of 2.8 to 55.9 % of the control; the paper's own gain is smaller than that on 1 of the "
+            "3 tests where its table gives a gain the claim states") in short
     assert "euler newton 100/50" in text and "abc123" in text and "1,024,000 env steps" in text
     assert "2A-Sh-Decent-Comp vs 2A-Sh-Decent on Ant, Walker2d, HalfCheetah" in text  # still to run
     assert "| Ant " in text and "paper (30M steps)" in text  # the table beside the paper's
@@ -98,11 +96,18 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
     budget = text.split("## What the paper's budget would add")[1]
     assert "7 of 8 finished cells were still rising" in budget
-    assert "levelled off: Hopper 3A-Sh-Decent (+0.0 %). So most verdicts are about early learning" in budget
+    assert "Holm-corrected over the cells" in budget
+    assert "not shown to rise: Hopper 3A-Sh-Decent (+0.0 %). So the verdicts on the cells still rising" in budget
     rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in budget.splitlines() if line.startswith("| ")}
-    assert [c.strip() for c in rows["Hopper", "3A-Sh-Decent"].split("|")][-3:-1] == ["0 of 10", "-"]
+    assert [c.strip() for c in rows["Hopper", "3A-Sh-Decent"].split("|")][-4:-1] == ["0 of 10", "-", "-"]
     ant = [c.strip() for c in rows["Ant", "3A-Sh-Decent-Comp"].split("|")]
     assert ant[3:8] == ["4-4", "1125", "1500", "+33.3 %", "10 of 10"]  # linear: 3/4 of the final, then all
+    raw = {(t.removeprefix("Multi"), v): stats.trend(d).p_value for (t, v), (_, d) in cells.items()}
+    moved = sorted((p, key) for key, p in raw.items() if not np.isnan(p))
+    running = 0.0
+    for k, (p, key) in enumerate(moved):  # Holm by hand over the 7 cells that moved
+        running = min(1.0, max(running, (len(moved) - k) * p))
+        assert [c.strip() for c in rows[key].split("|")][-2] == f"{running:.2g}"
 
 
 def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
@@ -112,9 +117,16 @@ def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
                         (("MultiHopper", "3A-Sh-Decent"), dict(identical=False, differs={"value_loss": {"update": 3, "relative": 2e-7}}))):
         with open(f"{cells[key][1]}/{reproduce.RESULT_FILE}", "w") as f:
             json.dump(dict(code_version="f00d" * 10 + "+dirty", trained_by="abc123", finished_by="abc123", updates=20, seeds=SEEDS, **record), f)
+    with open(f"{cells['MultiAnt', '3A-Sh-Decent'][1]}/settings.json", "w") as f:
+        json.dump(dict(code_version="beef" * 10), f)  # started by another version, resumed by abc123
+    cells["MultiWalker2d", "3A-Sh-Decent"][0]["platform"] = dict(code_version="cafe" * 10 + "+dirty", devices=2)
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
+    assert "Code versions: abc123, beefbeefbeef, cafecafecafe+dirty; resumed under a later version" in text
+    assert "than started them: Ant 3A-Sh-Decent (beefbeefbeef to abc123); finished with uncommitted changes" in text
+    assert "(`+dirty`): Walker2d 3A-Sh-Decent." in text
     assert ("Retrained by code version f00df00df00d+dirty for their first 20 updates (`python -m "
-            "sweeps.reproduce`), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
+            "sweeps.reproduce`, which so checks the code that started each cell; a resumed cell's later updates "
+            "are checked by its settings only), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
             "trained by abc123 (from update 3, in its learning only, its rollout equal: relative differences from "
             "2e-07 (value_loss) to 2e-07 (value_loss)); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,") in text
     assert findings.ROUNDING_NOTE in text
@@ -127,6 +139,8 @@ def test_in_short_gives_the_difference_at_equal_robot_samples_where_the_racers_d
     line = next(line for line in text.split("## In short")[1].splitlines() if line.startswith("- 3 racers"))
     # equal means, the paper's +11.2 % ruled out; at SA's robot samples the 3-racer curve is a third of the way
     assert line.endswith("Ant **not supported** (-0.0 %; at equal robot samples -66.7 %).")
+    robot = [t.robot_samples for t in findings.tests(cells) if t.robot_samples is not None]
+    assert len(robot) == 1 and robot[0].p_holm == pytest.approx(robot[0].p_value)  # a family of one: 3 racers vs 1
 
 
 def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path):
@@ -189,31 +203,53 @@ def test_the_papers_effect_is_ruled_out_by_a_one_sided_welch_test_corrected_over
         assert next(t for t in ruled if t.env_steps.task == task).p_ruled_out == pytest.approx(running)
 
 
+def test_welch_power_is_the_noncentral_t_of_welchs_test():
+    from scipy.stats import nct, t as student
+    from statsmodels.stats.power import TTestIndPower
+
+    reference = TTestIndPower()  # statsmodels' Student power: Welch's own at equal stds and seeds
+    for size, n in ((0.35, 130), (1.3, 10), (3.0, 4), (6.0, 2)):
+        assert findings.welch_power(size * 7.0, (7.0, 7.0), (n, n)) == pytest.approx(reference.power(size, n, 0.05), abs=1e-9)
+    stds, seeds, difference = (133.0, 22.0), (10, 10), 100.0  # Hopper's spreads: Welch's df near 9.5
+    v = [s ** 2 / n for s, n in zip(stds, seeds)]
+    df, nc = sum(v) ** 2 / sum(x ** 2 / (n - 1) for x, n in zip(v, seeds)), difference / np.sqrt(sum(v))
+    critical = student.isf(0.025, df)
+    assert findings.welch_power(difference, stds, seeds) == pytest.approx(nct.sf(critical, df, nc) + nct.cdf(-critical, df, nc))
+    assert findings.welch_power(30.0 * np.sqrt(sum(v)), stds, seeds) == 1.0  # large noncentrality: no NaN
+    d = findings.detectable_difference(stds, seeds)
+    assert findings.welch_power(d, stds, seeds) == pytest.approx(0.8)
+    assert d > findings.detectable_difference((np.sqrt((133.0 ** 2 + 22.0 ** 2) / 2),) * 2, seeds)  # fewer df
+    assert findings._seeds_needed(10.0, (1.0, 1.0)) == "2" and findings._seeds_needed(1e-4, (1.0, 1.0)) == "> 10,000,000"
+    least = int(np.ceil(reference.solve_power(effect_size=0.05, alpha=0.05, power=0.8)))  # a large answer
+    assert findings._seeds_needed(0.05, (1.0, 1.0)) == f"{least:,}"
+
+
 def test_the_page_says_what_difference_the_seeds_can_detect(cells, tmp_path):
     from statsmodels.stats.power import TTestIndPower
 
-    reference = TTestIndPower()  # statsmodels' power, where its noncentral t is finite
-    for size, n in ((0.35, 130), (1.3, 10), (3.0, 4), (6.0, 2)):
-        assert findings.t_test_power(size, n) == pytest.approx(reference.power(size, n, 0.05), abs=1e-9)
-    assert findings.t_test_power(1.3, 10, 5) == pytest.approx(reference.power(1.3, 10, 0.05, ratio=0.5), abs=1e-9)
-    assert findings.t_test_power(30.0, 10) == 1.0  # large noncentrality: no NaN from either tail
-    assert findings.detectable_size(SEEDS) == pytest.approx(reference.solve_power(nobs1=SEEDS, alpha=0.05, power=0.8))
-    assert findings.detectable_size(10, 5) == pytest.approx(reference.solve_power(nobs1=10, ratio=0.5, alpha=0.05, power=0.8))
-    assert findings._seeds_needed(10.0) == "2" and findings._seeds_needed(1e-4) == "> 10,000,000"
-    least = int(np.ceil(reference.solve_power(effect_size=0.05, alpha=0.05, power=0.8)))  # a large answer
-    assert findings._seeds_needed(0.05) == f"{least:,}"
+    reference = TTestIndPower()
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
     power = text.split("### What the seeds can tell apart")[1].split("##")[0]
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
             for line in power.splitlines() if line.startswith("| ") and "treatment" not in line}
-    spread = 20 * np.sqrt(SEEDS / (SEEDS - 1))  # both cells: std 20 exactly, pooled with ddof 1
-    d = findings.detectable_size(SEEDS)  # about 1.32 sds
-    ant, hopper = rows["Ant"], rows["Hopper"]
-    assert ant[:3] == ["3A-Sh-Decent-Comp vs 3A-Sh-Decent", "10, 10", f"{spread:.0f}"]
+    spread = 20 * np.sqrt(SEEDS / (SEEDS - 1))  # both cells: std 20 exactly, ddof 1
+    d = reference.solve_power(nobs1=SEEDS, alpha=0.05, power=0.8)  # about 1.32 sds
+    ant, hopper, walker = rows["Ant"], rows["Hopper"], rows["Walker2d"]
+    assert ant[:3] == ["3A-Sh-Decent-Comp vs 3A-Sh-Decent", "10, 10", f"{spread:.0f}, {spread:.0f}"]
     assert ant[3] == f"{d * spread:.0f} ({100 * d * spread / 1000:.1f} %)"
     effect = findings.paper_effect(findings.CLAIMS[0], "MultiAnt")
     size = effect * 1000 / spread  # the paper's +7.3 % on Ant: 3.5 sds
     assert ant[4] == f"{100 * effect:+.1f} %" and ant[5] == "3"
     assert reference.power(size, 2, 0.05) < 0.8 <= reference.power(size, 3, 0.05)  # the least n
-    assert hopper[4:] == ["+7.3 %", "3"]  # Hopper's claim of no gain: the smallest gain the paper reports
+    # Hopper's claim of no gain: tested by a margin, the smallest gain the paper's table gives elsewhere
+    assert hopper[4:] == [f"margin +7.3 %; the paper's table here: {100 * (3688 / 3701 - 1):+.1f} %", "3"]
+    assert walker[4] == "+20.2 %"
     assert set(rows) == {"Ant", "Walker2d", "HalfCheetah", "Hopper"}
+
+
+def test_an_effect_of_the_papers_table_against_its_claim_is_not_ruled_out_or_powered():
+    two = findings.CLAIMS[4]  # competition helps with 2 racers: the paper's table has -3.8 % on Walker2d
+    assert findings.table_effect(two, "MultiWalker2d") == pytest.approx(5876 / 6107 - 1)
+    assert findings.claimed_effect(two, "MultiWalker2d") is None and findings.claimed_effect(two, "MultiAnt") > 0
+    assert findings._effect_cell(two, "MultiWalker2d") == "-3.8 %, against the claim"
+    assert findings.claimed_effect(findings.CLAIMS[1], "MultiHopper") is None  # a margin, not the paper's own
