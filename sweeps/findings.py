@@ -13,8 +13,9 @@ weighs data together with update count and schedule. Where the counts are equal 
 are one comparison, and it is not repeated.
 
 Each kind of test (better or worse at equal env steps; the paper's effect ruled out; at equal
-robot samples) is its own Holm family over the file, held at 5 %. A `not supported` may come from
-either of the first two, so its error rate over the file is at most 10 %.
+robot samples) is its own Holm family over the file, held at 5 %. A verdict may come from either
+of the first two (`not supported` on any claim; `supported` on Hopper's claim of no gain, from the
+second, and on the others from the first), so its error rate over the file is at most 10 %.
 
 Verdicts, per test:
 - `supported`: the treatment is better, Holm p < 0.05;
@@ -44,7 +45,7 @@ from tabulate import tabulate
 from mjx_race.atomic import write_atomic
 from sweeps import reproduce, stats
 from sweeps.grids import PAPER_TABLE_TASKS
-from sweeps.records import short_version
+from sweeps.records import evaluations, short_version
 from sweeps.report import X_AXES, curve_path, paper_numbers, paper_setting, table_markdown
 from sweeps.variants import parse
 
@@ -209,7 +210,7 @@ def _effect_cell(claim: Claim, task: str, p_ruled_out: float | None = None) -> s
         own = f"; the paper's table here: {_pct(table)}" if table is not None else ""
         return f"margin {_pct(effect)}{below}{own}"
     if claim.improves and effect <= 0:
-        return f"{_pct(effect)}, against the claim"
+        return f"{_pct(effect)}, " + ("against the claim" if effect < 0 else "no gain")
     return _pct(effect) + below
 
 
@@ -241,10 +242,13 @@ POWER_NOTE = (
     f"Welch's two-sided t-test at p < {ALPHA} (before Holm's correction, which asks for more), finds "
     f"with {100 * POWER:.0f} % power at the two cells' own spreads (noncentral t on the "
     f"Welch-Satterthwaite degrees of freedom, `sweeps.findings.welch_power`), and the seeds per cell "
-    f"(both alike) it would need for the paper's effect: only where that is a gain the claim states, "
-    f"or the margin Hopper's claim is tested by. An inconclusive verdict whose paper's effect is far "
-    f"below what the seeds can detect says only that: more seeds, not more evidence against the "
-    f"claim, would settle it. Stds here are over seeds with ddof 1, as the tests use.")
+    f"(both alike) it would need for the paper's effect: only where that is a gain the claim states; "
+    f"for the margin Hopper's claim is tested by, the seeds to detect a gain of that size (the "
+    f"one-sided test that rules the margin out at no true difference needs no more). The power is "
+    f"approximate: the degrees of freedom are held at their value for the cells' stds, which "
+    f"overstates it below about 5 seeds per cell. An inconclusive verdict whose paper's effect is "
+    f"far below what the seeds can detect says only that: more seeds, not more evidence against "
+    f"the claim, would settle it. Stds here are over seeds with ddof 1, as the tests use.")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -272,7 +276,7 @@ def power_of(t: Test, cells: Cells) -> Power:
     detectable = detectable_difference(stds, seeds)
     effect = paper_effect(t.claim, e.task)
     needed = _seeds_needed(effect * abs(e.control_mean), stds) if effect is not None and effect > 0 else "-"
-    relative = detectable / abs(e.control_mean) if e.control_mean else None
+    relative = detectable / abs(e.control_mean) if e.control_mean and not np.isnan(detectable) else None
     return Power(seeds, stds, detectable, relative, claimed_effect(t.claim, e.task), needed)
 
 
@@ -280,7 +284,8 @@ def _power_row(t: Test, p: Power) -> list[str]:
     e = t.env_steps
     relative = f" ({100 * p.relative:.1f} %)" if p.relative is not None else ""
     return [e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}", f"{p.seeds[0]}, {p.seeds[1]}",
-            f"{p.stds[0]:.0f}, {p.stds[1]:.0f}", f"{p.detectable:.0f}{relative}", _effect_cell(t.claim, e.task),
+            f"{p.stds[0]:.0f}, {p.stds[1]:.0f}", "-" if np.isnan(p.detectable) else f"{p.detectable:.0f}{relative}",
+            _effect_cell(t.claim, e.task),
             p.needed]
 
 
@@ -289,6 +294,8 @@ def welch_power(difference: float, stds: tuple[float, float], seeds: tuple[int, 
     `difference`, the two samples' standard deviations `stds` and sizes `seeds` (noncentral t on
     the Welch-Satterthwaite degrees of freedom, both tails)."""
     (s1, s2), (n, m) = stds, seeds
+    if min(n, m) < MIN_SEEDS:
+        return float("nan")
     v1, v2 = s1 ** 2 / n, s2 ** 2 / m
     if v1 + v2 == 0:
         return 1.0 if difference else ALPHA
@@ -300,6 +307,8 @@ def welch_power(difference: float, stds: tuple[float, float], seeds: tuple[int, 
 def detectable_difference(stds: tuple[float, float], seeds: tuple[int, int]) -> float:
     """The smallest difference of means that Welch's test (`welch_power`) detects with POWER."""
     se = float(np.sqrt(stds[0] ** 2 / seeds[0] + stds[1] ** 2 / seeds[1]))
+    if min(seeds) < MIN_SEEDS:
+        return float("nan")
     if se == 0:
         return 0.0
     return float(optimize.brentq(lambda d: welch_power(d, stds, seeds) - POWER, 0.0, MAX_SIZE * se))
@@ -363,21 +372,24 @@ def _started_by(folder: str) -> str | None:
 
 
 def _provenance(cells: Cells) -> str:
-    """The code versions that trained the cells: each one's first (`_started_by`) and last (its
-    final record), by name where a cell was resumed under a later version or finished with
-    uncommitted changes."""
+    """The code versions that trained the cells: each one's first (`_started_by`), those its
+    evaluation records name (newer records only, so an older cell resumed twice may hide the one
+    in between) and its last (its final record), by name where a cell was resumed under another
+    version or ran with uncommitted changes."""
     versions, resumed, dirty = set(), [], []
     for (task, variant), (f, folder) in sorted(cells.items(), key=_task_order):
-        name, last = f"{task.removeprefix('Multi')} {variant}", f.get("platform", {}).get("code_version", "?")
-        first = _started_by(folder) or last
-        versions |= {short_version(first), short_version(last)}
-        if short_version(first) != short_version(last):
-            resumed.append(f"{name} ({short_version(first)} to {short_version(last)})")
-        if last.endswith("+dirty"):
+        name, last = f"{task.removeprefix('Multi')} {variant}", f.get("platform", {}).get("code_version")
+        named = [r.get("code_version") for r in evaluations(folder)]  # in newer records only
+        ends = list(dict.fromkeys(short_version(v) for v in (_started_by(folder), *named, last) if v))
+        versions |= set(ends)
+        if len(ends) > 1:
+            resumed.append(f"{name} ({' to '.join(ends)})")
+        if any(v.endswith("+dirty") for v in ends):
             dirty.append(name)
     return (f"Code versions: {', '.join(sorted(versions))}"
-            + (f"; resumed under a later version than started them: {', '.join(resumed)}" if resumed else "")
-            + (f"; finished with uncommitted changes (`+dirty`): {', '.join(dirty)}" if dirty else "") + ".")
+            + (f"; resumed under another version than started them: {', '.join(resumed)}" if resumed else "")
+            + (f"; started or finished with uncommitted changes (`+dirty`): {', '.join(dirty)}" if dirty else "")
+            + ".")
 
 
 ROUNDING_NOTE = (

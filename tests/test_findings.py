@@ -118,12 +118,16 @@ def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
         with open(f"{cells[key][1]}/{reproduce.RESULT_FILE}", "w") as f:
             json.dump(dict(code_version="f00d" * 10 + "+dirty", trained_by="abc123", finished_by="abc123", updates=20, seeds=SEEDS, **record), f)
     with open(f"{cells['MultiAnt', '3A-Sh-Decent'][1]}/settings.json", "w") as f:
-        json.dump(dict(code_version="beef" * 10), f)  # started by another version, resumed by abc123
+        json.dump(dict(code_version="beef" * 10), f)  # started by another version, resumed by two more
+    evals = f"{cells['MultiAnt', '3A-Sh-Decent'][1]}/evals.jsonl"
+    lines = [json.loads(line) for line in open(evals)]
+    with open(evals, "w") as f:
+        f.writelines(json.dumps(dict(r, code_version=("beef" if r["update"] <= 2 else "d00d") * 10)) + "\n" for r in lines)
     cells["MultiWalker2d", "3A-Sh-Decent"][0]["platform"] = dict(code_version="cafe" * 10 + "+dirty", devices=2)
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
-    assert "Code versions: abc123, beefbeefbeef, cafecafecafe+dirty; resumed under a later version" in text
-    assert "than started them: Ant 3A-Sh-Decent (beefbeefbeef to abc123); finished with uncommitted changes" in text
-    assert "(`+dirty`): Walker2d 3A-Sh-Decent." in text
+    assert "Code versions: abc123, beefbeefbeef, cafecafecafe+dirty, d00dd00dd00d; resumed under another" in text
+    assert "version than started them: Ant 3A-Sh-Decent (beefbeefbeef to d00dd00dd00d to abc123); started or" in text
+    assert "uncommitted changes (`+dirty`): Walker2d 3A-Sh-Decent." in text
     assert ("Retrained by code version f00df00df00d+dirty for their first 20 updates (`python -m "
             "sweeps.reproduce`, which so checks the code that started each cell; a resumed cell's later updates "
             "are checked by its settings only), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
@@ -204,7 +208,7 @@ def test_the_papers_effect_is_ruled_out_by_a_one_sided_welch_test_corrected_over
 
 
 def test_welch_power_is_the_noncentral_t_of_welchs_test():
-    from scipy.stats import nct, t as student
+    from scipy.stats import nct, ttest_ind, t as student
     from statsmodels.stats.power import TTestIndPower
 
     reference = TTestIndPower()  # statsmodels' Student power: Welch's own at equal stds and seeds
@@ -215,6 +219,11 @@ def test_welch_power_is_the_noncentral_t_of_welchs_test():
     df, nc = sum(v) ** 2 / sum(x ** 2 / (n - 1) for x, n in zip(v, seeds)), difference / np.sqrt(sum(v))
     critical = student.isf(0.025, df)
     assert findings.welch_power(difference, stds, seeds) == pytest.approx(nct.sf(critical, df, nc) + nct.cdf(-critical, df, nc))
+    rng = np.random.default_rng(0)  # Welch's own test, simulated: 20,000 pairs of 10 seeds
+    a, b = rng.normal(difference, stds[0], (20_000, 10)), rng.normal(0.0, stds[1], (20_000, 10))
+    simulated = np.mean(ttest_ind(a, b, axis=1, equal_var=False).pvalue < 0.05)
+    assert findings.welch_power(difference, stds, seeds) == pytest.approx(simulated, abs=0.015)
+    assert np.isnan(findings.welch_power(difference, stds, (1, 10)))  # one seed: no test
     assert findings.welch_power(30.0 * np.sqrt(sum(v)), stds, seeds) == 1.0  # large noncentrality: no NaN
     d = findings.detectable_difference(stds, seeds)
     assert findings.welch_power(d, stds, seeds) == pytest.approx(0.8)
@@ -247,8 +256,15 @@ def test_the_page_says_what_difference_the_seeds_can_detect(cells, tmp_path):
     assert set(rows) == {"Ant", "Walker2d", "HalfCheetah", "Hopper"}
 
 
-def test_an_effect_of_the_papers_table_against_its_claim_is_not_ruled_out_or_powered():
+def test_an_effect_of_the_papers_table_against_its_claim_is_not_ruled_out_or_powered(cells, tmp_path):
     two = findings.CLAIMS[4]  # competition helps with 2 racers: the paper's table has -3.8 % on Walker2d
+    (tmp_path / "two").mkdir()
+    z = np.linspace(-1.5, 1.5, SEEDS)
+    for variant, mean in (("2A-Sh-Decent-Comp", 950.0), ("2A-Sh-Decent", 1000.0)):
+        cells.update([_cell(tmp_path / "two", "MultiWalker2d", variant, 2, mean + 20 * z)])
+    test = next(t for t in findings.tests(cells) if t.claim is two)
+    assert test.p_ruled_out is None and test.verdict == "not supported"  # worse, significantly: not ruled out
+    assert findings.power_of(test, cells).needed == "-" and findings.power_of(test, cells).claimed is None
     assert findings.table_effect(two, "MultiWalker2d") == pytest.approx(5876 / 6107 - 1)
     assert findings.claimed_effect(two, "MultiWalker2d") is None and findings.claimed_effect(two, "MultiAnt") > 0
     assert findings._effect_cell(two, "MultiWalker2d") == "-3.8 %, against the claim"
