@@ -39,7 +39,6 @@ import os
 import numpy as np
 from scipy import optimize
 from scipy import stats as sps
-from statsmodels.stats.multitest import multipletests
 from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
@@ -177,7 +176,7 @@ def _holm_ruled_out(cells: Cells, pairs: list) -> dict[int, float]:
             returns = [stats.seed_returns(cells[task, v][1]) for v in (claim.treatment, claim.control)]
             if (p := ruled_out_p(*returns, effect)) is not None:
                 ruled[i] = p
-    return dict(zip(ruled, map(float, multipletests(list(ruled.values()), method="holm")[1]))) if ruled else {}
+    return stats.holm_p(ruled)
 
 
 def tests(cells: Cells) -> list[Test]:
@@ -543,16 +542,6 @@ UNSHOWN_NOTE = ("Most cells were not shown to be still rising: where their chang
                 "paper's.")
 
 
-def _holm_trends(trends: list[stats.Trend]) -> list[float]:
-    """Each trend's p, Holm-corrected over the cells whose seeds moved (nan stays nan)."""
-    moved = [i for i, t in enumerate(trends) if not np.isnan(t.p_value)]
-    out = [float("nan")] * len(trends)
-    if moved:
-        for i, p in zip(moved, multipletests([trends[i].p_value for i in moved], method="holm")[1]):
-            out[i] = float(p)
-    return out
-
-
 def _trend_section(cells: Cells) -> str:
     """The paper's budget, and whether each finished cell was still learning at ours
     (`sweeps.stats.trend`, Holm-corrected over the cells), with the table behind it."""
@@ -561,7 +550,8 @@ def _trend_section(cells: Cells) -> str:
     ordered = sorted(cells.items(), key=_task_order)
     trends = [stats.trend(folder) for _, (_, folder) in ordered]
     rows, unshown = [], []
-    for ((task, variant), _), t, p in zip(ordered, trends, _holm_trends(trends)):
+    corrected = stats.holm_p({i: t.p_value for i, t in enumerate(trends)}).values()
+    for ((task, variant), _), t, p in zip(ordered, trends, corrected):
         if not p < ALPHA:  # nan: no seed moved
             unshown.append(f"{task.removeprefix('Multi')} {variant} ({_pct(t.relative)})")
         rows.append([task.removeprefix("Multi"), variant, f"{t.first_update}-{t.last_update}", f"{t.before:.0f}",

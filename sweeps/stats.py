@@ -116,14 +116,21 @@ def compare(treatment: np.ndarray, control: np.ndarray) -> dict:
                 ci_low=float(ci.low), ci_high=float(ci.high), p_value=p)
 
 
+def holm_p(p_values: dict) -> dict:
+    """Holm-corrected p of each finite value in `p_values` ({key: p}), over those values only; a nan
+    p (no test ran) is left out of the family and stays nan."""
+    tested = [k for k, p in p_values.items() if not np.isnan(p)]
+    corrected = multipletests([p_values[k] for k in tested], alpha=ALPHA, method="holm")[1] if tested else []
+    return {k: float("nan") for k in p_values} | {k: float(p) for k, p in zip(tested, corrected)}
+
+
 def holm(comparisons: list[Comparison]) -> list[Comparison]:
     """The same comparisons with `p_holm`, corrected within each basis."""
     out = list(comparisons)
     for basis in {c.basis for c in comparisons}:
-        idx = [i for i, c in enumerate(comparisons) if c.basis == basis]
-        corrected = multipletests([comparisons[i].p_value for i in idx], alpha=ALPHA, method="holm")[1]
-        for i, p in zip(idx, corrected):
-            out[i] = dataclasses.replace(comparisons[i], p_holm=float(p))
+        family = holm_p({i: c.p_value for i, c in enumerate(comparisons) if c.basis == basis})
+        for i, p in family.items():
+            out[i] = dataclasses.replace(comparisons[i], p_holm=p)
     return out
 
 

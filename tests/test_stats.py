@@ -72,6 +72,14 @@ def test_comparisons_match_scipy_and_holm_orders_the_family(grid):
     assert env[1].p_holm == pytest.approx(min(1.0, max(env[0].p_holm, (m - 1) * env[1].p_value)))
 
 
+def test_holm_p_corrects_over_the_tests_that_ran_and_leaves_nan_out():
+    family = stats.holm_p({"a": 0.01, "b": float("nan"), "c": 0.04, "d": 0.02})
+    # Holm by hand over the three finite p: sorted 0.01, 0.02, 0.04 times 3, 2, 1, kept monotone
+    assert family["a"] == pytest.approx(0.03) and family["d"] == pytest.approx(0.04)
+    assert family["c"] == pytest.approx(0.04) and np.isnan(family["b"])
+    assert list(family) == ["a", "b", "c", "d"] and stats.holm_p({}) == {}
+
+
 def test_normalized_iqm_is_one_for_sa_and_above_for_a_better_variant(grid):
     root, finals, _ = grid
     iqm = stats.normalized_iqm(str(root), finals)
