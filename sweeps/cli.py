@@ -99,15 +99,27 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, b
 
 def with_policy_evals(final: dict, folder: str) -> dict:
     """`final` with its policies' return in Gymnasium's own env (`sweeps.gym_eval`) and, for N > 1,
-    in their own race (`sweeps.race_eval`); both cached in the cell's folder."""
-    r = gym_eval.evaluate_cell(folder)
-    final = dict(final, gym_return_mean=r["gym_return_mean"], gym_return_std=r["gym_return_std"],
-                 gym_ratio=r["ratio"])
-    race = race_eval.evaluate_cell(folder)
-    if race is None:
-        return final
-    return dict(final, race_return_mean=race["race_return_mean"], race_return_std=race["race_return_std"],
-                race_ratio=race["ratio"])
+    in their own race (`sweeps.race_eval`); both cached in the cell's folder. A cell read back
+    without its checkpoints (a clone: they are not committed) and without a cached result is
+    reported without that result, and says so, rather than failing the grid's report."""
+    gym, race = (_evaluation(module, folder) for module in (gym_eval, race_eval))
+    if gym is not None:
+        final = dict(final, gym_return_mean=gym["gym_return_mean"], gym_return_std=gym["gym_return_std"],
+                     gym_ratio=gym["ratio"])
+    if race is not None:
+        final = dict(final, race_return_mean=race["race_return_mean"], race_return_std=race["race_return_std"],
+                     race_ratio=race["ratio"])
+    return final
+
+
+def _evaluation(module, folder: str) -> dict | None:
+    """`module.evaluate_cell(folder)`, or None (with a warning) where it needs a checkpoint that is gone."""
+    try:
+        return module.evaluate_cell(folder)
+    except FileNotFoundError as err:
+        sys.stderr.write(f"{folder}: no {module.RESULT_FILE} and no checkpoint to compute it from ({err}); "
+                         f"the report leaves it out\n")
+        return None
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -173,6 +173,8 @@ def race_gif(out: str, final: dict) -> str:
         return path  # made from this very run of the cell
     try:
         render_cell(cell, steps=VIDEO_STEPS, out=path, gif=False, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
+    except FileNotFoundError as err:  # read back without its checkpoints (a clone): keep its committed GIF
+        return path if os.path.exists(path) else f"no video: {err}"
     except RuntimeError as err:  # no OpenGL here: the report says so instead of failing the grid
         return f"no video: {err}"
     return path

@@ -6,13 +6,14 @@ import csv
 import dataclasses
 import json
 import os
+import shutil
 
 import numpy as np
 import pytest
 
 import mjx_race
 from ppo.config import CPU_1M, PAPER
-from sweeps import cli, grids, report
+from sweeps import cli, grids, race_eval, report
 from sweeps.variants import Variant, parse
 
 PAPER_NAMES = {
@@ -165,11 +166,28 @@ def test_finished_cells_are_not_recomputed(smoke):
 
 
 @SWEEP
+def test_a_clone_without_checkpoints_reports_its_committed_cells(smoke, tmp_path, capsys):
+    """A clone has the records, evaluations and GIF, not the checkpoints: `python -m sweep` reads
+    the cells back and reports them; an evaluation never made is left out, with a warning."""
+    folder, _ = smoke
+    clone = tmp_path / "smoke"
+    shutil.copytree(folder, clone, ignore=shutil.ignore_patterns("ckpt"))
+    comp = clone / "MultiHopper__2A-Sh-Decent-Comp"
+    (comp / race_eval.RESULT_FILE).unlink()  # made before race evaluations existed
+    gif = clone / "race_MultiHopper__2A-Sh-Decent-Comp.gif"
+    os.utime(gif, (0, 0))  # a checkout's order of mtimes: older than the cell's final.json
+    gif_bytes = gif.read_bytes()
+    paths = cli.main(["smoke", "--out", str(tmp_path), "--no-progress"])
+    assert "no race_eval.json and no checkpoint" in capsys.readouterr().err
+    assert [os.path.basename(p) for p in paths["videos"]] == [gif.name] and gif.read_bytes() == gif_bytes
+    rows = {r["variant"]: r for r in csv.DictReader(open(clone / "summary.csv"))}
+    assert rows["2A-Sh-Decent-Comp"]["race_ratio"] == "" and float(rows["2A-Sh-Decent-Comp"]["gym_ratio"]) > 0
+
+
+@SWEEP
 def test_a_cell_killed_mid_run_resumes_to_the_same_numbers(smoke, tmp_path):
     """Crash state after the first chunk: records of the second chunk written, its checkpoint not
     (the worst moment), no final record. The rerun must equal the uninterrupted run."""
-    import shutil
-
     folder, _ = smoke
     cell = cli.cells_of("smoke", "cpu", None, None)[-1]
     crashed = tmp_path / "smoke" / cell.name
@@ -202,8 +220,6 @@ def test_a_finished_cell_is_not_read_back_for_another_backend(smoke):
 
 @SWEEP
 def test_a_cell_is_not_read_back_or_resumed_under_other_settings(smoke, tmp_path):
-    import shutil
-
     from sweeps import runner
     from sweeps.runner import run_cell
 
@@ -361,8 +377,6 @@ def test_race_eval_runs_each_policy_in_its_own_race(smoke):
 def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_path):
     """`sweeps.reproduce`: this code retrains a smoke cell's first evaluation interval from its
     recorded settings and matches its records bit for bit; a record changed by one ulp is found."""
-    import shutil
-
     from sweeps import reproduce
 
     folder, _ = smoke
@@ -398,8 +412,6 @@ def test_plan_with_reuse_counts_the_copied_cells_done_and_their_speed(smoke, tmp
     """`--plan --reuse DIR`: DIR's finished cells need no training, and their measured speed
     estimates the cells left (so `ablation --reuse results/table` has an ETA before its own
     first cell finishes)."""
-    import shutil
-
     folder, _ = smoke
     names = sorted(c.name for c in cli.cells_of("smoke", "cpu", None, None))
     source = tmp_path / "source"
@@ -414,8 +426,6 @@ def test_plan_with_reuse_counts_the_copied_cells_done_and_their_speed(smoke, tmp
 
 @SWEEP
 def test_a_table_report_rewrites_the_claims_page_from_every_finished_cell(smoke, tmp_path, monkeypatch):
-    import shutil
-
     folder, _ = smoke
     shutil.copytree(folder, tmp_path / "smoke")
     monkeypatch.setattr(cli, "FINDINGS_GRIDS", ("smoke", "table"))  # smoke's cells stand in for table's
