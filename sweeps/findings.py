@@ -45,7 +45,7 @@ from mjx_race.atomic import write_atomic
 from sweeps import reproduce, stats
 from sweeps.grids import PAPER_TABLE_TASKS
 from sweeps.records import evaluations, short_version
-from sweeps.report import X_AXES, curve_path, paper_numbers, paper_setting, table_markdown
+from sweeps.report import RACERS_FILE, X_AXES, curve_path, paper_numbers, paper_setting, plot_racers, table_markdown
 from sweeps.variants import parse
 
 ALPHA = stats.ALPHA
@@ -598,6 +598,27 @@ def _in_short(found: list[Test], powers: list[Power]) -> str:
     return "\n".join(lines)
 
 
+RACERS_NOTE = (
+    "Each table task's final return alone against the number of racers N sharing the policy, at "
+    "equal env steps (ours 1M; the paper's 30M, 50M for Walker2d), mean ± std over seeds (ddof 0); "
+    "N = 1 is SA on both lines, and a shared policy learns from N times its robot samples. Solid: "
+    "ours (`table`); dotted, hollow: the paper's table (`sweeps/paper_table.csv`).")
+
+
+def racers_by_task(cells: Cells) -> dict:
+    """{task: {variant: final}} of the table tasks with a cell finished, for `plot_racers`."""
+    by_task: dict = {}
+    for (task, variant), (final, _) in sorted(cells.items(), key=_task_order):
+        if task in TABLE_TASKS:
+            by_task.setdefault(task, {})[variant] = final
+    return by_task
+
+
+def _racers_section(root: str) -> str:
+    path = os.path.join(root, RACERS_FILE)
+    return f"{RACERS_NOTE}\n\n![{RACERS_FILE}]({RACERS_FILE})" if os.path.exists(path) else "No cell has finished yet."
+
+
 def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: str) -> str:
     """The whole of results/README.md, which lies in `root`; `done`: {grid: (cells done, cells in all)}."""
     found = tests(cells)
@@ -629,6 +650,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
               "`table/report.md` has the per-grid statistics.",
               table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
               "## Across tasks", IQM_NOTE, _iqm_table(cells),
+              "## Against the number of racers", _racers_section(root),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
               "## Alone and in the race", RACE_NOTE, _race_table(cells),
               "## What the paper's budget would add", _trend_section(cells)]
@@ -637,5 +659,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
 
 def write_findings(root: str, cells: Cells, done: dict, table_finals: list[dict]) -> str:
     path = os.path.join(root, FINDINGS_FILE)
+    if by_task := racers_by_task(cells):
+        plot_racers(os.path.join(root, RACERS_FILE), by_task)
     write_atomic(path, findings_markdown(cells, done, table_finals, root))
     return path

@@ -221,3 +221,50 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
     write_atomic(os.path.join(out, "report.md"), report)
     return {"table": os.path.join(out, "table.md"), "report": os.path.join(out, "report.md"),
             "plots": plots, "videos": gifs}
+
+
+# the paper's table gives two settings per racer count N (SA at N = 1 for both): its lines here
+RACER_SETTINGS = {"Sh-Decent": ("C0", -0.05), "Sh-Decent-Comp": ("C3", 0.05)}  # colour, x shift apart
+RACERS_FILE = "racers.png"
+OURS_STYLE = dict(linestyle="-", marker="o")
+PAPER_STYLE = dict(linestyle=":", marker="o", markerfacecolor="none")
+
+
+def racer_points(finals: dict, setting: str) -> list[tuple[int, float, float]]:
+    """(N, mean, std) of a task's cells of `setting` (the paper's CSV's, as "Sh-Decent"), SA as
+    N = 1, in N's order; `finals`: {variant: final record} of one task."""
+    return sorted((f["num_racers"], f["eval_return_mean"], f["eval_return_std"]) for v, f in finals.items()
+                  if v == "SA" or paper_setting(v) == setting)
+
+
+def paper_racer_points(task: str, setting: str) -> list[tuple[int, float, float]]:
+    """(N, mean, std) of the paper's table for `task` ("MultiAnt") and `setting`, SA as N = 1."""
+    paper, points = paper_numbers(), []
+    for n in range(1, 6):
+        mean, std = paper.get((task.removeprefix("Multi"), "SA" if n == 1 else setting, n), ("", ""))
+        if mean:
+            points.append((n, float(mean), float(std or 0)))
+    return points
+
+
+def plot_racers(path: str, by_task: dict) -> str:
+    """One panel per task of `by_task` ({task: {variant: final}}): final return alone against the
+    racer count N, ours (solid, ± std over seeds) and the paper's table (dotted, hollow), per setting."""
+    fig, axes = plt.subplots(1, len(by_task), figsize=(3.2 * len(by_task), 3.4), squeeze=False)
+    for ax, (task, finals) in zip(axes[0], by_task.items()):
+        for setting, (colour, shift) in RACER_SETTINGS.items():
+            for source, points, style in (("ours", racer_points(finals, setting), OURS_STYLE),
+                                          ("the paper", paper_racer_points(task, setting), PAPER_STYLE)):
+                if points:
+                    n, mean, std = map(np.asarray, zip(*points))
+                    ax.errorbar(n + shift, mean, yerr=std, color=colour, capsize=3, label=f"{setting} ({source})",
+                                **style)
+        ax.set(title=task.removeprefix("Multi"), xlabel="racers N (1: SA)", xticks=range(1, 6))
+    axes[0][0].set_ylabel("evaluation return (alone)")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize="small")
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    return path

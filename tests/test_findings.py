@@ -175,6 +175,31 @@ def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path
 
 
 
+def test_the_page_plots_each_tasks_return_against_the_racer_count_beside_the_papers(cells, tmp_path):
+    from PIL import Image
+
+    from sweeps import report
+
+    spread = 20.0 * np.linspace(-1.5, 1.5, SEEDS)
+    cells.update([_cell(tmp_path, "MultiAnt", "SA", 1, 800.0 + spread),
+                  _cell(tmp_path, "MultiAnt", "3A-Sh-Decent-Noi", 3, 1200.0 + spread)])
+    by_task = findings.racers_by_task(cells)
+    assert list(by_task) == ["MultiAnt", "MultiWalker2d", "MultiHalfCheetah", "MultiHopper"]  # the table's order
+    ant = by_task["MultiAnt"]
+    assert report.racer_points(ant, "Sh-Decent") == [(1, pytest.approx(800.0), pytest.approx(np.std(spread))),
+                                                      (3, pytest.approx(1000.0), pytest.approx(20.0))]
+    assert [n for n, _, _ in report.racer_points(ant, "Sh-Decent-Comp")] == [1, 3]  # Noi is neither line
+    # the paper's table (sweeps/paper_table.csv): SA, then Sh-Decent-Comp at N = 2 to 5
+    assert report.paper_racer_points("MultiAnt", "Sh-Decent-Comp") == [
+        (1, 4993, 326), (2, 5926, 456), (3, 5960, 207), (4, 6056, 382), (5, 6140, 302)]
+    root = tmp_path / "results"
+    root.mkdir()
+    findings.write_findings(str(root), cells, {"table": (10, 40)}, [final for final, _ in cells.values()])
+    with Image.open(root / report.RACERS_FILE) as image:
+        assert image.size[0] > 4 * 200 and np.asarray(image.convert("L")).std() > 1.0  # four panels, drawn
+    assert "![racers.png](racers.png)" in (root / findings.FINDINGS_FILE).read_text()
+
+
 def test_the_papers_effect_ruled_out_makes_a_claim_not_supported_though_not_significantly_worse(cells, tmp_path):
     z = np.linspace(-1.5, 1.5, SEEDS)
     (tmp_path / "hc").mkdir()
