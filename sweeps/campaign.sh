@@ -5,7 +5,12 @@
 # interrupted one resumes from its newest checkpoint. Extra arguments go to both grids (e.g.
 # --gymnasium-physics). Each grid's report and results/README.md are rewritten at its end;
 # `python -m sweep table --report-only --no-video` rewrites them from what has finished so far.
+# After each grid, `python -m sweeps.reproduce --missing` reruns the first evaluation interval of
+# every finished cell not yet checked (results/README.md says which matched); the report pages
+# count them at their next rewrite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python -m sweep table --no-video "$@"
+python -m sweeps.reproduce --missing results/table/*/
 python -m sweep ablation --reuse results/table --no-video "$@"
+python -m sweeps.reproduce --missing results/ablation/*/

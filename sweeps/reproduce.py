@@ -125,6 +125,8 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("cells", nargs="+", help="finished cell folders, e.g. results/table/MultiHopper__SA")
     parser.add_argument("--updates", type=int, default=None,
                         help="updates to rerun (a multiple of the cell's evaluation interval; default one)")
+    parser.add_argument("--missing", action="store_true",
+                        help=f"only the cells without a {RESULT_FILE} yet (what a campaign's rerun still has to check)")
     args = parser.parse_args(argv)
     code_version()  # now: the record names the code this process imported, not a later commit's
     request_host_devices()  # as `python -m sweep` does: one CPU device per core (a no-op once JAX has started)
@@ -133,6 +135,8 @@ def main(argv=None) -> list[dict]:
     for folder in args.cells:
         if not os.path.exists(os.path.join(folder, "final.json")):
             print(f"{folder}: not a finished cell (no final.json), skipped")
+            continue
+        if args.missing and os.path.exists(os.path.join(folder, RESULT_FILE)):
             continue
         r = reproduce(folder, args.updates)
         results.append(r)

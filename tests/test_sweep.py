@@ -387,6 +387,7 @@ def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_pa
     assert result["identical"] and result["updates"] == every and result["differs"] == {}
     assert result["trained_by"] == result["code_version"] == result["finished_by"]  # the records name it
     assert json.loads((cell / reproduce.RESULT_FILE).read_text()) == result
+    assert reproduce.main(["--missing", str(cell)]) == []  # checked already: a campaign's rerun skips it
     metrics = _jsonl(cell / "metrics.jsonl")
     target = next(r for r in metrics if r["update"] == every and r["seed"] == 1)
     target["value_loss"] = float(np.nextafter(target["value_loss"], np.inf))
