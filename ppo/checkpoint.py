@@ -125,6 +125,11 @@ class CheckpointMismatch(ValueError):
     """A checkpoint's leaves are not those of the state restored into (another config or code)."""
 
 
+class NoCheckpoint(FileNotFoundError):
+    """No complete checkpoint at or under a folder (a sweep cell read back from a clone has none:
+    checkpoints are not committed)."""
+
+
 class CheckpointUnreadable(RuntimeError):
     """No complete checkpoint of a folder could be read back (damaged files)."""
 
@@ -289,7 +294,7 @@ def resolve(path: str) -> str:
         found = latest(candidate)
         if found:
             return found
-    raise FileNotFoundError(f"no complete checkpoint at or under {path!r} (looked for {CONFIG_FILE} "
+    raise NoCheckpoint(f"no complete checkpoint at or under {path!r} (looked for {CONFIG_FILE} "
                             f"in it, in its update_* folders and in its ckpt/ folder)")
 
 

@@ -6,11 +6,13 @@
 # --gymnasium-physics). Each grid's report and results/README.md are rewritten at its end;
 # `python -m sweep table --report-only --no-video` rewrites them from what has finished so far.
 # After each grid, `python -m sweeps.reproduce --missing` reruns the first evaluation interval of
-# every finished cell not yet checked (results/README.md says which matched); the report pages
-# count them at their next rewrite.
+# every finished cell not yet checked (results/README.md says which matched), and a last
+# `--report-only` puts them on the pages. It writes under results/: give it no --out.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python -m sweep table --no-video "$@"
-python -m sweeps.reproduce --missing results/table/*/
+# a cell that fails its check is reported, and does not stop the training of the next grid
+python -m sweeps.reproduce --missing results/table/*/ || echo "campaign: a table cell's reproduce check failed" >&2
 python -m sweep ablation --reuse results/table --no-video "$@"
-python -m sweeps.reproduce --missing results/ablation/*/
+python -m sweeps.reproduce --missing results/ablation/*/ || echo "campaign: an ablation cell's reproduce check failed" >&2
+python -m sweep ablation --report-only --no-video "$@"  # results/README.md with the last checks

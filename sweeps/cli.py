@@ -113,12 +113,13 @@ def with_policy_evals(final: dict, folder: str) -> dict:
 
 
 def _evaluation(module, folder: str) -> dict | None:
-    """`module.evaluate_cell(folder)`, or None (with a warning) where it needs a checkpoint that is gone."""
+    """`module.evaluate_cell(folder)`, or None (with a warning) where it needs a checkpoint and the
+    cell has none; any other failure (a record missing, a damaged checkpoint) is raised."""
     try:
         return module.evaluate_cell(folder)
-    except FileNotFoundError as err:
-        sys.stderr.write(f"{folder}: no {module.RESULT_FILE} and no checkpoint to compute it from ({err}); "
-                         f"the report leaves it out\n")
+    except checkpoint.NoCheckpoint as err:
+        sys.stderr.write(f"{folder}: no up-to-date {module.RESULT_FILE} and no checkpoint to compute it from "
+                         f"({err}); the report leaves it out\n")
         return None
 
 

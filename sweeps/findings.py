@@ -600,9 +600,9 @@ def _in_short(found: list[Test], powers: list[Power]) -> str:
 
 RACERS_NOTE = (
     "Each table task's final return alone against the number of racers N sharing the policy, at "
-    "equal env steps (ours 1M; the paper's 30M, 50M for Walker2d), mean ± std over seeds (ddof 0); "
+    "equal env steps (ours {steps}; the paper's 30M, 50M for Walker2d), mean ± std over seeds (ddof 0); "
     "N = 1 is SA on both lines, and a shared policy learns from N times its robot samples. Solid: "
-    "ours (`table`); dotted, hollow: the paper's table (`sweeps/paper_table.csv`).")
+    "ours; dotted, hollow: the paper's table (`sweeps/paper_table.csv`).")
 
 
 def racers_by_task(cells: Cells) -> dict:
@@ -614,13 +614,17 @@ def racers_by_task(cells: Cells) -> dict:
     return by_task
 
 
-def _racers_section(root: str) -> str:
-    path = os.path.join(root, RACERS_FILE)
-    return f"{RACERS_NOTE}\n\n![{RACERS_FILE}]({RACERS_FILE})" if os.path.exists(path) else "No cell has finished yet."
+def _racers_section(cells: Cells, drawn: bool) -> str:
+    """The note and `RACERS_FILE` where `write_findings` drew it from `cells`."""
+    if not drawn:
+        return "No table task's cell has finished yet."
+    steps = ", ".join(f"{s:,}" for s in sorted({f["env_steps"] for f, _ in cells.values()}))
+    return f"{RACERS_NOTE.format(steps=steps)}\n\n![{RACERS_FILE}]({RACERS_FILE})"
 
 
-def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: str) -> str:
-    """The whole of results/README.md, which lies in `root`; `done`: {grid: (cells done, cells in all)}."""
+def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: str, racers: bool = False) -> str:
+    """The whole of results/README.md, which lies in `root`; `done`: {grid: (cells done, cells in all)};
+    `racers`: whether `RACERS_FILE` was drawn from `cells` beside it."""
     found = tests(cells)
     powers = [power_of(t, cells) for t in found]  # for "In short" and the power table
     progress = ", ".join(f"`{g}` {d} of {n}" for g, (d, n) in done.items())
@@ -650,7 +654,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
               "`table/report.md` has the per-grid statistics.",
               table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
               "## Across tasks", IQM_NOTE, _iqm_table(cells),
-              "## Against the number of racers", _racers_section(root),
+              "## Against the number of racers", _racers_section(cells, racers),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
               "## Alone and in the race", RACE_NOTE, _race_table(cells),
               "## What the paper's budget would add", _trend_section(cells)]
@@ -661,5 +665,5 @@ def write_findings(root: str, cells: Cells, done: dict, table_finals: list[dict]
     path = os.path.join(root, FINDINGS_FILE)
     if by_task := racers_by_task(cells):
         plot_racers(os.path.join(root, RACERS_FILE), by_task)
-    write_atomic(path, findings_markdown(cells, done, table_finals, root))
+    write_atomic(path, findings_markdown(cells, done, table_finals, root, racers=bool(by_task)))
     return path

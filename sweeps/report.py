@@ -165,6 +165,7 @@ def proposed_cell(finals: list[dict], task: str) -> dict | None:
 
 def race_gif(out: str, final: dict) -> str:
     """A GIF of the best seed of `final`'s cell racing its rivals: its path, or why there is none."""
+    from ppo.checkpoint import NoCheckpoint
     from sweeps.render import render_cell  # MuJoCo's renderer: imported where a video is made
 
     path = os.path.join(out, f"race_{final['task']}__{final['variant']}.gif")
@@ -173,7 +174,7 @@ def race_gif(out: str, final: dict) -> str:
         return path  # made from this very run of the cell
     try:
         render_cell(cell, steps=VIDEO_STEPS, out=path, gif=False, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
-    except FileNotFoundError as err:  # read back without its checkpoints (a clone): keep its committed GIF
+    except NoCheckpoint as err:  # a cell read back without checkpoints (a clone): keep the GIF committed with it
         return path if os.path.exists(path) else f"no video: {err}"
     except RuntimeError as err:  # no OpenGL here: the report says so instead of failing the grid
         return f"no video: {err}"
@@ -226,6 +227,9 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
 # the paper's table gives two settings per racer count N (SA at N = 1 for both): its lines here
 RACER_SETTINGS = {"Sh-Decent": ("C0", -0.05), "Sh-Decent-Comp": ("C3", 0.05)}  # colour, x shift apart
 RACERS_FILE = "racers.png"
+PAPER_MAX_RACERS = 5  # the paper's table: N = 1 (SA) to 5
+PANEL_SIZE = (3.2, 3.4)  # inches, one task's panel
+LEGEND_SPACE = 0.1  # the figure's bottom share, under the panels, for the legend
 OURS_STYLE = dict(linestyle="-", marker="o")
 PAPER_STYLE = dict(linestyle=":", marker="o", markerfacecolor="none")
 
@@ -238,19 +242,20 @@ def racer_points(finals: dict, setting: str) -> list[tuple[int, float, float]]:
 
 
 def paper_racer_points(task: str, setting: str) -> list[tuple[int, float, float]]:
-    """(N, mean, std) of the paper's table for `task` ("MultiAnt") and `setting`, SA as N = 1."""
+    """(N, mean, std) of the paper's table for `task` ("MultiAnt") and `setting`, SA as N = 1; a
+    std the paper does not give is nan (no error bar drawn)."""
     paper, points = paper_numbers(), []
-    for n in range(1, 6):
+    for n in range(1, PAPER_MAX_RACERS + 1):
         mean, std = paper.get((task.removeprefix("Multi"), "SA" if n == 1 else setting, n), ("", ""))
         if mean:
-            points.append((n, float(mean), float(std or 0)))
+            points.append((n, float(mean), float(std) if std else float("nan")))
     return points
 
 
 def plot_racers(path: str, by_task: dict) -> str:
     """One panel per task of `by_task` ({task: {variant: final}}): final return alone against the
     racer count N, ours (solid, ± std over seeds) and the paper's table (dotted, hollow), per setting."""
-    fig, axes = plt.subplots(1, len(by_task), figsize=(3.2 * len(by_task), 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(by_task), figsize=(PANEL_SIZE[0] * len(by_task), PANEL_SIZE[1]), squeeze=False)
     for ax, (task, finals) in zip(axes[0], by_task.items()):
         for setting, (colour, shift) in RACER_SETTINGS.items():
             for source, points, style in (("ours", racer_points(finals, setting), OURS_STYLE),
@@ -259,11 +264,11 @@ def plot_racers(path: str, by_task: dict) -> str:
                     n, mean, std = map(np.asarray, zip(*points))
                     ax.errorbar(n + shift, mean, yerr=std, color=colour, capsize=3, label=f"{setting} ({source})",
                                 **style)
-        ax.set(title=task.removeprefix("Multi"), xlabel="racers N (1: SA)", xticks=range(1, 6))
+        ax.set(title=task.removeprefix("Multi"), xlabel="racers N (1: SA)", xticks=range(1, PAPER_MAX_RACERS + 1))
     axes[0][0].set_ylabel("evaluation return (alone)")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize="small")
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    entries = {label: handle for ax in axes[0] for handle, label in zip(*ax.get_legend_handles_labels())}
+    fig.legend(entries.values(), entries.keys(), loc="lower center", ncol=len(entries), fontsize="small")
+    fig.tight_layout(rect=(0, LEGEND_SPACE, 1, 1))
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100)
     plt.close(fig)

@@ -119,6 +119,18 @@ def reproduce(folder: str, updates: int | None = None) -> dict:
     return result
 
 
+def checked(folder: str, updates: int | None) -> bool:
+    """Whether the cell's reproduce.json checks its present run (the code version that finished it)
+    over `updates` (None: any count)."""
+    path = os.path.join(folder, RESULT_FILE)
+    if not os.path.exists(path):
+        return False
+    with open(path) as f:
+        result = json.load(f)
+    return (result["finished_by"] == final_record(folder)["platform"]["code_version"]
+            and updates in (None, result["updates"]))
+
+
 def main(argv=None) -> list[dict]:
     parser = argparse.ArgumentParser(prog="python -m sweeps.reproduce", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -126,7 +138,8 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--updates", type=int, default=None,
                         help="updates to rerun (a multiple of the cell's evaluation interval; default one)")
     parser.add_argument("--missing", action="store_true",
-                        help=f"only the cells without a {RESULT_FILE} yet (what a campaign's rerun still has to check)")
+                        help=f"only the cells whose {RESULT_FILE} is absent or of another run or --updates "
+                             "(what a campaign still has to check)")
     args = parser.parse_args(argv)
     code_version()  # now: the record names the code this process imported, not a later commit's
     request_host_devices()  # as `python -m sweep` does: one CPU device per core (a no-op once JAX has started)
@@ -136,7 +149,7 @@ def main(argv=None) -> list[dict]:
         if not os.path.exists(os.path.join(folder, "final.json")):
             print(f"{folder}: not a finished cell (no final.json), skipped")
             continue
-        if args.missing and os.path.exists(os.path.join(folder, RESULT_FILE)):
+        if args.missing and checked(folder, args.updates):
             continue
         r = reproduce(folder, args.updates)
         results.append(r)

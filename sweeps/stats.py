@@ -117,15 +117,16 @@ def compare(treatment: np.ndarray, control: np.ndarray) -> dict:
 
 
 def holm_p(p_values: dict) -> dict:
-    """Holm-corrected p of each finite value in `p_values` ({key: p}), over those values only; a nan
-    p (no test ran) is left out of the family and stays nan."""
+    """Holm-corrected p of each non-nan value in `p_values` ({key: p}, in its order), over those
+    values only; a nan p (no test ran) is left out of the family and stays nan."""
     tested = [k for k, p in p_values.items() if not np.isnan(p)]
     corrected = multipletests([p_values[k] for k in tested], alpha=ALPHA, method="holm")[1] if tested else []
     return {k: float("nan") for k in p_values} | {k: float(p) for k, p in zip(tested, corrected)}
 
 
 def holm(comparisons: list[Comparison]) -> list[Comparison]:
-    """The same comparisons with `p_holm`, corrected within each basis."""
+    """The same comparisons with `p_holm`, corrected within each basis (`holm_p`: a nan p, no test,
+    is left out of its basis's family and stays nan)."""
     out = list(comparisons)
     for basis in {c.basis for c in comparisons}:
         family = holm_p({i: c.p_value for i, c in enumerate(comparisons) if c.basis == basis})

@@ -196,7 +196,8 @@ def test_the_page_plots_each_tasks_return_against_the_racer_count_beside_the_pap
     root.mkdir()
     findings.write_findings(str(root), cells, {"table": (10, 40)}, [final for final, _ in cells.values()])
     with Image.open(root / report.RACERS_FILE) as image:
-        assert image.size[0] > 4 * 200 and np.asarray(image.convert("L")).std() > 1.0  # four panels, drawn
+        width, height = report.PANEL_SIZE  # inches, at the 100 dpi it is saved at: four panels
+        assert image.size == (round(4 * width * 100), round(height * 100)) and np.asarray(image.convert("L")).std() > 1.0
     assert "![racers.png](racers.png)" in (root / findings.FINDINGS_FILE).read_text()
 
 

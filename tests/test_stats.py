@@ -80,6 +80,15 @@ def test_holm_p_corrects_over_the_tests_that_ran_and_leaves_nan_out():
     assert list(family) == ["a", "b", "c", "d"] and stats.holm_p({}) == {}
 
 
+def test_holm_leaves_a_comparison_without_a_test_out_of_its_basiss_family():
+    means = dict.fromkeys(("treatment_mean", "control_mean", "difference", "relative", "ci_low", "ci_high"), 0.0)
+    make = lambda p, basis="env steps": stats.Comparison("MultiAnt", "a", "b", basis, 1, **means, p_value=p)  # noqa: E731
+    corrected = stats.holm([make(0.01), make(float("nan")), make(0.02), make(0.01, "robot samples")])
+    # env steps: a family of 2 (0.01 x 2, then 0.02 x 1, kept monotone); robot samples: of 1
+    assert [corrected[i].p_holm for i in (0, 2, 3)] == pytest.approx([0.02, 0.02, 0.01])
+    assert np.isnan(corrected[1].p_holm)
+
+
 def test_normalized_iqm_is_one_for_sa_and_above_for_a_better_variant(grid):
     root, finals, _ = grid
     iqm = stats.normalized_iqm(str(root), finals)

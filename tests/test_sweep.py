@@ -178,7 +178,7 @@ def test_a_clone_without_checkpoints_reports_its_committed_cells(smoke, tmp_path
     os.utime(gif, (0, 0))  # a checkout's order of mtimes: older than the cell's final.json
     gif_bytes = gif.read_bytes()
     paths = cli.main(["smoke", "--out", str(tmp_path), "--no-progress"])
-    assert "no race_eval.json and no checkpoint" in capsys.readouterr().err
+    assert "no up-to-date race_eval.json and no checkpoint" in capsys.readouterr().err
     assert [os.path.basename(p) for p in paths["videos"]] == [gif.name] and gif.read_bytes() == gif_bytes
     rows = {r["variant"]: r for r in csv.DictReader(open(clone / "summary.csv"))}
     assert rows["2A-Sh-Decent-Comp"]["race_ratio"] == "" and float(rows["2A-Sh-Decent-Comp"]["gym_ratio"]) > 0
@@ -383,7 +383,7 @@ def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_pa
     cell = tmp_path / "MultiHopper__2A-Sh-Decent-Comp"
     shutil.copytree(folder / cell.name, cell)
     every = min(r["update"] for r in _jsonl(cell / "evals.jsonl"))
-    [result] = reproduce.main([str(cell)])
+    [result] = reproduce.main(["--missing", str(cell)])  # not checked yet: rerun
     assert result["identical"] and result["updates"] == every and result["differs"] == {}
     assert result["trained_by"] == result["code_version"] == result["finished_by"]  # the records name it
     assert json.loads((cell / reproduce.RESULT_FILE).read_text()) == result
