@@ -45,7 +45,7 @@ from mjx_race.atomic import write_atomic
 from sweeps import reproduce, stats
 from sweeps.grids import PAPER_TABLE_TASKS
 from sweeps.records import evaluations, short_version
-from sweeps.report import RACERS_FILE, X_AXES, curve_path, paper_numbers, paper_setting, plot_racers, table_markdown
+from sweeps.report import PAPER_MAX_RACERS, RACERS_FILE, X_AXES, curve_path, paper_numbers, paper_setting, plot_racers, table_markdown
 from sweeps.variants import parse
 
 ALPHA = stats.ALPHA
@@ -619,7 +619,37 @@ def _racers_section(cells: Cells, drawn: bool) -> str:
     if not drawn:
         return "No table task's cell has finished yet."
     steps = ", ".join(f"{s:,}" for s in sorted({f["env_steps"] for f, _ in cells.values()}))
-    return f"{RACERS_NOTE.format(steps=steps)}\n\n![{RACERS_FILE}]({RACERS_FILE})"
+    pooled = _sign_test(cells)
+    pooled = f"{pooled}." if pooled else "No racer count has both its Comp and Decent cells yet."
+    return f"{RACERS_NOTE.format(steps=steps)}\n\n![{RACERS_FILE}]({RACERS_FILE})\n\n{pooled}"
+
+
+def _pooled_line(cells: Cells) -> str:
+    pooled = _sign_test(cells)
+    return f'\n- {pooled} (below, "Against the number of racers").' if pooled else ""
+
+
+def competition_signs(cells: Cells) -> list[float]:
+    """Comp's mean minus Decent's, one per (task, N >= 2) of the tasks the paper sees a gain on
+    (IMPROVED_TASKS) where both cells finished, in task then N order."""
+    pairs = [(task, n) for task in IMPROVED_TASKS for n in range(2, PAPER_MAX_RACERS + 1)]
+    return [cells[t, f"{n}A-Sh-Decent-Comp"][0]["eval_return_mean"] - cells[t, f"{n}A-Sh-Decent"][0]["eval_return_mean"]
+            for t, n in pairs if (t, f"{n}A-Sh-Decent-Comp") in cells and (t, f"{n}A-Sh-Decent") in cells]
+
+
+def _sign_test(cells: Cells) -> str | None:
+    """Whether Comp beats Decent regardless of N (the Discussion's claim), pooled: a sign test, as a
+    sentence without its full stop (None: no pair yet)."""
+    differences = [d for d in competition_signs(cells) if d != 0]  # a tie says nothing either way
+    if not differences:
+        return None
+    below = sum(d < 0 for d in differences)
+    p = sps.binomtest(below, len(differences)).pvalue
+    return (f"Pooled over racer counts (the Discussion: competition helps regardless of N), on "
+            f"{', '.join(t.removeprefix('Multi') for t in IMPROVED_TASKS)}: Comp's mean is below Decent's on "
+            f"{below} of {len(differences)} (task, N) pairs. A two-sided sign test over them (each pair from its own "
+            f"training runs, of its own task or racer count, so the signs are independent under no effect; one "
+            f"test, outside the page's Holm families): p = {p:.2g}")
 
 
 def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: str, racers: bool = False) -> str:
@@ -634,7 +664,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         "# Does competition help? The paper's claims at the CPU budget",
         f"Written by `python -m sweep table` and `python -m sweep ablation` from the records under "
         f"`results/` (`sweeps/findings.py`). Cells done: {progress}.",
-        *(["## In short", _in_short(found, powers)] if found else []),
+        *(["## In short", _in_short(found, powers) + _pooled_line(cells)] if found else []),
         "## What ran",
         _settings(cells) if cells else "No cell has finished yet.",
         *([_provenance(cells), _reproduced(cells)] if cells else []),

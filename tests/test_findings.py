@@ -198,7 +198,11 @@ def test_the_page_plots_each_tasks_return_against_the_racer_count_beside_the_pap
     with Image.open(root / report.RACERS_FILE) as image:
         width, height = report.PANEL_SIZE  # inches, at the 100 dpi it is saved at: four panels
         assert image.size == (round(4 * width * 100), round(height * 100)) and np.asarray(image.convert("L")).std() > 1.0
-    assert "![racers.png](racers.png)" in (root / findings.FINDINGS_FILE).read_text()
+    text = (root / findings.FINDINGS_FILE).read_text()
+    assert "![racers.png](racers.png)" in text
+    # Ant's Comp +500, Walker2d's -100, HalfCheetah's a tie (left out); Hopper is not the claim's
+    assert findings.competition_signs(cells) == pytest.approx([500.0, -100.0, 0.0], abs=1e-6)
+    assert "below Decent's on 1 of 2 (task, N) pairs" in text and "p = 1." in text
 
 
 def test_the_papers_effect_ruled_out_makes_a_claim_not_supported_though_not_significantly_worse(cells, tmp_path):
