@@ -24,7 +24,7 @@ import ppo
 from mjx_race.atomic import write_atomic
 from mjx_race.host_devices import request_host_devices
 from sweeps.cli import use_compile_cache
-from sweeps.records import evaluations, final_record, read_jsonl, short_version
+from sweeps.records import cached, evaluations, final_record, read_jsonl, short_version
 from sweeps.runner import SEED_ROOT, code_version, update_records
 from sweeps.variants import parse
 
@@ -122,13 +122,8 @@ def reproduce(folder: str, updates: int | None = None) -> dict:
 def checked(folder: str, updates: int | None) -> bool:
     """Whether the cell's reproduce.json checks its present run (the code version that finished it)
     over `updates` (None: any count)."""
-    path = os.path.join(folder, RESULT_FILE)
-    if not os.path.exists(path):
-        return False
-    with open(path) as f:
-        result = json.load(f)
-    return (result["finished_by"] == final_record(folder)["platform"]["code_version"]
-            and updates in (None, result["updates"]))
+    expected = dict(finished_by=final_record(folder)["platform"]["code_version"])
+    return cached(folder, RESULT_FILE, **expected, **({} if updates is None else {"updates": updates})) is not None
 
 
 def main(argv=None) -> list[dict]:
