@@ -182,15 +182,23 @@ def annotate(frame: np.ndarray, x: np.ndarray, start: np.ndarray, active: np.nda
     return np.asarray(image)
 
 
-def write_videos(frames, paths: list[str], fps: float) -> None:
-    """Streams frames [H, W, 3] to each path (.mp4: H.264; .gif: a smaller, shorter copy),
-    each written to a temporary name first and renamed when complete."""
+def write_videos(frames, paths: list[str], fps: float, comment: str = "") -> None:
+    """Streams frames [H, W, 3] to each path (.mp4: H.264; .gif: a smaller, shorter copy that
+    carries `comment` when given), each written to a temporary name first and renamed when complete."""
     with warnings.catch_warnings():  # imageio starts ffmpeg by fork + exec, which JAX warns of:
         warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)  # nothing runs between them
-        _write_videos(frames, paths, fps)
+        _write_videos(frames, paths, fps, comment)
 
 
-def _write_videos(frames, paths: list[str], fps: float) -> None:
+def gif_comment(path: str) -> str | None:
+    """The comment `write_videos` stored in the GIF at `path` ("" if none; None if no such file)."""
+    if not os.path.exists(path):
+        return None
+    with Image.open(path) as image:
+        return image.info.get("comment", b"").decode()
+
+
+def _write_videos(frames, paths: list[str], fps: float, comment: str) -> None:
     import imageio.v2 as imageio
 
     writers, gif_frames = {}, []
@@ -211,15 +219,16 @@ def _write_videos(frames, paths: list[str], fps: float) -> None:
             w = min(GIF_WIDTH, gif_frames[0].shape[1])
             small = [Image.fromarray(f).resize((w, w * f.shape[0] // f.shape[1])) for f in gif_frames]
             with atomic_path(path) as tmp:
-                small[0].save(tmp, save_all=True, append_images=small[1:], duration=int(1000 / fps), loop=0)
+                small[0].save(tmp, save_all=True, append_images=small[1:], duration=int(1000 / fps), loop=0,
+                              **({"comment": comment.encode()} if comment else {}))
     unknown = [p for p in paths if not p.endswith((".mp4", ".gif"))]
     if unknown:
         raise ValueError(f"unknown video format of {unknown}; allowed: .mp4, .gif")
 
 
 def render_trajectory(traj: Trajectory, task: env_lib.TaskConfig, paths: list[str], width: int = 640,
-                      height: int = 360, title: str = "") -> dict:
-    """Renders `traj` to `paths`; returns {frames, fps, num_racers, size}."""
+                      height: int = 360, title: str = "", comment: str = "") -> dict:
+    """Renders `traj` to `paths` (a GIF's comment: `comment`); returns {frames, fps, num_racers, size}."""
     num_racers = traj.qpos.shape[1]
     stride = max(1, math.ceil(1.0 / (traj.dt * MAX_FPS)))
     fps = 1.0 / (traj.dt * stride)
@@ -232,7 +241,7 @@ def render_trajectory(traj: Trajectory, task: env_lib.TaskConfig, paths: list[st
             yield annotate(renderer.frame(traj.qpos[t]), traj.x[t], traj.x[0], traj.active[t], label)
 
     try:
-        write_videos(frames(), paths, fps)
+        write_videos(frames(), paths, fps, comment)
     finally:
         renderer.close()
     return dict(frames=len(times), fps=fps, num_racers=num_racers, size=(width, height))
@@ -240,9 +249,10 @@ def render_trajectory(traj: Trajectory, task: env_lib.TaskConfig, paths: list[st
 
 def render_race(env: Env | None = None, policy=None, steps: int = 1000, out: str = "race.mp4",
                 gif: bool = True, width: int = 640, height: int = 360, seed: int = 0,
-                title: str | None = None) -> dict:
+                title: str | None = None, comment: str = "") -> dict:
     """Rolls out a race of `env` (default a 3-racer MultiHopper) under `policy(obs [N, D]) ->
-    action [N, A]` (random actions when None) and renders it; returns the paths and numbers."""
+    action [N, A]` (random actions when None) and renders it (a GIF's comment: `comment`);
+    returns the paths and numbers."""
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     require_gl_backend()
@@ -251,7 +261,7 @@ def render_race(env: Env | None = None, policy=None, steps: int = 1000, out: str
     traj = rollout(env, jax.random.PRNGKey(seed), steps, policy)
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     paths = [out] + ([os.path.splitext(out)[0] + ".gif"] if gif and not out.endswith(".gif") else [])
-    info = render_trajectory(traj, env.task, paths, width, height, title)
+    info = render_trajectory(traj, env.task, paths, width, height, title, comment)
     return dict(info, paths=paths, steps=len(traj.qpos))
 
 

@@ -42,7 +42,7 @@ def best_seed(source: str) -> int:
 
 def render_cell(source: str, seed_index: int | None = None, **video) -> dict:
     """`mjx_race.render.render_race` of a trained policy (`video`: its steps, out, gif, width,
-    height, seed)."""
+    height, seed, comment)."""
     env, policy, title = load_policy(source, seed_index)
     return render.render_race(env, policy, title=title, **video)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import io
 import json
 import os
@@ -148,6 +149,7 @@ STATS_NOTE = ("Each Comp cell against its controls (the same variant without com
               "`sweeps/stats.py` says how.")
 VIDEO_STEPS = 300  # a short race per task in the report
 VIDEO_SIZE = (320, 180)
+RUN_DIGEST_CHARS = 16  # of a run's sha256 in its GIF: enough to tell runs apart
 
 
 def proposed_cell(finals: list[dict], task: str) -> dict | None:
@@ -163,19 +165,30 @@ def proposed_cell(finals: list[dict], task: str) -> dict | None:
     return max(cells, key=lambda f: f["eval_return_mean"]) if cells else None
 
 
+def run_stamp(cell: str) -> str:
+    """Which run of `cell` (a folder) is there: a digest of its final.json. A race GIF carries the
+    stamp of the run it shows, so a clone can tell a GIF of its cells from one of an earlier run."""
+    with open(os.path.join(cell, "final.json"), "rb") as f:
+        return f"race of run sha256:{hashlib.sha256(f.read()).hexdigest()[:RUN_DIGEST_CHARS]}"
+
+
 def race_gif(out: str, final: dict) -> str:
     """A GIF of the best seed of `final`'s cell racing its rivals: its path, or why there is none."""
+    from mjx_race.render import gif_comment
     from ppo.checkpoint import NoCheckpoint
     from sweeps.render import render_cell  # MuJoCo's renderer: imported where a video is made
 
     path = os.path.join(out, f"race_{final['task']}__{final['variant']}.gif")
     cell = os.path.join(out, f"{final['task']}__{final['variant']}")
-    if os.path.exists(path) and os.path.getmtime(path) >= os.path.getmtime(os.path.join(cell, "final.json")):
+    stamp = run_stamp(cell)
+    if gif_comment(path) == stamp:
         return path  # made from this very run of the cell
     try:
-        render_cell(cell, steps=VIDEO_STEPS, out=path, gif=False, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1])
-    except NoCheckpoint as err:  # a cell read back without checkpoints (a clone): keep the GIF committed with it
-        return path if os.path.exists(path) else f"no video: {err}"
+        render_cell(cell, steps=VIDEO_STEPS, out=path, gif=False, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1],
+                    comment=stamp)
+    except NoCheckpoint as err:  # a cell read back without checkpoints (a clone), its GIF of another run
+        stale = f"{os.path.basename(path)} is of another run of the cell; " if os.path.exists(path) else ""
+        return f"no video: {stale}{err}"
     except RuntimeError as err:  # no OpenGL here: the report says so instead of failing the grid
         return f"no video: {err}"
     return path

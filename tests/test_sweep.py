@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import mjx_race
+from mjx_race.render import gif_comment
 from ppo.config import CPU_1M, PAPER
 from sweeps import cli, grids, race_eval, report
 from sweeps.variants import Variant, parse
@@ -155,6 +156,7 @@ def test_smoke_grid_writes_every_output(smoke):
     assert "race_MultiHopper__2A-Sh-Decent-Comp.gif" in report_md
     with Image.open(paths["videos"][0]) as gif:
         assert gif.n_frames > 1 and gif.size == report.VIDEO_SIZE
+    assert gif_comment(paths["videos"][0]) == report.run_stamp(folder / "MultiHopper__2A-Sh-Decent-Comp")
 
 
 @SWEEP
@@ -175,13 +177,29 @@ def test_a_clone_without_checkpoints_reports_its_committed_cells(smoke, tmp_path
     comp = clone / "MultiHopper__2A-Sh-Decent-Comp"
     (comp / race_eval.RESULT_FILE).unlink()  # made before race evaluations existed
     gif = clone / "race_MultiHopper__2A-Sh-Decent-Comp.gif"
-    os.utime(gif, (0, 0))  # a checkout's order of mtimes: older than the cell's final.json
+    os.utime(gif, (0, 0))  # a checkout's order of mtimes, which says nothing of the run a GIF shows
     gif_bytes = gif.read_bytes()
     paths = cli.main(["smoke", "--out", str(tmp_path), "--no-progress"])
     assert "no up-to-date race_eval.json and no checkpoint" in capsys.readouterr().err
     assert [os.path.basename(p) for p in paths["videos"]] == [gif.name] and gif.read_bytes() == gif_bytes
     rows = {r["variant"]: r for r in csv.DictReader(open(clone / "summary.csv"))}
     assert rows["2A-Sh-Decent-Comp"]["race_ratio"] == "" and float(rows["2A-Sh-Decent-Comp"]["gym_ratio"]) > 0
+
+
+@SWEEP
+def test_a_clone_leaves_out_a_gif_of_another_run(smoke, tmp_path):
+    """A cell run again after its GIF was made, read back without checkpoints: the report must not
+    show the old run's race as the new one's."""
+    folder, _ = smoke
+    clone = tmp_path / "smoke"
+    shutil.copytree(folder, clone, ignore=shutil.ignore_patterns("ckpt"))
+    final = clone / "MultiHopper__2A-Sh-Decent-Comp" / "final.json"
+    final.write_text(json.dumps(dict(json.loads(final.read_text()), wall_s=1.0)))  # another run's record
+    paths = cli.main(["smoke", "--out", str(tmp_path), "--no-progress"])
+    assert paths["videos"] == []
+    report_md = (clone / "report.md").read_text()
+    assert "race_MultiHopper__2A-Sh-Decent-Comp.gif is of another run of the cell" in report_md
+    assert "![race]" not in report_md
 
 
 @SWEEP
