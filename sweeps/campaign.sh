@@ -7,7 +7,9 @@
 # `python -m sweep table --report-only --no-video` rewrites them from what has finished so far.
 # After each grid, `python -m sweeps.reproduce --missing` reruns the first evaluation interval of
 # every finished cell not yet checked (results/README.md says which matched), and a last
-# `--report-only` puts them on the pages. It writes under results/: give it no --out.
+# `--report-only` of each grid puts them on the pages, with the race GIFs (each task's best cell
+# of the paper's method; rendered at the end, as the best cell may change until then). It writes
+# under results/: give it no --out.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python -m sweep table --no-video "$@"
@@ -15,4 +17,5 @@ python -m sweep table --no-video "$@"
 python -m sweeps.reproduce --missing results/table/*/ || echo "campaign: a table cell's reproduce check failed" >&2
 python -m sweep ablation --reuse results/table --no-video "$@"
 python -m sweeps.reproduce --missing results/ablation/*/ || echo "campaign: an ablation cell's reproduce check failed" >&2
-python -m sweep ablation --report-only --no-video "$@"  # results/README.md with the last checks
+python -m sweep table --report-only "$@"
+python -m sweep ablation --report-only "$@"  # results/README.md with the last checks
