@@ -614,18 +614,17 @@ def racers_by_task(cells: Cells) -> dict:
     return by_task
 
 
-def _racers_section(cells: Cells, drawn: bool) -> str:
-    """The note and `RACERS_FILE` where `write_findings` drew it from `cells`."""
+def _racers_section(cells: Cells, drawn: bool, pooled: str | None) -> str:
+    """The note and `RACERS_FILE` where `write_findings` drew it from `cells`, and the `_sign_test`
+    sentence `pooled`."""
     if not drawn:
         return "No table task's cell has finished yet."
     steps = ", ".join(f"{s:,}" for s in sorted({f["env_steps"] for f, _ in cells.values()}))
-    pooled = _sign_test(cells)
     pooled = f"{pooled}." if pooled else "No racer count has both its Comp and Decent cells yet."
     return f"{RACERS_NOTE.format(steps=steps)}\n\n![{RACERS_FILE}]({RACERS_FILE})\n\n{pooled}"
 
 
-def _pooled_line(cells: Cells) -> str:
-    pooled = _sign_test(cells)
+def _pooled_line(pooled: str | None) -> str:
     return f'\n- {pooled} (below, "Against the number of racers").' if pooled else ""
 
 
@@ -657,6 +656,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
     `racers`: whether `RACERS_FILE` was drawn from `cells` beside it."""
     found = tests(cells)
     powers = [power_of(t, cells) for t in found]  # for "In short" and the power table
+    pooled = _sign_test(cells)  # for "In short" and the racers' section
     progress = ", ".join(f"`{g}` {d} of {n}" for g, (d, n) in done.items())
     counts = {v: sum(t.verdict == v for t in found) for v in ("supported", "not supported", "inconclusive")}
     missing = _missing(cells)
@@ -664,7 +664,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         "# Does competition help? The paper's claims at the CPU budget",
         f"Written by `python -m sweep table` and `python -m sweep ablation` from the records under "
         f"`results/` (`sweeps/findings.py`). Cells done: {progress}.",
-        *(["## In short", _in_short(found, powers) + _pooled_line(cells)] if found else []),
+        *(["## In short", _in_short(found, powers) + _pooled_line(pooled)] if found else []),
         "## What ran",
         _settings(cells) if cells else "No cell has finished yet.",
         *([_provenance(cells), _reproduced(cells)] if cells else []),
@@ -684,7 +684,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
               "`table/report.md` has the per-grid statistics.",
               table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
               "## Across tasks", IQM_NOTE, _iqm_table(cells),
-              "## Against the number of racers", _racers_section(cells, racers),
+              "## Against the number of racers", _racers_section(cells, racers, pooled),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
               "## Alone and in the race", RACE_NOTE, _race_table(cells),
               "## What the paper's budget would add", _trend_section(cells)]
