@@ -7,7 +7,8 @@ evaluations of 10 seeds each (equal env steps, as the paper compares): Welch's t
 bootstrap 95 % CI of the difference (`sweeps.stats.compare`; the CI is not adjusted for the
 file's many tests, so it may exclude 0 where the Holm p is above 0.05). Where the two cells'
 racer counts differ (N racers against SA) the test is run again at equal robot samples: the
-N-racer curve is read where it had as many robot samples as the other cell at its end, partway
+N-racer curve is read where it had as many robot samples as the other cell at its end (each
+seed's, linearly between the two evaluations around that point), partway
 through its own run, with fewer updates and its learning rate not yet annealed, so that test
 weighs data together with update count and schedule. Where the counts are equal the two bases
 are one comparison, and it is not repeated.
@@ -24,8 +25,8 @@ Verdicts, per test:
   control's seeds so scaled, Holm p < 0.05: the paper's effect is ruled out at this budget);
 - `inconclusive`: neither;
 and for a claim of no improvement (Hopper's), `supported` where a margin gain is ruled out so
-(the smallest gain the paper's table gives for competition on the other tasks; its own Hopper
-number is shown beside it), `not supported` where the treatment is significantly better. An
+(the smallest gain the paper's table gives for the same comparison, with 3 racers, on Ant,
+Walker2d and HalfCheetah; its own Hopper number is shown beside it), `not supported` where the treatment is significantly better. An
 effect of the paper's table against the claim, and a claim the paper shows only in figures, have
 no effect to rule out.
 """
@@ -65,18 +66,18 @@ class Claim:
     tasks: tuple[str, ...]
     improves: bool = True
     """False for a claim of no improvement (Hopper's)."""
-    effect: float | None = None
-    """The relative effect a test must rule out to contradict the claim (or, for no improvement,
-    to support it); None: the paper's own effect on the task, from its table, where it has one."""
+    margin_over: tuple[str, ...] = ()
+    """For a claim of no improvement: the tasks whose smallest gain of the same treatment over
+    the same control in the paper's table is the margin a test must rule out to support it.
+    Empty: the effect to rule out is the paper's own on the task, from its table, where it has one."""
 
 
 CLAIMS = (
     Claim("Competition improves a shared 3-racer policy (Results; its text says about +13 % Ant, +16 % "
           "Walker2d, +11 % HalfCheetah, its table gives the effects tested)", "3A-Sh-Decent-Comp", "3A-Sh-Decent",
           IMPROVED_TASKS),
-    # the smallest gain of the claim above in the paper's table: Ant and HalfCheetah, +7.3 %
     Claim("... but not on Hopper, whose potential is already explored (Results)",
-          "3A-Sh-Decent-Comp", "3A-Sh-Decent", ("MultiHopper",), improves=False, effect=0.073),
+          "3A-Sh-Decent-Comp", "3A-Sh-Decent", ("MultiHopper",), improves=False, margin_over=IMPROVED_TASKS),
     Claim("Agents learn from the rivals' information, beyond what noise of its size gives "
           "(Learning from competition)", "3A-Sh-Decent-Comp", "3A-Sh-Decent-Noi", IMPROVED_TASKS),
     Claim("Noise in that place already helps exploration (Learning from competition)",
@@ -105,15 +106,18 @@ def table_effect(claim: Claim, task: str) -> float | None:
 
 
 def paper_effect(claim: Claim, task: str) -> float | None:
-    """The relative effect the claim needs ruled out on `task` (see `Claim.effect`)."""
-    return claim.effect if claim.effect is not None else table_effect(claim, task)
+    """The relative effect the claim needs ruled out on `task` (see `Claim.margin_over`)."""
+    if claim.margin_over:
+        gains = [table_effect(claim, t) for t in claim.margin_over]
+        return min(g for g in gains if g is not None)
+    return table_effect(claim, task)
 
 
 def claimed_effect(claim: Claim, task: str) -> float | None:
     """The paper's own gain for the claim on `task`: its table's effect where that is a gain the
-    claim states; None for a margin (`Claim.effect`), an effect against the claim, or none."""
+    claim states; None for a margin (`Claim.margin_over`), an effect against the claim, or none."""
     effect = table_effect(claim, task)
-    return effect if claim.improves and claim.effect is None and effect is not None and effect > 0 else None
+    return effect if claim.improves and not claim.margin_over and effect is not None and effect > 0 else None
 
 
 def verdict(claim: Claim, c: stats.Comparison, p_ruled_out: float | None) -> str:
@@ -205,7 +209,7 @@ def _effect_cell(claim: Claim, task: str, p_ruled_out: float | None = None) -> s
     if effect is None:
         return "-"
     below = f" (p {p_ruled_out:.3g})" if p_ruled_out is not None else ""
-    if claim.effect is not None:
+    if claim.margin_over:
         own = f"; the paper's table here: {_pct(table)}" if table is not None else ""
         return f"margin {_pct(effect)}{below}{own}"
     if claim.improves and effect <= 0:
@@ -244,8 +248,8 @@ POWER_NOTE = (
     f"(both alike) it would need for the paper's effect: only where that is a gain the claim states; "
     f"for the margin Hopper's claim is tested by, the seeds to detect a gain of that size (the "
     f"one-sided test that rules the margin out at no true difference needs no more). The power is "
-    f"approximate: the degrees of freedom are held at their value for the cells' stds, which "
-    f"overstates it below about 5 seeds per cell. An inconclusive verdict whose paper's effect is "
+    f"approximate: it takes the cells' sample stds for the true ones (at each seed count, the "
+    f"degrees of freedom those stds give), which overstates it below about 5 seeds per cell. An inconclusive verdict whose paper's effect is "
     f"far below what the seeds can detect says only that: more seeds, not more evidence against "
     f"the claim, would settle it. Stds here are over seeds with ddof 1, as the tests use.")
 
@@ -558,8 +562,8 @@ def _trend_section(cells: Cells) -> str:
                      f"{t.after:.0f}", _pct(t.relative), f"{t.rising} of {t.seeds}",
                      "-" if np.isnan(t.p_value) else f"{t.p_value:.2g}", "-" if np.isnan(p) else f"{p:.2g}"])
     share = f"{100 * stats.TREND_SHARE:.0f} %"
-    sentence = (f"At this budget {len(rows) - len(unshown)} of {len(rows)} finished cells were still rising "
-                f"when they ended (each seed's mean evaluation return over the last {share} of its "
+    sentence = (f"At this budget {len(rows) - len(unshown)} of {len(rows)} finished cells (each task and "
+                f"variant once over both grids) were still rising when they ended (each seed's mean evaluation return over the last {share} of its "
                 f"evaluations against the {share} before: paired t-test over seeds, one-sided, Holm-corrected "
                 f"over the cells, p < {ALPHA}; a small rise can be significant, so read the change beside it)"
                 + (f"; not shown to rise: {', '.join(unshown)}" if unshown else "") + ". "

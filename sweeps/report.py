@@ -143,8 +143,9 @@ TABLE_NOTE = (
     "training racers put out by a non-finite action or physics state, over the whole run and all seeds. ")
 STATS_NOTE = ("Each Comp cell against its controls (the same variant without competition, and with "
               "noise), at equal env steps (final evaluations) and at equal robot samples (curves read at "
-              "the SA cell's robot samples; Comp against SA too): Welch's t-test, a bootstrap 95 % CI of "
-              "the difference of means, Holm's correction over each family (* where p < 0.05). Then the "
+              "the SA cell's robot samples, each seed's linearly between its evaluations; Comp against SA "
+              "too): Welch's t-test, a bootstrap 95 % CI of the difference of means, Holm's correction "
+              "over each basis's rows (* where p < 0.05). Then the "
               "IQM of SA-normalised returns over tasks with stratified bootstrap CIs (rliable). "
               "`sweeps/stats.py` says how.")
 VIDEO_STEPS = 300  # a short race per task in the report

@@ -14,6 +14,7 @@ against the fifth before, a paired t-test over seeds).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import os
@@ -207,6 +208,15 @@ def _global_numpy_seed(seed: int):
         np.random.set_state(before)
 
 
+def _families(found: list[Comparison]) -> str:
+    """The Holm families of this grid's page, named with their sizes."""
+    sizes = collections.Counter(c.basis for c in found if not np.isnan(c.p_value))
+    named = " and ".join(f"the {n} row{'s' * (n != 1)} at equal {basis}" for basis, n in sizes.items())
+    return (f"Holm's correction is over each basis's rows of this grid: {named}. `results/README.md` "
+            "corrects the paper's claims over its own families, across both grids, so a comparison's "
+            "Holm p there can differ from this page's.")
+
+
 def stats_markdown(out: str, finals: list[dict]) -> str:
     """The grid's statistics as markdown (empty when it has nothing to compare)."""
     found, iqm = comparisons(out, finals), normalized_iqm(out, finals)
@@ -216,6 +226,7 @@ def stats_markdown(out: str, finals: list[dict]) -> str:
                  f"{c.treatment_mean:.0f}", f"{c.control_mean:.0f}", f"{c.difference:+.0f}",
                  f"{100 * c.relative:+.1f} %", f"[{c.ci_low:+.0f}, {c.ci_high:+.0f}]", f"{c.p_value:.3g}",
                  f"{c.p_holm:.3g}" + (" *" if c.p_holm < ALPHA else "")] for c in found]
+        parts.append(_families(found))
         parts.append(tabulate(rows, ["task", "treatment", "control", "compared at equal", "at", "treatment",
                                      "control", "difference", "relative", f"{CONFIDENCE:.0%} CI", "p (Welch)",
                                      "p (Holm)"], tablefmt="github"))

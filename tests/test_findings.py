@@ -95,7 +95,7 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
                         slope=0.0)])  # a cell that had levelled off: every seed flat
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
     budget = text.split("## What the paper's budget would add")[1]
-    assert "7 of 8 finished cells were still rising" in budget
+    assert "7 of 8 finished cells (each task and variant once over both grids) were still rising" in budget
     assert "Holm-corrected over the cells" in budget
     assert "not shown to rise: Hopper 3A-Sh-Decent (+0.0 %). So the verdicts on the cells still rising" in budget
     rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in budget.splitlines() if line.startswith("| ")}

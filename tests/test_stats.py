@@ -87,6 +87,8 @@ def test_holm_leaves_a_comparison_without_a_test_out_of_its_basiss_family():
     # env steps: a family of 2 (0.01 x 2, then 0.02 x 1, kept monotone); robot samples: of 1
     assert [corrected[i].p_holm for i in (0, 2, 3)] == pytest.approx([0.02, 0.02, 0.01])
     assert np.isnan(corrected[1].p_holm)
+    # the page names its families: a comparison without a test is in none
+    assert "the 2 rows at equal env steps and the 1 row at equal robot samples" in stats._families(corrected)
 
 
 def test_normalized_iqm_is_one_for_sa_and_above_for_a_better_variant(grid):
