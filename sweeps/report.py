@@ -142,7 +142,8 @@ TABLE_NOTE = (
     "are single-robot PPO after 1M (sources in sweeps/ppo_baselines.csv). Non-finite racers: "
     "training racers put out by a non-finite action or physics state, over the whole run and all seeds. ")
 STATS_NOTE = ("Each Comp cell against its controls (the same variant without competition, and with "
-              "noise), at equal env steps (final evaluations) and at equal robot samples (curves read at "
+              "noise; the paper's method, Sh-Decent-Comp, also against the ablation's Sh-Cent-Comp and "
+              "Sp-Decent-Comp), at equal env steps (final evaluations) and at equal robot samples (curves read at "
               "the SA cell's robot samples, each seed's linearly between its evaluations; Comp against SA "
               "too): Welch's t-test, a bootstrap 95 % CI of the difference of means, Holm's correction "
               "over each basis's rows (* where p < 0.05). Then the "

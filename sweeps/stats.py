@@ -1,7 +1,8 @@
 """Does competition help? Statistics of a grid's cells, from their committed records.
 
 For every finished cell with competition (`...-Comp`) and each of its controls that finished (the
-same variant without competition, `...-Decent`/`...-Cent`, and with noise, `...-Noi`):
+same variant without competition, `...-Decent`/`...-Cent`, and with noise, `...-Noi`; for the
+paper's method, `...-Sh-Decent-Comp`, also its ablations: `...-Sh-Cent-Comp`, `...-Sp-Decent-Comp`):
 mean difference, relative difference, Welch's t-test p-value and a bootstrap 95 % CI of the
 difference (scipy), Holm-corrected over the family of all such comparisons (statsmodels). Twice:
 at equal env steps (the final evaluation, as the paper compares) and at equal robot samples
@@ -25,7 +26,7 @@ from statsmodels.stats.multitest import multipletests
 from tabulate import tabulate
 
 from sweeps.records import evaluations, final_evaluations
-from sweeps.variants import parse
+from sweeps.variants import Variant, parse
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 10_000
@@ -33,6 +34,8 @@ BOOTSTRAP_SEED = 0  # the CIs are reproducible from the records
 ALPHA = 0.05
 TREND_SHARE = 0.2  # a cell's trend: the last fifth of its evaluations against the fifth before
 CONTROLS = {"none": "no competition", "noise": "noise"}
+METHOD = ("shared", "local")  # the paper's method: (policy_sharing, critic_input)
+ABLATIONS = (("critic_input", "global"), ("policy_sharing", "separate"))  # the ablation's changes to it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,6 +139,15 @@ def holm(comparisons: list[Comparison]) -> list[Comparison]:
     return out
 
 
+def _controls(v: Variant) -> list[Variant]:
+    """A Comp variant's controls: itself without competition and with noise; and where it is the
+    paper's method (a shared policy, a local critic input), each of the ablation's changes to it."""
+    controls = [dataclasses.replace(v, competition=mode) for mode in CONTROLS]
+    if (v.policy_sharing, v.critic_input) == METHOD:
+        controls += [dataclasses.replace(v, **{field: value}) for field, value in ABLATIONS]
+    return controls
+
+
 def _pairs(finals: list[dict]) -> list[tuple[dict, dict]]:
     """(Comp cell, control cell) of every finished Comp cell and each finished control."""
     by_name = {(f["task"], f["variant"]): f for f in finals}
@@ -144,10 +156,9 @@ def _pairs(finals: list[dict]) -> list[tuple[dict, dict]]:
         v = parse(f["variant"])
         if v.competition != "relative":
             continue
-        for mode in CONTROLS:
-            control = by_name.get((f["task"], dataclasses.replace(v, competition=mode).name))
-            if control:
-                pairs.append((f, control))
+        for control in _controls(v):
+            if (found := by_name.get((f["task"], control.name))) is not None:
+                pairs.append((f, found))
     return pairs
 
 

@@ -153,3 +153,11 @@ def test_a_cells_trend_is_its_last_fifth_against_the_fifth_before(tmp_path):
     assert falling.relative < 0 and falling.p_value > 0.5 and not falling.still_rising
     with pytest.raises(ValueError, match="1 evaluation\\(s\\), too few to tell a trend"):
         stats.trend(_curves(tmp_path / "short", curves[:, :1]))
+
+
+def test_the_papers_method_is_compared_with_its_ablations_and_each_comp_cell_with_its_controls():
+    names = ["3A-Sh-Decent-Comp", "3A-Sh-Decent", "3A-Sh-Cent-Comp", "3A-Sh-Cent", "3A-Sp-Decent-Comp", "SA"]
+    finals = [{"task": "MultiAnt", "variant": v} for v in names]
+    pairs = {(t["variant"], c["variant"]) for t, c in stats._pairs(finals)}
+    assert pairs == {("3A-Sh-Decent-Comp", "3A-Sh-Decent"), ("3A-Sh-Decent-Comp", "3A-Sh-Cent-Comp"),
+                     ("3A-Sh-Decent-Comp", "3A-Sp-Decent-Comp"), ("3A-Sh-Cent-Comp", "3A-Sh-Cent")}
