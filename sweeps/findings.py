@@ -26,9 +26,9 @@ Verdicts, per test:
 - `inconclusive`: neither;
 and for a claim of no improvement (Hopper's), `supported` where a margin gain is ruled out so
 (the smallest gain the paper's table gives for the same comparison, with 3 racers, on Ant,
-Walker2d and HalfCheetah; its own Hopper number is shown beside it), `not supported` where the treatment is significantly better. An
-effect of the paper's table against the claim, and a claim the paper shows only in figures, have
-no effect to rule out.
+Walker2d and HalfCheetah; its own Hopper number is shown beside it), `not supported` where the
+treatment is significantly better. An effect of the paper's table against the claim, and a claim
+the paper shows only in figures, have no effect to rule out.
 """
 
 from __future__ import annotations
@@ -463,8 +463,10 @@ RACE_NOTE = (
     "The same final policies, run deterministically in their own training race (`python -m "
     "sweeps.race_eval`: N racers, the cell's competition mode, the mean over racers): race / alone "
     "near 1 says zeroing the input costs the policy nothing; well below 1, that the verdicts above, "
-    "on solo returns as the paper's, understate what the policy does in the race. ± is the std over "
-    "seeds (ddof 0).")
+    "on solo returns as the paper's, understate what the policy does in the race. A cell with one "
+    "policy per racer (`Sp`) is evaluated alone, and in Gymnasium, by racer 0's policy (the paper "
+    "does not say which; `ppo.evaluate`), and in its race by all N, each racer its own. ± is the "
+    "std over seeds (ddof 0).")
 
 
 def _task_key(key: tuple[str, str]) -> int:
