@@ -249,8 +249,8 @@ POWER_NOTE = (
     f"for the margin Hopper's claim is tested by, the seeds to detect a gain of that size (the "
     f"one-sided test that rules the margin out at no true difference needs no more). The power is "
     f"approximate: it takes the cells' sample stds for the true ones (at each seed count, the "
-    f"degrees of freedom those stds give), which overstates it below about 5 seeds per cell. An inconclusive verdict whose paper's effect is "
-    f"far below what the seeds can detect says only that: more seeds, not more evidence against "
+    f"degrees of freedom those stds give), which overstates it below about 5 seeds per cell. An "
+    f"inconclusive verdict whose paper's effect is far below what the seeds can detect says only that: more seeds, not more evidence against "
     f"the claim, would settle it. Stds here are over seeds with ddof 1, as the tests use.")
 
 
@@ -565,8 +565,8 @@ def _trend_section(cells: Cells) -> str:
                      "-" if np.isnan(t.p_value) else f"{t.p_value:.2g}", "-" if np.isnan(p) else f"{p:.2g}"])
     share = f"{100 * stats.TREND_SHARE:.0f} %"
     sentence = (f"At this budget {len(rows) - len(unshown)} of {len(rows)} finished cells (each task and "
-                f"variant once over both grids) were still rising when they ended (each seed's mean evaluation return over the last {share} of its "
-                f"evaluations against the {share} before: paired t-test over seeds, one-sided, Holm-corrected "
+                f"variant once over both grids) were still rising when they ended (each seed's mean "
+                f"evaluation return over the last {share} of its evaluations against the {share} before: paired t-test over seeds, one-sided, Holm-corrected "
                 f"over the cells, p < {ALPHA}; a small rise can be significant, so read the change beside it)"
                 + (f"; not shown to rise: {', '.join(unshown)}" if unshown else "") + ". "
                 + (TREND_NOTE if 2 * len(unshown) < len(rows) else UNSHOWN_NOTE))

@@ -143,12 +143,12 @@ TABLE_NOTE = (
     "training racers put out by a non-finite action or physics state, over the whole run and all seeds. ")
 STATS_NOTE = ("Each Comp cell against its controls (the same variant without competition, and with "
               "noise; the paper's method, Sh-Decent-Comp, also against the ablation's Sh-Cent-Comp and "
-              "Sp-Decent-Comp), at equal env steps (final evaluations) and at equal robot samples (curves read at "
-              "the SA cell's robot samples, each seed's linearly between its evaluations; Comp against SA "
-              "too): Welch's t-test, a bootstrap 95 % CI of the difference of means, Holm's correction "
-              "over each basis's rows (* where p < 0.05). Then the "
-              "IQM of SA-normalised returns over tasks with stratified bootstrap CIs (rliable). "
-              "`sweeps/stats.py` says how.")
+              "Sp-Decent-Comp), at equal env steps (final evaluations) and at equal robot samples "
+              "(curves read at the SA cell's robot samples, each seed's linearly between its "
+              "evaluations; Comp against SA too): Welch's t-test, a bootstrap 95 % CI of the difference "
+              "of means, Holm's correction over each basis's rows (* where p < 0.05). Then the IQM of "
+              "SA-normalised returns over tasks with stratified bootstrap CIs (rliable). `sweeps/stats.py` "
+              "says how.")
 VIDEO_STEPS = 300  # a short race per task in the report
 VIDEO_SIZE = (320, 180)
 RUN_DIGEST_CHARS = 16  # of a run's sha256 in its GIF: enough to tell runs apart
@@ -159,11 +159,7 @@ def proposed_cell(finals: list[dict], task: str) -> dict | None:
     with the best final evaluation, or None if the grid has none."""
     from sweeps.variants import parse
 
-    def is_method(name: str) -> bool:
-        v = parse(name)
-        return (v.competition, v.policy_sharing, v.critic_input) == ("relative", "shared", "local")
-
-    cells = [f for f in finals if f["task"] == task and is_method(f["variant"])]
+    cells = [f for f in finals if f["task"] == task and parse(f["variant"]).is_method]
     return max(cells, key=lambda f: f["eval_return_mean"]) if cells else None
 
 

@@ -34,7 +34,6 @@ BOOTSTRAP_SEED = 0  # the CIs are reproducible from the records
 ALPHA = 0.05
 TREND_SHARE = 0.2  # a cell's trend: the last fifth of its evaluations against the fifth before
 CONTROLS = {"none": "no competition", "noise": "noise"}
-METHOD = ("shared", "local")  # the paper's method: (policy_sharing, critic_input)
 ABLATIONS = (("critic_input", "global"), ("policy_sharing", "separate"))  # the ablation's changes to it
 
 
@@ -143,7 +142,7 @@ def _controls(v: Variant) -> list[Variant]:
     """A Comp variant's controls: itself without competition and with noise; and where it is the
     paper's method (a shared policy, a local critic input), each of the ablation's changes to it."""
     controls = [dataclasses.replace(v, competition=mode) for mode in CONTROLS]
-    if (v.policy_sharing, v.critic_input) == METHOD:
+    if v.is_method:
         controls += [dataclasses.replace(v, **{field: value}) for field, value in ABLATIONS]
     return controls
 

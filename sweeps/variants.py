@@ -35,6 +35,11 @@ class Variant:
         comp = {v: k for k, v in COMPETITION.items()}[self.competition]
         return "-".join(p for p in (f"{self.num_racers}A", share, critic, comp) if p)
 
+    @property
+    def is_method(self) -> bool:
+        """The paper's method: a shared policy, a local critic input, relative competition."""
+        return (self.competition, self.policy_sharing, self.critic_input) == ("relative", "shared", "local")
+
 
 def parse(name: str) -> Variant:
     """`3A-Sh-Decent-Comp` -> Variant(3, "relative", "shared", "local"); `SA` is one racer alone."""
