@@ -11,30 +11,35 @@ from ppo import networks
 from ppo.train import Trainer, TrainState
 
 
-def policy_action(trainer: Trainer, state: TrainState, obs: jax.Array, first_only: bool = False):
+def policy_action(trainer: Trainer, state: TrainState, obs: jax.Array, first_only: bool = False,
+                  racer: int | jax.Array = 0):
     """The deterministic action (the distribution's mode) for obs [..., N, D] -> [..., N, A].
 
-    With `separate` policies racer i's parameters act for racer i; `first_only` keeps racer 0's
-    (a lone racer, as in the solo evaluation).
+    With `separate` policies racer i's parameters act for racer i; `first_only` keeps only those
+    of `racer` (0 unless told; a lone racer, as in the solo evaluation). `racer` may be traced.
     """
-    pick = (lambda t: jax.tree.map(lambda x: x[:1], t)) if first_only and trainer.separate else (lambda t: t)
+    def one(t):
+        return jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, racer, 1), t)
+
+    pick = one if first_only and trainer.separate else (lambda t: t)
     actor, normalizer = pick(state.actor), pick(state.normalizer)
     head = trainer.per_racer(trainer.actor_net.apply, actor, trainer.normalize(normalizer, obs))
     return networks.deterministic_action(trainer.cfg.distribution, head, trainer.env.action_low, trainer.env.action_high)
 
 
 @functools.partial(jax.jit, static_argnames=("trainer", "solo"))
-def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = True) -> dict:
+def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = True,
+             racer: int | jax.Array = 0) -> dict:
     """Mean return, length and forward distance over `cfg.eval_episodes` first episodes, and
     `eval_nonfinite`, the racers that a non-finite step put out during them.
 
     solo=True runs `env.eval_env()` (one racer, competitive part zero: the paper's number); with
-    `separate` policies racer 0's parameters drive it. solo=False runs the training race and
-    averages over racers.
+    `separate` policies racer `racer`'s parameters drive it (0, the page's number, unless told;
+    `sweeps.racer_eval` runs each). solo=False runs the training race and averages over racers.
     """
     env = trainer.env.eval_env() if solo else trainer.env
     cfg = trainer.cfg
-    act = functools.partial(policy_action, trainer, state, first_only=solo)
+    act = functools.partial(policy_action, trainer, state, first_only=solo, racer=racer)
 
     def step(carry, _):
         env_state, finished, ret, length, dist, bad = carry

@@ -20,7 +20,7 @@ import mjx_race
 import ppo
 
 from ppo import checkpoint
-from sweeps import gym_eval, plan, race_eval, report
+from sweeps import gym_eval, plan, race_eval, racer_eval, report
 from sweeps.grids import FINDINGS_GRIDS, GRIDS
 from sweeps.runner import finished_final, make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
@@ -98,17 +98,21 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, b
 
 
 def with_policy_evals(final: dict, folder: str) -> dict:
-    """`final` with its policies' return in Gymnasium's own env (`sweeps.gym_eval`) and, for N > 1,
-    in their own race (`sweeps.race_eval`); both cached in the cell's folder. A cell read back
-    without its checkpoints (a clone: they are not committed) and without a cached result is
-    reported without that result, and says so, rather than failing the grid's report."""
-    gym, race = (_evaluation(module, folder) for module in (gym_eval, race_eval))
+    """`final` with its policies' return in Gymnasium's own env (`sweeps.gym_eval`), for N > 1 in
+    their own race (`sweeps.race_eval`) and, with one policy per racer, each racer's alone
+    (`sweeps.racer_eval`); all cached in the cell's folder. A cell read back without its
+    checkpoints (a clone: they are not committed) and without a cached result is reported
+    without that result, and says so, rather than failing the grid's report."""
+    gym, race, each = (_evaluation(module, folder) for module in (gym_eval, race_eval, racer_eval))
     if gym is not None:
         final = dict(final, gym_return_mean=gym["gym_return_mean"], gym_return_std=gym["gym_return_std"],
                      gym_ratio=gym["ratio"])
     if race is not None:
         final = dict(final, race_return_mean=race["race_return_mean"], race_return_std=race["race_return_std"],
                      race_ratio=race["ratio"])
+    if each is not None:
+        final = dict(final, racers_alone_return=each["racer_return_mean"], racers_alone_mean=each["mean_over_racers"],
+                     racers_alone_std=each["mean_over_racers_std"])
     return final
 
 

@@ -469,6 +469,29 @@ RACE_NOTE = (
     "std over seeds (ddof 0).")
 
 
+RACERS_NOTE = (
+    "A cell with one policy per racer trains N policies side by side, and its solo number is racer "
+    "0's. Each of its N policies alone (`python -m sweeps.racer_eval`: the solo evaluation's episodes, "
+    "every policy of a seed from the same starts, which are not those of the training's own "
+    "evaluations), and the mean over them: where racer 0's is far from the others', it does not "
+    "stand for them; the mean over racers has the spread over seeds that a pick of one policy does "
+    "not add.")
+
+
+def _racers_alone_table(cells: Cells) -> str:
+    rows = []
+    for (task, variant), (f, _) in sorted(cells.items(), key=_task_order):
+        if "racers_alone_mean" in f:
+            each = ", ".join(f"{m:.0f}" for m in f["racers_alone_return"])
+            rows.append([task.removeprefix("Multi"), variant, f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
+                         each, f"{f['racers_alone_mean']:.0f} ± {f['racers_alone_std']:.0f}"])
+    if not rows:
+        return "No cell of one policy per racer has finished yet."
+    return tabulate(rows, ["task", "variant", "alone, racer 0 (the page's)", "each racer's policy (mean over seeds)",
+                           "mean over racers"],
+                    tablefmt="github", disable_numparse=True, colalign=("left", "left", "right", "right", "right"))
+
+
 def _task_key(key: tuple[str, str]) -> int:
     """Sort key of a (task, variant): by task in the paper's order (the sort is stable: each
     task's cells stay in run order)."""
@@ -692,7 +715,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
               "## Across tasks", IQM_NOTE, _iqm_table(cells),
               "## Against the number of racers", _racers_section(cells, racers, pooled),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
-              "## Alone and in the race", RACE_NOTE, _race_table(cells),
+              "## Alone and in the race", RACE_NOTE, _race_table(cells), RACERS_NOTE, _racers_alone_table(cells),
               "## What the paper's budget would add", _trend_section(cells)]
     return "\n\n".join(parts) + "\n"
 

@@ -299,3 +299,13 @@ def test_an_effect_of_the_papers_table_against_its_claim_is_not_ruled_out_or_pow
     assert findings.claimed_effect(two, "MultiWalker2d") is None and findings.claimed_effect(two, "MultiAnt") > 0
     assert findings._effect_cell(two, "MultiWalker2d") == "-3.8 %, against the claim"
     assert findings.claimed_effect(findings.CLAIMS[1], "MultiHopper") is None  # a margin, not the paper's own
+
+
+def test_each_racers_policy_alone_is_shown_for_one_policy_per_racer(tmp_path):
+    key, (final, folder) = _cell(tmp_path, "MultiHopper", "3A-Sp-Decent-Comp", 3, 900.0 + np.arange(SEEDS))
+    assert findings._racers_alone_table({key: (final, folder)}).startswith("No cell of one policy per racer")
+    final.update(racers_alone_return=[904.5, 1200.0, 800.0], racers_alone_mean=968.2,
+                 racers_alone_std=12.3)  # `sweeps.racer_eval`'s, through `cli.with_policy_evals`
+    table = findings._racers_alone_table({key: (final, folder)})
+    row = [c.strip() for c in table.splitlines()[-1].split("|")[1:-1]]
+    assert row == ["Hopper", "3A-Sp-Decent-Comp", "904 ± 3", "904, 1200, 800", "968 ± 12"]

@@ -232,6 +232,33 @@ def test_separate_policies_do_not_leak():
     assert np.isfinite(float(metrics["policy_loss"][0]))
 
 
+def test_each_racers_policy_is_evaluated_alone_by_its_own_parameters():
+    """`evaluate(..., racer=i)` of separate policies runs racer i's parameters: the same as racer
+    0's of a state with racers 0 and i swapped; `sweeps.racer_eval` runs each seed's N of them."""
+    from sweeps import racer_eval
+
+    t = ppo.make_train(probe_env.make(2), SMALL.replace(policy_sharing="separate"))
+    states = jax.vmap(t.init)(jax.random.split(jax.random.PRNGKey(0), 2))  # [S=2, ...]
+    # the normaliser differs per racer too (init keeps it at zero mean and unit scale)
+    states = states.replace(normalizer=states.normalizer.replace(
+        mean=states.normalizer.mean.at[:, 1].add(0.5)))
+    key = jax.random.PRNGKey(1)
+    one = jax.tree.map(lambda x: x[0], states)
+    swapped = one.replace(**{f: jax.tree.map(lambda x: x[::-1], getattr(one, f)) for f in ("actor", "normalizer")})
+    r0, r1 = (float(ppo.evaluate(t, one, key, racer=i)["eval_return"]) for i in (0, 1))
+    assert r0 == float(ppo.evaluate(t, one, key)["eval_return"])  # racer 0 unless told
+    assert r1 != r0
+    assert r1 == float(ppo.evaluate(t, swapped, key)["eval_return"])
+    returns, nonfinite = racer_eval.racer_returns(t, states)
+    assert returns.shape == nonfinite.shape == (2, 2) and not nonfinite.any()
+    keys = jax.random.split(jax.random.key(racer_eval.RACER_EVAL_KEY), 2)
+    for s in range(2):
+        seed = jax.tree.map(lambda x: x[s], states)
+        for i in range(2):
+            want = ppo.evaluate(t, seed, keys[s], racer=i)["eval_return"]
+            np.testing.assert_allclose(returns[s, i], float(want), rtol=1e-6)
+
+
 def test_full_batch_epochs_are_plain_gradient_steps_and_minibatches_are_shuffled(shared_trainer):
     """num_minibatches=1 (the paper's update) is num_epochs Adam steps on the whole batch, in any
     order, so no key enters it; with minibatches the key reorders them."""

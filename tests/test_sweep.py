@@ -536,6 +536,23 @@ def test_curves_keep_a_variants_colour_on_every_plot_and_style_its_competition()
     assert report.line_style("6A-Sh-Decent", others)["color"] == report.OTHER_COLOURS[1]
 
 
+def test_a_cells_final_record_takes_each_evaluation_that_applies_to_it(monkeypatch):
+    """`cli.with_policy_evals`: Gymnasium's, the race's (N > 1) and each racer's policy alone
+    (separate policies); one that does not apply (None) leaves its fields out."""
+    from sweeps import gym_eval, racer_eval
+
+    gym = {"gym_return_mean": 10.0, "gym_return_std": 1.0, "ratio": 0.5}
+    each = {"racer_return_mean": [3.0, 5.0], "mean_over_racers": 4.0, "mean_over_racers_std": 0.5}
+    monkeypatch.setattr(gym_eval, "evaluate_cell", lambda folder: gym)
+    monkeypatch.setattr(race_eval, "evaluate_cell", lambda folder: None)
+    monkeypatch.setattr(racer_eval, "evaluate_cell", lambda folder: each)
+    final = cli.with_policy_evals({"eval_return_mean": 20.0}, "cell")
+    assert final == {"eval_return_mean": 20.0, "gym_return_mean": 10.0, "gym_return_std": 1.0, "gym_ratio": 0.5,
+                     "racers_alone_return": [3.0, 5.0], "racers_alone_mean": 4.0, "racers_alone_std": 0.5}
+    monkeypatch.setattr(racer_eval, "evaluate_cell", lambda folder: None)
+    assert "racers_alone_mean" not in cli.with_policy_evals({"eval_return_mean": 20.0}, "cell")
+
+
 def test_each_cells_policies_are_evaluated_right_after_it_trains(tmp_path, monkeypatch):
     """While its checkpoint is surely there: a later session's fresh machine has none to read."""
     log = []

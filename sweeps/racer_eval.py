@@ -1,0 +1,83 @@
+"""Each racer's own policy alone, for a cell of one policy per racer (`Sp`).
+
+Alone, and in Gymnasium, such a cell is evaluated by racer 0's policy (`ppo.evaluate`; the paper
+does not say which), as one policy is what a solo evaluation runs. Racer 0 is one draw of N
+policies trained side by side, so `python -m sweeps.racer_eval CELL [CELL ...]` runs each of them
+the same way (`ppo.evaluate`, solo, the solo evaluation's episodes, the same starts for all N) and
+writes CELL/racer_eval.json, read back while the cell's final update is unchanged: whether racer
+0 stands for the others, and the mean over all N policies, a number with less spread from the
+pick of policy (its spread over seeds stays).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_race.atomic import write_atomic
+from ppo.evaluate import evaluate
+from sweeps.records import cached, final_evaluations, final_policies
+
+RESULT_FILE = "racer_eval.json"
+RACER_EVAL_KEY = 0
+"""Seed s's episodes start from split(key(RACER_EVAL_KEY), S)[s], for each of its racers' policies."""
+
+
+def racer_returns(trainer, state) -> tuple[np.ndarray, np.ndarray]:
+    """([S, N] mean solo return over episodes, [S, N] non-finite steps) of each seed's (state
+    seed-batched [S, ...]) racer i's policy, each from the seed's same starts."""
+    seeds = int(np.asarray(state.update).shape[0])
+    keys = jax.random.split(jax.random.key(RACER_EVAL_KEY), seeds)
+    racers = jnp.arange(trainer.env.num_racers)
+    run = functools.partial(evaluate, trainer, solo=True)
+    per_racer = jax.vmap(lambda s, k: jax.vmap(lambda i: run(s, k, racer=i))(racers))
+    out = per_racer(state, keys)
+    return np.asarray(out["eval_return"], np.float64), np.asarray(out["eval_nonfinite"])
+
+
+def evaluate_cell(folder: str) -> dict | None:
+    """Each racer's policy alone, per seed, beside racer 0's (the page's), cached in
+    `folder/racer_eval.json` for the final update; None for a cell of one shared policy."""
+    with open(os.path.join(folder, "settings.json")) as f:
+        if json.load(f)["config"]["policy_sharing"] != "separate":
+            return None
+    update, _ = final_evaluations(folder)
+    done = cached(folder, RESULT_FILE, update=update)
+    if done:
+        return done
+    trainer, state = final_policies(folder, update)
+    returns, nonfinite = racer_returns(trainer, state)
+    over_racers = returns.mean(axis=1)
+    result = {"update": update, "num_racers": trainer.env.num_racers, "episodes": trainer.cfg.eval_episodes,
+              "racer_return": returns.tolist(), "racer_return_mean": returns.mean(axis=0).tolist(),
+              "mean_over_racers": float(over_racers.mean()), "mean_over_racers_std": float(over_racers.std()),
+              "racer_nonfinite": float(nonfinite.sum())}
+    if jax.process_index() == 0:
+        write_atomic(os.path.join(folder, RESULT_FILE), json.dumps(result, indent=1))
+    return result
+
+
+def main(argv=None) -> list[dict | None]:
+    parser = argparse.ArgumentParser(prog="python -m sweeps.racer_eval", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("cells", nargs="+", help="sweep cell folders, e.g. results/ablation/MultiHopper__3A-Sp-Decent-Comp")
+    args = parser.parse_args(argv)
+    results = [evaluate_cell(folder) for folder in args.cells]
+    for folder, r in zip(args.cells, results):
+        if r is None:
+            print(f"{folder}: one shared policy, evaluated alone already")
+            continue
+        each = ", ".join(f"{m:.0f}" for m in r["racer_return_mean"])
+        print(f"{folder}: each racer's policy alone {each} (mean over seeds); over racers "
+              f"{r['mean_over_racers']:.0f} ± {r['mean_over_racers_std']:.0f}")
+    return results
+
+
+if __name__ == "__main__":
+    main()
