@@ -469,7 +469,7 @@ RACE_NOTE = (
     "std over seeds (ddof 0).")
 
 
-RACERS_NOTE = (
+EACH_POLICY_NOTE = (
     "A cell with one policy per racer trains N policies side by side, and its solo number is racer "
     "0's. Each of its N policies alone (`python -m sweeps.racer_eval`: the solo evaluation's episodes, "
     "every policy of a seed from the same starts, which are not those of the training's own "
@@ -715,7 +715,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
               "## Across tasks", IQM_NOTE, _iqm_table(cells),
               "## Against the number of racers", _racers_section(cells, racers, pooled),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
-              "## Alone and in the race", RACE_NOTE, _race_table(cells), RACERS_NOTE, _racers_alone_table(cells),
+              "## Alone and in the race", RACE_NOTE, _race_table(cells), EACH_POLICY_NOTE, _racers_alone_table(cells),
               "## What the paper's budget would add", _trend_section(cells)]
     return "\n\n".join(parts) + "\n"
 

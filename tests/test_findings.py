@@ -87,6 +87,8 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     rows = [line for line in race.splitlines() if line.startswith("| ") and "variant" not in line]
     assert len(rows) == 1 and "3A-Sh-Decent-Comp" in rows[0] and "1500 ± 20" in rows[0]
     assert "1400 ± 30" in rows[0] and rows[0].endswith(" 0.93 |")  # only the cell that ran in its race
+    assert findings.EACH_POLICY_NOTE in race and "No cell of one policy per racer has finished yet." in race
+    assert "{" not in text  # every note's fields filled in
 
 
 def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):

@@ -50,3 +50,27 @@ def test_nothing_points_outside_the_repository():
     texts = _sources() + sorted(ROOT.glob("*.md")) + sorted(ROOT.glob("*.toml")) + [ROOT / ".ci" / "run"]
     hits = [f"{f.relative_to(ROOT)}: {word}" for f in texts for word in OUTSIDE if word in f.read_text()]
     assert not hits
+
+
+def _top_level_bindings(tree: ast.Module) -> list[str]:
+    """Names a module's top-level statements define (functions, classes, plain assignments), in
+    order; imports, conditional and annotated-only bindings are left out."""
+    names = []
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.append(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)) and getattr(node, "value", None) is not None:
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names += [t.id for t in targets if isinstance(t, ast.Name)]
+    return names
+
+
+def test_no_module_defines_a_name_twice():
+    """A second top-level definition silently replaces the first (a note, a helper), for every use
+    in the module, the earlier ones' too."""
+    twice = {}
+    for f in _sources():
+        names = _top_level_bindings(ast.parse(f.read_text()))
+        if repeated := sorted({n for n in names if names.count(n) > 1}):
+            twice[str(f.relative_to(ROOT))] = repeated
+    assert not twice
