@@ -12,7 +12,6 @@ understates what the policy learned in the race.
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import os
@@ -22,7 +21,7 @@ import numpy as np
 
 from mjx_race.atomic import write_atomic
 from ppo.evaluate import evaluate
-from sweeps.records import cached, final_evaluations, final_policies, final_record
+from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_policies, final_record
 
 RESULT_FILE = "race_eval.json"
 RACE_EVAL_KEY = 0
@@ -64,19 +63,16 @@ def _racers(folder: str) -> int:
     return int(final_record(folder)["num_racers"])
 
 
+def _describe(folder: str, r: dict | None) -> str:
+    if r is None:
+        return f"{folder}: one racer, no race to run"
+    return (f"{folder}: in the race {r['race_return_mean']:.0f} ± {r['race_return_std']:.0f}, "
+            f"alone {r['alone_return_mean']:.0f}, race / alone {r['ratio']:.3f}")
+
+
 def main(argv=None) -> list[dict | None]:
-    parser = argparse.ArgumentParser(prog="python -m sweeps.race_eval", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("cells", nargs="+", help="sweep cell folders, e.g. results/table/MultiAnt__2A-Sh-Decent-Comp")
-    args = parser.parse_args(argv)
-    results = [evaluate_cell(folder) for folder in args.cells]
-    for folder, r in zip(args.cells, results):
-        if r is None:
-            print(f"{folder}: one racer, no race to run")
-            continue
-        print(f"{folder}: in the race {r['race_return_mean']:.0f} ± {r['race_return_std']:.0f}, "
-              f"alone {r['alone_return_mean']:.0f}, race / alone {r['ratio']:.3f}")
-    return results
+    return evaluate_cells_main(argv, "python -m sweeps.race_eval", __doc__,
+                               "results/table/MultiAnt__2A-Sh-Decent-Comp", evaluate_cell, _describe)
 
 
 if __name__ == "__main__":

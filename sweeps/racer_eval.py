@@ -11,7 +11,6 @@ pick of policy (its spread over seeds stays).
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import os
@@ -22,7 +21,7 @@ import numpy as np
 
 from mjx_race.atomic import write_atomic
 from ppo.evaluate import evaluate
-from sweeps.records import cached, final_evaluations, final_policies
+from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_policies
 
 RESULT_FILE = "racer_eval.json"
 RACER_EVAL_KEY = 0
@@ -63,20 +62,17 @@ def evaluate_cell(folder: str) -> dict | None:
     return result
 
 
+def _describe(folder: str, r: dict | None) -> str:
+    if r is None:
+        return f"{folder}: one shared policy, evaluated alone already"
+    each = ", ".join(f"{m:.0f}" for m in r["racer_return_mean"])
+    return (f"{folder}: each racer's policy alone {each} (mean over seeds); over racers "
+            f"{r['mean_over_racers']:.0f} ± {r['mean_over_racers_std']:.0f}")
+
+
 def main(argv=None) -> list[dict | None]:
-    parser = argparse.ArgumentParser(prog="python -m sweeps.racer_eval", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("cells", nargs="+", help="sweep cell folders, e.g. results/ablation/MultiHopper__3A-Sp-Decent-Comp")
-    args = parser.parse_args(argv)
-    results = [evaluate_cell(folder) for folder in args.cells]
-    for folder, r in zip(args.cells, results):
-        if r is None:
-            print(f"{folder}: one shared policy, evaluated alone already")
-            continue
-        each = ", ".join(f"{m:.0f}" for m in r["racer_return_mean"])
-        print(f"{folder}: each racer's policy alone {each} (mean over seeds); over racers "
-              f"{r['mean_over_racers']:.0f} ± {r['mean_over_racers_std']:.0f}")
-    return results
+    return evaluate_cells_main(argv, "python -m sweeps.racer_eval", __doc__,
+                               "results/ablation/MultiHopper__3A-Sp-Decent-Comp", evaluate_cell, _describe)
 
 
 if __name__ == "__main__":

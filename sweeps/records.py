@@ -3,6 +3,7 @@ tuning) reads them through here."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 
@@ -57,3 +58,15 @@ def final_policies(folder: str, update: int):
                          f"ends at update {update}: finish the cell first")
     trainer, state, _ = checkpoint.load(path)
     return trainer, state
+
+
+def evaluate_cells_main(argv, prog: str, doc: str, example: str, evaluate_cell, describe) -> list:
+    """The command line of a per-cell evaluation (`python -m sweeps.race_eval CELL [CELL ...]`):
+    `evaluate_cell(folder)` for each cell folder, `describe(folder, result)` printed for each."""
+    parser = argparse.ArgumentParser(prog=prog, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("cells", nargs="+", help=f"sweep cell folders, e.g. {example}")
+    args = parser.parse_args(argv)
+    results = [evaluate_cell(folder) for folder in args.cells]
+    for folder, result in zip(args.cells, results):
+        print(describe(folder, result))
+    return results
