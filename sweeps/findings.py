@@ -479,17 +479,25 @@ EACH_POLICY_NOTE = (
 
 
 def _racers_alone_table(cells: Cells) -> str:
-    rows = []
-    for (task, variant), (f, _) in sorted(cells.items(), key=_task_order):
-        if "racers_alone_mean" in f:
-            each = ", ".join(f"{m:.0f}" for m in f["racers_alone_return"])
-            rows.append([task.removeprefix("Multi"), variant, f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
-                         each, f"{f['racers_alone_mean']:.0f} ± {f['racers_alone_std']:.0f}"])
+    def row(f: dict) -> list[str]:
+        return [f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
+                ", ".join(f"{m:.0f}" for m in f["racers_alone_return"]),
+                f"{f['racers_alone_mean']:.0f} ± {f['racers_alone_std']:.0f}"]
+
+    return _per_cell_table(cells, "racers_alone_mean", row, ["alone, racer 0 (the page's)",
+                           "each racer's policy (mean over seeds)", "mean over racers"],
+                           "No cell of one policy per racer has finished yet.")
+
+
+def _per_cell_table(cells: Cells, field: str, row, headers: list[str], empty: str) -> str:
+    """A table of task, variant and `row(final)` (right-aligned) for each cell whose final record
+    has `field`, tasks in the paper's order; `empty` where none has."""
+    rows = [[task.removeprefix("Multi"), variant, *row(f)]
+            for (task, variant), (f, _) in sorted(cells.items(), key=_task_order) if field in f]
     if not rows:
-        return "No cell of one policy per racer has finished yet."
-    return tabulate(rows, ["task", "variant", "alone, racer 0 (the page's)", "each racer's policy (mean over seeds)",
-                           "mean over racers"],
-                    tablefmt="github", disable_numparse=True, colalign=("left", "left", "right", "right", "right"))
+        return empty
+    return tabulate(rows, ["task", "variant", *headers], tablefmt="github", disable_numparse=True,
+                    colalign=("left", "left") + ("right",) * len(headers))
 
 
 def _task_key(key: tuple[str, str]) -> int:
@@ -504,15 +512,13 @@ def _task_order(item) -> int:
 
 
 def _race_table(cells: Cells) -> str:
-    rows = []
-    for (task, variant), (f, _) in sorted(cells.items(), key=_task_order):
-        if "race_return_mean" in f:
-            rows.append([task.removeprefix("Multi"), variant, f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
-                         f"{f['race_return_mean']:.0f} ± {f['race_return_std']:.0f}", f"{f['race_ratio']:.2f}"])
-    if not rows:
-        return "No cell of several racers has finished yet."
-    return tabulate(rows, ["task", "variant", "alone (the paper's evaluation)", "in its own race", "race / alone"],
-                    tablefmt="github", disable_numparse=True, colalign=("left", "left", "right", "right", "right"))
+    def row(f: dict) -> list[str]:
+        return [f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
+                f"{f['race_return_mean']:.0f} ± {f['race_return_std']:.0f}", f"{f['race_ratio']:.2f}"]
+
+    return _per_cell_table(cells, "race_return_mean", row,
+                           ["alone (the paper's evaluation)", "in its own race", "race / alone"],
+                           "No cell of several racers has finished yet.")
 
 
 IQM_NOTE = (

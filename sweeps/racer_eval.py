@@ -21,7 +21,7 @@ import numpy as np
 
 from mjx_race.atomic import write_atomic
 from ppo.evaluate import evaluate
-from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_policies
+from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_policies, final_record
 
 RESULT_FILE = "racer_eval.json"
 RACER_EVAL_KEY = 0
@@ -43,9 +43,8 @@ def racer_returns(trainer, state) -> tuple[np.ndarray, np.ndarray]:
 def evaluate_cell(folder: str) -> dict | None:
     """Each racer's policy alone, per seed, beside racer 0's (the page's), cached in
     `folder/racer_eval.json` for the final update; None for a cell of one shared policy."""
-    with open(os.path.join(folder, "settings.json")) as f:
-        if json.load(f)["config"]["policy_sharing"] != "separate":
-            return None
+    if final_record(folder)["config"]["policy_sharing"] != "separate":
+        return None
     update, _ = final_evaluations(folder)
     done = cached(folder, RESULT_FILE, update=update)
     if done:
