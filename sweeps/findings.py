@@ -11,7 +11,9 @@ N-racer curve is read where it had as many robot samples as the other cell at it
 seed's, linearly between the two evaluations around that point), partway
 through its own run, with fewer updates and its learning rate not yet annealed, so that test
 weighs data together with update count and schedule. Where the counts are equal the two bases
-are one comparison, and it is not repeated.
+are one comparison, and it is not repeated. A cell of one policy per racer (`Sp`) has as many
+robot samples as its shared twin, but each of its N policies learns from 1/N of them: the
+ablation's claim for a shared policy tests sharing and its data together, as the paper's does.
 
 Each kind of test (better or worse at equal env steps; the paper's effect ruled out; at equal
 robot samples) is its own Holm family over the file, held at 5 %. A verdict may come from either
@@ -43,6 +45,7 @@ from scipy import stats as sps
 from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
+from ppo.config import CPU_1M, PAPER
 from sweeps import reproduce, stats
 from sweeps.grids import PAPER_TABLE_TASKS
 from sweeps.records import evaluations, short_version
@@ -219,7 +222,13 @@ def _effect_cell(claim: Claim, task: str, p_ruled_out: float | None = None) -> s
 
 def _robot_cell(t: Test) -> str:
     r = t.robot_samples
-    return f"{_pct(r.relative)} at {r.at:,}, p {r.p_holm:.3g}" if r is not None else "as at env steps (same racers)"
+    if r is not None:
+        return f"{_pct(r.relative)} at {r.at:,}, p {r.p_holm:.3g}"
+    separate = [parse(v) for v in (t.claim.treatment, t.claim.control) if parse(v).policy_sharing == "separate"]
+    if separate:  # the same racers' samples, split over N policies
+        n = separate[0].num_racers
+        return f"as at env steps (same racers, 1/{n} of them per policy of {separate[0].name})"
+    return "as at env steps (same racers)"
 
 
 def _claims_table(found: list[Test]) -> str:
@@ -240,6 +249,7 @@ POWER = 0.8  # the power of the detectable-effect table
 MIN_SEEDS = 2  # a two-sample t-test's fewest per sample
 MAX_SEEDS = 10_000_000
 MAX_SIZE = 100.0  # standard errors: beyond any detectable difference of two seeds or more
+FEW_SEEDS = 5  # below it the power's approximation (sample stds for true ones) overstates it
 POWER_NOTE = (
     f"How large a difference these seeds can tell apart: the smallest one the verdicts' test, "
     f"Welch's two-sided t-test at p < {ALPHA} (before Holm's correction, which asks for more), finds "
@@ -249,7 +259,8 @@ POWER_NOTE = (
     f"for the margin Hopper's claim is tested by, the seeds to detect a gain of that size (the "
     f"one-sided test that rules the margin out at no true difference needs no more). The power is "
     f"approximate: it takes the cells' sample stds for the true ones (at each seed count, the "
-    f"degrees of freedom those stds give), which overstates it below about 5 seeds per cell. An "
+    f"degrees of freedom those stds give), which overstates it below about {FEW_SEEDS} seeds per cell: "
+    f"a count of seeds needed below that is marked as a floor. An "
     f"inconclusive verdict whose paper's effect is far below what the seeds can detect says only that: more seeds, not more evidence against "
     f"the claim, would settle it. Stds here are over seeds with ddof 1, as the tests use.")
 
@@ -289,7 +300,7 @@ def _power_row(t: Test, p: Power) -> list[str]:
     return [e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}", f"{p.seeds[0]}, {p.seeds[1]}",
             f"{p.stds[0]:.0f}, {p.stds[1]:.0f}", "-" if np.isnan(p.detectable) else f"{p.detectable:.0f}{relative}",
             _effect_cell(t.claim, e.task),
-            p.needed]
+            f"{p.needed} or more" if p.needed.isdigit() and int(p.needed) < FEW_SEEDS else p.needed]
 
 
 def welch_power(difference: float, stds: tuple[float, float], seeds: tuple[int, int]) -> float:
@@ -348,8 +359,12 @@ def _missing(cells: Cells) -> list[str]:
     return out
 
 
+VARIANT_FIELDS = ("policy_sharing", "critic_input")  # PPOConfig fields a cell's variant sets (its name says them)
+
+
 def _settings(cells: Cells) -> str:
-    """What every cell ran with: the PPO preset's shape, the physics per task, the code versions."""
+    """What every cell ran with: the PPO preset's shape, where a task's cells depart from it and
+    where it departs from the paper's, the physics per task, the devices."""
     finals = [f for f, _ in cells.values()]
     cfg = finals[0]["config"]
     physics = {f["task"].removeprefix("Multi"): "{integrator} {solver} {iterations}/{ls_iterations}".format(**f["physics"])
@@ -357,12 +372,41 @@ def _settings(cells: Cells) -> str:
     devices = sorted({f.get("platform", {}).get("devices", "?") for f in finals}, key=str)
     return (f"Every cell: the `cpu` preset (`ppo.config.CPU_1M`): {cfg['total_env_steps']:,} env steps, "
             f"{cfg['num_worlds']} worlds x {cfg['rollout_length']} steps per update, {cfg['num_minibatches']} "
-            f"minibatches x {cfg['num_epochs']} epochs, Adam {cfg['learning_rate']:g} annealed; "
-            f"{finals[0]['seeds']} seeds per cell; backend `{finals[0]['env']['backend']}`, JAX devices "
-            f"{', '.join(map(str, devices))}; physics (integrator, solver, iterations / line search): "
-            + ", ".join(f"{t} {p}" for t, p in physics.items())
+            f"minibatches x {cfg['num_epochs']} epochs, Adam {cfg['learning_rate']:g} annealed"
+            f"{_task_departures(finals)}; {finals[0]['seeds']} seeds per cell; backend "
+            f"`{finals[0]['env']['backend']}`, JAX devices {', '.join(map(str, devices))}; physics (integrator, "
+            "solver, iterations / line search): " + ", ".join(f"{t} {p}" for t, p in physics.items())
             + ". The runs read back refuse other settings (`sweeps/runner.check_settings`), so none of "
-            "them mixes settings.")
+            "them mixes settings. " + _paper_departures(finals))
+
+
+def _task_departures(finals: list[dict]) -> str:
+    """", and where a task's cells differ from it: Ant init_log_std -0.5 (...)", or "" (fields
+    of the variant left out: the cell's name says them)."""
+    preset, by_task = CPU_1M.to_record(), {}
+    for f in finals:
+        differ = by_task.setdefault(f["task"].removeprefix("Multi"), {})
+        differ.update({k: v for k, v in f["config"].items() if k not in VARIANT_FIELDS and preset.get(k) != v})
+    named = [f"{task} " + ", ".join(f"{k} {v}" for k, v in sorted(d.items())) for task, d in by_task.items() if d]
+    return (f", and where a task's cells differ from it: {'; '.join(named)} (`ppo.config.CPU_1M_TASK_FIELDS` "
+            "and `sweeps.grids`, where the paper's Beta policy is HalfCheetah's)") if named else ""
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _paper_departures(finals: list[dict]) -> str:
+    """Where the PPO of every cell differs from the paper's (`ppo.config.PAPER`), as a sentence."""
+    paper = PAPER.to_record()
+    common = {k: v for k, v in finals[0]["config"].items() if all(f["config"].get(k) == v for f in finals)}
+    differ = [f"{k} {paper[k]:,} to {v:,}" if isinstance(v, int) else f"{k} {paper[k]:g} to {v:g}"
+              for k, v in common.items() if k in paper and paper[k] != v and _number(v)]
+    if not differ:
+        return "The PPO is the paper's (`ppo.config.PAPER`)."
+    return (f"This PPO departs from the paper's (`ppo.config.PAPER`, with its authors' earlier code where the "
+            f"paper is silent) in {', '.join(differ)}: the verdicts are on this learner at this budget, not on "
+            "a shorter run of the paper's (the top README, \"The cpu preset\", has why).")
 
 
 def _started_by(folder: str) -> str | None:
@@ -449,8 +493,8 @@ def _reproduced(cells: Cells) -> str:
     differing = {name: r for name, r in found.items() if not r["identical"]}
     differ = [_difference(name, r) for name, r in differing.items()]
     return (f"Retrained by code version {', '.join(versions)} for their first {'/'.join(map(str, updates))} updates "
-            f"(`python -m sweeps.reproduce`, which so checks the code that started each cell; a resumed cell's "
-            f"later updates are checked by its settings only), {len(same)} of {len(found)} cells matched their "
+            f"(`python -m sweeps.reproduce`; it retrains from update 0, so it checks the code that started each "
+            f"cell, and a resumed cell's later updates are checked by its settings only), {len(same)} of {len(found)} cells matched their "
             f"records bit for bit"
             + (f"; differ: {'; '.join(differ)}" if differ else "")
             + (f"; not retrained: {', '.join(missing)}" if missing else "") + "."
@@ -462,30 +506,44 @@ RACE_NOTE = (
     "meets at evaluation an input it never saw in training, while a `Decent` one saw zeros all along. "
     "The same final policies, run deterministically in their own training race (`python -m "
     "sweeps.race_eval`: N racers, the cell's competition mode, the mean over racers): race / alone "
-    "near 1 says zeroing the input costs the policy nothing; well below 1, that the verdicts above, "
-    "on solo returns as the paper's, understate what the policy does in the race. A cell with one "
-    "policy per racer (`Sp`) is evaluated alone, and in Gymnasium, by racer 0's policy (the paper "
-    "does not say which; `ppo.evaluate`), and in its race by all N, each racer its own. ± is the "
-    "std over seeds (ddof 0).")
+    "near 1 (within the spread of the ratios of the cells without competition, whose input is zero "
+    "in both: the episodes' starts alone move them) says zeroing the input costs the policy nothing; well below "
+    "that, that the verdicts above, on solo returns as the paper's, understate what the policy does "
+    "in the race. A cell with one policy per racer (`Sp`) is evaluated alone, and in Gymnasium, by "
+    "racer 0's policy (the paper does not say which; `ppo.evaluate`), and in its race by all N, each "
+    "racer its own, so its ratio here is of the N policies to one of them; the next table has it "
+    "against the mean over them. ± is the std over seeds (ddof 0).")
+
+
+def _ratio_spread(cells: Cells) -> str:
+    """The range of race / alone over the finished cells without competition, as a sentence ("" without one)."""
+    ratios = [f["race_ratio"] for (_, v), (f, _) in cells.items() if "race_ratio" in f and parse(v).competition == "none"]
+    if not ratios:
+        return ""
+    return (f"Over the {len(ratios)} cells without competition (input zero alone and in the race) race / alone runs from "
+            f"{min(ratios):.2f} to {max(ratios):.2f}: ratios within that say nothing of the input.")
 
 
 EACH_POLICY_NOTE = (
     "A cell with one policy per racer trains N policies side by side, and its solo number is racer "
     "0's. Each of its N policies alone (`python -m sweeps.racer_eval`: the solo evaluation's episodes, "
     "every policy of a seed from the same starts, which are not those of the training's own "
-    "evaluations), and the mean over them: where racer 0's is far from the others', it does not "
-    "stand for them; the mean over racers has the spread over seeds that a pick of one policy does "
-    "not add.")
+    "evaluations, so racer 0's number here differs from the page's by the starts alone), and the mean "
+    "over them: where racer 0's is far from the others', it does not stand for them; the mean over "
+    "racers, and its std over seeds, do not hang on which policy is picked. In its race / mean over "
+    "racers: the race's mean over its N policies against theirs alone.")
 
 
 def _racers_alone_table(cells: Cells) -> str:
     def row(f: dict) -> list[str]:
         return [f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
                 ", ".join(f"{m:.0f}" for m in f["racers_alone_return"]),
-                f"{f['racers_alone_mean']:.0f} ± {f['racers_alone_std']:.0f}"]
+                f"{f['racers_alone_mean']:.0f} ± {f['racers_alone_std']:.0f}",
+                f"{f['race_return_mean'] / f['racers_alone_mean']:.2f}" if "race_return_mean" in f else "-"]
 
     return _per_cell_table(cells, "racers_alone_mean", row, ["alone, racer 0 (the page's)",
-                           "each racer's policy (mean over seeds)", "mean over racers"],
+                           "each racer's policy (mean over seeds)", "mean over racers",
+                           "in its race / mean over racers"],
                            "No cell of one policy per racer has finished yet.")
 
 
@@ -528,7 +586,7 @@ IQM_NOTE = (
     "comparable with another's where both cover the same tasks. The SA means divide as fixed "
     "numbers, as rliable's reference scores do, so the CI is conditional on them and leaves out "
     "SA's own seed spread. At these equal env steps an N-racer variant learned from N times SA's "
-    "robot samples.")
+    "robot samples (one policy per racer, `Sp`: each of its N from as many as SA's).")
 
 
 def _iqm_table(cells: Cells) -> str:
@@ -546,7 +604,8 @@ def _iqm_table(cells: Cells) -> str:
 CURVES_NOTE = (
     "Evaluation return alone, mean over seeds (shaded: ± std), one line per variant, against env "
     "steps (the paper's axis: what each cell's verdict compares) and against robot samples (the "
-    "data a shared policy learned from: N per env step). Drawn by each grid's report.")
+    "data a shared policy learned from: N per env step; each of an `Sp` cell's N policies learned "
+    "from 1/N of them). Drawn by each grid's report.")
 
 
 def _curves_table(cells: Cells, root: str) -> str:
@@ -565,44 +624,65 @@ def _curves_table(cells: Cells, root: str) -> str:
 
 
 PAPER_BUDGET_NOTE = (
-    "The paper trained each cell for 30M env steps (50M for Walker2d), 30-50x this budget, with its "
+    "The paper's authors' earlier code trains each cell for 30M env steps (50M for Walker2d; the paper "
+    "itself says only that it records its numbers after convergence), 30-50x this budget, with the paper's "
     "full-batch PPO (`--budget paper`, a GPU job: the same commands with `--budget paper` on an "
     "accelerator, where `auto` picks the MJX backend).")
 TREND_NOTE = (
     "So the verdicts on the cells still rising are about early learning: whether competition "
     "speeds learning up, not where it converges. An effect that shows only near convergence, as "
     "the paper measured, is outside what this budget can test; its claims stay open there.")
-UNSHOWN_NOTE = ("Most cells were not shown to be still rising: where their change is small too, the "
-                "verdicts are nearer to where learning converges with these settings, though not with the "
-                "paper's.")
+UNSHOWN_NOTE = ("On {tasks} most cells were not shown to be still rising: where their change is small too, "
+                "the verdicts there are nearer to where learning converges with these settings, though not "
+                "with the paper's.")
 
 
-def _trend_section(cells: Cells) -> str:
+def _trend_rows(cells: Cells) -> list[tuple[tuple[str, str], stats.Trend, float]]:
+    """((task, variant), `sweeps.stats.trend`, its p Holm-corrected over the cells) per finished
+    cell, tasks in the paper's order."""
+    ordered = sorted(cells.items(), key=_task_order)
+    trends = [stats.trend(folder) for _, (_, folder) in ordered]
+    corrected = stats.holm_p({i: t.p_value for i, t in enumerate(trends)}).values()
+    return [(key, t, p) for (key, _), t, p in zip(ordered, trends, corrected)]
+
+
+def _trend_sentences(found: list[Test], rows: list, share: str) -> str:
+    """How many cells rose, per task; which decided verdicts rest on a rising cell; where most
+    levelled off."""
+    rising = {key: p < ALPHA for key, _, p in rows}  # nan: no seed moved
+    unshown = [f"{t.removeprefix('Multi')} {v} ({_pct(tr.relative)})" for (t, v), tr, p in rows if not p < ALPHA]
+    tasks = list(dict.fromkeys(t for (t, _), _, _ in rows))
+    per_task = {t: (sum(r for (u, _), r in rising.items() if u == t), sum(u == t for u, _ in rising)) for t in tasks}
+    counts = ", ".join(f"{t.removeprefix('Multi')} {r} of {n}" for t, (r, n) in per_task.items())
+    decided = [f"{t.env_steps.task.removeprefix('Multi')} {t.claim.treatment} vs {t.claim.control} ({t.verdict})"
+               for t in found if t.verdict != "inconclusive"
+               and any(rising.get((t.env_steps.task, v)) for v in (t.claim.treatment, t.claim.control))]
+    levelled = [t.removeprefix("Multi") for t, (r, n) in per_task.items() if 2 * r < n]
+    return (f"At this budget {sum(rising.values())} of {len(rows)} finished cells (each task and variant once "
+            f"over both grids) were still rising when they ended (each seed's mean evaluation return over the "
+            f"last {share} of its evaluations against the {share} before: paired t-test over seeds, one-sided, "
+            f"Holm-corrected over the cells, p < {ALPHA}; a small rise can be significant, so read the change "
+            f"beside it); by task: {counts}" + (f"; not shown to rise: {', '.join(unshown)}" if unshown else "")
+            + f". {TREND_NOTE} "
+            + (f"Verdicts other than inconclusive with a cell still rising: {'; '.join(decided)}."
+               if decided else "No verdict other than inconclusive has a cell still rising.")
+            + (" " + UNSHOWN_NOTE.format(tasks=" and ".join(levelled)) if levelled else ""))
+
+
+def _trend_section(cells: Cells, found: list[Test]) -> str:
     """The paper's budget, and whether each finished cell was still learning at ours
     (`sweeps.stats.trend`, Holm-corrected over the cells), with the table behind it."""
     if not cells:
         return PAPER_BUDGET_NOTE
-    ordered = sorted(cells.items(), key=_task_order)
-    trends = [stats.trend(folder) for _, (_, folder) in ordered]
-    rows, unshown = [], []
-    corrected = stats.holm_p({i: t.p_value for i, t in enumerate(trends)}).values()
-    for ((task, variant), _), t, p in zip(ordered, trends, corrected):
-        if not p < ALPHA:  # nan: no seed moved
-            unshown.append(f"{task.removeprefix('Multi')} {variant} ({_pct(t.relative)})")
-        rows.append([task.removeprefix("Multi"), variant, f"{t.first_update}-{t.last_update}", f"{t.before:.0f}",
-                     f"{t.after:.0f}", _pct(t.relative), f"{t.rising} of {t.seeds}",
-                     "-" if np.isnan(t.p_value) else f"{t.p_value:.2g}", "-" if np.isnan(p) else f"{p:.2g}"])
-    share = f"{100 * stats.TREND_SHARE:.0f} %"
-    sentence = (f"At this budget {len(rows) - len(unshown)} of {len(rows)} finished cells (each task and "
-                f"variant once over both grids) were still rising when they ended (each seed's mean "
-                f"evaluation return over the last {share} of its evaluations against the {share} before: paired t-test over seeds, one-sided, Holm-corrected "
-                f"over the cells, p < {ALPHA}; a small rise can be significant, so read the change beside it)"
-                + (f"; not shown to rise: {', '.join(unshown)}" if unshown else "") + ". "
-                + (TREND_NOTE if 2 * len(unshown) < len(rows) else UNSHOWN_NOTE))
+    found_rows, share = _trend_rows(cells), f"{100 * stats.TREND_SHARE:.0f} %"
+    rows = [[task.removeprefix("Multi"), variant, f"{t.first_update}-{t.last_update}", f"{t.before:.0f}",
+             f"{t.after:.0f}", _pct(t.relative), f"{t.rising} of {t.seeds}",
+             "-" if np.isnan(t.p_value) else f"{t.p_value:.3g}", "-" if np.isnan(p) else f"{p:.3g}"]
+            for (task, variant), t, p in found_rows]
     table = tabulate(rows, ["task", "variant", f"last {share} (updates)", f"mean return, the {share} before",
                             f"mean return, last {share}", "change", "seeds rising", "p", "p (Holm)"],
                      tablefmt="github", disable_numparse=True, colalign=("left", "left", *["right"] * 7))
-    return "\n\n".join([PAPER_BUDGET_NOTE, sentence, table])
+    return "\n\n".join([PAPER_BUDGET_NOTE, _trend_sentences(found, found_rows, share), table])
 
 
 def _short(t: Test) -> str:
@@ -716,13 +796,14 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
     parts += ["## The table beside the paper's",
               "Returns alone, with the real-Gymnasium ratio (the share of the return the same policy "
               "keeps in Gymnasium's own v5 env); ± is the std over seeds (ddof 0, as the records keep it); "
-              "`table/report.md` has the per-grid statistics.",
+              "`table/report.md` has the per-grid statistics (Holm-corrected over that grid's own rows, and at "
+              "equal robot samples read at SA's, so its p-values differ from this page's).",
               table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
               "## Across tasks", IQM_NOTE, _iqm_table(cells),
               "## Against the number of racers", _racers_section(cells, racers, pooled),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
-              "## Alone and in the race", RACE_NOTE, _race_table(cells), EACH_POLICY_NOTE, _racers_alone_table(cells),
-              "## What the paper's budget would add", _trend_section(cells)]
+              "## Alone and in the race", RACE_NOTE, _race_table(cells), *filter(None, [_ratio_spread(cells)]), EACH_POLICY_NOTE, _racers_alone_table(cells),
+              "## What the paper's budget would add", _trend_section(cells, found)]
     return "\n\n".join(parts) + "\n"
 
 

@@ -78,7 +78,7 @@ def table_markdown(finals: list[dict]) -> str:
         theirs = f"{mean} ± {std}" if std else (mean or "-")
         rows.append([task, f["variant"], f["seeds"], ours, gym, theirs, published.get(task, "-"),
                      f"{f['env_steps']:,}", f"{f['robot_samples']:,}", f.get("nonfinite", "-")])
-    headers = ["task", "variant", "seeds", "ours (eval return)", "in Gymnasium v5 (ratio)", "paper (30M steps)",
+    headers = ["task", "variant", "seeds", "ours (eval return)", "in Gymnasium v5 (ratio)", "paper (30M env steps, Walker2d 50M)",
                "published PPO, 1M steps", "env steps", "robot samples", "non-finite racers"]
     return tabulate(rows, headers, tablefmt="github")
 
@@ -138,17 +138,34 @@ TABLE_NOTE = (
     "Final deterministic evaluation return, alone (rivals' part zero), mean ± std over seeds, after "
     "the env steps shown; beside it the same policies in Gymnasium's own v5 env (`python -m "
     f"sweeps.gym_eval`, {GYM_EPISODES} episodes per seed) and, in brackets, the share of our return "
-    "they keep there. The paper's numbers are after 30M env steps (50M for Walker2d); published PPO's "
-    "are single-robot PPO after 1M (sources in sweeps/ppo_baselines.csv). Non-finite racers: "
+    "they keep there. The paper's numbers are its table's, over 10 seeds, \"after convergence\": 30M env "
+    "steps (50M for Walker2d) is its authors' earlier code's run, which the paper does not state. "
+    "Published PPO's are single-robot PPO after 1M env steps in older MuJoCo envs, each ± as its "
+    "source gives it: SB3's zoo over one trained agent's evaluation episodes (v3), Tianshou's its "
+    "README's \"max average return over 10 trials\" (v3), CleanRL's over 3 seeds (v4) (sweeps/ppo_baselines.csv; the paper's "
+    "own baseline columns are in sweeps/paper_table.csv). Robot samples: all racers' together; with "
+    "one policy per racer (`Sp`) each policy learned from 1/N of them. Non-finite racers: "
     "training racers put out by a non-finite action or physics state, over the whole run and all seeds. ")
 STATS_NOTE = ("Each Comp cell against its controls (the same variant without competition, and with "
               "noise; the paper's method, Sh-Decent-Comp, also against the ablation's Sh-Cent-Comp and "
-              "Sp-Decent-Comp), at equal env steps (final evaluations) and at equal robot samples "
-              "(curves read at the SA cell's robot samples, each seed's linearly between its "
-              "evaluations; Comp against SA too): Welch's t-test, a bootstrap 95 % CI of the difference "
-              "of means, Holm's correction over each basis's rows (* where p < 0.05). Then the IQM of "
-              "SA-normalised returns over tasks with stratified bootstrap CIs (rliable). `sweeps/stats.py` "
-              "says how.")
+              "Sp-Decent-Comp), at equal env steps (final evaluations){robot}: Welch's t-test, a bootstrap "
+              "95 % CI of the difference of means, Holm's correction over each basis's rows (* where p < 0.05)."
+              "{iqm} `sweeps/stats.py` says how.")
+STATS_SA_PARTS = dict(
+    robot=(" and at equal robot samples (curves read at the SA cell's robot samples, each seed's linearly "
+           "between its evaluations; Comp against SA too: for two cells of N racers each that is 1/N of the "
+           "way into their runs, a comparison of early learning, where `results/README.md` compares cells of "
+           "the same racers at their end only)"),
+    iqm=" Then the IQM of SA-normalised returns over tasks with stratified bootstrap CIs (rliable).")
+STATS_NO_SA_PARTS = dict(robot="", iqm=(" This grid has no SA cell, so no rows at equal robot samples and no "
+                                        "IQM over tasks here: `results/README.md` has them across the grids."))
+
+
+def stats_note(finals: list[dict]) -> str:
+    """STATS_NOTE for a grid's finished cells: what it compares depends on whether it has SA cells."""
+    return STATS_NOTE.format(**(STATS_SA_PARTS if any(f["variant"] == "SA" for f in finals) else STATS_NO_SA_PARTS))
+
+
 VIDEO_STEPS = 300  # a short race per task in the report
 VIDEO_SIZE = (320, 180)
 RUN_DIGEST_CHARS = 16  # of a run's sha256 in its GIF: enough to tell runs apart
@@ -226,7 +243,7 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
 
     numbers = stats.stats_markdown(out, finals)
     write_atomic(os.path.join(out, "stats.md"), numbers + "\n")
-    stats_md = (f"\n## Statistics\n\n{STATS_NOTE}\n\n{numbers}\n" if numbers else "")
+    stats_md = (f"\n## Statistics\n\n{stats_note(finals)}\n\n{numbers}\n" if numbers else "")
     progress = f"Cells done: {cells_done[0]} of the grid's {cells_done[1]}. " if cells_done else ""
     report = (f"# Grid `{grid_name}`\n\n{progress}{TABLE_NOTE}[summary.csv](summary.csv)\n\n{table}\n\n"
               f"## Learning curves\n\n{links}\n{stats_md}{race_md}")

@@ -241,8 +241,11 @@ def stats_markdown(out: str, finals: list[dict]) -> str:
                                      "control", "difference", "relative", f"{CONFIDENCE:.0%} CI", "p (Welch)",
                                      "p (Holm)"], tablefmt="github"))
     if iqm:
-        rows = [[v, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]"] for v, (m, lo, hi) in iqm.items()]
-        parts.append("IQM over tasks and seeds of the final return / the task's SA mean:\n\n"
-                     + tabulate(rows, ["variant", "IQM", f"{CONFIDENCE:.0%} CI (stratified bootstrap)"],
+        sa = {f["task"] for f in finals if f["variant"] == "SA"}
+        tasks = lambda v: ", ".join(f["task"].removeprefix("Multi") for f in finals if f["variant"] == v and f["task"] in sa)  # noqa: E731
+        rows = [[v, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", tasks(v)] for v, (m, lo, hi) in iqm.items()]
+        parts.append("IQM over tasks and seeds of the final return / the task's SA mean (rows comparable where "
+                     "their tasks are the same):\n\n"
+                     + tabulate(rows, ["variant", "IQM", f"{CONFIDENCE:.0%} CI (stratified bootstrap)", "tasks"],
                                 tablefmt="github"))
     return "\n\n".join(parts)

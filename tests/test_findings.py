@@ -82,12 +82,17 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
             "3 tests where its table gives a gain the claim states") in short
     assert "euler newton 100/50" in text and "abc123" in text and "1,024,000 env steps" in text
     assert "2A-Sh-Decent-Comp vs 2A-Sh-Decent on Ant, Walker2d, HalfCheetah" in text  # still to run
-    assert "| Ant " in text and "paper (30M steps)" in text  # the table beside the paper's
+    assert "| Ant " in text and "paper (30M env steps, Walker2d 50M)" in text  # the table beside the paper's
+    # the fixture's cells all run CPU_1M itself: no task's departure from it; the preset's from the paper's
+    assert "Adam 0.0003 annealed; 10 seeds per cell" in text
+    assert "departs from the paper's (`ppo.config.PAPER`" in text and "num_minibatches 1 to 32" in text
+    assert "learning_rate 0.0005 to 0.0003" in text and "total_env_steps 30,000,000 to 1,024,000" in text
     race = text.split("## Alone and in the race")[1].split("##")[0]
     rows = [line for line in race.splitlines() if line.startswith("| ") and "variant" not in line]
     assert len(rows) == 1 and "3A-Sh-Decent-Comp" in rows[0] and "1500 ± 20" in rows[0]
     assert "1400 ± 30" in rows[0] and rows[0].endswith(" 0.93 |")  # only the cell that ran in its race
     assert findings.EACH_POLICY_NOTE in race and "No cell of one policy per racer has finished yet." in race
+    assert "cells without competition (input zero" not in race  # no Decent cell ran in its race: no spread to give
     assert "{" not in text  # every note's fields filled in
 
 
@@ -99,7 +104,16 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     budget = text.split("## What the paper's budget would add")[1]
     assert "7 of 8 finished cells (each task and variant once over both grids) were still rising" in budget
     assert "Holm-corrected over the cells" in budget
+    assert "by task: Ant 2 of 2, Walker2d 2 of 2, HalfCheetah 2 of 2, Hopper 1 of 2; not shown" in budget
     assert "not shown to rise: Hopper 3A-Sh-Decent (+0.0 %). So the verdicts on the cells still rising" in budget
+    # Ant's supported, Walker2d's not supported (both cells rising), Hopper's supported (its Comp rising)
+    assert ("Verdicts other than inconclusive with a cell still rising: Ant 3A-Sh-Decent-Comp vs 3A-Sh-Decent "
+            "(supported); Walker2d 3A-Sh-Decent-Comp vs 3A-Sh-Decent (not supported); Hopper") in budget
+    assert "most cells were not shown" not in budget  # Hopper's 1 of 2 is not most
+    flat = dict(cells)
+    flat.update([_cell(tmp_path / "flat", "MultiHopper", "3A-Sh-Decent-Comp", 3, 1000.0 + np.arange(SEEDS), slope=0.0)])
+    levelled = findings.findings_markdown(flat, {"table": (8, 40)}, [final for final, _ in flat.values()], str(tmp_path))
+    assert "On Hopper most cells were not shown to be still rising" in levelled
     rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in budget.splitlines() if line.startswith("| ")}
     assert [c.strip() for c in rows["Hopper", "3A-Sh-Decent"].split("|")][-4:-1] == ["0 of 10", "-", "-"]
     ant = [c.strip() for c in rows["Ant", "3A-Sh-Decent-Comp"].split("|")]
@@ -109,7 +123,7 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     running = 0.0
     for k, (p, key) in enumerate(moved):  # Holm by hand over the 7 cells that moved
         running = min(1.0, max(running, (len(moved) - k) * p))
-        assert [c.strip() for c in rows[key].split("|")][-2] == f"{running:.2g}"
+        assert [c.strip() for c in rows[key].split("|")][-2] == f"{running:.3g}"  # 0.0499 is not 0.05
 
 
 def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
@@ -131,8 +145,8 @@ def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
     assert "version than started them: Ant 3A-Sh-Decent (beefbeefbeef to d00dd00dd00d to abc123); started or" in text
     assert "uncommitted changes (`+dirty`): Walker2d 3A-Sh-Decent." in text
     assert ("Retrained by code version f00df00df00d+dirty for their first 20 updates (`python -m "
-            "sweeps.reproduce`, which so checks the code that started each cell; a resumed cell's later updates "
-            "are checked by its settings only), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
+            "sweeps.reproduce`; it retrains from update 0, so it checks the code that started each cell, and a "
+            "resumed cell's later updates are checked by its settings only), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
             "trained by abc123 (from update 3, in its learning only, its rollout equal: relative differences from "
             "2e-07 (value_loss) to 2e-07 (value_loss)); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,") in text
     assert findings.ROUNDING_NOTE in text
@@ -280,10 +294,10 @@ def test_the_page_says_what_difference_the_seeds_can_detect(cells, tmp_path):
     assert ant[3] == f"{d * spread:.0f} ({100 * d * spread / 1000:.1f} %)"
     effect = findings.paper_effect(findings.CLAIMS[0], "MultiAnt")
     size = effect * 1000 / spread  # the paper's +7.3 % on Ant: 3.5 sds
-    assert ant[4] == f"{100 * effect:+.1f} %" and ant[5] == "3"
+    assert ant[4] == f"{100 * effect:+.1f} %" and ant[5] == "3 or more"  # below FEW_SEEDS: a floor
     assert reference.power(size, 2, 0.05) < 0.8 <= reference.power(size, 3, 0.05)  # the least n
     # Hopper's claim of no gain: tested by a margin, the smallest gain the paper's table gives elsewhere
-    assert hopper[4:] == [f"margin +7.3 %; the paper's table here: {100 * (3688 / 3701 - 1):+.1f} %", "3"]
+    assert hopper[4:] == [f"margin +7.3 %; the paper's table here: {100 * (3688 / 3701 - 1):+.1f} %", "3 or more"]
     assert walker[4] == "+20.2 %"
     assert set(rows) == {"Ant", "Walker2d", "HalfCheetah", "Hopper"}
 
@@ -310,4 +324,17 @@ def test_each_racers_policy_alone_is_shown_for_one_policy_per_racer(tmp_path):
                  racers_alone_std=12.3)  # `sweeps.racer_eval`'s, through `cli.with_policy_evals`
     table = findings._racers_alone_table({key: (final, folder)})
     row = [c.strip() for c in table.splitlines()[-1].split("|")[1:-1]]
-    assert row == ["Hopper", "3A-Sp-Decent-Comp", "904 ± 3", "904, 1200, 800", "968 ± 12"]
+    assert row == ["Hopper", "3A-Sp-Decent-Comp", "904 ± 3", "904, 1200, 800", "968 ± 12", "-"]  # not in its race yet
+    final.update(race_return_mean=1065.0, race_return_std=9.0, race_ratio=1065.0 / 904.5)
+    row = [c.strip() for c in findings._racers_alone_table({key: (final, folder)}).splitlines()[-1].split("|")[1:-1]]
+    assert row[-1] == "1.10"  # the race's N policies against the same N alone, not against racer 0's 904
+    sp = findings.Test(findings.CLAIMS[8], None, None)
+    assert findings._robot_cell(sp) == "as at env steps (same racers, 1/3 of them per policy of 3A-Sp-Decent-Comp)"
+
+
+def test_the_race_note_gives_the_spread_of_the_decent_cells_ratios(cells):
+    for (task, variant), ratio in ((("MultiAnt", "3A-Sh-Decent"), 0.95), (("MultiHopper", "3A-Sh-Decent"), 1.07),
+                                   (("MultiAnt", "3A-Sh-Decent-Comp"), 0.5)):  # a Comp cell: not in the spread
+        cells[task, variant][0].update(race_return_mean=1.0, race_return_std=0.0, race_ratio=ratio)
+    assert findings._ratio_spread(cells) == ("Over the 2 cells without competition (input zero alone and in the race) "
+                                             "race / alone runs from 0.95 to 1.07: ratios within that say nothing of the input.")

@@ -136,6 +136,7 @@ def test_smoke_grid_writes_every_output(smoke):
         final = json.loads((d / "final.json").read_text())
         assert final["env_steps"] == cell.cfg.num_updates * cell.cfg.env_steps_per_update
         assert final["robot_samples"] == final["env_steps"] * cell.variant.num_racers
+        assert final["env"]["competition"] == cell.variant.competition  # the cell's, not the trainer env's default
         assert float(row["eval_return_mean"]) == pytest.approx(final["eval_return_mean"])
         assert float(row["steps_per_second"]) > 0
         metrics, evals = _jsonl(d / "metrics.jsonl"), _jsonl(d / "evals.jsonl")
@@ -152,6 +153,7 @@ def test_smoke_grid_writes_every_output(smoke):
     assert finals[1]["compile_s"] < 0.2 * finals[0]["compile_s"], "cells of one shape share programs"
     report_md = (folder / "report.md").read_text()
     assert all(os.path.basename(p) in report_md for p in paths["plots"])
+    assert "This grid has no SA cell" in report_md and "Comp against SA" not in report_md  # nothing promised
     assert [os.path.basename(p) for p in paths["videos"]] == ["race_MultiHopper__2A-Sh-Decent-Comp.gif"]
     assert "race_MultiHopper__2A-Sh-Decent-Comp.gif" in report_md
     with Image.open(paths["videos"][0]) as gif:
