@@ -22,7 +22,7 @@ import ppo
 from ppo import checkpoint
 from sweeps import gym_eval, plan, race_eval, racer_eval, report
 from sweeps.grids import FINDINGS_GRIDS, GRIDS
-from sweeps.runner import finished_final, make_cell, reuse_cell, run_cell
+from sweeps.runner import SettingsDiffer, finished_final, make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
 
 DISTRIBUTED_TIMEOUT_S = 120  # for every process of a multi-host run to reach the coordinator
@@ -153,11 +153,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
     parser.add_argument("--num-processes", type=int, default=None, help="with --distributed")
     parser.add_argument("--process-id", type=int, default=None, help="with --distributed")
-    parser.add_argument("--plan", action="store_true",
-                        help="list the cells in run order with their robot samples, what is done and "
-                             "the time left; run nothing")
-    parser.add_argument("--report-only", action="store_true",
-                        help="write the report of the cells already finished; train nothing")
+    modes = parser.add_mutually_exclusive_group()
+    modes.add_argument("--plan", action="store_true",
+                       help="list the cells in run order with their robot samples, what is done and "
+                            "the time left; run nothing")
+    modes.add_argument("--report-only", action="store_true",
+                       help="write the report of the cells already finished; train nothing")
     parser.add_argument("--reuse", default=None, metavar="DIR",
                         help="copy every cell finished in DIR (e.g. results/sa) with this grid's "
                              "settings and seeds instead of training it again")
@@ -253,6 +254,13 @@ def _findings(args) -> str:
 
 def main(argv=None) -> dict:
     args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except SettingsDiffer as err:  # its message names what differs and what to do
+        raise SystemExit(f"python -m sweep {args.grid}: {err}") from None
+
+
+def _run(args) -> dict:
     cells = _cells(args, args.only)
     out = os.path.join(args.out, args.grid)
     if args.plan:

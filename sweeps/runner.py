@@ -161,7 +161,7 @@ def reuse_cell(cell: Cell, source: str, folder: str) -> bool:
     final = _read_json(final_path)
     check_settings(final, cell, source)
     if final.get("seeds") != cell.seeds:
-        raise ValueError(f"{source} ran {final.get('seeds')} seeds, {cell.name} asks {cell.seeds}: "
+        raise SettingsDiffer(f"{source} ran {final.get('seeds')} seeds, {cell.name} asks {cell.seeds}: "
                          f"pass --seeds {final.get('seeds')} or leave --reuse out")
     if jax.process_index() == 0:
         tmp = temporary_path(folder)
@@ -193,13 +193,18 @@ def _claim(cell: Cell, folder: str) -> None:
         write_atomic(path, json.dumps(settings, indent=1))
 
 
+class SettingsDiffer(ValueError):
+    """A cell's folder ran other settings (backend, PPO config, physics, seeds) than asked: it is
+    never read back, resumed or reused under these (the message names what differs)."""
+
+
 def check_settings(final: dict, cell: Cell, folder: str) -> None:
     """A finished (or started) cell is read back only if it ran on the backend, and with the PPO
     config, asked for now: a table never mixes runs of different settings."""
     done = final.get("env", {}).get("backend", "mjx")  # cells from before the `c` backend: MJX
     asked = mjx_race.env.resolve_backend(cell.backend)
     if done != asked:
-        raise ValueError(f"{folder} finished on backend {done!r}, not {asked!r}: pass --backend "
+        raise SettingsDiffer(f"{folder} finished on backend {done!r}, not {asked!r}: pass --backend "
                          f"{done}, or another --out, or delete the folder to rerun it")
     want = cell.cfg.to_record()
     # a field added since the record was written had its default's behaviour then
@@ -207,7 +212,7 @@ def check_settings(final: dict, cell: Cell, folder: str) -> None:
     differ = sorted(k for k in want if had.get(k) != want[k])
     if differ:
         pairs = ", ".join(f"{k}={had.get(k)!r} (asked {want[k]!r})" for k in differ)
-        raise ValueError(f"{folder} ran with other PPO settings: {pairs}; use another --out, "
+        raise SettingsDiffer(f"{folder} ran with other PPO settings: {pairs}; use another --out, "
                          f"or delete the folder to rerun it")
     _check_physics(final, cell, folder)
 
@@ -218,7 +223,7 @@ def _check_physics(final: dict, cell: Cell, folder: str) -> None:
     if ran is None or ran == want:
         return
     pairs = ", ".join(f"{k}={ran.get(k)!r} (asked {want[k]!r})" for k in sorted(want) if ran.get(k) != want[k])
-    raise ValueError(f"{folder} ran with other physics: {pairs}; pass --physics FIELD=VALUE, "
+    raise SettingsDiffer(f"{folder} ran with other physics: {pairs}; pass --physics FIELD=VALUE, "
                      f"another --out, or delete the folder to rerun it")
 
 

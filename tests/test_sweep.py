@@ -443,6 +443,8 @@ def test_plan_with_reuse_counts_the_copied_cells_done_and_their_speed(smoke, tmp
     text = cli.main(["smoke", "--out", str(tmp_path / "out"), "--reuse", str(source), "--plan"])["plan"]
     row = next(line for line in text.splitlines() if line.startswith(f"| {names[0]} "))
     assert "| to do " in row and "?" not in row and text.startswith("grid smoke: 1 of 2 cells done")
+    with pytest.raises(SystemExit):  # one or the other: neither silently wins
+        cli._parser().parse_args(["smoke", "--plan", "--report-only"])
 
 
 @SWEEP
@@ -458,6 +460,9 @@ def test_a_table_report_rewrites_the_claims_page_from_every_finished_cell(smoke,
     other = cli.cells_of("smoke", "cpu", None, None, overrides={"gamma": 0.9})[0]
     with pytest.raises(ValueError, match="other PPO settings: gamma"):
         cli.finished_final(other, str(tmp_path / "smoke" / other.name))
+    with pytest.raises(SystemExit, match=r"python -m sweep smoke: .* other PPO settings: gamma=0.995 \(asked 0.9\)"):
+        cli.main(["smoke", "--out", str(tmp_path), "--set", "gamma=0.9", "--report-only", "--no-video",
+                  "--no-progress"])  # one line naming what differs, not a traceback
 
 
 def test_code_version_is_dirty_for_code_changes_not_for_results(tmp_path):
