@@ -646,14 +646,31 @@ def _trend_rows(cells: Cells) -> list[tuple[tuple[str, str], stats.Trend, float]
     return [(key, t, p) for (key, _), t, p in zip(ordered, trends, corrected)]
 
 
+def _rising_per_task(rows: list) -> tuple[dict, dict]:
+    """({(task, variant): still rising}, {task: (cells rising, cells)}) of `_trend_rows`' rows."""
+    rising = {key: p < ALPHA for key, _, p in rows}  # nan: no seed moved
+    tasks = dict.fromkeys(t for (t, _), _, _ in rows)
+    return rising, {t: (sum(r for (u, _), r in rising.items() if u == t), sum(u == t for u, _ in rising)) for t in tasks}
+
+
+def _counts(per_task: dict) -> str:
+    return ", ".join(f"{t.removeprefix('Multi')} {r} of {n}" for t, (r, n) in per_task.items())
+
+
+def _rising_line(rows: list) -> str:
+    """"In short"'s line on the cells still rising at the end (`_trend_rows`' rows)."""
+    rising, per_task = _rising_per_task(rows)
+    return (f"- {sum(rising.values())} of {len(rows)} finished cells were still rising when they ended (by task: "
+            f"{_counts(per_task)}): the verdicts on them are about early learning, where the paper compares after "
+            "convergence (below, \"What the paper's budget would add\").")
+
+
 def _trend_sentences(found: list[Test], rows: list, share: str) -> str:
     """How many cells rose, per task; which decided verdicts rest on a rising cell; where most
     levelled off."""
-    rising = {key: p < ALPHA for key, _, p in rows}  # nan: no seed moved
+    rising, per_task = _rising_per_task(rows)
     unshown = [f"{t.removeprefix('Multi')} {v} ({_pct(tr.relative)})" for (t, v), tr, p in rows if not p < ALPHA]
-    tasks = list(dict.fromkeys(t for (t, _), _, _ in rows))
-    per_task = {t: (sum(r for (u, _), r in rising.items() if u == t), sum(u == t for u, _ in rising)) for t in tasks}
-    counts = ", ".join(f"{t.removeprefix('Multi')} {r} of {n}" for t, (r, n) in per_task.items())
+    counts = _counts(per_task)
     decided = [f"{t.env_steps.task.removeprefix('Multi')} {t.claim.treatment} vs {t.claim.control} ({t.verdict})"
                for t in found if t.verdict != "inconclusive"
                and any(rising.get((t.env_steps.task, v)) for v in (t.claim.treatment, t.claim.control))]
@@ -669,12 +686,12 @@ def _trend_sentences(found: list[Test], rows: list, share: str) -> str:
             + (" " + UNSHOWN_NOTE.format(tasks=" and ".join(levelled)) if levelled else ""))
 
 
-def _trend_section(cells: Cells, found: list[Test]) -> str:
+def _trend_section(found: list[Test], found_rows: list) -> str:
     """The paper's budget, and whether each finished cell was still learning at ours
-    (`sweeps.stats.trend`, Holm-corrected over the cells), with the table behind it."""
-    if not cells:
+    (`found_rows`: `_trend_rows`), with the table behind it."""
+    if not found_rows:
         return PAPER_BUDGET_NOTE
-    found_rows, share = _trend_rows(cells), f"{100 * stats.TREND_SHARE:.0f} %"
+    share = f"{100 * stats.TREND_SHARE:.0f} %"
     rows = [[task.removeprefix("Multi"), variant, f"{t.first_update}-{t.last_update}", f"{t.before:.0f}",
              f"{t.after:.0f}", _pct(t.relative), f"{t.rising} of {t.seeds}",
              "-" if np.isnan(t.p_value) else f"{t.p_value:.3g}", "-" if np.isnan(p) else f"{p:.3g}"]
@@ -772,6 +789,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
     found = tests(cells)
     powers = [power_of(t, cells) for t in found]  # for "In short" and the power table
     pooled = _sign_test(cells)  # for "In short" and the racers' section
+    trends = _trend_rows(cells)  # for "In short" and the budget's section
     progress = ", ".join(f"`{g}` {d} of {n}" for g, (d, n) in done.items())
     counts = {v: sum(t.verdict == v for t in found) for v in ("supported", "not supported", "inconclusive")}
     missing = _missing(cells)
@@ -779,7 +797,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         "# Does competition help? The paper's claims at the CPU budget",
         f"Written by `python -m sweep table` and `python -m sweep ablation` from the records under "
         f"`results/` (`sweeps/findings.py`). Cells done: {progress}.",
-        *(["## In short", _in_short(found, powers) + _pooled_line(pooled)] if found else []),
+        *(["## In short", _in_short(found, powers) + _pooled_line(pooled) + f"\n{_rising_line(trends)}"] if found else []),
         "## What ran",
         _settings(cells) if cells else "No cell has finished yet.",
         *([_provenance(cells), _reproduced(cells)] if cells else []),
@@ -803,7 +821,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
               "## Against the number of racers", _racers_section(cells, racers, pooled),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
               "## Alone and in the race", RACE_NOTE, _race_table(cells), *filter(None, [_ratio_spread(cells)]), EACH_POLICY_NOTE, _racers_alone_table(cells),
-              "## What the paper's budget would add", _trend_section(cells, found)]
+              "## What the paper's budget would add", _trend_section(found, trends)]
     return "\n\n".join(parts) + "\n"
 
 

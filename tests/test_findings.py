@@ -110,6 +110,9 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     assert ("Verdicts other than inconclusive with a cell still rising: Ant 3A-Sh-Decent-Comp vs 3A-Sh-Decent "
             "(supported); Walker2d 3A-Sh-Decent-Comp vs 3A-Sh-Decent (not supported); Hopper") in budget
     assert "most cells were not shown" not in budget  # Hopper's 1 of 2 is not most
+    short = text.split("## In short")[1].split("## What ran")[0]
+    assert ("- 7 of 8 finished cells were still rising when they ended (by task: Ant 2 of 2, Walker2d 2 of 2, "
+            "HalfCheetah 2 of 2, Hopper 1 of 2): the verdicts on them are about early learning") in short
     flat = dict(cells)
     flat.update([_cell(tmp_path / "flat", "MultiHopper", "3A-Sh-Decent-Comp", 3, 1000.0 + np.arange(SEEDS), slope=0.0)])
     levelled = findings.findings_markdown(flat, {"table": (8, 40)}, [final for final, _ in flat.values()], str(tmp_path))
