@@ -204,7 +204,7 @@ def _reuse(cells: list, source: str, out: str, show: bool) -> None:
     try:
         copied = [c.name for c in cells
                   if reuse_cell(c, os.path.join(source, c.name), os.path.join(out, c.name))]
-    except ValueError as err:
+    except SettingsDiffer as err:
         raise SystemExit(f"--reuse: {err}") from None
     if show and copied:
         print(f"reused from {source}: {', '.join(copied)}")

@@ -381,29 +381,46 @@ def _settings(cells: Cells) -> str:
 
 
 def _task_departures(finals: list[dict]) -> str:
-    """", and where a task's cells differ from it: Ant init_log_std -0.5 (...)", or "" (fields
-    of the variant left out: the cell's name says them)."""
-    preset, by_task = CPU_1M.to_record(), {}
-    for f in finals:
-        differ = by_task.setdefault(f["task"].removeprefix("Multi"), {})
-        differ.update({k: v for k, v in f["config"].items() if k not in VARIANT_FIELDS and preset.get(k) != v})
-    named = [f"{task} " + ", ".join(f"{k} {v}" for k, v in sorted(d.items())) for task, d in by_task.items() if d]
-    return (f", and where a task's cells differ from it: {'; '.join(named)} (`ppo.config.CPU_1M_TASK_FIELDS` "
-            "and `sweeps.grids`, where the paper's Beta policy is HalfCheetah's)") if named else ""
+    """", and where cells differ from it: every cell gamma 0.9; Ant init_log_std -0.5", or "": the
+    PPOConfig fields off the cpu preset that all cells share, then those a task's cells share and
+    others lack (fields of the variant left out: the cell's name says them)."""
+    preset = CPU_1M.to_record()
+    off = lambda group: {k: v for k, v in _shared_config(group).items()  # noqa: E731
+                         if k in preset and k not in VARIANT_FIELDS and preset[k] != v}
+    every, by_task = off(finals), {}
+    for task in dict.fromkeys(f["task"] for f in finals):
+        mine = off([f for f in finals if f["task"] == task])
+        by_task[task.removeprefix("Multi")] = {k: v for k, v in mine.items() if k not in every}
+    named = ([f"every cell {_fields(every)}"] if every else []) + [f"{t} {_fields(d)}" for t, d in by_task.items() if d]
+    return f", and where cells differ from it: {'; '.join(named)}" if named else ""
 
 
-def _number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+def _shared_config(finals: list[dict]) -> dict:
+    """The config fields and values every one of `finals` has alike."""
+    first = finals[0]["config"]
+    return {k: v for k, v in first.items() if all(f["config"].get(k, object()) == v for f in finals)}
+
+
+def _fields(values: dict) -> str:
+    """"init_log_std -0.5, num_worlds 16": config fields as the pages print them."""
+    return ", ".join(f"{k} {_value(v)}" for k, v in sorted(values.items()))
+
+
+def _value(v) -> str:
+    """A config value as the pages print it: numbers with thousands separators or %g, others as they are."""
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        return str(v)
+    return f"{int(v):,}" if float(v).is_integer() and abs(v) >= 1 else f"{v:g}"
 
 
 def _paper_departures(finals: list[dict]) -> str:
-    """Where the PPO of every cell differs from the paper's (`ppo.config.PAPER`), as a sentence."""
+    """Where the PPO of every cell differs from the paper's (`ppo.config.PAPER`), as a sentence;
+    fields that differ between the cells (a task's own) are in `_task_departures`."""
     paper = PAPER.to_record()
-    common = {k: v for k, v in finals[0]["config"].items() if all(f["config"].get(k) == v for f in finals)}
-    differ = [f"{k} {paper[k]:,} to {v:,}" if isinstance(v, int) else f"{k} {paper[k]:g} to {v:g}"
-              for k, v in common.items() if k in paper and paper[k] != v and _number(v)]
+    differ = [f"{k} {_value(paper[k])} to {_value(v)}" for k, v in _shared_config(finals).items()
+              if k in paper and k not in VARIANT_FIELDS and paper[k] != v]
     if not differ:
-        return "The PPO is the paper's (`ppo.config.PAPER`)."
+        return "Every field the cells share is the paper's PPO (`ppo.config.PAPER`)."
     return (f"This PPO departs from the paper's (`ppo.config.PAPER`, with its authors' earlier code where the "
             f"paper is silent) in {', '.join(differ)}: the verdicts are on this learner at this budget, not on "
             "a shorter run of the paper's (the top README, \"The cpu preset\", has why).")
@@ -516,10 +533,14 @@ RACE_NOTE = (
 
 
 def _ratio_spread(cells: Cells) -> str:
-    """The range of race / alone over the finished cells without competition, as a sentence ("" without one)."""
-    ratios = [f["race_ratio"] for (_, v), (f, _) in cells.items() if "race_ratio" in f and parse(v).competition == "none"]
+    """The range of race / alone over the finished cells of a shared policy without competition, as a
+    sentence ("" without one): an `Sp` cell's ratio is of N policies to one, not of the starts alone."""
+    ratios = [f["race_ratio"] for (_, v), (f, _) in cells.items() if "race_ratio" in f and np.isfinite(f["race_ratio"])
+              and (parse(v).competition, parse(v).policy_sharing) == ("none", "shared")]
     if not ratios:
         return ""
+    if len(ratios) == 1:
+        return f"The one cell without competition (input zero alone and in the race) has race / alone {ratios[0]:.2f}."
     return (f"Over the {len(ratios)} cells without competition (input zero alone and in the race) race / alone runs from "
             f"{min(ratios):.2f} to {max(ratios):.2f}: ratios within that say nothing of the input.")
 
@@ -539,7 +560,9 @@ def _racers_alone_table(cells: Cells) -> str:
         return [f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
                 ", ".join(f"{m:.0f}" for m in f["racers_alone_return"]),
                 f"{f['racers_alone_mean']:.0f} ± {f['racers_alone_std']:.0f}",
-                f"{f['race_return_mean'] / f['racers_alone_mean']:.2f}" if "race_return_mean" in f else "-"]
+                # a mean at or below 0 has no ratio that reads as a share
+                f"{f['race_return_mean'] / f['racers_alone_mean']:.2f}"
+                if "race_return_mean" in f and f["racers_alone_mean"] > 0 else "-"]
 
     return _per_cell_table(cells, "racers_alone_mean", row, ["alone, racer 0 (the page's)",
                            "each racer's policy (mean over seeds)", "mean over racers",
@@ -654,15 +677,18 @@ def _rising_per_task(rows: list) -> tuple[dict, dict]:
 
 
 def _counts(per_task: dict) -> str:
+    """"Ant 7 of 8, Walker2d 3 of 13": cells rising of cells, per task."""
     return ", ".join(f"{t.removeprefix('Multi')} {r} of {n}" for t, (r, n) in per_task.items())
 
 
 def _rising_line(rows: list) -> str:
     """"In short"'s line on the cells still rising at the end (`_trend_rows`' rows)."""
     rising, per_task = _rising_per_task(rows)
-    return (f"- {sum(rising.values())} of {len(rows)} finished cells were still rising when they ended (by task: "
-            f"{_counts(per_task)}): the verdicts on them are about early learning, where the paper compares after "
-            "convergence (below, \"What the paper's budget would add\").")
+    head = f"- {sum(rising.values())} of {len(rows)} finished cells were still rising when they ended (by task: {_counts(per_task)})"
+    if not any(rising.values()):
+        return head + " (below, \"What the paper's budget would add\")."
+    return (head + ": the verdicts on them are about early learning, where the paper compares after convergence "
+            "(below, \"What the paper's budget would add\").")
 
 
 def _trend_sentences(found: list[Test], rows: list, share: str) -> str:
@@ -680,10 +706,15 @@ def _trend_sentences(found: list[Test], rows: list, share: str) -> str:
             f"last {share} of its evaluations against the {share} before: paired t-test over seeds, one-sided, "
             f"Holm-corrected over the cells, p < {ALPHA}; a small rise can be significant, so read the change "
             f"beside it); by task: {counts}" + (f"; not shown to rise: {', '.join(unshown)}" if unshown else "")
-            + f". {TREND_NOTE} "
+            + (f". {TREND_NOTE} " if any(rising.values()) else ". ")
             + (f"Verdicts other than inconclusive with a cell still rising: {'; '.join(decided)}."
                if decided else "No verdict other than inconclusive has a cell still rising.")
-            + (" " + UNSHOWN_NOTE.format(tasks=" and ".join(levelled)) if levelled else ""))
+            + (" " + UNSHOWN_NOTE.format(tasks=_join(levelled)) if levelled else ""))
+
+
+def _join(names: list[str]) -> str:
+    """"A", "A and B", "A, B and C"."""
+    return " and ".join(filter(None, [", ".join(names[:-1]), names[-1]]))
 
 
 def _trend_section(found: list[Test], found_rows: list) -> str:
@@ -732,7 +763,8 @@ def _in_short(found: list[Test], powers: list[Power]) -> str:
 
 RACERS_NOTE = (
     "Each table task's final return alone against the number of racers N sharing the policy, at "
-    "equal env steps (ours {steps}; the paper's 30M, 50M for Walker2d), mean ± std over seeds (ddof 0); "
+    "equal env steps (ours {steps}; the paper's after convergence, 30M in its authors' code, 50M for Walker2d), "
+    "mean ± std over seeds (ddof 0); "
     "N = 1 is SA on both lines, and a shared policy learns from N times its robot samples. Solid: "
     "ours; dotted, hollow: the paper's table (`sweeps/paper_table.csv`).")
 
@@ -820,7 +852,9 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
               "## Across tasks", IQM_NOTE, _iqm_table(cells),
               "## Against the number of racers", _racers_section(cells, racers, pooled),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
-              "## Alone and in the race", RACE_NOTE, _race_table(cells), *filter(None, [_ratio_spread(cells)]), EACH_POLICY_NOTE, _racers_alone_table(cells),
+              "## Alone and in the race", RACE_NOTE, _race_table(cells),
+              _ratio_spread(cells) or "No cell without competition has run in its race yet.",
+              EACH_POLICY_NOTE, _racers_alone_table(cells),
               "## What the paper's budget would add", _trend_section(found, trends)]
     return "\n\n".join(parts) + "\n"
 

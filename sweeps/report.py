@@ -141,8 +141,8 @@ TABLE_NOTE = (
     "they keep there. The paper's numbers are its table's, over 10 seeds, \"after convergence\": 30M env "
     "steps (50M for Walker2d) is its authors' earlier code's run, which the paper does not state. "
     "Published PPO's are single-robot PPO after 1M env steps in older MuJoCo envs, each ± as its "
-    "source gives it: SB3's zoo over one trained agent's evaluation episodes (v3), Tianshou's its "
-    "README's \"max average return over 10 trials\" (v3), CleanRL's over 3 seeds (v4) (sweeps/ppo_baselines.csv; the paper's "
+    "source gives it: SB3's zoo over one trained agent's evaluation episodes (v3), Tianshou's the \"max "
+    "average return over 10 trials\" of its README (v3), CleanRL's over 3 seeds (v4) (sweeps/ppo_baselines.csv; the paper's "
     "own baseline columns are in sweeps/paper_table.csv). Robot samples: all racers' together; with "
     "one policy per racer (`Sp`) each policy learned from 1/N of them. Non-finite racers: "
     "training racers put out by a non-finite action or physics state, over the whole run and all seeds. ")

@@ -141,7 +141,7 @@ def _records_so_far(folder: str, ckpt_dir: str) -> tuple[dict, dict]:
 
 def finished_final(cell: Cell, folder: str) -> dict | None:
     """The final record of `cell` finished in `folder` (None if it has not finished), checked to
-    have run `cell`'s settings (else ValueError naming what differs)."""
+    have run `cell`'s settings (else SettingsDiffer naming what differs)."""
     path = os.path.join(folder, "final.json")
     if not os.path.exists(path):
         return None
@@ -153,7 +153,7 @@ def finished_final(cell: Cell, folder: str) -> dict | None:
 def reuse_cell(cell: Cell, source: str, folder: str) -> bool:
     """Copies `cell`, finished in `source` (the same cell of another grid, say `sa`'s SA cells for
     `table`), into `folder` instead of training it again; True if it did. `source` must have run
-    this cell's settings and seeds (else ValueError naming what differs); a `folder` that exists
+    this cell's settings and seeds (else SettingsDiffer naming what differs); a `folder` that exists
     (started or done) is left as it is. The copy appears whole or not at all."""
     final_path = os.path.join(source, "final.json")
     if os.path.exists(folder) or not os.path.exists(final_path):

@@ -92,7 +92,7 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     assert len(rows) == 1 and "3A-Sh-Decent-Comp" in rows[0] and "1500 ± 20" in rows[0]
     assert "1400 ± 30" in rows[0] and rows[0].endswith(" 0.93 |")  # only the cell that ran in its race
     assert findings.EACH_POLICY_NOTE in race and "No cell of one policy per racer has finished yet." in race
-    assert "cells without competition (input zero" not in race  # no Decent cell ran in its race: no spread to give
+    assert "No cell without competition has run in its race yet." in race  # no Decent cell ran in its race
     assert "{" not in text  # every note's fields filled in
 
 
@@ -331,8 +331,37 @@ def test_each_racers_policy_alone_is_shown_for_one_policy_per_racer(tmp_path):
     final.update(race_return_mean=1065.0, race_return_std=9.0, race_ratio=1065.0 / 904.5)
     row = [c.strip() for c in findings._racers_alone_table({key: (final, folder)}).splitlines()[-1].split("|")[1:-1]]
     assert row[-1] == "1.10"  # the race's N policies against the same N alone, not against racer 0's 904
+    final.update(racers_alone_mean=-5.0)
+    assert findings._racers_alone_table({key: (final, folder)}).splitlines()[-1].endswith(" - |")  # no share of <= 0
     sp = findings.Test(findings.CLAIMS[8], None, None)
     assert findings._robot_cell(sp) == "as at env steps (same racers, 1/3 of them per policy of 3A-Sp-Decent-Comp)"
+
+
+def test_what_ran_names_the_fields_off_the_preset_per_task_and_against_the_papers(cells):
+    from ppo.config import PAPER
+
+    cells["MultiAnt", "3A-Sh-Decent"][0]["config"] = dict(CPU_1M.to_record(), init_log_std=-0.5)
+    cells["MultiAnt", "3A-Sh-Decent-Comp"][0]["config"] = dict(CPU_1M.to_record(), init_log_std=-0.5)
+    cells["MultiHopper", "3A-Sh-Decent"][0]["config"] = dict(CPU_1M.to_record(), normalize_obs=False)  # one cell only
+    for final, _ in cells.values():  # a field every cell ran off both presets: named once, for every cell
+        final["config"] = dict(final["config"], gamma=0.99, policy_sharing="shared")
+    finals = [f for f, _ in cells.values()]
+    assert findings._task_departures(finals) == ", and where cells differ from it: every cell gamma 0.99; Ant init_log_std -0.5"
+    paper = findings._paper_departures(finals)
+    assert f"gamma {PAPER.gamma:g} to 0.99" in paper and "total_env_steps 30,000,000 to 1,024,000" in paper
+    assert "init_log_std" not in paper and "normalize_obs" not in paper  # not shared by every cell
+    assert findings._paper_departures([dict(f, config=PAPER.to_record()) for f in finals]).startswith("Every field")
+    assert findings._value(True) == "True" and findings._value(3e-4) == "0.0003" and findings._value(2e6) == "2,000,000"
+
+
+def test_the_rising_line_claims_early_learning_only_where_a_cell_rose(cells):
+    rows = findings._trend_rows(cells)
+    assert "about early learning" in findings._rising_line(rows)
+    flat = [(key, t, float("nan")) for key, t, _ in rows]  # as if no seed had moved
+    assert findings._rising_line(flat).startswith("- 0 of 8 finished cells were still rising")
+    assert "early learning" not in findings._rising_line(flat)
+    assert findings.TREND_NOTE not in findings._trend_sentences([], flat, "20 %")
+    assert findings._join(["Ant"]) == "Ant" and findings._join(["Ant", "Hopper", "Walker2d"]) == "Ant, Hopper and Walker2d"
 
 
 def test_the_race_note_gives_the_spread_of_the_decent_cells_ratios(cells):
@@ -341,3 +370,5 @@ def test_the_race_note_gives_the_spread_of_the_decent_cells_ratios(cells):
         cells[task, variant][0].update(race_return_mean=1.0, race_return_std=0.0, race_ratio=ratio)
     assert findings._ratio_spread(cells) == ("Over the 2 cells without competition (input zero alone and in the race) "
                                              "race / alone runs from 0.95 to 1.07: ratios within that say nothing of the input.")
+    del cells["MultiHopper", "3A-Sh-Decent"][0]["race_ratio"]
+    assert findings._ratio_spread(cells).startswith("The one cell without competition") and "0.95." in findings._ratio_spread(cells)

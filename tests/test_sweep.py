@@ -429,7 +429,7 @@ def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_pa
 
 
 @SWEEP
-def test_plan_with_reuse_counts_the_copied_cells_done_and_their_speed(smoke, tmp_path):
+def test_plan_with_reuse_counts_the_copied_cells_done_and_their_speed(smoke, tmp_path, capsys):
     """`--plan --reuse DIR`: DIR's finished cells need no training, and their measured speed
     estimates the cells left (so `ablation --reuse results/table` has an ETA before its own
     first cell finishes)."""
@@ -445,6 +445,7 @@ def test_plan_with_reuse_counts_the_copied_cells_done_and_their_speed(smoke, tmp
     assert "| to do " in row and "?" not in row and text.startswith("grid smoke: 1 of 2 cells done")
     with pytest.raises(SystemExit):  # one or the other: neither silently wins
         cli._parser().parse_args(["smoke", "--plan", "--report-only"])
+    assert "not allowed with argument --plan" in capsys.readouterr().err
 
 
 @SWEEP
