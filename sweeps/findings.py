@@ -616,9 +616,8 @@ def _iqm_table(cells: Cells) -> str:
     iqm = stats.iqm_over_tasks(cells)
     if not iqm:
         return "No variant has finished beside SA on a task yet."
-    sa_tasks = [t for t, v in cells if v == "SA"]
-    rows = [[variant, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]",
-             ", ".join(t.removeprefix("Multi") for t, v in sorted(cells, key=_task_key) if v == variant and t in sa_tasks)]
+    keys = sorted(cells, key=_task_key)
+    rows = [[variant, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", stats.iqm_tasks(keys, variant)]
             for variant, (m, lo, hi) in iqm.items()]
     return tabulate(rows, ["variant", "IQM (score 1: SA)", f"{stats.CONFIDENCE:.0%} CI", "tasks"], tablefmt="github",
                     disable_numparse=True)

@@ -14,17 +14,14 @@ action box, as our env clips it.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 
 import gymnasium
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_race.atomic import write_atomic
 from ppo.evaluate import policy_action
-from sweeps.records import cached, final_evaluations, final_policies
+from sweeps.records import cached, final_evaluations, final_policies, store
 
 GYM_EPISODES = 10
 """Episodes per seed: the Gymnasium env's own reset noise, reset seeds 0..E-1 for every policy."""
@@ -84,9 +81,7 @@ def evaluate_cell(folder: str, episodes: int = GYM_EPISODES) -> dict:
         "ratio_per_seed": (gym.mean(1) / np.asarray(ours)).tolist(),
         "gymnasium": gymnasium.__version__,
     }
-    if jax.process_index() == 0:
-        write_atomic(os.path.join(folder, RESULT_FILE), json.dumps(result, indent=1))
-    return result
+    return store(folder, RESULT_FILE, result)
 
 
 def _own_evaluation(folder: str) -> tuple[int, list[float]]:

@@ -13,15 +13,12 @@ understates what the policy learned in the race.
 from __future__ import annotations
 
 import functools
-import json
-import os
 
 import jax
 import numpy as np
 
-from mjx_race.atomic import write_atomic
 from ppo.evaluate import evaluate
-from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_policies, final_record
+from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_policies, final_record, store
 
 RESULT_FILE = "race_eval.json"
 RACE_EVAL_KEY = 0
@@ -54,9 +51,7 @@ def evaluate_cell(folder: str) -> dict | None:
               "race_return_std": float(race.std()), "alone_return": alone.tolist(),
               "alone_return_mean": float(alone.mean()), "ratio": float(race.mean() / alone.mean()),
               "race_nonfinite": float(nonfinite.sum())}
-    if jax.process_index() == 0:
-        write_atomic(os.path.join(folder, RESULT_FILE), json.dumps(result, indent=1))
-    return result
+    return store(folder, RESULT_FILE, result)
 
 
 def _racers(folder: str) -> int:

@@ -12,16 +12,13 @@ pick of policy (its spread over seeds stays).
 from __future__ import annotations
 
 import functools
-import json
-import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_race.atomic import write_atomic
 from ppo.evaluate import evaluate
-from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_policies, final_record
+from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_policies, final_record, store
 
 RESULT_FILE = "racer_eval.json"
 RACER_EVAL_KEY = 0
@@ -56,9 +53,7 @@ def evaluate_cell(folder: str) -> dict | None:
               "racer_return": returns.tolist(), "racer_return_mean": returns.mean(axis=0).tolist(),
               "mean_over_racers": float(over_racers.mean()), "mean_over_racers_std": float(over_racers.std()),
               "racer_nonfinite": float(nonfinite.sum())}
-    if jax.process_index() == 0:
-        write_atomic(os.path.join(folder, RESULT_FILE), json.dumps(result, indent=1))
-    return result
+    return store(folder, RESULT_FILE, result)
 
 
 def _describe(folder: str, r: dict | None) -> str:

@@ -1,11 +1,13 @@
 """Reading a sweep cell's records back: every consumer (Gymnasium evaluation, statistics, videos,
-tuning) reads them through here."""
+tuning) reads them through here, and the per-cell evaluations store their results through it."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import os
+
+from mjx_race.atomic import write_atomic
 
 
 def short_version(version: str) -> str:
@@ -45,6 +47,16 @@ def cached(folder: str, name: str, **expected) -> dict | None:
     with open(path) as f:
         result = json.load(f)
     return result if all(result.get(k) == v for k, v in expected.items()) else None
+
+
+def store(folder: str, name: str, result: dict) -> dict:
+    """Writes the cell's JSON result `name` (what `cached` reads back) from process 0 alone, whole
+    or not at all; returns `result`."""
+    import jax  # only where a result is computed: reading records stays light
+
+    if jax.process_index() == 0:
+        write_atomic(os.path.join(folder, name), json.dumps(result, indent=1))
+    return result
 
 
 def final_policies(folder: str, update: int):

@@ -185,6 +185,14 @@ def normalized_iqm(out: str, finals: list[dict]) -> dict[str, tuple[float, float
                            for f in finals})
 
 
+def iqm_tasks(keys, variant: str) -> str:
+    """"Ant, Walker2d": the tasks `iqm_over_tasks` pools for `variant`, those of `keys` ((task,
+    variant) pairs, in the order given) that have both the variant and SA."""
+    keys = list(keys)
+    sa = {t for t, v in keys if v == "SA"}
+    return ", ".join(t.removeprefix("Multi") for t, v in keys if v == variant and t in sa)
+
+
 def iqm_over_tasks(cells: dict) -> dict[str, tuple[float, float, float]]:
     """{variant: (IQM, CI low, CI high)} of final returns / the task's SA mean, over every task
     that has both the variant and SA, seeds stratified by task (rliable); variants whose tasks
@@ -241,9 +249,8 @@ def stats_markdown(out: str, finals: list[dict]) -> str:
                                      "control", "difference", "relative", f"{CONFIDENCE:.0%} CI", "p (Welch)",
                                      "p (Holm)"], tablefmt="github"))
     if iqm:
-        sa = {f["task"] for f in finals if f["variant"] == "SA"}
-        tasks = lambda v: ", ".join(f["task"].removeprefix("Multi") for f in finals if f["variant"] == v and f["task"] in sa)  # noqa: E731
-        rows = [[v, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", tasks(v)] for v, (m, lo, hi) in iqm.items()]
+        keys = [(f["task"], f["variant"]) for f in finals]
+        rows = [[v, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", iqm_tasks(keys, v)] for v, (m, lo, hi) in iqm.items()]
         parts.append("IQM over tasks and seeds of the final return / the task's SA mean (rows comparable where "
                      "their tasks are the same):\n\n"
                      + tabulate(rows, ["variant", "IQM", f"{CONFIDENCE:.0%} CI (stratified bootstrap)", "tasks"],
