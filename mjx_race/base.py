@@ -116,8 +116,9 @@ class Env(abc.ABC):
         """The one-racer env of the paper's evaluation, its observation padded to this env's slots."""
 
     @abc.abstractmethod
-    def spec(self) -> dict:
-        """What rebuilds this env (JSON-ready)."""
+    def spec(self, competition: str | None = None) -> dict:
+        """What rebuilds this env (JSON-ready); with `competition`, the same env in that mode (a run
+        feeds the mode as data to one env's programs, and its record names the mode it ran)."""
 
     def step(self, state: RaceState, action: jax.Array) -> RaceState:
         """The step a learner takes; a bare env's is `step_env`, wrappers add to it."""
@@ -159,8 +160,8 @@ class Wrapper(Env):
     def eval_env(self) -> Env:
         return type(self)(self.env.eval_env())
 
-    def spec(self) -> dict:
-        return self.env.spec()
+    def spec(self, competition: str | None = None) -> dict:
+        return self.env.spec(competition)
 
     @property
     def unwrapped(self) -> Env:

@@ -77,15 +77,17 @@ class RaceEnv(Env):
     def episode_length(self) -> int:
         return self.task.episode_length
 
-    def spec(self) -> dict:
-        """What `mjx_race.make(**spec)` needs to build this env again (JSON-ready)."""
+    def spec(self, competition: str | None = None) -> dict:
+        """What `mjx_race.make(**spec)` needs to build this env again (JSON-ready); `competition`
+        (one of COMPETITION_MODES, default this env's) names the mode it is built in."""
+        competition = self.competition if competition is None else _known_competition(competition)
         base = TASKS[self.task_name]
         overrides = {f.name: getattr(self.task, f.name) for f in dataclasses.fields(base)
                      if f.name != "physics" and getattr(self.task, f.name) != getattr(base, f.name)}
         default = default_physics(base, self.backend)
         overrides.update({f.name: getattr(self.task.physics, f.name) for f in dataclasses.fields(default)
                           if getattr(self.task.physics, f.name) != getattr(default, f.name)})
-        return dict(task=self.task_name, num_racers=self.num_racers, competition=self.competition,
+        return dict(task=self.task_name, num_racers=self.num_racers, competition=competition,
                     layout=self.layout, noise_scale=self.noise_scale, obs_slots=self.obs_slots,
                     backend=self.backend, exact_contact_forces=self.exact_contact_forces, **overrides)
 
@@ -383,6 +385,12 @@ def _check_converged(profile: PhysicsProfile) -> None:
             f"ls_iterations={SHARED_MIN_ITERATIONS} (or more), or use layout='vmap'")
 
 
+def _known_competition(competition: str) -> str:
+    if competition not in COMPETITION_MODES:
+        raise ValueError(f"unknown competition {competition!r}; allowed: {list(COMPETITION_MODES)}")
+    return competition
+
+
 def make(task: str, num_racers: int = 3, competition: str = "relative", backend: str = "auto",
          **overrides) -> Env:
     """Builds the race of `num_racers` copies of `task`'s robot, auto-reset and with episode
@@ -407,8 +415,7 @@ def make(task: str, num_racers: int = 3, competition: str = "relative", backend:
         raise ValueError(f"unknown task {task!r}; known tasks: {sorted(TASKS)}")
     if not isinstance(num_racers, (int, np.integer)) or num_racers < 1:
         raise ValueError(f"num_racers must be an integer >= 1, got {num_racers!r}")
-    if competition not in COMPETITION_MODES:
-        raise ValueError(f"unknown competition {competition!r}; allowed: {list(COMPETITION_MODES)}")
+    _known_competition(competition)
     backend = resolve_backend(backend)
     config, options = _split_overrides(TASKS[task], overrides, backend)
     layout = options.get("layout", DEFAULT_LAYOUT)

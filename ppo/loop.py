@@ -221,7 +221,7 @@ def fit_seeds(
     compiled_before = programs.compile_seconds
     competition = competition or trainer.env.competition
     state, done, eval_keys = _start(programs, keys, competition, ckpt_dir)
-    meta = {"env": {**trainer.env.spec(), "competition": competition}, "seeds": len(keys)}
+    meta = {"env": trainer.env.spec(competition), "seeds": len(keys)}
     records = []
     with tqdm(total=until, initial=done, unit="update", desc=desc, leave=desc is None,
               disable=not progress) as bar:

@@ -279,8 +279,9 @@ class Power:
     """detectable / |control mean|; None for a control mean of 0."""
     claimed: float | None
     """The paper's own gain for the claim (`claimed_effect`)."""
-    needed: str
-    """Seeds per cell for the effect tested (`paper_effect`) where it is a gain, else "-"."""
+    needed: int | float | None
+    """Seeds per cell for the effect tested (`paper_effect`) where it is a gain, else None; inf
+    where even MAX_SEEDS fall short."""
 
 
 def power_of(t: Test, cells: Cells) -> Power:
@@ -289,7 +290,7 @@ def power_of(t: Test, cells: Cells) -> Power:
     seeds, stds = (len(treat), len(ctrl)), (float(treat.std(ddof=1)), float(ctrl.std(ddof=1)))
     detectable = detectable_difference(stds, seeds)
     effect = paper_effect(t.claim, e.task)
-    needed = _seeds_needed(effect * abs(e.control_mean), stds) if effect is not None and effect > 0 else "-"
+    needed = _seeds_needed(effect * abs(e.control_mean), stds) if effect is not None and effect > 0 else None
     relative = detectable / abs(e.control_mean) if e.control_mean and not np.isnan(detectable) else None
     return Power(seeds, stds, detectable, relative, claimed_effect(t.claim, e.task), needed)
 
@@ -300,7 +301,15 @@ def _power_row(t: Test, p: Power) -> list[str]:
     return [e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}", f"{p.seeds[0]}, {p.seeds[1]}",
             f"{p.stds[0]:.0f}, {p.stds[1]:.0f}", "-" if np.isnan(p.detectable) else f"{p.detectable:.0f}{relative}",
             _effect_cell(t.claim, e.task),
-            f"{p.needed} or more" if p.needed.isdigit() and int(p.needed) < FEW_SEEDS else p.needed]
+            _needed_text(p.needed)]
+
+
+def _needed_text(needed: int | float | None) -> str:
+    if needed is None:
+        return "-"
+    if needed == np.inf:
+        return f"> {MAX_SEEDS:,}"
+    return f"{needed} or more" if needed < FEW_SEEDS else f"{needed:,}"
 
 
 def welch_power(difference: float, stds: tuple[float, float], seeds: tuple[int, int]) -> float:
@@ -328,17 +337,17 @@ def detectable_difference(stds: tuple[float, float], seeds: tuple[int, int]) -> 
     return float(optimize.brentq(lambda d: welch_power(d, stds, seeds) - POWER, 0.0, MAX_SIZE * se))
 
 
-def _seeds_needed(difference: float, stds: tuple[float, float]) -> str:
+def _seeds_needed(difference: float, stds: tuple[float, float]) -> int | float:
     """Seeds per cell (both cells alike) for POWER at `difference` with these `stds`: the least
-    n >= MIN_SEEDS, by bisection on n (the power grows with it), or more than MAX_SEEDS."""
+    n >= MIN_SEEDS, by bisection on n (the power grows with it), or inf past MAX_SEEDS."""
     power = lambda n: welch_power(difference, stds, (n, n))  # noqa: E731
     low, high = MIN_SEEDS, MAX_SEEDS
     if power(high) < POWER:
-        return f"> {MAX_SEEDS:,}"
+        return np.inf
     while low < high:  # the least n in [low, high] with enough power
         mid = (low + high) // 2
         low, high = (low, mid) if power(mid) >= POWER else (mid + 1, high)
-    return f"{low:,}"
+    return low
 
 
 def _power_table(found: list[Test], powers: list[Power]) -> str:

@@ -273,7 +273,7 @@ def _final_record(cell: Cell, records: dict, compile_s: float, trainer: ppo.Trai
         "eval_nonfinite": int(sum(r.get("eval_nonfinite", 0.0) for r in evals)),
         # the trainer's env is shared by the cell's competition modes (data to `fit_seeds`): its own
         # `competition` is a default no run used, so the record names the cell's
-        "config": dataclasses.asdict(cell.cfg), "env": {**trainer.env.spec(), "competition": cell.variant.competition},
+        "config": dataclasses.asdict(cell.cfg), "env": trainer.env.spec(cell.variant.competition),
         "physics": dataclasses.asdict(trainer.env.task.physics),
         "platform": platform_record(program_devices(trainer, devices, cell.seeds), trainer.env.backend,
                                     getattr(trainer.env.physics, "call", None)),

@@ -70,3 +70,7 @@ def test_make_wraps_the_race():
     env = mjx_race.make("MultiHopper", 2, backend="c")
     assert isinstance(env, mjx_race.AutoReset) and isinstance(env.unwrapped, mjx_race.RaceEnv)
     assert env.spec() == env.unwrapped.spec() and env.physics is env.unwrapped.physics
+    # a run's record names the mode it fed as data, the rest of the env unchanged
+    assert env.spec("noise") == {**env.spec(), "competition": "noise"} != env.spec()
+    with pytest.raises(ValueError, match="unknown competition 'rival'.*'relative'"):
+        env.spec("rival")

@@ -277,9 +277,9 @@ def test_welch_power_is_the_noncentral_t_of_welchs_test():
     d = findings.detectable_difference(stds, seeds)
     assert findings.welch_power(d, stds, seeds) == pytest.approx(0.8)
     assert d > findings.detectable_difference((np.sqrt((133.0 ** 2 + 22.0 ** 2) / 2),) * 2, seeds)  # fewer df
-    assert findings._seeds_needed(10.0, (1.0, 1.0)) == "2" and findings._seeds_needed(1e-4, (1.0, 1.0)) == "> 10,000,000"
+    assert findings._seeds_needed(10.0, (1.0, 1.0)) == 2 and findings._seeds_needed(1e-4, (1.0, 1.0)) == np.inf
     least = int(np.ceil(reference.solve_power(effect_size=0.05, alpha=0.05, power=0.8)))  # a large answer
-    assert findings._seeds_needed(0.05, (1.0, 1.0)) == f"{least:,}"
+    assert findings._seeds_needed(0.05, (1.0, 1.0)) == least
 
 
 def test_the_page_says_what_difference_the_seeds_can_detect(cells, tmp_path):
@@ -313,7 +313,7 @@ def test_an_effect_of_the_papers_table_against_its_claim_is_not_ruled_out_or_pow
         cells.update([_cell(tmp_path / "two", "MultiWalker2d", variant, 2, mean + 20 * z)])
     test = next(t for t in findings.tests(cells) if t.claim is two)
     assert test.p_ruled_out is None and test.verdict == "not supported"  # worse, significantly: not ruled out
-    assert findings.power_of(test, cells).needed == "-" and findings.power_of(test, cells).claimed is None
+    assert findings.power_of(test, cells).needed is None and findings.power_of(test, cells).claimed is None
     assert findings.table_effect(two, "MultiWalker2d") == pytest.approx(5876 / 6107 - 1)
     assert findings.claimed_effect(two, "MultiWalker2d") is None and findings.claimed_effect(two, "MultiAnt") > 0
     assert findings._effect_cell(two, "MultiWalker2d") == "-3.8 %, against the claim"
