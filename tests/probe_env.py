@@ -39,8 +39,8 @@ class PointRace(Env):
     def eval_env(self):
         return PointRace(1, "none", self.obs_slots)
 
-    def spec(self):
-        return dict(task=self.task_name, num_racers=self.num_racers, competition=self.competition)
+    def spec(self, competition=None):
+        return dict(task=self.task_name, num_racers=self.num_racers, competition=competition or self.competition)
 
     def _obs(self, x, v, mode):
         zeros = jnp.zeros((self.num_racers, PAIR_SIZE * self.obs_slots))
