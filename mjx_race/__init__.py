@@ -18,6 +18,7 @@ from mjx_race.env import (  # noqa: E402
     COMPETITION_MODES,
     LAYOUTS,
     RaceEnv,
+    competition_index,
     competitive_obs,
     from_spec,
     gymnasium_options,
@@ -32,5 +33,5 @@ TASKS: tuple[str, ...] = tuple(_TASK_CONFIGS)
 __all__ = [
     "BACKENDS", "COMPETITION_MODES", "LAYOUTS", "TASKS", "AutoReset", "Env", "EpisodeStatistics",
     "EpisodeStats", "PhysicsProfile", "RaceEnv", "RaceState", "RewardTerms", "TaskConfig", "Wrapper",
-    "competitive_obs", "cpu_count", "from_spec", "gymnasium_options", "make", "threads", "wrap",
+    "competition_index", "competitive_obs", "cpu_count", "from_spec", "gymnasium_options", "make", "threads", "wrap",
 ]

@@ -391,6 +391,12 @@ def _known_competition(competition: str) -> str:
     return competition
 
 
+def competition_index(competition: str) -> int:
+    """The index in COMPETITION_MODES that states carry for `competition` (an unknown mode raises,
+    naming the allowed ones)."""
+    return COMPETITION_MODES.index(_known_competition(competition))
+
+
 def make(task: str, num_racers: int = 3, competition: str = "relative", backend: str = "auto",
          **overrides) -> Env:
     """Builds the race of `num_racers` copies of `task`'s robot, auto-reset and with episode

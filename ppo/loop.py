@@ -21,7 +21,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
 import mjx_race
-from mjx_race import COMPETITION_MODES
+from mjx_race import competition_index
 from ppo import checkpoint
 from ppo.evaluate import evaluate
 from ppo.train import Trainer, TrainState
@@ -274,7 +274,7 @@ def _start(programs: SeedPrograms, keys: jax.Array, competition: str, ckpt_dir: 
     back (`checkpoint.restore_latest`: a damaged one is reported in one line and the one before
     it used; the first record's `update - k` is then older than `checkpoint.latest`)."""
     init_keys, eval_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
-    state = programs.init(init_keys, COMPETITION_MODES.index(competition))
+    state = programs.init(init_keys, competition_index(competition))
     found = checkpoint.restore_latest(ckpt_dir, state) if ckpt_dir else None
     if found is None:
         return state, 0, eval_keys

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_race.base import PAIR_SIZE, Env, RaceState, RewardTerms, fresh_stats, split_step_key, wrap
-from mjx_race.env import COMPETITION_MODES, competitive_obs
+from mjx_race.env import COMPETITION_MODES, competition_index, competitive_obs
 
 RELATIVE = COMPETITION_MODES.index("relative")
 
@@ -51,7 +51,7 @@ class PointRace(Env):
     def reset(self, key, competition=None):
         key, sub = jax.random.split(key)
         n = self.num_racers
-        mode = jnp.asarray(COMPETITION_MODES.index(self.competition) if competition is None else competition,
+        mode = jnp.asarray(competition_index(self.competition) if competition is None else competition,
                            jnp.int32)
         x = 0.05 * jax.random.normal(sub, (n,))
         v, zeros, on = jnp.zeros(n), jnp.zeros(n), jnp.ones(n, bool)

@@ -127,6 +127,12 @@ def runs(shared_trainer):
                 single=fit(ppo.seed_keys(0, 1), devices), devices=devices, fit=fit)
 
 
+def test_an_unknown_competition_mode_is_named_before_anything_runs(runs, shared_trainer):
+    with pytest.raises(ValueError, match="unknown competition 'rival'; allowed: .*'noise'"):
+        ppo.fit_seeds(shared_trainer, ppo.seed_keys(0, 2), 3, progress=False, devices=runs["devices"],
+                      competition="rival")
+
+
 def _seed(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
