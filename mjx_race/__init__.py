@@ -33,5 +33,6 @@ TASKS: tuple[str, ...] = tuple(_TASK_CONFIGS)
 __all__ = [
     "BACKENDS", "COMPETITION_MODES", "LAYOUTS", "TASKS", "AutoReset", "Env", "EpisodeStatistics",
     "EpisodeStats", "PhysicsProfile", "RaceEnv", "RaceState", "RewardTerms", "TaskConfig", "Wrapper",
-    "competition_index", "competitive_obs", "cpu_count", "from_spec", "gymnasium_options", "make", "threads", "wrap",
+    "competition_index", "competitive_obs", "cpu_count", "from_spec", "gymnasium_options", "make", "threads",
+    "wrap",
 ]

@@ -208,7 +208,8 @@ class RaceEnv(Env):
 
     @property
     def competition_index(self) -> int:
-        return COMPETITION_MODES.index(self.competition)
+        """This env's mode as the index in COMPETITION_MODES that states carry."""
+        return competition_index(self.competition)  # the module's function: checks the mode too
 
     def _competitive(self, x: jax.Array, v: jax.Array, key: jax.Array, competition=None) -> jax.Array:
         """[N, 2 * obs_slots] competitive observation o_i = [x_j - x_i, v_j - v_i for all j], zeros,
