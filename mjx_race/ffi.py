@@ -37,7 +37,9 @@ SOURCE = Path(__file__).with_name("ffi_step.cc")
 CALLS = ("auto", "ffi", "callback")
 CALL_ENV = "MJX_RACE_C_CALL"
 STEP_TARGET, EXACT_STEP_TARGET, FORWARD_TARGET = "mjx_race_step", "mjx_race_step_exact", "mjx_race_forward"
-FLAGS = ("-O2", "-shared", "-fPIC", "-std=c++17")
+# no host-specific flags (-march=native), and no fused multiply-adds: the handlers compute the
+# same bits on every x86-64 host (sweeps/machine.py)
+FLAGS = ("-O2", "-shared", "-fPIC", "-std=c++17", "-ffp-contract=off")
 BUILD_TIMEOUT_S = 600
 _ERROR_LINES = 20  # of the compiler's output, in the warning
 

@@ -34,6 +34,54 @@ def test_a_layer_never_imports_a_higher_one(layer):
     assert not {f: w for f, w in wrong.items() if w}
 
 
+def _module(path: pathlib.Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _module_imports(path: pathlib.Path, modules: set[str]) -> set[str]:
+    """The repository's modules a file imports, anywhere in it (`from pkg import sub`: pkg.sub)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name in modules}
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            named = {f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules else node.module
+                     for a in node.names}
+            found |= named & modules
+    return found - {_module(path)}
+
+
+def import_cycles() -> list[list[str]]:
+    """Every cycle of imports among the packages' modules (function-level imports too), as the
+    modules of each strongly connected component of the import graph."""
+    files = {_module(f): f for layer in (*HIGHER, "sweeps") for f in (ROOT / layer).glob("*.py")}
+    graph = {m: _module_imports(f, set(files)) for m, f in files.items()}
+    reach = {m: set() for m in graph}
+    for m in graph:  # transitive closure: the graph has tens of modules
+        todo = list(graph[m])
+        while todo:
+            n = todo.pop()
+            if n not in reach[m]:
+                reach[m].add(n)
+                todo += graph[n]
+    cycles = {tuple(sorted({m} | {n for n in reach[m] if m in reach[n]})) for m in graph if m in reach[m]}
+    return sorted(map(list, cycles))
+
+
+def test_no_import_cycles():
+    """A cycle makes an import's order matter, and a module drag in what it never uses."""
+    assert import_cycles() == []
+
+
+def test_the_cycle_finder_finds_a_cycle(tmp_path, monkeypatch):
+    for name, imports in (("a", "from sweeps import b"), ("b", "import sweeps.a"), ("c", "from sweeps import a")):
+        (tmp_path / "sweeps").mkdir(exist_ok=True)
+        (tmp_path / "sweeps" / f"{name}.py").write_text(imports + "\n")
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    assert import_cycles() == [["sweeps.a", "sweeps.b"]]
+
+
 def _sources() -> list[pathlib.Path]:
     return [f for d in CODE for f in sorted((ROOT / d).glob("*.py"))] + [ROOT / "sweep.py"]
 
