@@ -2,11 +2,16 @@
 
 Runs every cell of a grid (finished cells are read back, an interrupted one resumes from its
 checkpoint), then writes the grid's summary, table, curves and report and prints the table.
+
+`python -m sweep export CELL [CELL ...] [--onnx DIR]` writes a finished cell's policy file from its
+checkpoint (`sweeps.export`); `python -m sweep tensorboard RESULTS_DIR` its records as TensorBoard
+event files (`sweeps.tensorboard`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import fnmatch
 import os
@@ -20,7 +25,8 @@ import mjx_race
 import ppo
 
 from ppo import checkpoint
-from sweeps import gym_eval, plan, race_eval, racer_eval, report
+from ppo.compile_cache import use_compile_cache
+from sweeps import claim, gym_eval, plan, race_eval, racer_eval, report
 from sweeps.grids import FINDINGS_GRIDS, GRIDS
 from sweeps.runner import SettingsDiffer, finished_final, make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
@@ -28,7 +34,6 @@ from sweeps.variants import parse
 DISTRIBUTED_TIMEOUT_S = 120  # for every process of a multi-host run to reach the coordinator
 DISTRIBUTED_EXIT_CODE = 2
 XLA_TIMEOUT_MARGIN_S = 30
-COMPILE_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "mjx_race", "xla")
 
 
 def parse_overrides(pairs: list[str] | None, option: str = "--set") -> dict:
@@ -84,7 +89,7 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, b
         raise SystemExit(f"unknown backend {backend!r}; allowed: {list(mjx_race.BACKENDS)}")
     cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], backend, overrides,
                        grid_physics(grid, t, backend, physics, gymnasium))
-             for v in grid.variants for t in grid.tasks]  # variant by variant: comparisons complete early
+             for t, v in grid.run_order()]  # by default variant by variant: comparisons complete early
     try:
         for cell in cells:
             cell.physics_record()
@@ -153,6 +158,16 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
     parser.add_argument("--num-processes", type=int, default=None, help="with --distributed")
     parser.add_argument("--process-id", type=int, default=None, help="with --distributed")
+    # --executor ray: the cells as Ray tasks on a cluster (sweeps/ray_executor.py, docs/multi_host.md)
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="local: the cells one after another in this process; ray: each cell a Ray task "
+                             "on a cluster (pip install -e '.[ray]'; --out on a filesystem every node sees)")
+    parser.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+                        help="with --executor ray: the Ray head to connect to, or auto (default: a cluster "
+                             "started on this node, else a local one of this machine's CPUs)")
+    parser.add_argument("--ray-cpus-per-cell", type=int, default=None, metavar="K",
+                        help="with --executor ray: CPUs (= host devices) of each cell's task (default: the "
+                             "largest divisor of the seeds that the largest node has)")
     modes = parser.add_mutually_exclusive_group()
     modes.add_argument("--plan", action="store_true",
                        help="list the cells in run order with their robot samples, what is done and "
@@ -210,12 +225,6 @@ def _reuse(cells: list, source: str, out: str, show: bool) -> None:
         print(f"reused from {source}: {', '.join(copied)}")
 
 
-def use_compile_cache() -> None:
-    """The sweeps' persistent compilation cache, COMPILE_CACHE (JAX_COMPILATION_CACHE_DIR wins where set)."""
-    if not jax.config.jax_compilation_cache_dir:
-        jax.config.update("jax_compilation_cache_dir", COMPILE_CACHE)
-
-
 def _setup(args) -> tuple:
     """Multi-host start, the persistent compilation cache, and the devices to shard over."""
     if args.distributed:
@@ -252,19 +261,34 @@ def _findings(args) -> str:
     return findings.write_findings(args.out, cells, done, table_finals)
 
 
+COMMANDS = {"export": "sweeps.export", "tensorboard": "sweeps.tensorboard"}  # `python -m sweep COMMAND ...`: not grids
+
+
 def main(argv=None) -> dict:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in COMMANDS:
+        import importlib
+
+        return importlib.import_module(COMMANDS[argv[0]]).main(argv[1:])
     args = _parser().parse_args(argv)
     try:
         return _run(args)
-    except SettingsDiffer as err:  # its message names what differs and what to do
+    except (SettingsDiffer, claim.FolderClaimed) as err:  # its message names what is wrong and what to do
         raise SystemExit(f"python -m sweep {args.grid}: {err}") from None
 
 
 def _run(args) -> dict:
     cells = _cells(args, args.only)
     out = os.path.join(args.out, args.grid)
+    if args.executor == "ray" and args.distributed:  # --executor ray
+        raise SystemExit("--executor ray runs each cell in one Ray task: leave out --distributed (docs/multi_host.md)")
     if args.plan:
-        text = plan.plan_text(args.grid, cells, out, args.reuse)
+        cluster = None
+        if args.executor == "ray":  # --executor ray: priced for the cluster's CPUs, its cells side by side
+            from sweeps import ray_executor
+
+            cluster = ray_executor.cluster_for_plan(cells, args.ray_address, args.ray_cpus_per_cell)
+        text = plan.plan_text(args.grid, cells, out, args.reuse, cluster)
         print(text)
         return {"plan": text}
     if args.report_only:
@@ -276,6 +300,14 @@ def _run(args) -> dict:
         raise SystemExit(f"--backend {args.backend} runs MuJoCo's C engine here, in one process only: "
                          f"give a multi-host sweep --backend mjx")
     os.makedirs(out, exist_ok=True)
+    # one writer per grid folder (process 0 writes every file of a multi-process run); reading
+    # finished cells back trains nothing and takes no claim
+    writes = jax.process_index() == 0 and not args.report_only
+    with claim.claimed(out) if writes else contextlib.nullcontext():
+        return _train_and_report(args, cells, out, devices)
+
+
+def _train_and_report(args, cells: list, out: str, devices) -> dict:
     show = not args.no_progress and jax.process_index() == 0
     if args.reuse:
         _reuse(cells, args.reuse, out, show)
@@ -283,9 +315,15 @@ def _run(args) -> dict:
     # session's fresh machine has none); every process: reading a checkpoint back is collective in
     # a multi-host run (process 0 writes)
     try:
-        finals = [with_policy_evals(run_cell(cell, os.path.join(out, cell.name), show, devices),
-                                    os.path.join(out, cell.name))
-                  for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=not show)]
+        if args.executor == "ray" and not args.report_only:  # --executor ray: run_cell in Ray tasks
+            from sweeps import ray_executor
+
+            finals = ray_executor.run_cells(cells, out, with_policy_evals, args.ray_address, args.ray_cpus_per_cell,
+                                            show, desc=f"grid {args.grid}")
+        else:
+            finals = [with_policy_evals(run_cell(cell, os.path.join(out, cell.name), show, devices),
+                                        os.path.join(out, cell.name))
+                      for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=not show)]
     except checkpoint.CheckpointUnreadable as err:  # its message says what to delete
         raise SystemExit(str(err)) from None
     return _report(args, out, finals) if jax.process_index() == 0 else {}

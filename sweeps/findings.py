@@ -46,160 +46,14 @@ from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
 from ppo.config import CPU_1M, PAPER
-from sweeps import reproduce, stats
-from sweeps.grids import PAPER_TABLE_TASKS
-from sweeps.records import evaluations, short_version
-from sweeps.report import PAPER_MAX_RACERS, RACERS_FILE, X_AXES, curve_path, paper_numbers, paper_setting, plot_racers, table_markdown
-from sweeps.variants import parse
+from sweeps import across, reproduce, sensitivity, stats
+from sweeps.claims import (ALPHA, CLAIMS, IMPROVED_TASKS, TABLE_TASKS, Cells, Claim, Test, claimed_effect,
+                           paper_effect, table_effect, task_key, tests)
 
-ALPHA = stats.ALPHA
-TABLE_TASKS = PAPER_TABLE_TASKS
-IMPROVED_TASKS = ("MultiAnt", "MultiWalker2d", "MultiHalfCheetah")  # where the paper sees a gain
 FINDINGS_FILE = "README.md"
-
-
-@dataclasses.dataclass(frozen=True)
-class Claim:
-    """One statement of the paper, as comparisons of two cells per task."""
-
-    text: str
-    """The paper's statement (its section in brackets)."""
-    treatment: str
-    control: str
-    tasks: tuple[str, ...]
-    improves: bool = True
-    """False for a claim of no improvement (Hopper's)."""
-    margin_over: tuple[str, ...] = ()
-    """For a claim of no improvement: the tasks whose smallest gain of the same treatment over
-    the same control in the paper's table is the margin a test must rule out to support it.
-    Empty: the effect to rule out is the paper's own on the task, from its table, where it has one."""
-
-
-CLAIMS = (
-    Claim("Competition improves a shared 3-racer policy (Results; its text says about +13 % Ant, +16 % "
-          "Walker2d, +11 % HalfCheetah, its table gives the effects tested)", "3A-Sh-Decent-Comp", "3A-Sh-Decent",
-          IMPROVED_TASKS),
-    Claim("... but not on Hopper, whose potential is already explored (Results)",
-          "3A-Sh-Decent-Comp", "3A-Sh-Decent", ("MultiHopper",), improves=False, margin_over=IMPROVED_TASKS),
-    Claim("Agents learn from the rivals' information, beyond what noise of its size gives "
-          "(Learning from competition)", "3A-Sh-Decent-Comp", "3A-Sh-Decent-Noi", IMPROVED_TASKS),
-    Claim("Noise in that place already helps exploration (Learning from competition)",
-          "3A-Sh-Decent-Noi", "3A-Sh-Decent", IMPROVED_TASKS),
-    Claim("Competition helps with 2 racers (Discussion: regardless of racer number, except Hopper)",
-          "2A-Sh-Decent-Comp", "2A-Sh-Decent", IMPROVED_TASKS),
-    Claim("... with 4 racers", "4A-Sh-Decent-Comp", "4A-Sh-Decent", IMPROVED_TASKS),
-    Claim("... with 5 racers", "5A-Sh-Decent-Comp", "5A-Sh-Decent", IMPROVED_TASKS),
-    Claim("3 racers sharing a policy, without competition, beat one robot: more data (Results)",
-          "3A-Sh-Decent", "SA", IMPROVED_TASKS),
-    Claim("A shared policy beats one policy per racer, on every task (Ablation)",
-          "3A-Sh-Decent-Comp", "3A-Sp-Decent-Comp", TABLE_TASKS),
-    Claim("A centralised critic input harms (Ablation)", "3A-Sh-Decent-Comp", "3A-Sh-Cent-Comp", TABLE_TASKS),
-)
-
-
-def table_effect(claim: Claim, task: str) -> float | None:
-    """The relative effect of the claim's treatment over its control in the paper's table on
-    `task`; None where the table has no number for either."""
-    paper = paper_numbers()
-    key = lambda v: (task.removeprefix("Multi"), paper_setting(v), parse(v).num_racers)  # noqa: E731
-    treat, ctrl = paper.get(key(claim.treatment)), paper.get(key(claim.control))
-    if not (treat and ctrl and treat[0] and ctrl[0]):
-        return None
-    return float(treat[0]) / float(ctrl[0]) - 1
-
-
-def paper_effect(claim: Claim, task: str) -> float | None:
-    """The relative effect the claim needs ruled out on `task` (see `Claim.margin_over`)."""
-    if claim.margin_over:
-        gains = [table_effect(claim, t) for t in claim.margin_over]
-        return min(g for g in gains if g is not None)
-    return table_effect(claim, task)
-
-
-def claimed_effect(claim: Claim, task: str) -> float | None:
-    """The paper's own gain for the claim on `task`: its table's effect where that is a gain the
-    claim states; None for a margin (`Claim.margin_over`), an effect against the claim, or none."""
-    effect = table_effect(claim, task)
-    return effect if claim.improves and not claim.margin_over and effect is not None and effect > 0 else None
-
-
-def verdict(claim: Claim, c: stats.Comparison, p_ruled_out: float | None) -> str:
-    """`supported`, `not supported` or `inconclusive` (the module's docstring says when);
-    `p_ruled_out`: `ruled_out_p` Holm-corrected, None where the claim has no effect to rule out."""
-    better, worse = c.p_holm < ALPHA and c.difference > 0, c.p_holm < ALPHA and c.difference < 0
-    ruled_out = p_ruled_out is not None and p_ruled_out < ALPHA
-    if not claim.improves:
-        return "not supported" if better else "supported" if ruled_out else "inconclusive"
-    return "supported" if better else "not supported" if worse or ruled_out else "inconclusive"
-
-
-def ruled_out_p(treatment: np.ndarray, control: np.ndarray, effect: float) -> float | None:
-    """One-sided Welch p of "the treatment's mean is below (1 + effect) x the control's": Welch's
-    t-test of the treatment's seeds against the control's scaled by 1 + effect, so the control's
-    spread counts as the effect's scale. None for a control mean <= 0, where a relative effect
-    has no such reading."""
-    if control.mean() <= 0:
-        return None
-    return float(sps.ttest_ind(treatment, (1 + effect) * control, equal_var=False, alternative="less").pvalue)
-
-
-@dataclasses.dataclass(frozen=True)
-class Test:
-    """A claim on one task: final evaluations (equal env steps) and, where the cells' racer counts
-    differ, curves at equal robot samples."""
-
-    claim: Claim
-    env_steps: stats.Comparison
-    robot_samples: stats.Comparison | None
-    """None where both cells have the same racers: then it is the env-steps comparison."""
-    p_ruled_out: float | None = None
-    """`ruled_out_p` of the paper's effect at equal env steps, Holm-corrected over the file's
-    tests that have one; None where the claim has no effect to rule out."""
-
-    @property
-    def verdict(self) -> str:
-        return verdict(self.claim, self.env_steps, self.p_ruled_out)
-
-
-Cells = dict  # {(task, variant): (final record, folder)} of finished, finite cells
-
-
-def _compare(task: str, treat: tuple, ctrl: tuple, basis: str) -> stats.Comparison:
-    (f_t, dir_t), (f_c, dir_c) = treat, ctrl
-    if basis == "env steps":
-        at, returns = f_t["env_steps"], [stats.seed_returns(d) for d in (dir_t, dir_c)]
-    else:  # the fewer robot samples of the two: where both curves are known
-        at = min(f_t["robot_samples"], f_c["robot_samples"])
-        returns = [stats.seed_returns(d, at) for d in (dir_t, dir_c)]
-    return stats.Comparison(task, f_t["variant"], f_c["variant"], basis, at, **stats.compare(*returns))
-
-
-def _holm_ruled_out(cells: Cells, pairs: list) -> dict[int, float]:
-    """{index in `pairs`: Holm-corrected `ruled_out_p`} over the pairs whose paper's effect is a gain."""
-    ruled = {}
-    for i, (claim, task) in enumerate(pairs):
-        effect = paper_effect(claim, task)
-        if effect is not None and effect > 0:
-            returns = [stats.seed_returns(cells[task, v][1]) for v in (claim.treatment, claim.control)]
-            if (p := ruled_out_p(*returns, effect)) is not None:
-                ruled[i] = p
-    return stats.holm_p(ruled)
-
-
-def tests(cells: Cells) -> list[Test]:
-    """Every claim on every task whose two cells finished, Holm-corrected over the file per kind
-    of test (the module's docstring)."""
-    pairs = [(claim, task) for claim in CLAIMS for task in claim.tasks
-             if (task, claim.treatment) in cells and (task, claim.control) in cells]
-    compare = lambda claim, task, basis: _compare(task, cells[task, claim.treatment],  # noqa: E731
-                                                  cells[task, claim.control], basis)
-    env = stats.holm([compare(claim, task, "env steps") for claim, task in pairs])
-    differ = {i: (claim, task) for i, (claim, task) in enumerate(pairs)
-              if parse(claim.treatment).num_racers != parse(claim.control).num_racers}
-    robot = dict(zip(differ, stats.holm([compare(claim, task, "robot samples") for claim, task in differ.values()])))
-    ruled = _holm_ruled_out(cells, pairs)
-    return [Test(claim, e, robot.get(i), ruled.get(i)) for i, ((claim, _), e) in enumerate(zip(pairs, env))]
-
+from sweeps.records import evaluations, short_version
+from sweeps.report import PAPER_MAX_RACERS, RACERS_FILE, X_AXES, curve_path, plot_racers, table_markdown
+from sweeps.variants import parse
 
 def _pct(x: float) -> str:
     return f"{100 * x:+.1f} %"
@@ -590,15 +444,9 @@ def _per_cell_table(cells: Cells, field: str, row, headers: list[str], empty: st
                     colalign=("left", "left") + ("right",) * len(headers))
 
 
-def _task_key(key: tuple[str, str]) -> int:
-    """Sort key of a (task, variant): by task in the paper's order (the sort is stable: each
-    task's cells stay in run order)."""
-    return PAPER_TABLE_TASKS.index(key[0]) if key[0] in PAPER_TABLE_TASKS else len(PAPER_TABLE_TASKS)
-
-
 def _task_order(item) -> int:
-    """Sort key of a Cells item, by `_task_key`."""
-    return _task_key(item[0])
+    """Sort key of a Cells item, by `task_key`."""
+    return task_key(item[0])
 
 
 def _race_table(cells: Cells) -> str:
@@ -625,11 +473,67 @@ def _iqm_table(cells: Cells) -> str:
     iqm = stats.iqm_over_tasks(cells)
     if not iqm:
         return "No variant has finished beside SA on a task yet."
-    keys = sorted(cells, key=_task_key)
-    rows = [[variant, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", stats.iqm_tasks(keys, variant)]
-            for variant, (m, lo, hi) in iqm.items()]
-    return tabulate(rows, ["variant", "IQM (score 1: SA)", f"{stats.CONFIDENCE:.0%} CI", "tasks"], tablefmt="github",
-                    disable_numparse=True)
+    keys = sorted(cells, key=task_key)
+    scores = stats.normalised_scores(cells)  # the same matrices the IQM pools, columns in `cells`' order
+    rows = [[variant, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", stats.iqm_tasks(keys, variant),
+             _kept(cells, variant, scores[variant])] for variant, (m, lo, hi) in iqm.items()]
+    return tabulate(rows, ["variant", "IQM (score 1: SA)", f"{stats.CONFIDENCE:.0%} CI", "tasks",
+                           "seeds its middle 50 % keeps, per task"], tablefmt="github", disable_numparse=True)
+
+
+def _kept(cells: Cells, variant: str, scores: np.ndarray) -> str:
+    """"Ant 3 of 10, Hopper 2 of 10": `stats.iqm_kept` of the variant's [seeds, tasks] `scores`,
+    whose columns are its tasks with SA in `cells`' order (`stats.normalised_scores`)."""
+    tasks = [t for t, v in cells if v == variant and (t, "SA") in cells]
+    kept = dict(zip(tasks, stats.iqm_kept(scores)))
+    return ", ".join(f"{t.removeprefix('Multi')} {kept[t]} of {len(scores)}" for t in sorted(kept, key=lambda t: task_key((t, ""))))
+
+
+ACROSS_NOTE = (
+    "The IQM trims a quarter of the pooled scores from each end, so a task whose scores lie far from "
+    "the other tasks' (above or below them, or spread wider) enters it with few seeds: the column above says how "
+    "many of each. So also: each task's mean normalised score per variant, with a 95 % bootstrap CI over "
+    "its own seeds (rliable), and each claim's treatment against its control pooled over the claim's "
+    "tasks: the difference of mean scores (each task weighs alike), of IQMs, and, for competition "
+    "against none, rliable's probability of improvement (P(a treatment seed beats a control seed), the "
+    "mean over tasks: 0.5 is no effect), each with a 95 % stratified-bootstrap CI ({reps:,} resamples; "
+    "`sweeps.across`; [methods]({link})). The SA means divide as fixed numbers here too.")
+
+
+def _across_section(cells: Cells) -> list[str]:
+    """The per-task means and the claims' contrasts across tasks (`sweeps.across`)."""
+    if not any(v == "SA" for _, v in cells):
+        return []
+    found = across.contrasts(cells)
+    return [ACROSS_NOTE.format(reps=across.CONTRAST_RESAMPLES, link=sensitivity.METHODS_LINK),
+            across.task_means_table(cells), across.contrasts_table(found) if found else "No claim has its cells and SA yet."]
+
+
+SENSITIVITY_NOTE = (
+    "Each claim test again under alternatives that each change one of the table's choices, each "
+    "Holm-corrected over the file's families as the table is ([methods]({link}) says each and why): "
+    "(a) the table's own test, of each seed's last evaluation; (b) the primary endpoint; (c) exact "
+    "permutation tests of the difference of means (scipy) in place of both Welch tests; (d) the paper's "
+    "effect ruled out with its own uncertainty: our log ratio of means against the paper's, the "
+    "variances of both (its table's stds over its {seeds} seeds) summed; (e) for a cell of one policy per "
+    "racer (`Sp`), the mean over its racers' policies alone (`racer_eval.json`) in place of racer 0's. "
+    "A cell: the verdict, then the Holm p of the two-sided test and, after \";\", of the ruled-out test; "
+    "\"-\": the alternative does not apply. A verdict is **robust** where every alternative that applies "
+    "gives it, else **fragile**.")
+
+
+def _sensitivity_section(cells: Cells, robust: list) -> str:
+    """The primary endpoint, the verdicts under each alternative (`sweeps.sensitivity`), and how
+    alike paired cells' seeds are."""
+    fragile = [f"{s.test.env_steps.task.removeprefix('Multi')} {s.test.claim.treatment} vs {s.test.claim.control}"
+               for s in robust if not s.robust]
+    count = (f"{len(robust) - len(fragile)} of {len(robust)} verdicts are robust"
+             + (f"; fragile: {', '.join(fragile)}." if fragile else "."))
+    pairs = sensitivity.pairings(cells)
+    return "\n\n".join([sensitivity.primary_sentence(cells),
+                         SENSITIVITY_NOTE.format(link=sensitivity.METHODS_LINK, seeds=sensitivity.PAPER_SEEDS),
+                         count, sensitivity.sensitivity_table(robust), sensitivity.pairing_sentence(pairs),
+                         *([sensitivity.pairing_table(pairs)] if pairs else [])])
 
 
 CURVES_NOTE = (
@@ -741,22 +645,25 @@ def _trend_section(found: list[Test], found_rows: list) -> str:
     return "\n\n".join([PAPER_BUDGET_NOTE, _trend_sentences(found, found_rows, share), table])
 
 
-def _short(t: Test) -> str:
-    """"Ant **supported** (+74.2 %; at equal robot samples -8.8 %)": the second part only where
-    the two cells' racers differ, so that equal robot samples is another comparison."""
+def _short(t: Test, robustness: str | None = None) -> str:
+    """"Ant **supported** (robust, +74.2 %; at equal robot samples -8.8 %)": `robustness` where
+    given (`sweeps.sensitivity`); the last part only where the two cells' racers differ, so that
+    equal robot samples is another comparison."""
     e, r = t.env_steps, t.robot_samples
-    return (f"{e.task.removeprefix('Multi')} **{t.verdict}** ({_pct(e.relative)}"
+    return (f"{e.task.removeprefix('Multi')} **{t.verdict}** ({robustness + ', ' if robustness else ''}{_pct(e.relative)}"
             + (f"; at equal robot samples {_pct(r.relative)}" if r is not None else "") + ")")
 
 
-def _in_short(found: list[Test], powers: list[Power]) -> str:
-    """One line per claim tested: its verdict and relative difference per task; then what the
-    seeds could detect beside the paper's own gains (`powers`: `power_of` each test)."""
-    lines = []
+def _in_short(found: list[Test], powers: list[Power], robust: list | None = None) -> str:
+    """The robust verdicts' headline, then one line per claim tested: its verdict, whether it is
+    robust, and relative difference per task; then what the seeds could detect beside the paper's
+    own gains (`powers`: `power_of` each test; `robust`: `sweeps.sensitivity.sensitivity` of them)."""
+    marks = {id(s.test): sensitivity.robustness(s) for s in robust or []}
+    lines = [sensitivity.headline(robust)] if robust else []
     for claim in CLAIMS:
         mine = [t for t in found if t.claim is claim]
         if mine:
-            lines.append(f"- {claim.text}: " + ", ".join(map(_short, mine)) + ".")
+            lines.append(f"- {claim.text}: " + ", ".join(_short(t, marks.get(id(t))) for t in mine) + ".")
     relative = [p.relative for p in powers if p.relative is not None]
     claimed = [p for p in powers if p.claimed is not None and p.relative is not None]
     if relative:
@@ -827,6 +734,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
     """The whole of results/README.md, which lies in `root`; `done`: {grid: (cells done, cells in all)};
     `racers`: whether `RACERS_FILE` was drawn from `cells` beside it."""
     found = tests(cells)
+    robust = sensitivity.sensitivity(cells, found)  # for "In short" and its own section
     powers = [power_of(t, cells) for t in found]  # for "In short" and the power table
     pooled = _sign_test(cells)  # for "In short" and the racers' section
     trends = _trend_rows(cells)  # for "In short" and the budget's section
@@ -837,7 +745,8 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         "# Does competition help? The paper's claims at the CPU budget",
         f"Written by `python -m sweep table` and `python -m sweep ablation` from the records under "
         f"`results/` (`sweeps/findings.py`). Cells done: {progress}.",
-        *(["## In short", _in_short(found, powers) + _pooled_line(pooled) + f"\n{_rising_line(trends)}"] if found else []),
+        *(["## In short", _in_short(found, powers, robust) + _pooled_line(pooled) + f"\n{_rising_line(trends)}"]
+          if found else []),
         "## What ran",
         _settings(cells) if cells else "No cell has finished yet.",
         *([_provenance(cells), _reproduced(cells)] if cells else []),
@@ -850,21 +759,27 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
     if missing:
         parts += ["Still to run:", "\n".join(missing)]
     if found:
-        parts += ["### What the seeds can tell apart", POWER_NOTE, _power_table(found, powers)]
-    parts += ["## The table beside the paper's",
+        parts += ["### How much the verdicts hang on the choices", _sensitivity_section(cells, robust),
+                  "### What the seeds can tell apart", POWER_NOTE, _power_table(found, powers)]
+    return "\n\n".join(parts + _beside_the_paper(cells, table_finals, root, racers, pooled, found, trends)) + "\n"
+
+
+def _beside_the_paper(cells: Cells, table_finals: list[dict], root: str, racers: bool, pooled: str | None,
+                      found: list[Test], trends: list) -> list[str]:
+    """The page's sections after the claims: the table, across tasks, racers, curves, races, budget."""
+    return ["## The table beside the paper's",
               "Returns alone, with the real-Gymnasium ratio (the share of the return the same policy "
               "keeps in Gymnasium's own v5 env); ± is the std over seeds (ddof 0, as the records keep it); "
               "`table/report.md` has the per-grid statistics (Holm-corrected over that grid's own rows, and at "
               "equal robot samples read at SA's, so its p-values differ from this page's).",
               table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
-              "## Across tasks", IQM_NOTE, _iqm_table(cells),
+              "## Across tasks", IQM_NOTE, _iqm_table(cells), *_across_section(cells),
               "## Against the number of racers", _racers_section(cells, racers, pooled),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
               "## Alone and in the race", RACE_NOTE, _race_table(cells),
               _ratio_spread(cells) or "No cell without competition has run in its race yet.",
               EACH_POLICY_NOTE, _racers_alone_table(cells),
               "## What the paper's budget would add", _trend_section(found, trends)]
-    return "\n\n".join(parts) + "\n"
 
 
 def write_findings(root: str, cells: Cells, done: dict, table_finals: list[dict]) -> str:

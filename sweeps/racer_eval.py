@@ -18,7 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ppo.evaluate import evaluate
-from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_policies, final_record, store
+from sweeps.export import cell_policies
+from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_record, store
 
 RESULT_FILE = "racer_eval.json"
 RACER_EVAL_KEY = 0
@@ -46,7 +47,7 @@ def evaluate_cell(folder: str) -> dict | None:
     done = cached(folder, RESULT_FILE, update=update)
     if done:
         return done
-    trainer, state = final_policies(folder, update)
+    trainer, state = cell_policies(folder, update)  # the checkpoint's, else the policy file's
     returns, nonfinite = racer_returns(trainer, state)
     over_racers = returns.mean(axis=1)
     result = {"update": update, "num_racers": trainer.env.num_racers, "episodes": trainer.cfg.eval_episodes,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ppo.config import CPU_1M
-from sweeps import findings, stats
+from sweeps import claims, findings, stats
 
 SEEDS, UPDATES, STEPS_PER_UPDATE = 10, 4, 1000
 
@@ -28,6 +28,11 @@ def _cell(root, task, variant, racers, finals, slope=1.0):
                  physics=dict(integrator="euler", solver="newton", iterations=100, ls_iterations=50),
                  platform=dict(code_version="abc123", devices=2), finite=True, nonfinite=0)
     return (task, variant), (final, str(folder))
+
+
+@pytest.fixture(autouse=True)
+def _few_permutations(monkeypatch):
+    monkeypatch.setattr(stats, "PERMUTATION_RESAMPLES", 2_000)  # the page's alternative (c), Monte Carlo: fast
 
 
 @pytest.fixture()
@@ -74,8 +79,13 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     assert "`table` 8 of 40, `ablation` 0 of 20" in text
     assert "2 supported, 1 not supported, 1 inconclusive, of 4 tests" in text
     short = text.split("## In short")[1].split("## What ran")[0]
-    assert (f"- {findings.CLAIMS[0].text}: Ant **supported** (+50.0 %), Walker2d **not supported** (-10.0 %), "
-            "HalfCheetah **inconclusive** (+0.0 %).") in short  # the same racers: no robot-sample part
+    assert (f"- {findings.CLAIMS[0].text}: Ant **supported** (robust, +50.0 %), Walker2d **not supported** (robust, "
+            "-10.0 %), HalfCheetah **inconclusive** (robust, +0.0 %).") in short  # the same racers: no robot-sample part
+    # Hopper's margin is ruled out against the margin as a fixed number, not with the paper's spread (d)
+    assert "Hopper **supported** (fragile, +0.0 %)" in short
+    assert short.lstrip().startswith("- **What holds under every alternative** (3 of 4 verdicts are robust, 1 fragile")
+    assert "supported (3A-Sh-Decent-Comp vs 3A-Sh-Decent on Ant)" in short.splitlines()[2]  # not Hopper's: fragile
+    assert "| Hopper      | 3A-Sh-Decent-Comp vs 3A-Sh-Decent | supported (1; 9.6e-07)" in text  # the sensitivity table
     # 1.32 x 21 of 1000 (Ant, Walker2d, Hopper) to x 422 of 1000 (HalfCheetah); the paper's gains (+7.3 %,
     # +20.2 %, +7.3 %; Hopper's is a margin, not its own) are below what the seeds detect on HalfCheetah only
     assert ("a difference of 2.8 to 55.9 % of the control; the paper's own gain is smaller than that on 1 of the "
@@ -161,7 +171,7 @@ def test_in_short_gives_the_difference_at_equal_robot_samples_where_the_racers_d
     text = findings.findings_markdown(cells, {"table": (9, 40)}, [final for final, _ in cells.values()], str(tmp_path))
     line = next(line for line in text.split("## In short")[1].splitlines() if line.startswith("- 3 racers"))
     # equal means, the paper's +11.2 % ruled out; at SA's robot samples the 3-racer curve is a third of the way
-    assert line.endswith("Ant **not supported** (-0.0 %; at equal robot samples -66.7 %).")
+    assert line.endswith("Ant **not supported** (robust, -0.0 %; at equal robot samples -66.7 %).")
     robot = [t.robot_samples for t in findings.tests(cells) if t.robot_samples is not None]
     assert len(robot) == 1 and robot[0].p_holm == pytest.approx(robot[0].p_value)  # a family of one: 3 racers vs 1
 
@@ -177,9 +187,18 @@ def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path
         open(curve_path(str(tmp_path), "MultiAnt", x_key), "wb").close()
     root = tmp_path.parent
     text = findings.findings_markdown(cells, {"table": (10, 40)}, [final for final, _ in cells.values()], str(root))
-    across = text.split("## Across tasks")[1].split("##")[0]
+    across, more = text.split("## Across tasks")[1].split("##")[0].split("The IQM trims")
     rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
             for line in across.splitlines() if line.startswith("| ") and "variant" not in line}
+    # Ant's ten near 1.5, Walker2d's near 0.9: the middle 50 % of the 20 is the top five of one, the bottom of the other
+    assert rows["3A-Sh-Decent-Comp"][3] == "Ant 5 of 10, Walker2d 5 of 10"
+    tables = [t for t in more.split("\n\n") if t.startswith("|")]
+    means = {line.split("|")[1].strip(): line.split("|")[2].strip() for line in tables[0].splitlines()[2:]}
+    assert means["3A-Sh-Decent-Comp"].startswith("1.500 [") and means["SA"].startswith("1.000 [")  # Ant's column
+    contrast = [c.strip() for c in tables[1].splitlines()[2].split("|")[1:-1]]
+    # Comp 1.5 and 0.9 of SA against Decent's 1.0: +0.2 on average; every seed better on Ant, none on Walker2d
+    assert contrast[:2] == ["3A-Sh-Decent-Comp vs 3A-Sh-Decent", "Ant, Walker2d"]
+    assert contrast[2].startswith("0.200 [") and contrast[4].startswith("0.500 [")
     comp = np.concatenate([stats.seed_returns(cells[t, "3A-Sh-Decent-Comp"][1]) / np.mean(sa)
                            for t in ("MultiAnt", "MultiWalker2d")])
     assert rows["3A-Sh-Decent-Comp"][0] == f"{trim_mean(comp, 0.25):.3f}"  # about (1.5 + 0.9) / 2
@@ -232,7 +251,7 @@ def test_the_papers_effect_ruled_out_makes_a_claim_not_supported_though_not_sign
     test = next(t for t in findings.tests(cells) if t.env_steps.task == "MultiHalfCheetah")
     assert test.env_steps.p_holm > 0.05 and test.p_ruled_out < 0.05
     assert test.verdict == "not supported"
-    assert findings.ruled_out_p(np.ones(3), -np.ones(3), 0.1) is None  # no relative effect below 0
+    assert claims.ruled_out_p(np.ones(3), -np.ones(3), 0.1) is None  # no relative effect below 0
 
 
 def test_the_papers_effect_is_ruled_out_by_a_one_sided_welch_test_corrected_over_the_file(cells):
@@ -243,11 +262,11 @@ def test_the_papers_effect_is_ruled_out_by_a_one_sided_welch_test_corrected_over
     vt, vc = treat.var(ddof=1) / SEEDS, (1 + effect) ** 2 * ctrl.var(ddof=1) / SEEDS
     t = (treat.mean() - (1 + effect) * ctrl.mean()) / np.sqrt(vt + vc)
     df = (vt + vc) ** 2 / (vt ** 2 / (SEEDS - 1) + vc ** 2 / (SEEDS - 1))  # Welch-Satterthwaite
-    assert findings.ruled_out_p(treat, ctrl, effect) == pytest.approx(student.cdf(t, df))
+    assert claims.ruled_out_p(treat, ctrl, effect) == pytest.approx(student.cdf(t, df))
     found = findings.tests(cells)
     ruled = [t for t in found if t.p_ruled_out is not None]
     assert len(ruled) == 4  # every claim here has the paper's number for its task
-    raw = {t.env_steps.task: findings.ruled_out_p(*(stats.seed_returns(cells[t.env_steps.task, v][1])
+    raw = {t.env_steps.task: claims.ruled_out_p(*(stats.seed_returns(cells[t.env_steps.task, v][1])
                                                     for v in (t.claim.treatment, t.claim.control)),
                                                   findings.paper_effect(t.claim, t.env_steps.task)) for t in ruled}
     order, m, running = sorted(raw, key=raw.get), len(raw), 0.0

@@ -171,11 +171,12 @@ def test_finished_cells_are_not_recomputed(smoke):
 
 @SWEEP
 def test_a_clone_without_checkpoints_reports_its_committed_cells(smoke, tmp_path, capsys):
-    """A clone has the records, evaluations and GIF, not the checkpoints: `python -m sweep` reads
-    the cells back and reports them; an evaluation never made is left out, with a warning."""
+    """A clone has the records, evaluations and GIF, not the checkpoints (and a cell trained before
+    policy files, none of those): `python -m sweep` reads the cells back and reports them; an
+    evaluation never made is left out, with a warning."""
     folder, _ = smoke
     clone = tmp_path / "smoke"
-    shutil.copytree(folder, clone, ignore=shutil.ignore_patterns("ckpt"))
+    shutil.copytree(folder, clone, ignore=shutil.ignore_patterns("ckpt", "policies.msgpack"))
     comp = clone / "MultiHopper__2A-Sh-Decent-Comp"
     (comp / race_eval.RESULT_FILE).unlink()  # made before race evaluations existed
     gif = clone / "race_MultiHopper__2A-Sh-Decent-Comp.gif"
@@ -190,11 +191,11 @@ def test_a_clone_without_checkpoints_reports_its_committed_cells(smoke, tmp_path
 
 @SWEEP
 def test_a_clone_leaves_out_a_gif_of_another_run(smoke, tmp_path):
-    """A cell run again after its GIF was made, read back without checkpoints: the report must not
-    show the old run's race as the new one's."""
+    """A cell run again after its GIF was made, read back without checkpoints or policy file: the
+    report must not show the old run's race as the new one's."""
     folder, _ = smoke
     clone = tmp_path / "smoke"
-    shutil.copytree(folder, clone, ignore=shutil.ignore_patterns("ckpt"))
+    shutil.copytree(folder, clone, ignore=shutil.ignore_patterns("ckpt", "policies.msgpack"))
     final = clone / "MultiHopper__2A-Sh-Decent-Comp" / "final.json"
     final.write_text(json.dumps(dict(json.loads(final.read_text()), wall_s=1.0)))  # another run's record
     paths = cli.main(["smoke", "--out", str(tmp_path), "--no-progress"])
@@ -221,6 +222,26 @@ def test_a_cell_killed_mid_run_resumes_to_the_same_numbers(smoke, tmp_path):
         assert _stable(_jsonl(crashed / name)) == _stable(_jsonl(folder / cell.name / name))
     ours, whole = (json.loads((d / "final.json").read_text()) for d in (crashed, folder / cell.name))
     assert _stable([ours]) == _stable([whole])
+
+
+@SWEEP
+def test_a_cell_whose_newest_checkpoint_is_cut_short_resumes_to_the_same_numbers(smoke, tmp_path, capfd):
+    """A disk that filled, or a copy cut short: every file of the newest checkpoint (its config
+    JSON, orbax's metadata and manifests, the arrays) truncated to half its size."""
+    folder, _ = smoke
+    cell = cli.cells_of("smoke", "cpu", None, None)[-1]
+    cut = tmp_path / "smoke" / cell.name
+    shutil.copytree(folder / cell.name, cut)
+    (cut / "final.json").unlink()
+    newest = sorted((cut / "ckpt").iterdir())[-1]
+    for name in (p for p in newest.rglob("*") if p.is_file()):
+        os.truncate(name, name.stat().st_size // 2)
+    capfd.readouterr()
+    cli.main(["smoke", "--out", str(tmp_path), "--only", cell.name, "--no-progress"])
+    for name in ("metrics.jsonl", "evals.jsonl"):
+        assert _stable(_jsonl(cut / name)) == _stable(_jsonl(folder / cell.name / name))
+    lines = [line for line in capfd.readouterr().err.splitlines() if "checkpoint" in line]
+    assert len(lines) == 1 and lines[0].startswith(f"could not read checkpoint {newest} ("), lines
 
 
 @SWEEP
@@ -391,6 +412,36 @@ def test_race_eval_runs_each_policy_in_its_own_race(smoke):
         competition=jnp.full_like(state.env_state.competition, none)))
     assert not np.allclose(race_eval.race_returns(trainer, blind)[0], race)  # the gaps reach the policy
     assert race_eval.main([str(comp)]) == [result]  # read back, not rerun
+
+
+@SWEEP
+def test_reproduce_on_another_cpu_says_so_and_judges_in_distribution(smoke, tmp_path, monkeypatch, capsys):
+    """A cell rerun where XLA compiles other CPU code (here: its record made to name another CPU):
+    the first line names both machines; the verdict is `consistent` within float32 tolerance and
+    in distribution, `inconsistent` where the evaluations moved, and never a bare NOT."""
+    from sweeps import machine, reproduce
+
+    folder, _ = smoke
+    cell = tmp_path / "MultiHopper__2A-Sh-Decent-Comp"
+    shutil.copytree(folder / cell.name, cell)
+    final = json.loads((cell / "final.json").read_text())
+    assert final["platform"]["cpu"] == machine.cpu_model() and final["platform"]["isa"] == machine.isa()
+    final["platform"].update(cpu="Another CPU", isa=["sse4_2", "avx", "avx2", "avx512f"])
+    (cell / "final.json").write_text(json.dumps(final))
+    [result] = reproduce.main([str(cell)])
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith(f"{cell}: trained on Another CPU (avx, avx2, avx512f), rerun on {machine.cpu_model()}")
+    assert lines[1].endswith("(Welch p 1, >= 0.05)") and ": consistent: " in lines[1]
+    assert result["elsewhere"]["verdict"] == "consistent" and not result["same_cpu_code"]
+    assert (cell / reproduce.ELSEWHERE_FILE).exists() and not (cell / reproduce.RESULT_FILE).exists()
+    every = result["updates"]
+    evals = _jsonl(cell / "evals.jsonl")
+    for r in evals:
+        if r["update"] == every:
+            r["eval_return"] += 1000.0  # far outside the rerun's spread
+    (cell / "evals.jsonl").write_text("".join(json.dumps(r) + "\n" for r in evals))
+    [moved] = reproduce.main([str(cell)])
+    assert moved["elsewhere"]["verdict"] == "inconsistent" and moved["elsewhere"]["welch_p"] < 0.05
 
 
 @SWEEP
