@@ -13,7 +13,6 @@ import argparse
 import time
 
 import gymnasium
-import numpy as np
 
 from mjx_race.adapters import RaceGymEnv, RaceParallelEnv, RaceVectorEnv
 

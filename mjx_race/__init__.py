@@ -1,7 +1,7 @@
 """Multi-robot races of Gymnasium's MuJoCo robots in MJX (see README.md)."""
 
 # Before MuJoCo and MJX are imported: the OpenGL backend, a missing OSMesa, Warp's import lines.
-from mjx_race._startup import GL_BACKEND_ERROR  # noqa: I001
+from mjx_race._startup import GL_BACKEND_ERROR  # noqa: F401, I001 (re-exported; first: see above)
 
 from mjx_race.base import (  # noqa: E402
     AutoReset,

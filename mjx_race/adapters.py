@@ -1,5 +1,6 @@
 """The race through the ecosystem's APIs: a PettingZoo `ParallelEnv` of N racers, a Gymnasium `Env`
-of one racer, and a Gymnasium `VectorEnv` of W one-racer worlds.
+of one racer, a drop-in Gymnasium `Env` of one robot (Gymnasium v5's spaces exactly), and a
+Gymnasium `VectorEnv` of W one-racer worlds.
 
 The core keeps its racer axis and pure functions; dicts keyed by agent live only here. Each
 adapter steps the jitted `Env.reset` and `Env.step` (one compiled program each) and
@@ -9,6 +10,7 @@ converts at the boundary: numpy float32 observations, rewards as Python floats, 
     from mjx_race.adapters import RaceParallelEnv, RaceGymEnv, RaceVectorEnv
     env = RaceParallelEnv("MultiHopper", num_racers=3)       # agents racer_0 .. racer_2
     gym_env = gymnasium.make("mjx_race/MultiHopper-v0")     # registered on import
+    hopper = gymnasium.make("mjx_race/Hopper-v0")           # Hopper-v5's spaces: a drop-in env
     obs, infos = env.reset(seed=0)
     obs, rewards, terminations, truncations, infos = env.step(
         {a: env.action_space(a).sample() for a in env.agents})
@@ -25,6 +27,8 @@ from pettingzoo import ParallelEnv
 
 from mjx_race.base import Env
 from mjx_race.env import make
+from mjx_race.physics import single_model
+from mjx_race.tasks import TASKS, TaskConfig
 
 AGENT_PREFIX = "racer_"
 GYM_NAMESPACE = "mjx_race"  # gymnasium.make("mjx_race/MultiHopper-v0", backend="c"), after importing this
@@ -168,6 +172,83 @@ class RaceGymEnv(_Rendered, gymnasium.Env):
         return final_obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), {}
 
 
+# Gymnasium robot name (the id's stem, `Hopper` of `Hopper-v5`) -> the race task that races it.
+ROBOTS = {config.name.split("-v")[0]: task for task, config in TASKS.items()}
+
+
+def robot_task(robot: str) -> str:
+    """The race task (`MultiHopper`) of a Gymnasium robot name (`Hopper`)."""
+    if robot not in ROBOTS:
+        raise ValueError(f"unknown robot {robot!r}; allowed: {sorted(ROBOTS)}")
+    return ROBOTS[robot]
+
+
+def gymnasium_start(task: TaskConfig, init_qpos: np.ndarray, nv: int,
+                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(qpos [nq], qvel [nv]) float64 of a reset about `init_qpos` [nq], drawn from `rng` as
+    Gymnasium v5's `reset_model` draws them (qpos first, then qvel; same calls, same order), so
+    that one seed gives one start. Gymnasium's `init_qvel` is zero for every robot."""
+    scale = task.reset_noise_scale
+    qpos = init_qpos + rng.uniform(low=-scale, high=scale, size=init_qpos.shape[0])
+    if task.qvel_noise == "normal":  # HalfCheetah, Ant
+        return qpos, scale * rng.standard_normal(nv)
+    return qpos, rng.uniform(low=-scale, high=scale, size=nv)
+
+
+def _reset_at(race: Env):
+    """reset_at(key, qpos [nq], qvel [nv]) -> RaceState: the race's own reset, its one racer put at
+    a given start instead of at its key's noise (to be jitted).
+
+    The start enters through the one seam where `RaceEnv.reset` draws it (`_fresh_data`), swapped
+    only while this function is traced, so everything else of the reset stays the env's code."""
+    bare = race.unwrapped
+
+    def reset_at(key, qpos, qvel):
+        bare._fresh_data = lambda _key: bare.physics.init(qpos[None], qvel[None])
+        try:
+            return race.reset(key)
+        finally:
+            del bare._fresh_data  # the class's own draw again, for AutoReset's resets in `step`
+    return reset_at
+
+
+class SingleRobotEnv(RaceGymEnv):
+    """One robot as a drop-in for Gymnasium v5's env of it: `mjx_race/Hopper-v0` has exactly
+    `Hopper-v5`'s spaces (observation (11,) float64, unbounded; action (3,) float32 in the control
+    range), the racer's proprioceptive observation only, no competitive slots, so a policy moves
+    between the two unchanged. `reset(seed=s)` starts where `Hopper-v5`'s `reset(seed=s)` does.
+
+    Physics and rewards are the race's (`mjx_race.make`'s defaults for `backend`); pass
+    `**mjx_race.gymnasium_options(task)` for Gymnasium's integrator and solver options. For a
+    race-trained policy, whose input has the slots, use `RaceGymEnv(task, obs_slots=N)`."""
+
+    def __init__(self, robot: str = "Hopper", backend: str = "auto", render_mode: str | None = None,
+                 size: tuple[int, int] = DEFAULT_SIZE, **options):
+        if "obs_slots" in options:
+            raise ValueError("SingleRobotEnv has no competitive slots; for a padded observation use "
+                             "RaceGymEnv(task, obs_slots=N)")
+        super().__init__(robot_task(robot), backend, render_mode=render_mode, size=size, **options)
+        # Gymnasium's MujocoEnv: float64, unbounded; the action space is already its (ctrlrange, float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self.race.proprio_size,), np.float64)
+        self._init_qpos = single_model(self.race.task).qpos0.copy()  # Gymnasium's init_qpos, float64
+        self._reset_at = jax.jit(_reset_at(self.race))
+
+    def _own(self, obs: np.ndarray) -> np.ndarray:
+        """[proprio_size] float64: a race observation [obs_size] less its (zero) competitive part."""
+        return np.asarray(obs[: self.race.proprio_size], np.float64)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        gymnasium.Env.reset(self, seed=seed)  # seeds np_random; the start is drawn here, not by a key
+        qpos, qvel = gymnasium_start(self.race.task, self._init_qpos, self.race.nv, self.np_random)
+        key = jax.random.PRNGKey(int(self.np_random.integers(SEED_BOUND)))  # after: keeps the start Gymnasium's
+        self.state = self._reset_at(key, np.float32(qpos), np.float32(qvel))
+        return self._own(np.asarray(self.state.obs[0])), {}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return self._own(obs), reward, terminated, truncated, info
+
+
 
 class RaceVectorEnv(gymnasium.vector.VectorEnv):
     """W worlds of one racer as a Gymnasium `VectorEnv`, stepped by one vmapped, jitted program.
@@ -208,8 +289,6 @@ class RaceVectorEnv(gymnasium.vector.VectorEnv):
 
 def register_envs() -> list[str]:
     """Registers `mjx_race/<task>-v0` (a `RaceGymEnv`) with Gymnasium for every task; the ids."""
-    from mjx_race.tasks import TASKS
-
     ids = []
     for task in TASKS:
         env_id = f"{GYM_NAMESPACE}/{task}-v0"
@@ -219,4 +298,18 @@ def register_envs() -> list[str]:
     return ids
 
 
+def register_robot_envs() -> list[str]:
+    """Registers `mjx_race/<robot>-v0` (a `SingleRobotEnv`: `mjx_race/Hopper-v0`, ...) for every
+    robot; the ids. No `max_episode_steps`: the env truncates at its own `episode_length` (1000, as
+    Gymnasium's TimeLimit), which an override may change."""
+    ids = []
+    for robot in ROBOTS:
+        env_id = f"{GYM_NAMESPACE}/{robot}-v0"
+        if env_id not in gymnasium.registry:
+            gymnasium.register(env_id, entry_point=SingleRobotEnv, kwargs={"robot": robot})
+        ids.append(env_id)
+    return ids
+
+
 GYM_IDS = register_envs()
+ROBOT_IDS = register_robot_envs()

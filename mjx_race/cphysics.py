@@ -101,9 +101,14 @@ def state_offsets(model: mujoco.MjModel) -> dict:
                       mujoco.mjtState.mjSTATE_WARMSTART)}
 
 
+CPUS_ENV = "MJX_RACE_CPUS"  # a cap on cpu_count: a scheduler's share of a node (a Ray task's CPUs)
+
+
 def cpu_count() -> int:
-    """CPUs this process may run on."""
-    return len(os.sched_getaffinity(0))
+    """CPUs this process may run on: its CPU affinity, capped at $MJX_RACE_CPUS where that is set
+    (a scheduler such as Ray leaves the affinity at every CPU of the node)."""
+    cap = os.environ.get(CPUS_ENV)
+    return min(len(os.sched_getaffinity(0)), int(cap)) if cap else len(os.sched_getaffinity(0))
 
 
 _OVERRIDES: list[list[int]] = []  # the thread counts of the open `threads` blocks, newest last
@@ -117,7 +122,7 @@ def threads(n: int):
     per CPU). For K programs stepping physics side by side (`ppo.DeviceGroups`), n = CPUs / K:
     a batch's threads spin for about a millisecond after each call, so K batches of one thread
     per CPU spent the CPUs on spinning that the other programs' physics needed (2 programs on 2
-    CPUs, one thread each, trained 1.06x faster than two each: README, "MuJoCo's threads per
+    CPUs, one thread each, trained 1.06x faster than two each: docs/physics.md, "MuJoCo's threads per
     device"). Blocks may overlap; the newest open one counts."""
     if n < 1:
         raise ValueError(f"threads({n}): a physics call needs at least 1 thread")

@@ -333,7 +333,7 @@ def reward_terms(
 
 def default_physics(task: TaskConfig, backend: str) -> PhysicsProfile:
     """The task's physics profile on `backend`: on MJX our fast stable one; in C, where a converged
-    solver costs nearly nothing, Gymnasium's solver options (`TaskConfig.c_physics`; README: the
+    solver costs nearly nothing, Gymnasium's solver options (`TaskConfig.c_physics`; docs/physics.md: the
     backends' profiles)."""
     return task.c_physics if backend == "c" else task.physics
 

@@ -1,6 +1,6 @@
 """The `c` backend's physics calls as XLA FFI handlers (`ffi_step.cc`) straight into MuJoCo's C
 batch API, which the mujoco wheel ships (`mujoco/include/mujoco/mjbatch.h`): no Python runs per
-step, where `jax.pure_callback` costs ~0.9 ms a call (README, "C backend").
+step, where `jax.pure_callback` costs ~0.9 ms a call (docs/physics.md).
 
 The handlers are built once per machine, at first use, with the C++ compiler ($CXX, else g++,
 c++ or clang++; ~10 s) against jaxlib's FFI headers and the wheel's libmujoco, into the cache

@@ -95,12 +95,12 @@ class TaskConfig:
     forward_measure: ForwardMeasure = "root_x"
     """What the forward position x is: qpos[0], the main body's x, or the mass centre's x."""
     physics: PhysicsProfile = PhysicsProfile("euler", "newton", 1, 4)
-    """Our physics settings (chosen for speed, see the README's profile table)."""
+    """Our physics settings (chosen for speed, see docs/physics.md's profile table)."""
     gymnasium_physics: PhysicsProfile = PhysicsProfile("rk4", "newton", 100, 50)
     """Gymnasium's settings for the same model: parity tests, the `sa` grid, reference."""
     c_physics: PhysicsProfile = PhysicsProfile("rk4", "newton", 100, 50)
     """The `c` backend's default: Gymnasium's solver options, with Euler where measured to keep
-    the return in Gymnasium and to learn as well (README: a cheaper c profile); Gymnasium's own
+    the return in Gymnasium and to learn as well (docs/physics.md: a cheaper c profile); Gymnasium's own
     options elsewhere."""
     episode_length: int = 1000
     """Steps before a world is truncated."""
@@ -129,11 +129,11 @@ class TaskConfig:
                              f"is in the observation already")
 
 
-# Physics profiles. Euler is about 3.5x cheaper than RK4 in MJX (README: Physics); solver iterations are
+# Physics profiles. Euler is about 3.5x cheaper than RK4 in MJX (docs/physics.md); solver iterations are
 # the biggest lever on speed, so each task takes the fewest at which one MJX step in contact
 # still matches C MuJoCo's step with the same options (tests/test_env_tasks.py) AND the robot
 # stays finite under bang-bang and uniform controls, 256 worlds x 1000 steps, in MJX and in C
-# (mjx_race.stability, tests/test_stability.py, README's stability table).
+# (mjx_race.stability, tests/test_stability.py, docs/stability.md).
 _FAST = PhysicsProfile("euler", "newton", 1, 4)
 # At 1 / 4 HalfCheetah (MJX: 11 of 64 worlds non-finite under bang-bang, |qvel| 2e20), Walker2d
 # and Humanoid (C: |qvel| 1e10 and 5e11) diverge under bang-bang controls; at 4 / 8 they stay
@@ -143,7 +143,7 @@ _STABLE = PhysicsProfile("euler", "newton", 4, 8)
 _RK4_GYM = PhysicsProfile("rk4", "newton", 100, 50)
 # In C, RK4 costs about 4x Euler and a converged Newton solver almost nothing. Trained under Euler
 # with Gymnasium's solver options, SA policies kept 0.99 (Hopper) and 0.96 (Walker2d) of their
-# return in Gymnasium's own RK4 env, and no world diverged under bang-bang controls (README: a
+# return in Gymnasium's own RK4 env, and no world diverged under bang-bang controls (docs/physics.md: a
 # cheaper c profile). Ant keeps Gymnasium's RK4: at its 5x longer timestep, 10 Euler-trained SA
 # seeds walked 21 m where RK4-trained ones walked 70 m (Gymnasium return 1381 against 2019).
 # Swimmer and Humanoid, not measured, keep Gymnasium's options.

@@ -1,4 +1,4 @@
-"""PPO hyperparameters, with the paper's values as defaults, and the named presets (README: The cpu preset)."""
+"""PPO hyperparameters, with the paper's values as defaults, and the named presets (docs/cpu_preset.md)."""
 
 from __future__ import annotations
 
@@ -173,7 +173,7 @@ CPU_1M = PAPER.replace(
 """The `cpu` budget's preset: PPO that learns within 1M env steps (the published 1M-step PPO
 settings' batch, minibatches, epochs, step size and no entropy bonus; the paper's discount, GAE
 lambda, clip, network and normalisation): 320 gradient steps per 2048 env steps, where the paper's
-full-batch epochs make 15 per update and, cut to 1M steps, end far below published PPO (README:
+full-batch epochs make 15 per update and, cut to 1M steps, end far below published PPO (docs/cpu_preset.md:
 "The cpu preset" has the tuning)."""
 
 CPU_1M_TASK_FIELDS = {"MultiAnt": {"init_log_std": -0.5}}
@@ -181,7 +181,7 @@ CPU_1M_TASK_FIELDS = {"MultiAnt": {"init_log_std": -0.5}}
 of squared action, over 8 actuators; Hopper's is 0.001) makes the exploration noise of a std-1
 policy cost more per step than the healthy reward of 1: CPU_1M's Ant seeds stayed near 100 for
 400k steps. From Tianshou's initial log std of -0.5 (std 0.61) they learned from the start and
-return 1289 and 1956 in Gymnasium against CPU_1M's 787 and 878 (README: The cpu preset). The
+return 1289 and 1956 in Gymnasium against CPU_1M's 787 and 878 (docs/cpu_preset.md). The
 `paper` budget has no per-task fields."""
 
 PRESETS = {"paper": PAPER, "cpu": CPU_1M}

@@ -174,7 +174,7 @@ def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None
     seeds per device (2 host devices on 2 cores), both devices' first callbacks hung while reading
     their operands. DeviceGroups on 2 host devices, one MuJoCo thread each, trained the cpu
     preset 1.49x (Hopper) and 1.16x (Ant) faster than one device (benchmarks/c_backend.py train
-    --devices 1 2; README).
+    --devices 1 2; docs/benchmarks.md).
     """
     devices = program_devices(trainer, devices, num_seeds)
     if _host_physics(trainer) and len(devices) > 1:

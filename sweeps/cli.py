@@ -26,7 +26,7 @@ import ppo
 
 from ppo import checkpoint
 from ppo.compile_cache import use_compile_cache
-from sweeps import claim, gym_eval, plan, race_eval, racer_eval, report
+from sweeps import claim, gap, gym_eval, plan, race_eval, racer_eval, report
 from sweeps.grids import FINDINGS_GRIDS, GRIDS
 from sweeps.runner import SettingsDiffer, finished_final, make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
@@ -154,7 +154,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="shard over the first K devices (default: all of them)")
     parser.add_argument("--distributed", action="store_true",
                         help="multi-host: jax.distributed.initialize() first (auto-detected on Slurm, "
-                             "Open MPI and TPU pods; else give the three options below; see README)")
+                             "Open MPI and TPU pods; else give the three options below; see docs/multi_host.md)")
     parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
     parser.add_argument("--num-processes", type=int, default=None, help="with --distributed")
     parser.add_argument("--process-id", type=int, default=None, help="with --distributed")
@@ -342,6 +342,9 @@ def _report(args, out: str, finals: list[dict]) -> dict:
     print(f"\nreport: {paths['report']}\nplots: {', '.join(paths['plots'])}")
     if args.grid in FINDINGS_GRIDS:
         print(f"claims: {_findings(args)}")
+    if any(parse(f["variant"]).mechanism for f in finals):  # against the plain cells of `table`
+        paths["gap"] = gap.write_gap(out, os.path.join(args.out, "table"), finals)
+        print(f"gap closed: {paths['gap']}")
     if paths["videos"]:
         print(f"races: {', '.join(paths['videos'])}")
     return paths

@@ -49,11 +49,12 @@ from ppo.config import CPU_1M, PAPER
 from sweeps import across, reproduce, sensitivity, stats
 from sweeps.claims import (ALPHA, CLAIMS, IMPROVED_TASKS, TABLE_TASKS, Cells, Claim, Test, claimed_effect,
                            paper_effect, table_effect, task_key, tests)
-
-FINDINGS_FILE = "README.md"
 from sweeps.records import evaluations, short_version
 from sweeps.report import PAPER_MAX_RACERS, RACERS_FILE, X_AXES, curve_path, plot_racers, table_markdown
 from sweeps.variants import parse
+
+FINDINGS_FILE = "README.md"
+
 
 def _pct(x: float) -> str:
     return f"{100 * x:+.1f} %"
@@ -115,7 +116,8 @@ POWER_NOTE = (
     f"approximate: it takes the cells' sample stds for the true ones (at each seed count, the "
     f"degrees of freedom those stds give), which overstates it below about {FEW_SEEDS} seeds per cell: "
     f"a count of seeds needed below that is marked as a floor. An "
-    f"inconclusive verdict whose paper's effect is far below what the seeds can detect says only that: more seeds, not more evidence against "
+    f"inconclusive verdict whose paper's effect is far below what the seeds can detect says only that: "
+    f"more seeds, not more evidence against "
     f"the claim, would settle it. Stds here are over seeds with ddof 1, as the tests use.")
 
 
@@ -286,7 +288,7 @@ def _paper_departures(finals: list[dict]) -> str:
         return "Every field the cells share is the paper's PPO (`ppo.config.PAPER`)."
     return (f"This PPO departs from the paper's (`ppo.config.PAPER`, with its authors' earlier code where the "
             f"paper is silent) in {', '.join(differ)}: the verdicts are on this learner at this budget, not on "
-            "a shorter run of the paper's (the top README, \"The cpu preset\", has why).")
+            "a shorter run of the paper's (docs/cpu_preset.md has why).")
 
 
 def _started_by(folder: str) -> str | None:
@@ -325,7 +327,7 @@ ROUNDING_NOTE = (
     "thresholds and cancellations (clip fraction, KL, policy loss), come from a learner program "
     "that rounds otherwise, not from another computation: the settings are the same "
     "(`check_settings`), and from there the runs part, as two runs a rounding apart do. On "
-    "HalfCheetah SA this was bisected to `ppo.DeviceGroups` (the top README, \"Does the code here "
+    "HalfCheetah SA this was bisected to `ppo.DeviceGroups` (docs/reproducibility.md, \"Does the code here "
     "still compute what trained a cell?\").")
 
 
@@ -374,7 +376,8 @@ def _reproduced(cells: Cells) -> str:
     differ = [_difference(name, r) for name, r in differing.items()]
     return (f"Retrained by code version {', '.join(versions)} for their first {'/'.join(map(str, updates))} updates "
             f"(`python -m sweeps.reproduce`; it retrains from update 0, so it checks the code that started each "
-            f"cell, and a resumed cell's later updates are checked by its settings only), {len(same)} of {len(found)} cells matched their "
+            f"cell, and a resumed cell's later updates are checked by its settings only), "
+            f"{len(same)} of {len(found)} cells matched their "
             f"records bit for bit"
             + (f"; differ: {'; '.join(differ)}" if differ else "")
             + (f"; not retrained: {', '.join(missing)}" if missing else "") + "."
@@ -486,7 +489,8 @@ def _kept(cells: Cells, variant: str, scores: np.ndarray) -> str:
     whose columns are its tasks with SA in `cells`' order (`stats.normalised_scores`)."""
     tasks = [t for t, v in cells if v == variant and (t, "SA") in cells]
     kept = dict(zip(tasks, stats.iqm_kept(scores)))
-    return ", ".join(f"{t.removeprefix('Multi')} {kept[t]} of {len(scores)}" for t in sorted(kept, key=lambda t: task_key((t, ""))))
+    ordered = sorted(kept, key=lambda t: task_key((t, "")))
+    return ", ".join(f"{t.removeprefix('Multi')} {kept[t]} of {len(scores)}" for t in ordered)
 
 
 ACROSS_NOTE = (
@@ -596,7 +600,8 @@ def _counts(per_task: dict) -> str:
 def _rising_line(rows: list) -> str:
     """"In short"'s line on the cells still rising at the end (`_trend_rows`' rows)."""
     rising, per_task = _rising_per_task(rows)
-    head = f"- {sum(rising.values())} of {len(rows)} finished cells were still rising when they ended (by task: {_counts(per_task)})"
+    head = (f"- {sum(rising.values())} of {len(rows)} finished cells were still rising when they ended "
+            f"(by task: {_counts(per_task)})")
     if not any(rising.values()):
         return head + " (below, \"What the paper's budget would add\")."
     return (head + ": the verdicts on them are about early learning, where the paper compares after convergence "

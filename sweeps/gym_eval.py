@@ -9,8 +9,8 @@ every cell it reports, and its table shows the ratio: how much of its return a p
 the physics and the code are Gymnasium's, not ours.
 
 The policy sees Gymnasium's observation (with its x first for an `own-x` cell: `gym_env`) followed
-by zeros for the competitive part, as our solo evaluation shows it (`RaceEnv.eval_env`), and acts with its deterministic action clipped to the
-action box, as our env clips it.
+by zeros for the competitive part, as our solo evaluation shows it (`RaceEnv.eval_env`), and acts
+with its deterministic action clipped to the action box, as our env clips it.
 """
 
 from __future__ import annotations

@@ -296,7 +296,7 @@ def platform_record(devices: tuple, backend: str, call: str | None = None) -> di
     called MuJoCo: `ffi` or `callback`, the same numbers at different speeds), devices, CPU.
 
     Runs are bitwise reproducible on one CPU model and ISA (`sweeps.machine`) with one device
-    count; across those they agree in distribution over seeds, not in every digit (README).
+    count; across those they agree in distribution over seeds, not in every digit (docs/reproducibility.md).
     """
     import mujoco
 

@@ -308,7 +308,8 @@ def pairing_sentence(found: list[Pairing]) -> str:
     low = sum(p.p_value < stats.ALPHA for p in found)
     return (f"Seeds share keys across cells: seed s of every cell trains from the same key "
             f"(`sweeps.runner.SEED_ROOT`), so cells whose networks have the same shapes (the Comp, Decent and "
-            f"Noi cells of a task and N) start seed s from the same initial parameters and resets. The page's tests treat two cells' seeds as independent "
+            f"Noi cells of a task and N) start seed s from the same initial parameters and resets. "
+            f"The page's tests treat two cells' seeds as independent "
             f"samples. How alike they are: Pearson's r over seeds of Comp's last evaluations against Decent's, "
             f"per task and N, runs from {r.min():+.2f} to {r.max():+.2f} (median {np.median(r):+.2f}) over "
             f"{len(found)} pairs, {low} of them with p < {stats.ALPHA} (scipy's, unadjusted). A positive r would "

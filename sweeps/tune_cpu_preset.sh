@@ -2,7 +2,7 @@
 # The tuning behind the `cpu` preset (ppo.config.CPU_1M): 2 seeds, 1M env steps each, the preset
 # against the candidates below (`--set` overrides of it), each in its own folder under
 # results/tuning/. Resumable: rerun it and finished cells are read back.
-# `python -m sweeps.tuning` tabulates what it wrote (results/tuning/tuning.md; README: The cpu preset).
+# `python -m sweeps.tuning` tabulates what it wrote (results/tuning/tuning.md; docs/cpu_preset.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run() {  # run CANDIDATE GLOB [--set F=V ...]

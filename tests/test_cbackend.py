@@ -48,7 +48,7 @@ EXACT = dict(exact_contact_forces=True)
 
 
 def test_the_c_default_is_gymnasiums_solver_with_euler_where_measured():
-    swapped = {"MultiHopper", "MultiWalker2d"}  # README: a cheaper c profile, measured
+    swapped = {"MultiHopper", "MultiWalker2d"}  # docs/physics.md: a cheaper c profile, measured
     for name, task in mjx_race.tasks.TASKS.items():
         assert task.c_physics == dataclasses.replace(task.gymnasium_physics, integrator=task.c_physics.integrator)
         assert task.c_physics.integrator == ("euler" if name in swapped else task.gymnasium_physics.integrator)
@@ -333,7 +333,7 @@ def test_c_backend_learner_is_deterministic_and_seed_and_chunk_independent(c_run
     by_one, _ = fit(ppo.seed_keys(0, 2), devices[:1], chunk=1)  # chunks of 1
     single, _ = fit(ppo.seed_keys(0, 1), devices)
     # Bitwise for the same program; other programs (device count, chunk, seed count) round
-    # differently, which 4 updates of a real robot amplify to ~3e-6 (README: reproducibility).
+    # differently, which 4 updates of a real robot amplify to ~3e-6 (docs/reproducibility.md).
     for a, b in zip(_leaves(two), _leaves(again)):
         np.testing.assert_array_equal(a, b)
     # host physics runs one program per device over its share of the seeds (ppo.seed_programs

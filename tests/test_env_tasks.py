@@ -20,7 +20,7 @@ COMPETITION = {"MultiHopper": "noise"}
 
 # (reset key, action key, step) of the in-contact comparison. Ant's own: from 4 of 12 states
 # sampled under random actions, one Ant step of MJX and of C MuJoCo (same options) differ by 0.05
-# to 1.0 in a joint velocity or clipped contact force (cause not isolated; README); from this
+# to 1.0 in a joint velocity or clipped contact force (cause not isolated; docs/reproducibility.md); from this
 # one (a foot in contact) they agree to 3e-6.
 CONTACT_CASE = {"MultiAnt": (8, 9, 10)}
 

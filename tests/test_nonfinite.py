@@ -135,7 +135,8 @@ def test_faults_in_a_training_run_never_reach_the_learner():
     assert {(int(w), int(r)) for _, _, w, r in hits} == {(NAN_WORLD, NAN_RACER), (QVEL_WORLD, QVEL_RACER)}
     _, _, clean = jax.jit(jax.vmap(clean_t._rollout))(start)
     for name in ("terminated", "raced"):
-        np.testing.assert_array_equal(np.asarray(getattr(out, name))[:, :, [0, 3]], np.asarray(getattr(clean, name))[:, :, [0, 3]])
+        np.testing.assert_array_equal(np.asarray(getattr(out, name))[:, :, [0, 3]],
+                                      np.asarray(getattr(clean, name))[:, :, [0, 3]])
     for name in ("raw_obs", "action", "reward"):  # the faulty and clean trainers: two programs
         np.testing.assert_allclose(np.asarray(getattr(out, name))[:, :, [0, 3]],
                                    np.asarray(getattr(clean, name))[:, :, [0, 3]], rtol=F32_RTOL, atol=F32_ATOL)

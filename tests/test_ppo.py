@@ -93,11 +93,11 @@ def test_reward_scaling_matches_a_python_loop():
     reward = rng.normal(1.0, 2.0, (t, w, n))
     end, active = rng.random((t, w, n)) < 0.1, rng.random((t, w, n)) < 0.8
     scaler = reward_scale.RewardScaler.create(w, n)
-    seen = []
+    seen, ret = [], np.zeros((w, n))
     for half in (slice(0, 12), slice(12, t)):  # two rollouts: the returns carry across
         scaler, scaled = reward_scale.scale_rewards(
             scaler, jnp.asarray(reward[half]), jnp.asarray(end[half]), jnp.asarray(active[half]), gamma)
-        g = np.zeros((w, n)) if not seen else ret
+        g = ret
         ret_rows = []
         for r, e, a in zip(reward[half], end[half], active[half]):
             g = gamma * g + np.where(a, r, 0.0)

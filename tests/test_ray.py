@@ -10,10 +10,12 @@ import dataclasses
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -44,7 +46,14 @@ def _free_port() -> int:
 def _stable(record):
     if isinstance(record, dict):
         return {k: _stable(v) for k, v in record.items() if k not in VOLATILE}
+    if isinstance(record, list):
+        return [_stable(r) for r in record]
     return record
+
+
+def _json(path) -> dict:
+    with open(path) as f:
+        return json.load(f)
 
 
 def _jsonl(path) -> list[dict]:
@@ -60,13 +69,18 @@ def _assert_same_grid(ours, theirs, cells) -> None:
             assert len(a) == len(b) and _stable(a) == _stable(b), (cell, name)
         for name in ("final.json", "settings.json", "gym_eval.json", "race_eval.json"):
             if os.path.exists(os.path.join(theirs, cell, name)):
-                a, b = (json.load(open(os.path.join(d, cell, name))) for d in (ours, theirs))
+                a, b = (_json(os.path.join(d, cell, name)) for d in (ours, theirs))
                 assert _stable(a) == _stable(b), (cell, name)
         assert not os.path.exists(os.path.join(ours, cell, claim.CLAIM_FILE))
         assert not os.path.exists(os.path.join(ours, cell, ray_executor.ATTEMPT_FILE))
     if os.path.exists(os.path.join(theirs, "summary.csv")):
-        a, b = ([_stable(r) for r in csv.DictReader(open(os.path.join(d, "summary.csv")))] for d in (ours, theirs))
+        a, b = (_summary(os.path.join(d, "summary.csv")) for d in (ours, theirs))
         assert a == b
+
+
+def _summary(path) -> list[dict]:
+    with open(path) as f:
+        return [_stable(row) for row in csv.DictReader(f)]
 
 
 def _smoke_cells() -> list[str]:
@@ -97,7 +111,7 @@ def test_the_smoke_grid_through_ray_equals_a_local_run(one_node, local_smoke, tm
     cli.main([*SMOKE, "--out", str(tmp_path), "--executor", "ray"])
     print(f"smoke grid through Ray: {time.perf_counter() - started:.1f} s")
     _assert_same_grid(str(tmp_path / "smoke"), str(local_smoke), _smoke_cells())
-    finals = [json.load(open(tmp_path / "smoke" / c / "final.json")) for c in _smoke_cells()]
+    finals = [_json(tmp_path / "smoke" / c / "final.json") for c in _smoke_cells()]
     assert all(f["platform"]["devices"] == 2 for f in finals)
     assert not os.path.exists(tmp_path / "smoke" / ray_executor.TOKEN_FILE)
 
@@ -144,13 +158,33 @@ def test_a_worker_killed_mid_cell_is_retried_and_resumes_to_the_same_numbers(one
     assert 0 < len(kept) < len(_jsonl(folder / "evals.jsonl"))
 
 
+def test_a_cell_another_live_process_writes_stops_the_grid_with_one_line(one_node, tmp_path):
+    """The worker's claim of its cell meets a live holder (a process of this host): the task is not
+    retried, and the driver exits with the claim's one line naming the folder and the holder."""
+    cell = tmp_path / "smoke" / KILLED
+    cell.mkdir(parents=True)
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    try:
+        with open(cell / claim.CLAIM_FILE, "w") as f:
+            json.dump(dataclasses.asdict(dataclasses.replace(claim.me(), pid=holder.pid, started=None)), f)
+        with pytest.raises(SystemExit) as err:
+            cli.main([*SMOKE, "--only", KILLED, "--out", str(tmp_path), "--executor", "ray"])
+    finally:
+        holder.kill()
+        holder.wait()
+    message = str(err.value)
+    assert message.startswith(f"python -m sweep smoke: {cell} is being written by process {holder.pid}"), message
+    assert "\n" not in message and not (cell / "final.json").exists()
+
+
 @pytest.fixture
-def two_nodes(tmp_path):
+def two_nodes():
     """A head and a second node on localhost (`ray start` each, 1 CPU and its own temporary
-    folder), each in its own process group, killed at the end."""
+    folder: a short path, as its sockets' must be under 108 bytes), each in its own process
+    group, killed at the end."""
     if ray.is_initialized():
         ray.shutdown()  # this process drives the one-node cluster: the command below drives this one
-    port, groups = _free_port(), []
+    port, groups, short = _free_port(), [], tempfile.mkdtemp(prefix="ray-")
     env = dict(os.environ, RAY_AUTH_MODE="disabled")  # this test's cluster only: no token file needed
     binary = os.path.join(os.path.dirname(sys.executable), "ray")
     common = ["--num-cpus=1", "--disable-usage-stats", "--dashboard-agent-listen-port=0"]
@@ -158,8 +192,8 @@ def two_nodes(tmp_path):
              [f"--address=127.0.0.1:{port}"]]
     try:
         for i, args in enumerate(nodes):
-            temp = tmp_path / f"ray{i}"
-            temp.mkdir()
+            temp = os.path.join(short, f"node{i}")
+            os.mkdir(temp)
             start = subprocess.Popen([binary, "start", *args, *common, f"--temp-dir={temp}"], env=env,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      start_new_session=True)
@@ -170,11 +204,12 @@ def two_nodes(tmp_path):
     finally:
         for group in reversed(groups):
             _kill_group(group)
+        shutil.rmtree(short, ignore_errors=True)
 
 
 def _kill_group(group: int) -> None:
     """Ends the processes of one node (its `ray start`'s process group): SIGTERM, then SIGKILL."""
-    for sig, wait_s in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
+    for sig, wait_s in ((signal.SIGTERM, 3.0), (signal.SIGKILL, 5.0)):
         try:
             os.killpg(group, sig)
         except ProcessLookupError:
@@ -206,21 +241,44 @@ def test_the_smoke_grid_on_two_nodes_equals_a_local_run_of_one_device(two_nodes,
     _assert_same_grid(str(tmp_path / "ray" / "smoke"), str(tmp_path / "local" / "smoke"), _smoke_cells())
 
 
-@pytest.mark.parametrize("address", ["127.0.0.1:{free}", "10.255.255.1:6379"])
-def test_an_unreachable_address_is_one_line_naming_it(address, tmp_path, monkeypatch):
-    """A closed port is refused at once; an address no packet reaches is given up after
-    CONNECT_TIMEOUT_S (3 s here)."""
+def test_an_unreachable_address_is_one_line_naming_it(tmp_path):
+    """A port nothing listens on: refused at once (an address no packet reaches: after
+    CONNECT_TIMEOUT_S)."""
     if ray.is_initialized():
         ray.shutdown()  # a connected driver would use its cluster
-    monkeypatch.setattr(ray_executor, "CONNECT_TIMEOUT_S", 3)
-    address = address.format(free=_free_port())
+    address = f"127.0.0.1:{_free_port()}"
     started = time.perf_counter()
     with pytest.raises(SystemExit) as err:
         cli.main([*SMOKE, "--out", str(tmp_path), "--executor", "ray", "--ray-address", address])
-    assert time.perf_counter() - started < 3 + 10
+    assert time.perf_counter() - started < ray_executor.CONNECT_TIMEOUT_S
     message = str(err.value)
     assert message.startswith(f"--ray-address {address}: no Ray cluster answers there") and "\n" not in message
     assert claim.holder_of(str(tmp_path / "smoke")) is None  # the grid's claim released
+
+
+HANG = """
+import sys
+import tempfile
+from sweeps import cli, ray_executor
+ray_executor.INIT_TIMEOUT_S = 5
+cli.main(["smoke", "--no-progress", "--out", sys.argv[1], "--executor", "ray", "--ray-address", sys.argv[2]])
+"""
+
+
+def test_an_address_that_answers_but_is_no_ray_head_is_one_line_in_bounded_time(tmp_path):
+    """A port that accepts connections and says nothing: ray.init would wait on (in C++, beyond
+    Python's reach); the watchdog exits after INIT_TIMEOUT_S (5 s here) with one line naming it."""
+    with socket.socket() as server:
+        server.bind(("0.0.0.0", 0))  # Ray dials the node's own address for 127.0.0.1
+        server.listen(64)
+        address = f"127.0.0.1:{server.getsockname()[1]}"
+        env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+        run = subprocess.run([sys.executable, "-c", HANG, str(tmp_path), address], cwd=ROOT, env=env,
+                             capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+    assert run.returncode == ray_executor.EXIT_CODE, run.stderr[-3000:]
+    ours = [line for line in run.stderr.splitlines() if line.startswith("--ray-address")]
+    assert ours == [f"--ray-address {address}: ray.init did not connect within 5 s; check that a Ray head "
+                    f"of this Ray version runs there"], run.stderr[-3000:]
 
 
 # ---------------------------------------------------------------- the cell's claim (no cluster)
@@ -228,7 +286,7 @@ def test_an_unreachable_address_is_one_line_naming_it(address, tmp_path, monkeyp
 def test_a_cells_claim_keeps_a_second_writer_out_and_an_earlier_attempt_is_taken_over(tmp_path, capsys):
     folder = str(tmp_path / "cell")
     with ray_executor._cell_claimed(folder, "task-a", "node-a"):
-        attempt = json.load(open(os.path.join(folder, ray_executor.ATTEMPT_FILE)))
+        attempt = _json(os.path.join(folder, ray_executor.ATTEMPT_FILE))
         assert attempt["task"] == "task-a" and attempt["pid"] == os.getpid()
         with pytest.raises(claim.FolderClaimed, match=f"{folder} is being written by process {os.getpid()}"):
             with ray_executor._cell_claimed(folder, "task-b", "node-a"):

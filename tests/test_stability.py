@@ -4,7 +4,7 @@ C MuJoCo: 256 worlds x 1000 steps per task and control law, no resets, for the d
 each backend (MJX's, whose parity tests tie MJX to C with the same options; and the `c` backend's,
 Gymnasium's solver options with Euler where measured) and for Gymnasium's exact options. MJX:
 the same check at full size is `benchmarks/stability.py` (minutes per task on 2 cores; its table
-is in the README); here every task's compiled race world runs 1000 bang-bang steps with its falls
+is in docs/stability.md); here every task's compiled race world runs 1000 bang-bang steps with its falls
 and resets.
 """
 

@@ -9,7 +9,6 @@ import sys
 
 import pytest
 
-import mjx_race
 from mjx_race import _startup
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -578,7 +578,8 @@ def test_plan_fits_each_tasks_cost_as_a_fixed_part_and_one_per_racer(tmp_path):
     steps = 10 * CPU_1M.total_env_steps
     assert done == 2 and eta["MultiAnt__SA"] == "0.00 h"
     assert eta["MultiAnt__5A-Sh-Decent"] == f"{steps * (2e-4 + 5 * 3e-4) / 3600:.2f} h"
-    left = sum(steps * (2e-4 + c.variant.num_racers * 3e-4) for c in cells if c.name not in ("MultiAnt__SA", "MultiAnt__3A-Sh-Decent"))
+    done = ("MultiAnt__SA", "MultiAnt__3A-Sh-Decent")
+    left = sum(steps * (2e-4 + c.variant.num_racers * 3e-4) for c in cells if c.name not in done)
     assert hours == pytest.approx(left / 3600)
 
 
@@ -616,7 +617,8 @@ def test_each_cells_policies_are_evaluated_right_after_it_trains(tmp_path, monke
     """While its checkpoint is surely there: a later session's fresh machine has none to read."""
     log = []
     monkeypatch.setattr(cli, "run_cell", lambda cell, folder, *a: log.append(("train", cell.name)) or {})
-    monkeypatch.setattr(cli, "with_policy_evals", lambda final, folder: log.append(("evaluate", os.path.basename(folder))) or final)
+    monkeypatch.setattr(cli, "with_policy_evals",
+                        lambda final, folder: log.append(("evaluate", os.path.basename(folder))) or final)
     monkeypatch.setattr(cli, "_report", lambda args, out, finals: {"finals": finals})
     cli.main(["smoke", "--out", str(tmp_path), "--no-progress"])
     names = [c.name for c in cli.cells_of("smoke", "cpu", None, None)]
