@@ -287,28 +287,27 @@ class RaceVectorEnv(gymnasium.vector.VectorEnv):
         return obs[:, 0], reward[:, 0], terminated[:, 0], truncated[:, 0], infos
 
 
-def register_envs() -> list[str]:
-    """Registers `mjx_race/<task>-v0` (a `RaceGymEnv`) with Gymnasium for every task; the ids."""
+def _register(names, entry_point, argument: str) -> list[str]:
+    """Registers `mjx_race/<name>-v0` with Gymnasium for every name (entry_point(argument=name)); the ids."""
     ids = []
-    for task in TASKS:
-        env_id = f"{GYM_NAMESPACE}/{task}-v0"
+    for name in names:
+        env_id = f"{GYM_NAMESPACE}/{name}-v0"
         if env_id not in gymnasium.registry:
-            gymnasium.register(env_id, entry_point=RaceGymEnv, kwargs={"task": task})
+            gymnasium.register(env_id, entry_point=entry_point, kwargs={argument: name})
         ids.append(env_id)
     return ids
+
+
+def register_envs() -> list[str]:
+    """Registers `mjx_race/<task>-v0` (a `RaceGymEnv`) with Gymnasium for every task; the ids."""
+    return _register(TASKS, RaceGymEnv, "task")
 
 
 def register_robot_envs() -> list[str]:
     """Registers `mjx_race/<robot>-v0` (a `SingleRobotEnv`: `mjx_race/Hopper-v0`, ...) for every
     robot; the ids. No `max_episode_steps`: the env truncates at its own `episode_length` (1000, as
     Gymnasium's TimeLimit), which an override may change."""
-    ids = []
-    for robot in ROBOTS:
-        env_id = f"{GYM_NAMESPACE}/{robot}-v0"
-        if env_id not in gymnasium.registry:
-            gymnasium.register(env_id, entry_point=SingleRobotEnv, kwargs={"robot": robot})
-        ids.append(env_id)
-    return ids
+    return _register(ROBOTS, SingleRobotEnv, "robot")
 
 
 GYM_IDS = register_envs()

@@ -16,7 +16,6 @@ import dataclasses
 import fnmatch
 import os
 import sys
-import threading
 
 import jax
 from tqdm.auto import tqdm
@@ -26,7 +25,7 @@ import ppo
 
 from ppo import checkpoint
 from ppo.compile_cache import use_compile_cache
-from sweeps import claim, gap, gym_eval, plan, race_eval, racer_eval, report
+from sweeps import claim, gap, gym_eval, plan, race_eval, racer_eval, report, watchdog
 from sweeps.grids import FINDINGS_GRIDS, GRIDS
 from sweeps.runner import SettingsDiffer, finished_final, make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
@@ -132,6 +131,26 @@ def _evaluation(module, folder: str) -> dict | None:
         return None
 
 
+def _add_cluster_options(parser: argparse.ArgumentParser) -> None:
+    """More than one machine: --distributed (one MJX program over hosts) or --executor ray."""
+    parser.add_argument("--distributed", action="store_true",
+                        help="multi-host: jax.distributed.initialize() first (auto-detected on Slurm, "
+                             "Open MPI and TPU pods; else give the three options below; see docs/multi_host.md)")
+    parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
+    parser.add_argument("--num-processes", type=int, default=None, help="with --distributed")
+    parser.add_argument("--process-id", type=int, default=None, help="with --distributed")
+    # --executor ray: the cells as Ray tasks on a cluster (sweeps/ray_executor.py, docs/multi_host.md)
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="local: the cells one after another in this process; ray: each cell a Ray task "
+                             "on a cluster (pip install -e '.[ray]'; --out on a filesystem every node sees)")
+    parser.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+                        help="with --executor ray: the Ray head to connect to, or auto (default: a cluster "
+                             "started on this node, else a local one of this machine's CPUs)")
+    parser.add_argument("--ray-cpus-per-cell", type=int, default=None, metavar="K",
+                        help="with --executor ray: CPUs (= host devices) of each cell's task (default: the "
+                             "largest divisor of the seeds that the largest node has)")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sweep", description=__doc__)
     parser.add_argument("grid", nargs="?", default="quick", help=f"one of {sorted(GRIDS)}")
@@ -152,22 +171,7 @@ def _parser() -> argparse.ArgumentParser:
                              "not the backend's cheaper default; --physics applies on top")
     parser.add_argument("--devices", type=int, default=None,
                         help="shard over the first K devices (default: all of them)")
-    parser.add_argument("--distributed", action="store_true",
-                        help="multi-host: jax.distributed.initialize() first (auto-detected on Slurm, "
-                             "Open MPI and TPU pods; else give the three options below; see docs/multi_host.md)")
-    parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
-    parser.add_argument("--num-processes", type=int, default=None, help="with --distributed")
-    parser.add_argument("--process-id", type=int, default=None, help="with --distributed")
-    # --executor ray: the cells as Ray tasks on a cluster (sweeps/ray_executor.py, docs/multi_host.md)
-    parser.add_argument("--executor", choices=("local", "ray"), default="local",
-                        help="local: the cells one after another in this process; ray: each cell a Ray task "
-                             "on a cluster (pip install -e '.[ray]'; --out on a filesystem every node sees)")
-    parser.add_argument("--ray-address", default=None, metavar="HOST:PORT",
-                        help="with --executor ray: the Ray head to connect to, or auto (default: a cluster "
-                             "started on this node, else a local one of this machine's CPUs)")
-    parser.add_argument("--ray-cpus-per-cell", type=int, default=None, metavar="K",
-                        help="with --executor ray: CPUs (= host devices) of each cell's task (default: the "
-                             "largest divisor of the seeds that the largest node has)")
+    _add_cluster_options(parser)
     modes = parser.add_mutually_exclusive_group()
     modes.add_argument("--plan", action="store_true",
                        help="list the cells in run order with their robot samples, what is done and "
@@ -192,22 +196,13 @@ def _initialize_distributed(coordinator: str | None, num_processes: int | None, 
     who = (f"process {process_id if process_id is not None else '(auto)'} of "
            f"{num_processes if num_processes is not None else '(auto)'}")
 
-    def give_up():
-        sys.stderr.write(
-            f"--distributed: {who} did not join coordinator {coordinator or '(auto-detected)'} with all "
-            f"its peers within {DISTRIBUTED_TIMEOUT_S} s: start every process with the same --coordinator "
-            f"and --num-processes, each with its own --process-id, and check the address is reachable\n")
-        sys.stderr.flush()
-        os._exit(DISTRIBUTED_EXIT_CODE)
-
-    watchdog = threading.Timer(DISTRIBUTED_TIMEOUT_S, give_up)
-    watchdog.daemon = True
-    watchdog.start()
-    try:  # XLA's deadline is later than ours: the watchdog speaks first
+    message = (f"--distributed: {who} did not join coordinator {coordinator or '(auto-detected)'} with all "
+               f"its peers within {DISTRIBUTED_TIMEOUT_S} s: start every process with the same --coordinator "
+               f"and --num-processes, each with its own --process-id, and check the address is reachable")
+    with watchdog.exit_after(DISTRIBUTED_TIMEOUT_S, message, DISTRIBUTED_EXIT_CODE):
+        # XLA's deadline is later than ours: the watchdog speaks first
         jax.distributed.initialize(coordinator, num_processes, process_id,
                                    initialization_timeout=DISTRIBUTED_TIMEOUT_S + XLA_TIMEOUT_MARGIN_S)
-    finally:
-        watchdog.cancel()
 
 
 def _reuse(cells: list, source: str, out: str, show: bool) -> None:

@@ -28,10 +28,10 @@ import json
 import os
 import pickle
 import socket
-import sys
-import threading
 import uuid
 import warnings
+
+from sweeps import watchdog  # plain Python: a worker imports JAX only after its devices are set
 
 CONNECT_TIMEOUT_S = 15  # for the head of --ray-address to accept a TCP connection
 INIT_TIMEOUT_S = 120  # for ray.init to connect (or start a local instance) once the head answers
@@ -85,24 +85,17 @@ def connected(address: str | None):
     if address:
         _check_reachable(address)
 
-    def give_up():  # ray.init blocks in C++ (nothing Python can interrupt): exit with the one line
-        sys.stderr.write(f"--ray-address {where}: ray.init did not connect within {INIT_TIMEOUT_S} s; "
-                         f"check that a Ray head of this Ray version runs there\n")
-        sys.stderr.flush()
-        os._exit(EXIT_CODE)
-
-    watchdog = threading.Timer(INIT_TIMEOUT_S, give_up)
-    watchdog.daemon = True
-    watchdog.start()
-    try:
-        with warnings.catch_warnings():  # Ray starts its daemons by fork and exec: JAX's fork warning is moot
-            warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
-            ray.init(address=address, log_to_driver=True)
-    except Exception as err:  # ConnectionError, AuthenticationError, ...: their first line says why
-        reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
-        raise SystemExit(f"--ray-address {where}: could not connect ({reason})") from None
-    finally:
-        watchdog.cancel()
+    # ray.init blocks in C++ (nothing Python can interrupt): the watchdog exits with the one line
+    message = (f"--ray-address {where}: ray.init did not connect within {INIT_TIMEOUT_S} s; "
+               f"check that a Ray head of this Ray version runs there")
+    with watchdog.exit_after(INIT_TIMEOUT_S, message, EXIT_CODE):
+        try:
+            with warnings.catch_warnings():  # Ray starts its daemons by fork and exec: JAX's fork warning is moot
+                warnings.filterwarnings("ignore", r"os\.fork\(\) was called", RuntimeWarning)
+                ray.init(address=address, log_to_driver=True)
+        except Exception as err:  # ConnectionError, AuthenticationError, ...: their first line says why
+            reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
+            raise SystemExit(f"--ray-address {where}: could not connect ({reason})") from None
     try:
         yield ray
     finally:
@@ -200,7 +193,7 @@ def _worker_devices(cpus: int) -> tuple:
     import jax
 
     from mjx_race import xla_log
-    from sweeps.cli import use_compile_cache
+    from ppo.compile_cache import use_compile_cache
 
     xla_log.drop_cache_false_alarms()
     use_compile_cache()
