@@ -50,7 +50,8 @@ def cell_rows(cell, seen: set) -> list[list]:
         spent = programs.compile_seconds - before
         return [[cell.name, "all three (shared with an earlier cell)", "-", "-", f"{spent:.2f}"]]
     seen.add(id(programs))
-    labels = {"init": "init", ("run", cell.chunk): f"run ({cell.chunk} updates)", "evaluate": "evaluate"}
+    labels = {"init": "init", ("run", cell.chunk): f"run ({cell.chunk} updates)", "evaluate": "evaluate",
+              "evaluate_final": "evaluate (last update)"}
     rows = []
     for name, (jitted, args) in programs.jobs(cell.chunk).items():
         (trace, lower, compile_), compiled = stages(jitted, *args)

@@ -34,7 +34,7 @@ from flax import struct
 from mujoco import batch as mj_batch
 
 from mjx_race import ffi
-from mjx_race.physics import RacerView, apply_profile, single_model
+from mjx_race.physics import RacerView, apply_profile, compile_spec, load_spec, single_model
 from mjx_race.tasks import TaskConfig
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -86,11 +86,11 @@ def c_model(task: TaskConfig, needs_cfrc: bool) -> mujoco.MjModel:
     """The single-robot model with the task's profile, plus a probe sensor where cfrc_ext is read."""
     if not needs_cfrc:
         return single_model(task)
-    spec = mujoco.MjSpec.from_file(task.xml_path)
+    spec, total_mass = load_spec(task.xml_path)
     spec.worldbody.first_body().add_site(name=RNE_SITE)
     spec.add_sensor(type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, objtype=mujoco.mjtObj.mjOBJ_SITE,
                     objname=RNE_SITE)
-    return apply_profile(spec.compile(), task.physics)
+    return apply_profile(compile_spec(spec, total_mass), task.physics)
 
 
 def state_offsets(model: mujoco.MjModel) -> dict:

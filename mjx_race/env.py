@@ -180,7 +180,7 @@ class RaceEnv(Env):
         racing_next = racing & healthy
         x = jnp.where(stepped, x_now, state.x)
         v = jnp.where(racing_next, velocity, 0.0)
-        competitive = self._competitive(x, v, obs_key, state.competition)
+        competitive = self._competitive(x, v, obs_key, state.competition, racing_next)
         obs = jnp.where(stepped[:, None], jnp.concatenate([proprio, competitive], -1), state.obs)
         held_qpos = jnp.where(stepped[:, None], view.qpos, state.held_qpos)
         data = self.physics.hold(data, ~racing_next, held_qpos, clear_warmstart=~sane)
@@ -211,14 +211,19 @@ class RaceEnv(Env):
         """This env's mode as the index in COMPETITION_MODES that states carry."""
         return competition_index(self.competition)  # the module's function: checks the mode too
 
-    def _competitive(self, x: jax.Array, v: jax.Array, key: jax.Array, competition=None) -> jax.Array:
+    def _competitive(self, x: jax.Array, v: jax.Array, key: jax.Array, competition=None,
+                     racing: jax.Array | None = None) -> jax.Array:
         """[N, 2 * obs_slots] competitive observation o_i = [x_j - x_i, v_j - v_i for all j], zeros,
-        or noise, by `competition` (an index in COMPETITION_MODES; default this env's)."""
+        or noise, by `competition` (an index in COMPETITION_MODES; default this env's); with
+        `hide_fallen_rivals`, zero in the slots of racers not `racing` ([N], default all)."""
         competition = self.competition_index if competition is None else competition
         shape = (self.num_racers, PAIR_SIZE * self.obs_slots)
         zeros = jnp.zeros(shape)
         # the evaluation env pads a lone racer to the training race's size: nothing to compare
         relative = competitive_obs(x, v) if self.obs_slots == self.num_racers else zeros
+        if self.task.hide_fallen_rivals and racing is not None and self.obs_slots == self.num_racers:
+            # a static choice: off, the program is today's
+            relative = jnp.where(jnp.repeat(racing, PAIR_SIZE)[None, :], relative, 0.0)
         noise = self.noise_scale * jax.random.normal(key, shape)
         modes = {"relative": relative, "none": zeros, "noise": noise}
         return jnp.select([competition == i for i in range(len(COMPETITION_MODES))],
@@ -252,8 +257,10 @@ def competitive_obs(x: jax.Array, v: jax.Array) -> jax.Array:
 
 
 def proprio_obs(task: TaskConfig, view: RacerView) -> jax.Array:
-    """Gymnasium v5's `_get_obs()` of one racer (view without the racer axis)."""
-    blocks = [view.qpos[task.excluded_qpos :], jnp.clip(view.qvel, -task.clip_qvel, task.clip_qvel)]
+    """Gymnasium v5's `_get_obs()` of one racer (view without the racer axis); with
+    `observe_own_x`, the root's x first."""
+    own_x = [view.qpos[:1]] if task.observe_own_x else []
+    blocks = own_x + [view.qpos[task.excluded_qpos :], jnp.clip(view.qvel, -task.clip_qvel, task.clip_qvel)]
     lo, hi = task.contact_force_range
     extras = {
         "cfrc_ext_clipped": lambda: jnp.clip(view.cfrc_ext[1:], lo, hi).ravel(),

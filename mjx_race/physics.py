@@ -51,9 +51,32 @@ def apply_profile(model: mujoco.MjModel, profile: PhysicsProfile) -> mujoco.MjMo
     return model
 
 
+NO_TOTAL_MASS = -1.0  # MjSpec's compiler.settotalmass when the model sets none
+
+
+def load_spec(xml_path: str) -> tuple[mujoco.MjSpec, float]:
+    """(spec, total mass) of a Gymnasium asset, its compiler's `settotalmass` (HalfCheetah's 14 kg)
+    taken out of the spec: MuJoCo deprecates that attribute, and `compile_spec` applies the mass
+    to the compiled model as MuJoCo recommends instead (NO_TOTAL_MASS where the asset sets none)."""
+    spec = mujoco.MjSpec.from_file(xml_path)
+    total = float(spec.compiler.settotalmass)
+    spec.compiler.settotalmass = NO_TOTAL_MASS
+    return spec, total
+
+
+def compile_spec(spec: mujoco.MjSpec, total_mass: float = NO_TOTAL_MASS) -> mujoco.MjModel:
+    """`spec` compiled, its masses and inertias scaled to `total_mass` (mj_setTotalmass, then
+    mj_setConst for the constants derived from them) where it is set."""
+    model = spec.compile()
+    if total_mass > 0:
+        mujoco.mj_setTotalmass(model, total_mass)
+        mujoco.mj_setConst(model, mujoco.MjData(model))
+    return model
+
+
 def single_model(task: TaskConfig) -> mujoco.MjModel:
     """The Gymnasium robot's MjModel with our physics profile."""
-    return apply_profile(mujoco.MjModel.from_xml_path(task.xml_path), task.physics)
+    return apply_profile(compile_spec(*load_spec(task.xml_path)), task.physics)
 
 
 def _lane_bit(lane: int) -> int:
@@ -62,7 +85,7 @@ def _lane_bit(lane: int) -> int:
 
 def _robot_spec(task: TaskConfig, lane: int) -> mujoco.MjSpec:
     """One robot's spec, stripped of the floor and lights, with collision bits of its lane only."""
-    spec = mujoco.MjSpec.from_file(task.xml_path)
+    spec, _ = load_spec(task.xml_path)  # its masses come from `single_model` (see `shared_model`)
     spec.delete(spec.geom(FLOOR_GEOM))
     for light in list(spec.worldbody.lights):
         spec.delete(light)
@@ -75,14 +98,14 @@ def _robot_spec(task: TaskConfig, lane: int) -> mujoco.MjSpec:
 def shared_model(task: TaskConfig, num_racers: int) -> mujoco.MjModel:
     """One MjModel with `num_racers` copies of the robot, lane k at y = k * lane_spacing.
 
-    Masses and inertias are copied from the single-robot model, so that a compiler option such as
-    HalfCheetah's `settotalmass` weighs each robot as Gymnasium does (not the whole scene).
+    Masses and inertias are copied from the single-robot model, so that HalfCheetah's total mass
+    weighs each robot as Gymnasium does (not the whole scene).
     """
     if num_racers > MAX_SHARED_RACERS:
         raise ValueError(
             f"layout='shared' supports at most {MAX_SHARED_RACERS} racers, got {num_racers}"
         )
-    scene = mujoco.MjSpec.from_file(task.xml_path)
+    scene, _ = load_spec(task.xml_path)
     scene.delete(scene.body(ROBOT_ROOT_BODY))
     every_lane = sum(_lane_bit(k) for k in range(num_racers))
     for geom in scene.worldbody.geoms:

@@ -106,6 +106,13 @@ class TaskConfig:
     """Steps before a world is truncated."""
     lane_spacing: float = 2.0
     """Distance in y between neighbouring lanes of the `shared` layout."""
+    observe_own_x: bool = False
+    """Put the root's forward position qpos[0] first in the racer's own observation, as Gymnasium's
+    `exclude_current_positions_from_observation=False` does (less the y of tasks that exclude two
+    entries: Ant, Swimmer, Humanoid) and as the paper's authors' race envs do."""
+    hide_fallen_rivals: bool = False
+    """A racer that is out (fallen, or put out by a non-finite step) reads zero in its rivals'
+    competitive slots from the step it goes out, instead of its held gap and zero velocity."""
 
     @property
     def xml_path(self) -> str:
@@ -117,6 +124,9 @@ class TaskConfig:
             raise ValueError(f"frame_skip must be >= 1, got {self.frame_skip}")
         if self.episode_length < 1:
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
+        if self.observe_own_x and self.excluded_qpos < 1:
+            raise ValueError(f"observe_own_x=True with excluded_qpos={self.excluded_qpos}: x (qpos[0]) "
+                             f"is in the observation already")
 
 
 # Physics profiles. Euler is about 3.5x cheaper than RK4 in MJX (README: Physics); solver iterations are

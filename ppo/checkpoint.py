@@ -37,6 +37,7 @@ ORBAX_DIR = os.path.dirname(ocp.__file__) + os.sep
 ABSL_LOGGER = "absl"  # orbax logs through absl, whose Python logger this is
 ORBAX_NO_METADATA = "Failed to get item metadata"  # orbax's warning where it cannot read them
 ROOT_KEY = "root"  # the key of a state that is a single leaf (an empty tree path)
+ORBAX_JSON_FILES = ("_CHECKPOINT_METADATA", "_METADATA")  # orbax's metadata beside the arrays
 
 
 def save(directory: str, state: TrainState, cfg: PPOConfig, step: int | None = None,
@@ -72,10 +73,35 @@ def _complete(directory: str) -> list[str]:
             if d.startswith("update_") and os.path.exists(os.path.join(directory, d, CONFIG_FILE))]
 
 
+STEP_FOLDER = re.compile(r"update_(\d+)")  # `save` names a checkpoint's folder after its step
+
+
 def update_of(path: str) -> int:
-    """Updates done by the checkpoint at `path`."""
+    """Updates done by the checkpoint at `path`, read from its folder's name (`save` writes the
+    same step there and in its config file), so a damaged config file cannot hide it."""
+    match = STEP_FOLDER.fullmatch(os.path.basename(os.path.normpath(path)))
+    if match is None:
+        raise ValueError(f"{path!r} is not a checkpoint folder (update_NNNNNNNN, as `save` names them)")
+    return int(match.group(1))
+
+
+def _check_json(path: str) -> None:
+    """Raises unless the checkpoint's JSON files parse: ours (`load` needs it) and orbax's, which
+    orbax itself reads past with a logged error where they are damaged."""
+    read_meta(path)
+    for name in ORBAX_JSON_FILES:
+        if os.path.exists(os.path.join(path, name)):
+            with open(os.path.join(path, name)) as f:
+                json.load(f)
+
+
+def read_meta(path: str) -> dict:
+    """The config file of the checkpoint at `path`: {config, update, and `save`'s extra}."""
     with open(os.path.join(path, CONFIG_FILE)) as f:
-        return int(json.load(f)["update"])
+        meta = json.load(f)
+    if meta.get("update") != update_of(path):
+        raise ValueError(f"{CONFIG_FILE} of {path!r} says update {meta.get('update')!r}")
+    return meta
 
 
 def restore(path: str, like: TrainState) -> TrainState:
@@ -196,6 +222,7 @@ def restore_latest(directory: str, like: TrainState) -> tuple[TrainState, int] |
     for name in reversed(_complete(directory)):
         path = os.path.join(directory, name)
         try:
+            _check_json(path)
             state, update = restore(path, like), update_of(path)
         except CheckpointMismatch:
             raise
@@ -281,9 +308,7 @@ def _key(path) -> str:
 
 
 def load_config(path: str) -> PPOConfig:
-    with open(os.path.join(path, CONFIG_FILE)) as f:
-        raw = json.load(f)["config"]
-    return PPOConfig.from_dict(raw)
+    return PPOConfig.from_dict(read_meta(path)["config"])
 
 
 def resolve(path: str) -> str:
@@ -305,8 +330,7 @@ def load(path: str):
     from ppo.train import make_train
 
     path = resolve(path)
-    with open(os.path.join(path, CONFIG_FILE)) as f:
-        meta = json.load(f)
+    meta = read_meta(path)
     if "env" not in meta:
         raise ValueError(f"{path!r} names no environment (saved without `extra={{'env': env.spec()}}`)")
     trainer = make_train(from_spec(meta["env"]), load_config(path))

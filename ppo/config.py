@@ -8,9 +8,13 @@ from typing import Literal, get_args
 PolicySharing = Literal["shared", "separate"]
 CriticInput = Literal["local", "global"]
 Distribution = Literal["gaussian", "beta"]
+RivalObs = Literal["running", "fixed_scale"]
+InputNorm = Literal["none", "layernorm"]
 POLICY_SHARING: tuple[str, ...] = get_args(PolicySharing)
 CRITIC_INPUTS: tuple[str, ...] = get_args(CriticInput)
 DISTRIBUTIONS: tuple[str, ...] = get_args(Distribution)
+RIVAL_OBS: tuple[str, ...] = get_args(RivalObs)
+INPUT_NORMS: tuple[str, ...] = get_args(InputNorm)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +51,18 @@ class PPOConfig:
     """Standardise advantages over the batch's active transitions."""
     normalize_obs: bool = True
     """Running mean / variance normalisation of observations."""
+    rival_obs: RivalObs = "running"
+    """How the competitive slots (the last 2 x obs_slots entries, [x_j - x_i, v_j - v_i] per rival)
+    reach the networks: `running`, standardised by the running normaliser like every entry (with
+    `normalize_obs`); `fixed_scale`, divided by a fixed physical scale instead
+    (`ppo.networks.RIVAL_X_SCALE`, `RIVAL_V_SCALE`) and clipped as normalised entries are, the
+    normaliser's statistics of them unused. Zero slots (Decent, the solo evaluation) read zero
+    either way."""
+    input_norm: InputNorm = "none"
+    """An input normalisation layer at the front of the actor and the critic: `none`, or
+    `layernorm` (`flax.linen.LayerNorm` over the whole observation, learned scale and bias, as the
+    authors' MAPPO config's `USE_FEATURE_NORMALIZATION`); with `normalize_obs=False` it replaces
+    the running normaliser."""
     normalize_rewards: bool = False
     """Divide rewards by the running std of each racer's discounted return before GAE (CleanRL's
     and SB3's MuJoCo PPO; `ppo.reward_scale`). Evaluation and recorded returns stay unscaled."""
@@ -62,6 +78,9 @@ class PPOConfig:
     """`local`: the critic sees the racer's own obs; `global`: its own then its rivals' obs."""
     eval_episodes: int = 4
     """Deterministic evaluation episodes (single-racer env) per evaluation."""
+    final_eval_episodes: int = 0
+    """Episodes of the evaluation after the run's last update (`num_updates`), the run's endpoint;
+    0: `eval_episodes`, as every evaluation was before this field."""
 
     @property
     def env_steps_per_update(self) -> int:
@@ -72,6 +91,11 @@ class PPOConfig:
         the one rule every record uses."""
         env_steps = updates * self.env_steps_per_update
         return {"env_steps": env_steps, "robot_samples": env_steps * num_racers}
+
+    @property
+    def last_eval_episodes(self) -> int:
+        """Episodes of the evaluation after the last update: final_eval_episodes, else eval_episodes."""
+        return self.final_eval_episodes or self.eval_episodes
 
     @property
     def num_updates(self) -> int:
@@ -101,6 +125,8 @@ class PPOConfig:
             "policy_sharing": POLICY_SHARING,
             "critic_input": CRITIC_INPUTS,
             "distribution": DISTRIBUTIONS,
+            "rival_obs": RIVAL_OBS,
+            "input_norm": INPUT_NORMS,
         }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -108,6 +134,8 @@ class PPOConfig:
         for name in ("rollout_length", "num_worlds", "num_epochs", "num_minibatches", "eval_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.final_eval_episodes < 0:
+            raise ValueError(f"final_eval_episodes must be >= 0 (0: eval_episodes), got {self.final_eval_episodes}")
         samples = self.env_steps_per_update * (num_racers if self.policy_sharing == "shared" else 1)
         if samples % self.num_minibatches:
             raise ValueError(

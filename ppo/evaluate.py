@@ -27,11 +27,11 @@ def policy_action(trainer: Trainer, state: TrainState, obs: jax.Array, first_onl
     return networks.deterministic_action(trainer.cfg.distribution, head, trainer.env.action_low, trainer.env.action_high)
 
 
-@functools.partial(jax.jit, static_argnames=("trainer", "solo"))
+@functools.partial(jax.jit, static_argnames=("trainer", "solo", "episodes"))
 def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = True,
-             racer: int | jax.Array = 0) -> dict:
-    """Mean return, length and forward distance over `cfg.eval_episodes` first episodes, and
-    `eval_nonfinite`, the racers that a non-finite step put out during them.
+             racer: int | jax.Array = 0, episodes: int | None = None) -> dict:
+    """Mean return, length and forward distance over `episodes` (default `cfg.eval_episodes`)
+    first episodes, and `eval_nonfinite`, the racers that a non-finite step put out during them.
 
     solo=True runs `env.eval_env()` (one racer, competitive part zero: the paper's number); with
     `separate` policies racer `racer`'s parameters drive it (0, the page's number, unless told;
@@ -51,7 +51,7 @@ def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = T
         bad = bad + jnp.sum(live & nxt.nonfinite)
         return (nxt, finished | nxt.done, ret, length, dist, bad), None
 
-    e, n = cfg.eval_episodes, env.num_racers
+    e, n = episodes or cfg.eval_episodes, env.num_racers
     competition = None if solo else state.env_state.competition[0]  # the race's own
     start = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, e), competition)
     zeros = jnp.zeros((e, n))

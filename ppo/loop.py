@@ -66,18 +66,25 @@ class SeedPrograms:
 
     def jobs(self, num_updates: int) -> dict:
         """{name: (jitted function, abstract arguments)} of the programs this compiles on first use:
-        `init`, `("run", num_updates)` and `evaluate` (benchmarks/compile_time.py stages them)."""
+        `init`, `("run", num_updates)`, `evaluate` and, where the run's last evaluation has more
+        episodes (`cfg.final_eval_episodes`), `evaluate_final` (benchmarks/compile_time.py stages
+        them)."""
         index = jax.ShapeDtypeStruct((), np.int32, sharding=self.replicated)
         run = jax.vmap(self.trainer.run, in_axes=(0, None))
-        evaluate_all = jax.vmap(functools.partial(evaluate, self.trainer))
-        return {
+        cfg = self.trainer.cfg
+        evaluations = {"evaluate": cfg.eval_episodes}
+        if cfg.last_eval_episodes != cfg.eval_episodes:  # else the last evaluation is any other's
+            evaluations["evaluate_final"] = cfg.last_eval_episodes
+        jobs = {
             "init": (jax.jit(self._init_fn, out_shardings=self.sharding), (self.keys_spec, index)),
             ("run", num_updates): (
                 jax.jit(run, static_argnums=1, out_shardings=(self.sharding, self.replicated)),
                 (self.state_spec, num_updates)),
-            "evaluate": (jax.jit(evaluate_all, out_shardings=self.replicated),
-                         (self.state_spec, self.keys_spec)),
         }
+        for name, episodes in evaluations.items():
+            evaluate_all = jax.vmap(functools.partial(evaluate, self.trainer, episodes=episodes))
+            jobs[name] = (jax.jit(evaluate_all, out_shardings=self.replicated), (self.state_spec, self.keys_spec))
+        return jobs
 
     def set_compiled(self, name, program) -> None:
         """Uses `program` (compiled elsewhere from `jobs()[name]`) for `name` from now on."""
@@ -107,9 +114,11 @@ class SeedPrograms:
         """(state, metrics [S, num_updates]) after `num_updates` more updates."""
         return self.prepare(num_updates)(state)  # a compiled program takes no static argument
 
-    def evaluate(self, state: TrainState, keys: jax.Array) -> dict:
-        """{eval_return, eval_length, eval_distance: [S]} (`ppo.evaluate` of each seed)."""
-        return self._program("evaluate")(state, self._put(keys))
+    def evaluate(self, state: TrainState, keys: jax.Array, final: bool = False) -> dict:
+        """{eval_return, eval_length, eval_distance: [S]} (`ppo.evaluate` of each seed); `final`:
+        the run's last evaluation, of `cfg.last_eval_episodes` episodes."""
+        last = final and self.trainer.cfg.last_eval_episodes != self.trainer.cfg.eval_episodes
+        return self._program("evaluate_final" if last else "evaluate")(state, self._put(keys))
 
 
 class DeviceGroups:
@@ -148,8 +157,8 @@ class DeviceGroups:
     def run(self, state: TrainState, num_updates: int) -> tuple[TrainState, dict]:
         return self._each(lambda g, s: g.run(jax.device_put(s, g.sharding), num_updates), state)
 
-    def evaluate(self, state: TrainState, keys: jax.Array) -> dict:
-        return self._each(lambda g, s, k: g.evaluate(jax.device_put(s, g.sharding), k), state, keys)
+    def evaluate(self, state: TrainState, keys: jax.Array, final: bool = False) -> dict:
+        return self._each(lambda g, s, k: g.evaluate(jax.device_put(s, g.sharding), k, final), state, keys)
 
 
 def seed_programs(trainer: Trainer, num_seeds: int, devices: tuple | None = None):
@@ -263,7 +272,8 @@ def _chunk(programs: SeedPrograms, state: TrainState, done: int, k: int, eval_ke
     start = time.perf_counter()
     state, metrics = jax.block_until_ready(programs.run(state, k))
     seconds = time.perf_counter() - start
-    evaluation = programs.evaluate(state, eval_keys)
+    # the run's endpoint, after its last update (not a shorter run's `until`), may have more episodes
+    evaluation = programs.evaluate(state, eval_keys, final=done + k == programs.trainer.cfg.num_updates)
     rate = programs.num_seeds * k * programs.trainer.cfg.env_steps_per_update / seconds
     return state, dict(update=done + k, metrics=jax.tree.map(np.asarray, metrics),
                        evaluation=jax.tree.map(np.asarray, evaluation), steps_per_second=rate)

@@ -19,6 +19,12 @@ BETA_OFFSET = 1.0  # alpha, beta = 1 + softplus(.) keeps the Beta unimodal (Chou
 BETA_EPS = 1e-6
 OBS_CLIP = 10.0  # normalised observations are clipped to +-10 (as in most PPO baselines)
 VAR_EPS = 1e-8
+# `rival_obs="fixed_scale"`: a rival's gap in metres and its speed difference in m/s, each divided
+# by one physical unit. The robots are about a metre long and walk at metres per second, so a
+# gap of a body length reads 1; an early race's gaps (centimetres) stay small, where the running
+# normaliser would blow them up to unit variance, and gaps past OBS_CLIP metres read as OBS_CLIP.
+RIVAL_X_SCALE = 1.0  # m
+RIVAL_V_SCALE = 1.0  # m/s
 
 
 class MLP(nn.Module):
@@ -27,9 +33,12 @@ class MLP(nn.Module):
     sizes: Sequence[int]
     out: int
     out_scale: float
+    input_norm: str = "none"
 
     @nn.compact
     def __call__(self, x):
+        if self.input_norm == "layernorm":  # a parameter only where asked: older trees read back
+            x = nn.LayerNorm()(x)
         for size in self.sizes:
             x = nn.tanh(nn.Dense(size, kernel_init=nn.initializers.orthogonal(np.sqrt(2)))(x))
         return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
@@ -42,24 +51,26 @@ class Actor(nn.Module):
     action_size: int
     distribution: str
     init_log_std: float
+    input_norm: str = "none"
 
     @nn.compact
     def __call__(self, obs):
         if self.distribution == "beta":
-            raw = MLP(self.sizes, 2 * self.action_size, 0.01)(obs)
+            raw = MLP(self.sizes, 2 * self.action_size, 0.01, self.input_norm)(obs)
             alpha, beta = jnp.split(BETA_OFFSET + nn.softplus(raw), 2, axis=-1)
             return alpha, beta
-        mean = MLP(self.sizes, self.action_size, 0.01)(obs)
+        mean = MLP(self.sizes, self.action_size, 0.01, self.input_norm)(obs)
         log_std = self.param("log_std", nn.initializers.constant(self.init_log_std), (self.action_size,))
         return mean, jnp.broadcast_to(log_std, mean.shape)
 
 
 class Critic(nn.Module):
     sizes: Sequence[int]
+    input_norm: str = "none"
 
     @nn.compact
     def __call__(self, obs):
-        return MLP(self.sizes, 1, 1.0)(obs)[..., 0]
+        return MLP(self.sizes, 1, 1.0, self.input_norm)(obs)[..., 0]
 
 
 class BoxBeta:
@@ -135,3 +146,16 @@ class Normalizer:
 
     def __call__(self, obs: jax.Array) -> jax.Array:
         return jnp.clip((obs - self.mean) / jnp.sqrt(self.var + VAR_EPS), -OBS_CLIP, OBS_CLIP)
+
+
+def rival_scale(obs_slots: int) -> jax.Array:
+    """[2 * obs_slots] the fixed scale of each competitive entry: [x gap, v gap] per slot."""
+    return jnp.tile(jnp.array([RIVAL_X_SCALE, RIVAL_V_SCALE], jnp.float32), obs_slots)
+
+
+def fixed_scale_rivals(obs: jax.Array, normed: jax.Array, obs_slots: int) -> jax.Array:
+    """`normed` (obs [..., D] as the normaliser gives it) with its last 2 * obs_slots entries, the
+    competitive part, replaced by obs's own divided by `rival_scale` and clipped to +-OBS_CLIP."""
+    width = 2 * obs_slots
+    rivals = jnp.clip(obs[..., -width:] / rival_scale(obs_slots), -OBS_CLIP, OBS_CLIP)
+    return jnp.concatenate([normed[..., :-width], rivals], axis=-1)

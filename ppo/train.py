@@ -95,11 +95,11 @@ class Trainer:
     @functools.cached_property
     def actor_net(self):
         c = self.cfg
-        return networks.Actor(c.hidden_sizes, self.env.action_size, c.distribution, c.init_log_std)
+        return networks.Actor(c.hidden_sizes, self.env.action_size, c.distribution, c.init_log_std, c.input_norm)
 
     @functools.cached_property
     def critic_net(self):
-        return networks.Critic(self.cfg.hidden_sizes)
+        return networks.Critic(self.cfg.hidden_sizes, self.cfg.input_norm)
 
     @functools.cached_property
     def optimizer(self):
@@ -138,10 +138,11 @@ class Trainer:
 
     def normalize(self, normalizer, obs):
         """Observations [..., N, D] as the policy sees them (the running normaliser, per racer
-        when `separate`)."""
-        if not self.cfg.normalize_obs:
-            return obs
-        return self.per_racer(lambda nz, o: nz(o), normalizer, obs)
+        when `separate`; with `rival_obs="fixed_scale"` the competitive part at its fixed scale)."""
+        normed = self.per_racer(lambda nz, o: nz(o), normalizer, obs) if self.cfg.normalize_obs else obs
+        if self.cfg.rival_obs == "fixed_scale":
+            return networks.fixed_scale_rivals(obs, normed, self.env.obs_slots)
+        return normed
 
     def _dist(self, head):
         return networks.distribution(self.cfg.distribution, head, self.env.action_low, self.env.action_high)

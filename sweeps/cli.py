@@ -2,11 +2,15 @@
 
 Runs every cell of a grid (finished cells are read back, an interrupted one resumes from its
 checkpoint), then writes the grid's summary, table, curves and report and prints the table.
+
+`python -m sweep export CELL [CELL ...]` writes a finished cell's policy file from its checkpoint
+(`sweeps.export`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import fnmatch
 import os
@@ -20,7 +24,7 @@ import mjx_race
 import ppo
 
 from ppo import checkpoint
-from sweeps import gym_eval, plan, race_eval, racer_eval, report
+from sweeps import claim, gym_eval, plan, race_eval, racer_eval, report
 from sweeps.grids import FINDINGS_GRIDS, GRIDS
 from sweeps.runner import SettingsDiffer, finished_final, make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
@@ -84,7 +88,7 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, b
         raise SystemExit(f"unknown backend {backend!r}; allowed: {list(mjx_race.BACKENDS)}")
     cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], backend, overrides,
                        grid_physics(grid, t, backend, physics, gymnasium))
-             for v in grid.variants for t in grid.tasks]  # variant by variant: comparisons complete early
+             for t, v in grid.run_order()]  # by default variant by variant: comparisons complete early
     try:
         for cell in cells:
             cell.physics_record()
@@ -252,11 +256,19 @@ def _findings(args) -> str:
     return findings.write_findings(args.out, cells, done, table_finals)
 
 
+COMMANDS = {"export": "sweeps.export"}  # `python -m sweep COMMAND ...`: a tool of its own, not a grid
+
+
 def main(argv=None) -> dict:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in COMMANDS:
+        import importlib
+
+        return importlib.import_module(COMMANDS[argv[0]]).main(argv[1:])
     args = _parser().parse_args(argv)
     try:
         return _run(args)
-    except SettingsDiffer as err:  # its message names what differs and what to do
+    except (SettingsDiffer, claim.FolderClaimed) as err:  # its message names what is wrong and what to do
         raise SystemExit(f"python -m sweep {args.grid}: {err}") from None
 
 
@@ -276,6 +288,14 @@ def _run(args) -> dict:
         raise SystemExit(f"--backend {args.backend} runs MuJoCo's C engine here, in one process only: "
                          f"give a multi-host sweep --backend mjx")
     os.makedirs(out, exist_ok=True)
+    # one writer per grid folder (process 0 writes every file of a multi-process run); reading
+    # finished cells back trains nothing and takes no claim
+    writes = jax.process_index() == 0 and not args.report_only
+    with claim.claimed(out) if writes else contextlib.nullcontext():
+        return _train_and_report(args, cells, out, devices)
+
+
+def _train_and_report(args, cells: list, out: str, devices) -> dict:
     show = not args.no_progress and jax.process_index() == 0
     if args.reuse:
         _reuse(cells, args.reuse, out, show)

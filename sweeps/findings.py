@@ -126,7 +126,13 @@ def claimed_effect(claim: Claim, task: str) -> float | None:
 def verdict(claim: Claim, c: stats.Comparison, p_ruled_out: float | None) -> str:
     """`supported`, `not supported` or `inconclusive` (the module's docstring says when);
     `p_ruled_out`: `ruled_out_p` Holm-corrected, None where the claim has no effect to rule out."""
-    better, worse = c.p_holm < ALPHA and c.difference > 0, c.p_holm < ALPHA and c.difference < 0
+    return verdict_of(claim, c.difference, c.p_holm, p_ruled_out)
+
+
+def verdict_of(claim: Claim, difference: float, p_holm: float, p_ruled_out: float | None) -> str:
+    """`verdict` from its numbers alone: the treatment's mean minus the control's, the Holm p of
+    their two-sided test, the Holm p of the ruled-out test (None: none)."""
+    better, worse = p_holm < ALPHA and difference > 0, p_holm < ALPHA and difference < 0
     ruled_out = p_ruled_out is not None and p_ruled_out < ALPHA
     if not claim.improves:
         return "not supported" if better else "supported" if ruled_out else "inconclusive"
@@ -626,10 +632,70 @@ def _iqm_table(cells: Cells) -> str:
     if not iqm:
         return "No variant has finished beside SA on a task yet."
     keys = sorted(cells, key=_task_key)
-    rows = [[variant, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", stats.iqm_tasks(keys, variant)]
-            for variant, (m, lo, hi) in iqm.items()]
-    return tabulate(rows, ["variant", "IQM (score 1: SA)", f"{stats.CONFIDENCE:.0%} CI", "tasks"], tablefmt="github",
-                    disable_numparse=True)
+    scores = stats.normalised_scores(cells)  # the same matrices the IQM pools, columns in `cells`' order
+    rows = [[variant, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", stats.iqm_tasks(keys, variant),
+             _kept(cells, variant, scores[variant])] for variant, (m, lo, hi) in iqm.items()]
+    return tabulate(rows, ["variant", "IQM (score 1: SA)", f"{stats.CONFIDENCE:.0%} CI", "tasks",
+                           "seeds its middle 50 % keeps, per task"], tablefmt="github", disable_numparse=True)
+
+
+def _kept(cells: Cells, variant: str, scores: np.ndarray) -> str:
+    """"Ant 3 of 10, Hopper 2 of 10": `stats.iqm_kept` of the variant's [seeds, tasks] `scores`,
+    whose columns are its tasks with SA in `cells`' order (`stats.normalised_scores`)."""
+    tasks = [t for t, v in cells if v == variant and (t, "SA") in cells]
+    kept = dict(zip(tasks, stats.iqm_kept(scores)))
+    return ", ".join(f"{t.removeprefix('Multi')} {kept[t]} of {len(scores)}" for t in sorted(kept, key=lambda t: _task_key((t, ""))))
+
+
+ACROSS_NOTE = (
+    "The IQM trims a quarter of the pooled scores from each end, so a task whose seeds spread wider than "
+    "the others' enters it with few seeds: the column above says how "
+    "many of each. So also: each task's mean normalised score per variant, with a 95 % bootstrap CI over "
+    "its own seeds (rliable), and each claim's treatment against its control pooled over the claim's "
+    "tasks: the difference of mean scores (each task weighs alike), of IQMs, and, for competition "
+    "against none, rliable's probability of improvement (P(a treatment seed beats a control seed), the "
+    "mean over tasks: 0.5 is no effect), each with a 95 % stratified-bootstrap CI ({reps:,} resamples; "
+    "`sweeps.across`; [methods]({link})). The SA means divide as fixed numbers here too.")
+
+
+def _across_section(cells: Cells) -> list[str]:
+    """The per-task means and the claims' contrasts across tasks (`sweeps.across`)."""
+    from sweeps import across, sensitivity
+
+    if not any(v == "SA" for _, v in cells):
+        return []
+    found = across.contrasts(cells)
+    return [ACROSS_NOTE.format(reps=across.CONTRAST_RESAMPLES, link=sensitivity.METHODS_LINK),
+            across.task_means_table(cells), across.contrasts_table(found) if found else "No claim has its cells and SA yet."]
+
+
+SENSITIVITY_NOTE = (
+    "Each claim test again under alternatives that each change one of the table's choices, each "
+    "Holm-corrected over the file's families as the table is ([methods]({link}) says each and why): "
+    "(a) the table's own test, of each seed's last evaluation; (b) the primary endpoint; (c) exact "
+    "permutation tests of the difference of means (scipy) in place of both Welch tests; (d) the paper's "
+    "effect ruled out with its own uncertainty: our log ratio of means against the paper's, the "
+    "variances of both (its table's stds over its {seeds} seeds) summed; (e) for a cell of one policy per "
+    "racer (`Sp`), the mean over its racers' policies alone (`racer_eval.json`) in place of racer 0's. "
+    "A cell: the verdict, then the Holm p of the two-sided test and, after \";\", of the ruled-out test; "
+    "\"-\": the alternative does not apply. A verdict is **robust** where every alternative that applies "
+    "gives it, else **fragile**.")
+
+
+def _sensitivity_section(cells: Cells, robust: list) -> str:
+    """The primary endpoint, the verdicts under each alternative (`sweeps.sensitivity`), and how
+    alike paired cells' seeds are."""
+    from sweeps import sensitivity
+
+    fragile = [f"{s.test.env_steps.task.removeprefix('Multi')} {s.test.claim.treatment} vs {s.test.claim.control}"
+               for s in robust if not s.robust]
+    count = (f"{len(robust) - len(fragile)} of {len(robust)} verdicts are robust"
+             + (f"; fragile: {', '.join(fragile)}." if fragile else "."))
+    pairs = sensitivity.pairings(cells)
+    return "\n\n".join([sensitivity.primary_sentence(cells),
+                         SENSITIVITY_NOTE.format(link=sensitivity.METHODS_LINK, seeds=sensitivity.PAPER_SEEDS),
+                         count, sensitivity.sensitivity_table(robust), sensitivity.pairing_sentence(pairs),
+                         *([sensitivity.pairing_table(pairs)] if pairs else [])])
 
 
 CURVES_NOTE = (
@@ -741,22 +807,27 @@ def _trend_section(found: list[Test], found_rows: list) -> str:
     return "\n\n".join([PAPER_BUDGET_NOTE, _trend_sentences(found, found_rows, share), table])
 
 
-def _short(t: Test) -> str:
-    """"Ant **supported** (+74.2 %; at equal robot samples -8.8 %)": the second part only where
-    the two cells' racers differ, so that equal robot samples is another comparison."""
+def _short(t: Test, robustness: str | None = None) -> str:
+    """"Ant **supported** (robust, +74.2 %; at equal robot samples -8.8 %)": `robustness` where
+    given (`sweeps.sensitivity`); the last part only where the two cells' racers differ, so that
+    equal robot samples is another comparison."""
     e, r = t.env_steps, t.robot_samples
-    return (f"{e.task.removeprefix('Multi')} **{t.verdict}** ({_pct(e.relative)}"
+    return (f"{e.task.removeprefix('Multi')} **{t.verdict}** ({robustness + ', ' if robustness else ''}{_pct(e.relative)}"
             + (f"; at equal robot samples {_pct(r.relative)}" if r is not None else "") + ")")
 
 
-def _in_short(found: list[Test], powers: list[Power]) -> str:
-    """One line per claim tested: its verdict and relative difference per task; then what the
-    seeds could detect beside the paper's own gains (`powers`: `power_of` each test)."""
-    lines = []
+def _in_short(found: list[Test], powers: list[Power], robust: list | None = None) -> str:
+    """The robust verdicts' headline, then one line per claim tested: its verdict, whether it is
+    robust, and relative difference per task; then what the seeds could detect beside the paper's
+    own gains (`powers`: `power_of` each test; `robust`: `sweeps.sensitivity.sensitivity` of them)."""
+    from sweeps import sensitivity  # it builds on this module's tests
+
+    marks = {id(s.test): sensitivity.robustness(s) for s in robust or []}
+    lines = [sensitivity.headline(robust)] if robust else []
     for claim in CLAIMS:
         mine = [t for t in found if t.claim is claim]
         if mine:
-            lines.append(f"- {claim.text}: " + ", ".join(map(_short, mine)) + ".")
+            lines.append(f"- {claim.text}: " + ", ".join(_short(t, marks.get(id(t))) for t in mine) + ".")
     relative = [p.relative for p in powers if p.relative is not None]
     claimed = [p for p in powers if p.claimed is not None and p.relative is not None]
     if relative:
@@ -826,7 +897,10 @@ def _sign_test(cells: Cells) -> str | None:
 def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: str, racers: bool = False) -> str:
     """The whole of results/README.md, which lies in `root`; `done`: {grid: (cells done, cells in all)};
     `racers`: whether `RACERS_FILE` was drawn from `cells` beside it."""
+    from sweeps import sensitivity  # it builds on this module's tests
+
     found = tests(cells)
+    robust = sensitivity.sensitivity(cells, found)  # for "In short" and its own section
     powers = [power_of(t, cells) for t in found]  # for "In short" and the power table
     pooled = _sign_test(cells)  # for "In short" and the racers' section
     trends = _trend_rows(cells)  # for "In short" and the budget's section
@@ -837,7 +911,8 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         "# Does competition help? The paper's claims at the CPU budget",
         f"Written by `python -m sweep table` and `python -m sweep ablation` from the records under "
         f"`results/` (`sweeps/findings.py`). Cells done: {progress}.",
-        *(["## In short", _in_short(found, powers) + _pooled_line(pooled) + f"\n{_rising_line(trends)}"] if found else []),
+        *(["## In short", _in_short(found, powers, robust) + _pooled_line(pooled) + f"\n{_rising_line(trends)}"]
+          if found else []),
         "## What ran",
         _settings(cells) if cells else "No cell has finished yet.",
         *([_provenance(cells), _reproduced(cells)] if cells else []),
@@ -850,14 +925,15 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
     if missing:
         parts += ["Still to run:", "\n".join(missing)]
     if found:
-        parts += ["### What the seeds can tell apart", POWER_NOTE, _power_table(found, powers)]
+        parts += ["### How much the verdicts hang on the choices", _sensitivity_section(cells, robust),
+                  "### What the seeds can tell apart", POWER_NOTE, _power_table(found, powers)]
     parts += ["## The table beside the paper's",
               "Returns alone, with the real-Gymnasium ratio (the share of the return the same policy "
               "keeps in Gymnasium's own v5 env); ± is the std over seeds (ddof 0, as the records keep it); "
               "`table/report.md` has the per-grid statistics (Holm-corrected over that grid's own rows, and at "
               "equal robot samples read at SA's, so its p-values differ from this page's).",
               table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
-              "## Across tasks", IQM_NOTE, _iqm_table(cells),
+              "## Across tasks", IQM_NOTE, _iqm_table(cells), *_across_section(cells),
               "## Against the number of racers", _racers_section(cells, racers, pooled),
               "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
               "## Alone and in the race", RACE_NOTE, _race_table(cells),

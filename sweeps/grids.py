@@ -73,6 +73,15 @@ class Grid:
     """On the `c` backend, run Gymnasium's exact physics options instead of the backend's default
     (`mjx_race.gymnasium_options`): the `sa` grid, compared with PPO published on Gymnasium. MJX
     has no PGS solver (Humanoid's), so on `mjx` every grid runs the mjx profiles."""
+    cells: tuple[tuple[str, str], ...] = ()
+    """(task, variant) pairs in the order they run, each of `tasks` x `variants`; empty: every
+    variant over every task, variant by variant (comparisons complete early)."""
+
+    def run_order(self) -> list[tuple[str, str]]:
+        """The grid's (task, variant) cells in the order they run."""
+        if self.cells:
+            return list(self.cells)
+        return [(t, v) for v in self.variants for t in self.tasks]
 
 
 _PAPER = Budget(PAPER, chunk=10, paper_steps=True)
@@ -81,6 +90,40 @@ _CPU_1M = Budget(CPU_1M, chunk=20, task_fields=CPU_1M_TASK_FIELDS)  # 500 update
 # comparisons first, SA, then Decent and Comp at N = 2 and 3, Noi, then N = 4 and 5.
 _TABLE_VARIANTS = ("SA", "2A-Sh-Decent", "2A-Sh-Decent-Comp", "3A-Sh-Decent", "3A-Sh-Decent-Comp",
                    "3A-Sh-Decent-Noi", "4A-Sh-Decent", "4A-Sh-Decent-Comp", "5A-Sh-Decent", "5A-Sh-Decent-Comp")
+
+# Issue 40's grids. `mechanism`: the cpu preset at 1M steps on the cells where Comp trails Decent
+# most (Ant 3A, Walker2d 5A, HalfCheetah 5A), one mechanism of `sweeps.variants.MECHANISMS` per cell,
+# compared with the `table` grid's plain cells of the same shape; `long`: the main claim at 5x the
+# steps, the learning rate annealed over the longer run (its schedule spans `num_updates`).
+# Both end on an evaluation of FINAL_EVAL_EPISODES episodes (the endpoint), the rest as `cpu`'s.
+FINAL_EVAL_EPISODES = 10
+_CPU_1M_ENDPOINT = dataclasses.replace(_CPU_1M, cfg=CPU_1M.replace(final_eval_episodes=FINAL_EVAL_EPISODES))
+LONG_STEPS = 5_120_000  # 2500 updates of 2048 env steps: 125 evaluations at cpu's chunk of 20
+_CPU_5M = dataclasses.replace(
+    _CPU_1M, cfg=CPU_1M.replace(total_env_steps=LONG_STEPS, final_eval_episodes=FINAL_EVAL_EPISODES))
+_ANT, _WALKER, _CHEETAH = "MultiAnt", "MultiWalker2d", "MultiHalfCheetah"
+# Ant 3A's rival-fixed-scale and own-x first (its gap opens over training), then each mechanism on
+# Walker2d and HalfCheetah 5A (Comp; Decent too where the mechanism changes Decent: own-x,
+# layernorm; fallen-hidden not on HalfCheetah, which never falls), then Ant 3A's other mechanisms.
+_MECHANISM_CELLS = (
+    (_ANT, "3A-Sh-Decent-Comp+rival-fixed-scale"), (_ANT, "3A-Sh-Decent-Comp+own-x"), (_ANT, "3A-Sh-Decent+own-x"),
+    (_WALKER, "5A-Sh-Decent-Comp+rival-fixed-scale"), (_CHEETAH, "5A-Sh-Decent-Comp+rival-fixed-scale"),
+    (_WALKER, "5A-Sh-Decent-Comp+own-x"), (_WALKER, "5A-Sh-Decent+own-x"),
+    (_CHEETAH, "5A-Sh-Decent-Comp+own-x"), (_CHEETAH, "5A-Sh-Decent+own-x"),
+    (_WALKER, "5A-Sh-Decent-Comp+layernorm"), (_WALKER, "5A-Sh-Decent+layernorm"),
+    (_CHEETAH, "5A-Sh-Decent-Comp+layernorm"), (_CHEETAH, "5A-Sh-Decent+layernorm"),
+    (_WALKER, "5A-Sh-Decent-Comp+fallen-hidden"),
+    (_WALKER, "5A-Sh-Decent-Noi+noise-raw-scale"), (_CHEETAH, "5A-Sh-Decent-Noi+noise-raw-scale"),
+    (_ANT, "3A-Sh-Decent-Comp+layernorm"), (_ANT, "3A-Sh-Decent+layernorm"),
+    (_ANT, "3A-Sh-Decent-Comp+fallen-hidden"), (_ANT, "3A-Sh-Decent-Noi+noise-raw-scale"),
+)
+_LONG_TASKS = ("MultiHopper", _WALKER, _CHEETAH, _ANT)  # Ant last: if the measured time allows
+_LONG_VARIANTS = ("3A-Sh-Decent", "3A-Sh-Decent-Comp", "3A-Sh-Decent-Noi")
+
+
+def _unique(items) -> tuple:
+    return tuple(dict.fromkeys(items))
+
 
 GRIDS = {
     "smoke": Grid(
@@ -104,4 +147,13 @@ GRIDS = {
         ("3A-Sh-Decent", "3A-Sh-Cent", "3A-Sh-Cent-Comp", "3A-Sp-Decent-Comp", "3A-Sh-Decent-Comp"), 10,
         {"cpu": _CPU_1M, "paper": _PAPER},
         "the paper's ablation of sharing, critic input and competition"),
+    "mechanism": Grid(
+        "mechanism", _unique(t for t, _ in _MECHANISM_CELLS), _unique(v for _, v in _MECHANISM_CELLS), 10,
+        {"cpu": _CPU_1M_ENDPOINT},
+        "issue 40: which change to the competition channel closes Comp's gap to Decent (beside the "
+        "table grid's plain cells)", cells=_MECHANISM_CELLS),
+    "long": Grid(
+        "long", _LONG_TASKS, _LONG_VARIANTS, 10, {"cpu": _CPU_5M},
+        "issue 40: the main claim at 5,120,000 env steps, task by task",
+        cells=tuple((t, v) for t in _LONG_TASKS for v in _LONG_VARIANTS)),
 }

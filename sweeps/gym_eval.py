@@ -2,12 +2,14 @@
 
 `python -m sweeps.gym_eval CELL [CELL ...] [--episodes E]` prints, per seed, the mean return of E
 episodes in Gymnasium beside our own final evaluation's, and writes them to CELL/gym_eval.json
-(read back while the cell's newest checkpoint and E are unchanged). `python -m sweep` runs it for
+(read back while the cell's final update and E are unchanged). The policies are
+the cell's newest checkpoint's or, without one (a clone: checkpoints are not committed), its
+policy file's (`policies.msgpack`, `ppo.policy`), which act the same. `python -m sweep` runs it for
 every cell it reports, and its table shows the ratio: how much of its return a policy keeps when
 the physics and the code are Gymnasium's, not ours.
 
-The policy sees Gymnasium's observation followed by zeros for the competitive part, as our solo
-evaluation shows it (`RaceEnv.eval_env`), and acts with its deterministic action clipped to the
+The policy sees Gymnasium's observation (with its x first for an `own-x` cell: `gym_env`) followed
+by zeros for the competitive part, as our solo evaluation shows it (`RaceEnv.eval_env`), and acts with its deterministic action clipped to the
 action box, as our env clips it.
 """
 
@@ -21,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ppo.evaluate import policy_action
-from sweeps.records import cached, final_evaluations, final_policies, store
+from sweeps.export import cell_policies
+from sweeps.records import cached, final_evaluations, store
 
 GYM_EPISODES = 10
 """Episodes per seed: the Gymnasium env's own reset noise, reset seeds 0..E-1 for every policy."""
@@ -37,12 +40,25 @@ def seed_policy(trainer, state):
     return jax.jit(lambda obs: jnp.clip(jax.vmap(one)(state, obs), low, high))
 
 
+def gym_env(task):
+    """Gymnasium's v5 env of `task` (a TaskConfig) and the map from its observation to our s_i:
+    with `observe_own_x`, Gymnasium's env keeping the positions
+    (`exclude_current_positions_from_observation=False`: x, then y where our task excludes two
+    entries) less that y, so x comes first as in ours."""
+    if not task.observe_own_x:
+        return gymnasium.make(task.name), lambda obs: obs
+    env = gymnasium.make(task.name, exclude_current_positions_from_observation=False)
+    y = np.arange(1, task.excluded_qpos)  # empty where only x is excluded
+    return env, lambda obs: np.delete(obs, y, axis=-1)
+
+
 def gym_returns(trainer, state, episodes: int = GYM_EPISODES) -> np.ndarray:
     """[S, E] undiscounted returns of each seed's policy (`state` seed-batched [S, ...]) in
     Gymnasium's v5 env of the trainer's task, its TimeLimit included, stepped in lockstep."""
     seeds = int(np.asarray(state.update).shape[0])
-    envs = [gymnasium.make(trainer.env.task.name) for _ in range(seeds)]
-    width = envs[0].observation_space.shape[0]
+    envs, ours = zip(*[gym_env(trainer.env.task) for _ in range(seeds)])
+    ours = ours[0]
+    width = ours(np.zeros(envs[0].observation_space.shape)).shape[0]
     if width != trainer.env.proprio_size:
         raise ValueError(f"{trainer.env.task.name}'s observation is {width} wide, ours "
                          f"{trainer.env.proprio_size}: not the same env")
@@ -50,12 +66,13 @@ def gym_returns(trainer, state, episodes: int = GYM_EPISODES) -> np.ndarray:
     act = seed_policy(trainer, state)
     returns = np.zeros((seeds, episodes))
     for e in range(episodes):
-        obs = np.stack([env.reset(seed=e)[0] for env in envs])
+        obs = np.stack([ours(env.reset(seed=e)[0]) for env in envs])
         running = np.ones(seeds, bool)
         while running.any():
             actions = np.asarray(act(jnp.asarray(np.pad(obs, ((0, 0), (0, pad))), jnp.float32)))
             for s in np.flatnonzero(running):
-                obs[s], reward, terminated, truncated, _ = envs[s].step(actions[s].astype(np.float64))
+                gym_obs, reward, terminated, truncated, _ = envs[s].step(actions[s].astype(np.float64))
+                obs[s] = ours(gym_obs)
                 returns[s, e] += reward
                 running[s] = not (terminated or truncated)
     for env in envs:
@@ -71,7 +88,7 @@ def evaluate_cell(folder: str, episodes: int = GYM_EPISODES) -> dict:
     done = cached(folder, RESULT_FILE, update=update, episodes=episodes)
     if done:
         return done
-    trainer, state = final_policies(folder, update)
+    trainer, state = cell_policies(folder, update)  # the checkpoint's, else the policy file's
     gym = gym_returns(trainer, state, episodes)
     result = {
         "task": trainer.env.task.name, "update": update, "episodes": episodes,

@@ -11,6 +11,7 @@ from scipy import optimize
 from tabulate import tabulate
 
 from ppo import checkpoint
+from sweeps.grids import GRIDS
 from sweeps.records import evaluations
 
 UNKNOWN = "?"
@@ -73,6 +74,15 @@ def _finished_in(folder: str) -> list[tuple[dict, str]]:
     return [(status[2], d) for status, d in found if status[0] == "done"]
 
 
+def sibling_costs(out: str) -> dict[str, tuple[float, float]]:
+    """`step_costs` of the cells finished in the other grids of GRIDS beside `out` (OUT/GRID): what
+    prices a grid none of whose cells of a task has finished yet (seconds per env step and racer
+    hardly depend on the run's length or its mechanism)."""
+    root, own = os.path.split(os.path.normpath(out))
+    return step_costs([found for name in sorted(GRIDS) if name != own
+                       for found in _finished_in(os.path.join(root, name))])
+
+
 def _statuses(cells: list, out: str, reuse: str | None) -> list[tuple[str, int, dict | None]]:
     """cell_status of each cell, where a cell not begun under `out` but finished in `reuse` (the
     `--reuse` grid, whose copy costs no training) reads "reused"."""
@@ -94,6 +104,8 @@ def plan_rows(cells: list, out: str, reuse: str | None = None) -> tuple[list[lis
     here = {os.path.basename(d) for _, d in finished}  # a reused cell copied here counts once
     costs = step_costs(finished + [(f, d) for f, d in (_finished_in(reuse) if reuse else [])
                                    if os.path.basename(d) not in here])
+    if any(cell.task not in costs for cell in cells):  # a new grid: its tasks' speed in the others
+        costs = {**sibling_costs(out), **costs}
     rows, left_s = [], 0.0
     for cell, (status, done, _) in zip(cells, statuses):
         samples = cell.cfg.total_env_steps * cell.variant.num_racers * cell.seeds
@@ -115,6 +127,6 @@ def plan_text(grid_name: str, cells: list, out: str, reuse: str | None = None) -
     rows, done, hours = plan_rows(cells, out, reuse)
     table = tabulate(rows, ["cell (in run order)", "robot samples", "status", "time left"], tablefmt="github")
     total = UNKNOWN if hours is None else f"{hours:.1f} h"
-    where = "its finished cells" + (f" and {reuse}'s" if reuse else "")
+    where = "its finished cells" + (f" and {reuse}'s" if reuse else "") + " (else the other grids')"
     return (f"grid {grid_name}: {done} of {len(rows)} cells done, about {total} left at the speed of "
             f"{where} (per task; {UNKNOWN} where a task has none yet)\n\n{table}")

@@ -5,7 +5,8 @@ so a policy trained on its rivals' gaps (`Comp`) or on noise (`Noi`) meets there
 saw in training; a `Decent` policy saw zeros all along. `python -m sweeps.race_eval CELL [CELL ...]`
 runs every seed's final policy deterministically in its training race (N racers, the cell's own
 competition mode, the solo evaluation's episodes: `ppo.evaluate` with solo=False, the mean over
-racers) and writes CELL/race_eval.json, read back while the cell's final update is unchanged.
+racers) and writes CELL/race_eval.json, read back while the cell's final update is unchanged
+(the policies: the cell's newest checkpoint's, else its policy file's, `sweeps.export.cell_policies`).
 race / alone near 1 says the zero input costs the policy nothing; below it, that the solo number
 understates what the policy learned in the race.
 """
@@ -18,7 +19,8 @@ import jax
 import numpy as np
 
 from ppo.evaluate import evaluate
-from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_policies, final_record, store
+from sweeps.export import cell_policies
+from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_record, store
 
 RESULT_FILE = "race_eval.json"
 RACE_EVAL_KEY = 0
@@ -43,7 +45,7 @@ def evaluate_cell(folder: str) -> dict | None:
     done = cached(folder, RESULT_FILE, update=update)
     if done:
         return done
-    trainer, state = final_policies(folder, update)
+    trainer, state = cell_policies(folder, update)  # the checkpoint's, else the policy file's
     race, nonfinite = race_returns(trainer, state)
     alone = np.array([r["eval_return"] for r in finals])
     result = {"update": update, "num_racers": trainer.env.num_racers, "episodes": trainer.cfg.eval_episodes,

@@ -11,14 +11,16 @@ import jax
 
 from mjx_race import render, xla_log
 from ppo import checkpoint
+from ppo import policy as policy_file
 from ppo.evaluate import policy_action
 from sweeps.records import final_evaluations
 
 
 def load_policy(source: str, seed_index: int | None = None):
-    """(env, policy, description) of a checkpoint, a checkpoint folder or a sweep cell's folder;
-    the seed is `seed_index`, else the best final evaluation in the cell's evals.jsonl, else 0."""
-    trainer, state, meta = checkpoint.load(source)
+    """(env, policy, description) of a checkpoint, a checkpoint folder or a sweep cell's folder
+    (without a checkpoint, its policy file's); the seed is `seed_index`, else the best final
+    evaluation in the cell's evals.jsonl, else 0."""
+    trainer, state, meta = _trainer_state(source)
     if "seeds" in meta:
         index = best_seed(source) if seed_index is None else seed_index
         if not 0 <= index < meta["seeds"]:
@@ -30,6 +32,20 @@ def load_policy(source: str, seed_index: int | None = None):
     policy = lambda obs: policy_action(trainer, state, obs)  # noqa: E731
     env = meta["env"]
     return trainer.env, policy, f"{env['task']} {env['competition']}, {label}, update {meta['update']}"
+
+
+def _trainer_state(source: str):
+    """(trainer, state, meta) of `checkpoint.load`, or where there is no checkpoint and `source`
+    holds a policy file, the file's (`ppo.policy.evaluation_state`; meta: seeds, update, env)."""
+    try:
+        return checkpoint.load(source)
+    except checkpoint.NoCheckpoint as err:
+        path = source if os.path.isfile(source) else os.path.join(source, policy_file.POLICY_FILE)
+        if not os.path.exists(path):
+            raise checkpoint.NoCheckpoint(f"{err}; nor a policy file {path!r}") from None
+    meta, _ = policy_file.read_policies(path)
+    trainer, state = policy_file.evaluation_state(path)
+    return trainer, state, {"seeds": meta.seeds, "update": meta.update, "env": meta.env}
 
 
 def best_seed(source: str) -> int:

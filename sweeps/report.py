@@ -98,6 +98,15 @@ def curve_path(out: str, task: str, x_key: str) -> str:
 # one), the same on every task's and every grid's plots
 BASE_COLOURS = {"SA": "C0", "2A-Sh-Decent": "C1", "3A-Sh-Decent": "C2", "4A-Sh-Decent": "C3",
                 "5A-Sh-Decent": "C4", "3A-Sh-Cent": "C5", "3A-Sp-Decent": "C6", "3A-Sp-Cent": "C7"}
+# the `mechanism` grid's: one colour per mechanism (a darker one at 3A), its Comp and Decent (or
+# Noi) cells told apart by line style as above
+BASE_COLOURS.update({
+    "3A-Sh-Decent+rival-fixed-scale": "darkgoldenrod", "5A-Sh-Decent+rival-fixed-scale": "goldenrod",
+    "3A-Sh-Decent+own-x": "teal", "5A-Sh-Decent+own-x": "darkturquoise",
+    "3A-Sh-Decent+layernorm": "indigo", "5A-Sh-Decent+layernorm": "mediumpurple",
+    "3A-Sh-Decent+fallen-hidden": "sienna", "5A-Sh-Decent+fallen-hidden": "peru",
+    "3A-Sh-Decent+noise-raw-scale": "olive", "5A-Sh-Decent+noise-raw-scale": "yellowgreen",
+})
 OTHER_COLOURS = ("C8", "C9")  # for variants of no grid here, in the order a plot meets them
 
 

@@ -8,6 +8,13 @@ evaluation (or `--updates K`, a multiple of it). It then compares every training
 evaluation recorded up to there with the committed ones, bit for bit. It writes
 CELL/reproduce.json: the code version that reran it, the updates compared, and each field that
 differs, with the first update where it does.
+
+Bits are promised only where XLA compiles the same CPU code: the same CPU model, ISA and ISA cap
+as the cell's record names (`sweeps.machine`). On another machine the first line says so, and the
+rerun is checked for what holds there instead (CELL/reproduce_elsewhere.json): the first update's
+rollout metrics equal to ROLLOUT_RTOL (float32 rounding, amplified over one rollout), and the
+evaluations at the last update compared agree in distribution over seeds (Welch's two-sided
+t-test on each seed's `eval_return`, p >= ALPHA). Verdict: `consistent` or `inconsistent`.
 """
 
 from __future__ import annotations
@@ -18,17 +25,23 @@ import os
 
 import jax
 import numpy as np
+from scipy import stats as sps
 
 import mjx_race
 import ppo
 from mjx_race.atomic import write_atomic
 from mjx_race.host_devices import request_host_devices
+from sweeps import machine
 from sweeps.cli import use_compile_cache
 from sweeps.records import cached, evaluations, final_record, read_jsonl, short_version
 from sweeps.runner import SEED_ROOT, code_version, update_records
 from sweeps.variants import parse
 
 RESULT_FILE = "reproduce.json"
+ELSEWHERE_FILE = "reproduce_elsewhere.json"  # a rerun on a machine whose CPU code differs
+ROLLOUT_RTOL = 1e-4  # first update, other ISA: two ISAs' rounding gives about 1e-7 there
+ALPHA = 0.05
+DISTRIBUTION_FIELD = "eval_return"
 SKIPPED = ("wall_s", "steps_per_second", "code_version")  # the machine's speed, and the code's name
 LEARNING = ("approx_kl", "clip_fraction", "entropy", "policy_loss", "value_loss")
 """The metrics of an update's epochs (`ppo.train`'s loss info); the others describe its rollout,
@@ -108,15 +121,60 @@ def reproduce(folder: str, updates: int | None = None) -> dict:
     if updates % done[0]:
         raise SystemExit(f"--updates {updates}: must be a multiple of {done[0]}, the cell's evaluation interval")
     metrics, rerun_evals = rerun(final, done[0], updates)
-    differ = {**differences(read_jsonl(os.path.join(folder, "metrics.jsonl")), metrics),
-              **differences(evals, rerun_evals)}
+    committed = read_jsonl(os.path.join(folder, "metrics.jsonl"))
+    differ = {**differences(committed, metrics), **differences(evals, rerun_evals)}
+    here, same = machine.record(), machine.same_code(final["platform"], machine.record())
     result = {"code_version": code_version(), "trained_by": trained_by(folder, evals, updates),
               "finished_by": final["platform"]["code_version"],
               "updates": updates, "seeds": final["seeds"], "identical": not differ,
-              "differs": differ}
+              "differs": differ, "trained_on": {k: final["platform"].get(k) for k in ("cpu", "isa", "xla_flags")},
+              "rerun_on": here, "same_cpu_code": same}
+    if not same:
+        result["elsewhere"] = elsewhere(committed, metrics, evals, rerun_evals, updates)
     if jax.process_index() == 0:
-        write_atomic(os.path.join(folder, RESULT_FILE), json.dumps(result, indent=1))
+        write_atomic(os.path.join(folder, RESULT_FILE if same else ELSEWHERE_FILE), json.dumps(result, indent=1))
     return result
+
+
+def elsewhere(committed: list[dict], metrics: list[dict], evals: list[dict], rerun_evals: list[dict],
+              updates: int) -> dict:
+    """What a rerun on another CPU code can show: {first_update_relative (the largest relative
+    difference of a rollout metric at update 1, over seeds), committed and rerun `DISTRIBUTION_FIELD`
+    at `updates` [S], Welch's p, verdict `consistent` or `inconsistent`}."""
+    first = min(r["update"] for r in metrics)
+    rollout = [r for r in metrics if r["update"] == first]
+    found = differences(committed, [{k: v for k, v in r.items() if k not in LEARNING} for r in rollout])
+    relative = [d["relative"] for d in found.values()]
+    largest = None if None in relative else max(relative, default=0.0)  # None: a record missing
+    old, new = ([r[DISTRIBUTION_FIELD] for r in sorted(rs, key=lambda r: r["seed"]) if r["update"] == updates]
+                for rs in (evals, rerun_evals))
+    p = float(sps.ttest_ind(old, new, equal_var=False).pvalue) if len(old) > 1 and old != new else 1.0
+    ok = largest is not None and largest <= ROLLOUT_RTOL and p >= ALPHA
+    return {"first_update": first, "first_update_relative": largest, "field": DISTRIBUTION_FIELD,
+            "committed": old, "rerun": new, "welch_p": p, "verdict": "consistent" if ok else "inconsistent"}
+
+
+def verdict_line(folder: str, r: dict) -> str:
+    """The lines `main` prints for one cell: on another CPU code, first what machine each ran on."""
+    head = (f"{folder}: trained by {short_version(r['trained_by'])}, rerun by {short_version(r['code_version'])} "
+            f"for {r['updates']} updates x {r['seeds']} seeds: ")
+    if r["same_cpu_code"]:
+        return head + "reproduced " + ("bit for bit" if r["identical"] else "NOT: " + _listed(r["differs"]))
+    e = r["elsewhere"]
+    where = (f"{folder}: trained on {machine.describe(r['trained_on'])}, rerun on {machine.describe(r['rerun_on'])}: "
+             f"XLA compiles other CPU code here, so bits are not expected; comparing update {e['first_update']} "
+             f"to relative {ROLLOUT_RTOL:.0e} and the evaluations in distribution over seeds")
+    first = "missing" if e["first_update_relative"] is None else f"{e['first_update_relative']:.1e}"
+    return (f"{where}\n{head}{e['verdict']}: update {e['first_update']}'s rollout differs by at most "
+            f"relative {first}; {e['field']} at update {r['updates']}: {np.mean(e['committed']):.1f} ± "
+            f"{np.std(e['committed']):.1f} committed, {np.mean(e['rerun']):.1f} ± {np.std(e['rerun']):.1f} "
+            f"rerun (Welch p {e['welch_p']:.2g}, {'>=' if e['welch_p'] >= ALPHA else '<'} {ALPHA})")
+
+
+def _listed(differs: dict) -> str:
+    return ", ".join(f"{k} (update {d['update']}, " + ("missing" if d["relative"] is None else
+                                                       f"relative {d['relative']:.1e}") + ")"
+                     for k, d in differs.items())
 
 
 def checked(folder: str, updates: int | None) -> bool:
@@ -148,11 +206,7 @@ def main(argv=None) -> list[dict]:
             continue
         r = reproduce(folder, args.updates)
         results.append(r)
-        verdict = "bit for bit" if r["identical"] else "NOT: " + ", ".join(
-            f"{k} (update {d['update']}, " + ("missing" if d["relative"] is None else f"relative {d['relative']:.1e}") + ")"
-            for k, d in r["differs"].items())
-        print(f"{folder}: trained by {short_version(r['trained_by'])}, rerun by {short_version(r['code_version'])} "
-              f"for {r['updates']} updates x {r['seeds']} seeds: reproduced {verdict}")
+        print(verdict_line(folder, r), flush=True)
     return results
 
 

@@ -14,7 +14,6 @@ import functools
 import importlib.metadata
 import json
 import os
-import platform
 import shutil
 import subprocess
 import time
@@ -27,8 +26,10 @@ import ppo
 from ppo import checkpoint
 from mjx_race.atomic import temporary_path, write_atomic
 from ppo.loop import program_devices
+from sweeps import export
+from sweeps import machine
 from sweeps.grids import Budget, distribution_for
-from sweeps.variants import Variant
+from sweeps.variants import MECHANISMS, Mechanism, Variant
 
 
 GIT_TIMEOUT_S = 10
@@ -46,10 +47,12 @@ class Cell:
     """Physics backend (`mjx_race.BACKENDS`): `auto` is `c` on a CPU-only JAX, else `mjx`."""
     physics: tuple = ()
     """(field, value) overrides of the backend's default physics profile (`--physics`)."""
+    env_options: tuple = ()
+    """(field, value) TaskConfig overrides of the race (`mjx_race.make`): the variant's mechanism's."""
 
     @property
     def name(self) -> str:
-        return f"{self.task}__{self.variant.name}"
+        return f"{self.task}__{self.variant.name}"  # a mechanism's suffix keeps its folder apart
 
     def physics_record(self) -> dict:
         """The physics options the cell runs: the backend's default profile with its overrides."""
@@ -64,20 +67,27 @@ def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, backend: 
               overrides: dict | None = None, physics: dict | None = None) -> Cell:
     """A grid's cell: the budget's PPO preset with the variant's fields and then `overrides`
     (`python -m sweep --set field=value`: tuning and checks, e.g. a Gaussian policy on HalfCheetah),
-    on the backend's default physics with `physics` overrides (`--physics`)."""
+    on the backend's default physics with `physics` overrides (`--physics`); the variant's
+    mechanism (`sweeps.variants.MECHANISMS`) sets its PPO fields before `overrides` and its race
+    options."""
+    mechanism = MECHANISMS[variant.mechanism] if variant.mechanism else Mechanism()
+    if mechanism.needs_falls and mjx_race.tasks.TASKS[task].health_check == "none":
+        raise ValueError(f"{task}__{variant.name}: {variant.mechanism} needs racers that fall, and "
+                         f"{task}'s never do (no health check)")
     cfg = budget.config_for(
         task, policy_sharing=variant.policy_sharing, critic_input=variant.critic_input,
-        distribution=distribution_for(task))
+        distribution=distribution_for(task), **dict(mechanism.config))
     return Cell(task, variant, seeds, cfg.replace(**(overrides or {})), budget.chunk, backend,
-                tuple(sorted((physics or {}).items())))
+                tuple(sorted((physics or {}).items())), tuple(sorted(mechanism.env)))
 
 
 @functools.cache
 def trainer_for(task: str, num_racers: int, cfg: ppo.PPOConfig, backend: str = "auto",
-                physics: tuple = ()) -> ppo.Trainer:
-    """One Trainer per (task, N, config, physics) in this process. The competition mode is data
-    (see `ppo.fit_seeds`), so cells that differ only in it, and reruns, reuse compiled programs."""
-    return ppo.make_train(mjx_race.make(task, num_racers, backend=backend, **dict(physics)), cfg)
+                physics: tuple = (), env_options: tuple = ()) -> ppo.Trainer:
+    """One Trainer per (task, N, config, physics, race options) in this process. The competition
+    mode is data (see `ppo.fit_seeds`), so cells that differ only in it, and reruns, reuse
+    compiled programs."""
+    return ppo.make_train(mjx_race.make(task, num_racers, backend=backend, **dict(physics), **dict(env_options)), cfg)
 
 
 def _read_records(path: str, upto: int) -> list[dict]:
@@ -122,10 +132,11 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
             for name, path in paths.items():
                 _write_records(path, records[name])
 
-    trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg, cell.backend, cell.physics)
-    ppo.fit_seeds(trainer, ppo.seed_keys(SEED_ROOT, cell.seeds), cell.chunk, ckpt_dir, on_chunk, progress,
-                  devices, desc=cell.name, competition=cell.variant.competition)
+    trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg, cell.backend, cell.physics, cell.env_options)
+    state, _ = ppo.fit_seeds(trainer, ppo.seed_keys(SEED_ROOT, cell.seeds), cell.chunk, ckpt_dir, on_chunk,
+                             progress, devices, desc=cell.name, competition=cell.variant.competition)
     final = _final_record(cell, records, compile_s[-1] if compile_s else 0.0, trainer, devices)
+    export.write_policies(folder, trainer, state, cell.variant, code_version())  # before final.json: done = both
     if jax.process_index() == 0:
         write_atomic(os.path.join(folder, "final.json"), json.dumps(final, indent=1))
     return final
@@ -284,8 +295,8 @@ def platform_record(devices: tuple, backend: str, call: str | None = None) -> di
     """Where and with what a run ran: code version, library versions, backend (and on `c` how it
     called MuJoCo: `ffi` or `callback`, the same numbers at different speeds), devices, CPU.
 
-    Runs are bitwise reproducible on one machine with one device count; across machines or
-    device counts they agree in distribution over seeds, not in every digit (README).
+    Runs are bitwise reproducible on one CPU model and ISA (`sweeps.machine`) with one device
+    count; across those they agree in distribution over seeds, not in every digit (README).
     """
     import mujoco
 
@@ -294,7 +305,7 @@ def platform_record(devices: tuple, backend: str, call: str | None = None) -> di
         "mujoco_mjx": importlib.metadata.version("mujoco-mjx"), "physics_backend": backend,
         "physics_call": call,
         "platform": devices[0].platform, "device_kind": devices[0].device_kind,
-        "devices": len(devices), "processes": jax.process_count(), "cpu": _cpu_model(),
+        "devices": len(devices), "processes": jax.process_count(), **machine.record(),
     }
 
 
@@ -310,12 +321,3 @@ def code_version(here: str = os.path.dirname(os.path.abspath(__file__))) -> str:
         return git("rev-parse", "HEAD") + ("+dirty" if changed else "")
     except (OSError, subprocess.SubprocessError):
         return importlib.metadata.version("mjx-race")
-
-
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
-        return names[0] if names else platform.processor()
-    except OSError:
-        return platform.processor() or platform.machine()

@@ -33,6 +33,9 @@ BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 0  # the CIs are reproducible from the records
 ALPHA = 0.05
 TREND_SHARE = 0.2  # a cell's trend: the last fifth of its evaluations against the fifth before
+PRIMARY_SHARE = 0.1  # the primary endpoint: each seed's mean over its last tenth of evaluations (docs/methods.md)
+PERMUTATION_RESAMPLES = 200_000  # above C(20, 10) = 184,756: two cells of 10 seeds are permuted exactly
+PERMUTATION_SEED = 0  # where a test has more partitions than that, its Monte-Carlo p is reproducible
 CONTROLS = {"none": "no competition", "noise": "noise"}
 ABLATIONS = (("critic_input", "global"), ("policy_sharing", "separate"))  # the ablation's changes to it
 
@@ -69,6 +72,37 @@ def seed_returns(folder: str, robot_samples: int | None = None) -> np.ndarray:
             raise ValueError(f"{folder} ends at {x[-1]:,} robot samples, before {robot_samples:,}")
         out.append(np.interp(robot_samples, x, y))
     return np.array(out)
+
+
+def primary_count(evaluated: int) -> int:
+    """How many of a seed's `evaluated` evaluations the primary endpoint averages: the last
+    PRIMARY_SHARE of them, rounded up (so never none)."""
+    return max(1, int(np.ceil(round(evaluated * PRIMARY_SHARE, 9))))  # round: 0.1 x 30 is 3.0000000000000004
+
+
+def primary_returns(folder: str) -> np.ndarray:
+    """[S] the primary endpoint of each seed, in seed order: its mean evaluation return over its
+    last `primary_count` evaluations (each evaluation's return is already the mean over the
+    episodes it ran, so a final evaluation of more episodes counts with its own lower noise)."""
+    records = evaluations(folder)
+    updates = sorted({r["update"] for r in records})
+    last = set(updates[-primary_count(len(updates)):])
+    returns = collections.defaultdict(list)
+    for r in records:
+        if r["update"] in last:
+            returns[r["seed"]].append(r["eval_return"])
+    return np.array([np.mean(returns[s]) for s in sorted(returns)])
+
+
+def permutation_p(treatment: np.ndarray, control: np.ndarray, alternative: str = "two-sided") -> float:
+    """p of the difference of means of two samples of seeds under relabelling the seeds
+    (scipy's permutation test: exact where the partitions are at most PERMUTATION_RESAMPLES,
+    else Monte Carlo from PERMUTATION_SEED); `alternative` as scipy's, of treatment - control."""
+    result = sps.permutation_test((treatment, control), lambda a, b, axis: a.mean(axis) - b.mean(axis),
+                                  permutation_type="independent", vectorized=True, alternative=alternative,
+                                  n_resamples=PERMUTATION_RESAMPLES, batch=20_000,
+                                  rng=np.random.default_rng(PERMUTATION_SEED))
+    return float(result.pvalue)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,23 +234,39 @@ def iqm_over_tasks(cells: dict) -> dict[str, tuple[float, float, float]]:
     from rliable import library as rly
     from rliable import metrics
 
-    sa = {task: f["eval_return_mean"] for (task, variant), (f, _) in cells.items() if variant == "SA"}
-    scores = {}
-    for variant in dict.fromkeys(v for _, v in cells):
-        runs = [seed_returns(d) / sa[task] for (task, v), (_, d) in cells.items() if v == variant and task in sa]
-        if runs and len({len(r) for r in runs}) == 1:
-            scores[variant] = np.stack(runs, axis=1)  # [seeds, tasks]
     iqm = {}
-    for variant, score in scores.items():  # each alone: its CI must not depend on the other cells
-        with _global_numpy_seed(BOOTSTRAP_SEED):  # rliable resamples with np.random's global state
+    for variant, score in normalised_scores(cells).items():  # each alone: its CI must not depend on the other cells
+        with global_numpy_seed(BOOTSTRAP_SEED):  # rliable resamples with np.random's global state
             point, ci = rly.get_interval_estimates({variant: score}, lambda x: np.array([metrics.aggregate_iqm(x)]),
                                                    reps=BOOTSTRAP_RESAMPLES, confidence_interval_size=CONFIDENCE)
         iqm[variant] = (float(point[variant][0]), float(ci[variant][0, 0]), float(ci[variant][1, 0]))
     return iqm
 
 
+def normalised_scores(cells: dict) -> dict[str, np.ndarray]:
+    """{variant: [seeds, tasks] final returns / the task's SA mean}, tasks those of `cells` (in
+    its order) that have both the variant and SA; variants whose tasks have unequal seed counts
+    are left out. `cells`: {(task, variant): (final record, folder)}."""
+    sa = {task: f["eval_return_mean"] for (task, variant), (f, _) in cells.items() if variant == "SA"}
+    scores = {}
+    for variant in dict.fromkeys(v for _, v in cells):
+        runs = [seed_returns(d) / sa[task] for (task, v), (_, d) in cells.items() if v == variant and task in sa]
+        if runs and len({len(r) for r in runs}) == 1:
+            scores[variant] = np.stack(runs, axis=1)  # [seeds, tasks]
+    return scores
+
+
+def iqm_kept(scores: np.ndarray) -> np.ndarray:
+    """[tasks] how many of each task's seeds the IQM of `scores` ([seeds, tasks], pooled) keeps:
+    its middle 50 %, as scipy's trim_mean cuts a quarter of the pooled count from each end."""
+    flat, task = scores.ravel(), np.tile(np.arange(scores.shape[1]), scores.shape[0])
+    cut = int(0.25 * flat.size)
+    kept = np.argsort(flat, kind="stable")[cut:flat.size - cut]
+    return np.bincount(task[kept], minlength=scores.shape[1])
+
+
 @contextlib.contextmanager
-def _global_numpy_seed(seed: int):
+def global_numpy_seed(seed: int):
     """np.random's global state seeded within the block, and as it was after it."""
     before = np.random.get_state()
     np.random.seed(seed)

@@ -1,4 +1,5 @@
-"""The paper's variant names (`SA`, `3A-Sh-Decent-Comp`, ...) parsed to the axes they set."""
+"""The paper's variant names (`SA`, `3A-Sh-Decent-Comp`, ...) parsed to the axes they set, and
+issue 40's mechanisms as a suffix (`3A-Sh-Decent-Comp+rival-fixed-scale`)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,40 @@ CRITIC = {"Decent": "local", "Cent": "global"}
 COMPETITION = {"": "none", "Comp": "relative", "Noi": "noise"}
 _NAME = re.compile(r"^(?P<n>\d+)A-(?P<share>[A-Za-z]+)-(?P<critic>[A-Za-z]+)(?:-(?P<comp>[A-Za-z]+))?$")
 GRAMMAR = ("SA, or <X>A-<Sh|Sp>-<Decent|Cent>[-<Comp|Noi>] with X >= 1 racers "
-           "(e.g. 3A-Sh-Decent-Comp)")
+           "(e.g. 3A-Sh-Decent-Comp), then optionally +<mechanism>")
+ALL_MODES = tuple(COMPETITION.values())
+
+
+@dataclasses.dataclass(frozen=True)
+class Mechanism:
+    """A change to the competition channel that might explain why Comp trails Decent (issue 40):
+    the settings it sets beyond the variant's axes, each default today's behaviour."""
+
+    config: tuple = ()
+    """(PPOConfig field, value) pairs."""
+    env: tuple = ()
+    """(`mjx_race.make` override, value) pairs: TaskConfig fields of the race."""
+    competitions: tuple[str, ...] = ALL_MODES
+    """The competition modes it changes anything in; on any other it would rerun the plain variant."""
+    needs_falls: bool = False
+    """Only on tasks whose racers can fall (a health check)."""
+
+
+MECHANISMS = {
+    # Comp's gaps at a fixed physical scale, not standardised by the running normaliser; Decent's
+    # slots are zero either way, so its cell is the plain variant's
+    "rival-fixed-scale": Mechanism(config=(("rival_obs", "fixed_scale"),), competitions=("relative",)),
+    # the racer's own x in its observation, as the authors' envs have it
+    "own-x": Mechanism(env=(("observe_own_x", True),)),
+    # the authors' MAPPO input LayerNorm instead of running statistics
+    "layernorm": Mechanism(config=(("input_norm", "layernorm"), ("normalize_obs", False))),
+    # a fallen rival's slot reads zero from its fall on
+    "fallen-hidden": Mechanism(env=(("hide_fallen_rivals", True),), competitions=("relative",), needs_falls=True),
+    # Noi's N(0, 1) noise taken as metres and m/s (the authors' Walker law, in raw units) and fed
+    # at rival-fixed-scale's scale, not standardised to unit variance by the running normaliser:
+    # the noise control of rival-fixed-scale's Comp (one compiled program serves both)
+    "noise-raw-scale": Mechanism(config=(("rival_obs", "fixed_scale"),), competitions=("noise",)),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,15 +59,18 @@ class Variant:
     """`shared` (Sh) or `separate` (Sp)."""
     critic_input: str
     """`local` (Decent) or `global` (Cent)."""
+    mechanism: str = ""
+    """A key of MECHANISMS (the name's `+<mechanism>` suffix), or "" for the paper's variant."""
 
     @property
     def name(self) -> str:
+        suffix = f"+{self.mechanism}" if self.mechanism else ""
         if self.num_racers == 1 and self.competition == "none":
-            return "SA"
+            return "SA" + suffix
         share = {v: k for k, v in SHARING.items()}[self.policy_sharing]
         critic = {v: k for k, v in CRITIC.items()}[self.critic_input]
         comp = {v: k for k, v in COMPETITION.items()}[self.competition]
-        return "-".join(p for p in (f"{self.num_racers}A", share, critic, comp) if p)
+        return "-".join(p for p in (f"{self.num_racers}A", share, critic, comp) if p) + suffix
 
     @property
     def is_method(self) -> bool:
@@ -42,7 +79,24 @@ class Variant:
 
 
 def parse(name: str) -> Variant:
-    """`3A-Sh-Decent-Comp` -> Variant(3, "relative", "shared", "local"); `SA` is one racer alone."""
+    """`3A-Sh-Decent-Comp` -> Variant(3, "relative", "shared", "local"); `SA` is one racer alone;
+    a `+<mechanism>` suffix (a key of MECHANISMS) sets `mechanism`."""
+    base, plus, mechanism = name.partition("+")
+    if not plus:
+        return _parse_base(name)
+    if mechanism not in MECHANISMS:
+        raise ValueError(f"variant {name!r}: unknown mechanism {mechanism!r}; allowed: {list(MECHANISMS)}")
+    variant = dataclasses.replace(_parse_base(base), mechanism=mechanism)
+    allowed = MECHANISMS[mechanism].competitions
+    if variant.competition not in allowed:
+        names = [k or "(none: Decent/Cent)" for k, v in COMPETITION.items() if v in allowed]
+        raise ValueError(f"variant {name!r}: {mechanism} changes nothing under competition "
+                         f"{variant.competition!r} (it would rerun {base}); allowed: {names}")
+    return variant
+
+
+def _parse_base(name: str) -> Variant:
+    """A name without a mechanism suffix."""
     if name == "SA":
         return Variant(1, "none", "shared", "local")
     match = _NAME.match(name)

@@ -25,6 +25,12 @@ os.environ.setdefault(
 # would undo at every test the filter that `python -m sweep` installs, so none is installed here.
 
 import jax  # noqa: E402
+
+# Two differently compiled programs of one float32 computation (another jit, wrapper or batch
+# shape) are not promised the same bits: XLA compiles for the host's vector ISA, and FMA
+# contraction there decides the last bit. Tests marked `cross_program` compare such programs to
+# these tolerances; CI runs them again under a second target ISA (.ci/run).
+F32_RTOL, F32_ATOL = 1e-6, 1e-6
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
 

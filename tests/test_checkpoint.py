@@ -148,12 +148,16 @@ def test_host_leaves_land_on_this_processs_first_device(saved, monkeypatch):
 
 # OCDBT data files of a checkpoint: all of them (the arrays' metadata too: orbax cannot list them)
 # or only the arrays' chunks (listed, then unreadable)
-DAMAGE = {"all data": os.path.join("**", "d", "*"), "array chunks": os.path.join("ocdbt.process_*", "d", "*")}
+DAMAGE = {"all data": os.path.join("**", "d", "*"), "array chunks": os.path.join("ocdbt.process_*", "d", "*"),
+          # and each other kind of file it holds: ours, orbax's metadata, OCDBT's manifests, all at once
+          "config file": checkpoint.CONFIG_FILE, "array metadata": "_METADATA",
+          "checkpoint metadata": "_CHECKPOINT_METADATA", "manifests": os.path.join("**", "manifest.ocdbt"),
+          "every file": os.path.join("**", "*")}
 
 
 def _damage(path: str, pattern: str = DAMAGE["all data"]) -> None:
     """Truncates the checkpoint's data files matching `pattern` to half their size."""
-    files = glob.glob(os.path.join(path, pattern), recursive=True)
+    files = [f for f in glob.glob(os.path.join(path, pattern), recursive=True) if os.path.isfile(f)]
     assert files, f"no data files {pattern} under {path}"
     for name in files:
         os.truncate(name, os.path.getsize(name) // 2)

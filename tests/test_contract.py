@@ -1,5 +1,7 @@
 """The env contract and its wrappers, on the probe race (it implements only the contract)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,6 +11,7 @@ import mjx_race
 from mjx_race import base
 
 import probe_env
+from conftest import F32_ATOL, F32_RTOL
 
 RACERS = 2
 PUSH = -1.0  # every racer backs away: it falls within a few steps
@@ -32,6 +35,7 @@ def test_bare_env_never_resets():
     np.testing.assert_array_equal(states[-1].episode.length, 0)  # nobody keeps statistics
 
 
+@pytest.mark.cross_program
 def test_wrappers_reset_the_world_and_keep_the_outcome():
     bare, wrapped = probe_env.PointRace(RACERS), probe_env.make(RACERS)
     states = _run(wrapped, probe_env.EPISODE)
@@ -39,11 +43,14 @@ def test_wrappers_reset_the_world_and_keep_the_outcome():
     before, after = states[done_at - 1], states[done_at]
     ended = jax.jit(bare.step_env)(before, jnp.full((RACERS, 1), PUSH))
     fresh = jax.jit(bare.reset)(base.split_step_key(before.key)[2], before.competition)
-    np.testing.assert_array_equal(after.final_obs, ended.obs)  # the outcome of the step
-    np.testing.assert_array_equal(after.reward, ended.reward)
+    # `ended` and `fresh` come from their own jitted programs, which XLA may compile with other
+    # rounding (FMA contraction differs by host ISA): equal to float32 rounding, not bit for bit
+    close = functools.partial(np.testing.assert_allclose, rtol=F32_RTOL, atol=F32_ATOL)
+    close(after.final_obs, ended.obs)  # the outcome of the step
+    close(after.reward, ended.reward)
     np.testing.assert_array_equal(after.terminated, ended.terminated)
-    np.testing.assert_array_equal(after.obs, fresh.obs)  # then a new world
-    np.testing.assert_array_equal(after.x_start, fresh.x_start)
+    close(after.obs, fresh.obs)  # then a new world
+    close(after.x_start, fresh.x_start)
     assert int(after.step_count) == 0
     rewards = sum(np.asarray(s.reward) for s in states[1:done_at + 1])
     np.testing.assert_allclose(after.episode.episode_return, rewards, rtol=1e-6)

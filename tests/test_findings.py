@@ -30,6 +30,11 @@ def _cell(root, task, variant, racers, finals, slope=1.0):
     return (task, variant), (final, str(folder))
 
 
+@pytest.fixture(autouse=True)
+def _few_permutations(monkeypatch):
+    monkeypatch.setattr(stats, "PERMUTATION_RESAMPLES", 2_000)  # the page's alternative (c), Monte Carlo: fast
+
+
 @pytest.fixture()
 def cells(tmp_path):
     z = np.random.default_rng(0).normal(size=SEEDS)
@@ -74,8 +79,13 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     assert "`table` 8 of 40, `ablation` 0 of 20" in text
     assert "2 supported, 1 not supported, 1 inconclusive, of 4 tests" in text
     short = text.split("## In short")[1].split("## What ran")[0]
-    assert (f"- {findings.CLAIMS[0].text}: Ant **supported** (+50.0 %), Walker2d **not supported** (-10.0 %), "
-            "HalfCheetah **inconclusive** (+0.0 %).") in short  # the same racers: no robot-sample part
+    assert (f"- {findings.CLAIMS[0].text}: Ant **supported** (robust, +50.0 %), Walker2d **not supported** (robust, "
+            "-10.0 %), HalfCheetah **inconclusive** (robust, +0.0 %).") in short  # the same racers: no robot-sample part
+    # Hopper's margin is ruled out against the margin as a fixed number, not with the paper's spread (d)
+    assert "Hopper **supported** (fragile, +0.0 %)" in short
+    assert short.lstrip().startswith("- **What holds under every alternative** (3 of 4 verdicts are robust, 1 fragile")
+    assert "supported (3A-Sh-Decent-Comp vs 3A-Sh-Decent on Ant)" in short.splitlines()[2]  # not Hopper's: fragile
+    assert "| Hopper      | 3A-Sh-Decent-Comp vs 3A-Sh-Decent | supported (1; 9.6e-07)" in text  # the sensitivity table
     # 1.32 x 21 of 1000 (Ant, Walker2d, Hopper) to x 422 of 1000 (HalfCheetah); the paper's gains (+7.3 %,
     # +20.2 %, +7.3 %; Hopper's is a margin, not its own) are below what the seeds detect on HalfCheetah only
     assert ("a difference of 2.8 to 55.9 % of the control; the paper's own gain is smaller than that on 1 of the "
@@ -161,7 +171,7 @@ def test_in_short_gives_the_difference_at_equal_robot_samples_where_the_racers_d
     text = findings.findings_markdown(cells, {"table": (9, 40)}, [final for final, _ in cells.values()], str(tmp_path))
     line = next(line for line in text.split("## In short")[1].splitlines() if line.startswith("- 3 racers"))
     # equal means, the paper's +11.2 % ruled out; at SA's robot samples the 3-racer curve is a third of the way
-    assert line.endswith("Ant **not supported** (-0.0 %; at equal robot samples -66.7 %).")
+    assert line.endswith("Ant **not supported** (robust, -0.0 %; at equal robot samples -66.7 %).")
     robot = [t.robot_samples for t in findings.tests(cells) if t.robot_samples is not None]
     assert len(robot) == 1 and robot[0].p_holm == pytest.approx(robot[0].p_value)  # a family of one: 3 racers vs 1
 

@@ -13,7 +13,7 @@ import pytest
 
 import mjx_race
 import ppo
-from conftest import at
+from conftest import F32_ATOL, F32_RTOL, at
 from faults import NaNAction
 from ppo import networks
 
@@ -44,6 +44,7 @@ def _assert_out_at(states, env, t, racer, x_before):
 
 
 @CHEETAH
+@pytest.mark.cross_program
 @pytest.mark.parametrize("backend", ["mjx", "c"])
 @pytest.mark.parametrize("fault", ["nan_action", "huge_qvel"])
 def test_a_nonfinite_racer_is_out_and_its_rivals_unharmed(get_compiled, fault, backend):
@@ -61,8 +62,9 @@ def test_a_nonfinite_racer_is_out_and_its_rivals_unharmed(get_compiled, fault, b
     if fault == "huge_qvel" and backend == "mjx":  # its warm start must not poison the held racer
         assert np.all(np.asarray(at(states, 0).data.qacc_warmstart[racer]) == 0.0)
     others = [r for r in range(3) if r != racer]  # vmap layout: the others' physics is untouched
-    np.testing.assert_array_equal(states.obs[:, others, : env.proprio_size],
-                                  clean.obs[3:, others, : env.proprio_size])
+    # step_from and rollout are two compiled programs (MJX's physics is XLA's): float32 rounding
+    np.testing.assert_allclose(states.obs[:, others, : env.proprio_size],
+                               clean.obs[3:, others, : env.proprio_size], rtol=F32_RTOL, atol=F32_ATOL)
 
 
 def test_beta_log_prob_is_finite_at_the_box_bounds():
@@ -106,6 +108,7 @@ def _diverged(env, data, world, racer):
     return jax.tree.map(pick, hit, data)
 
 
+@pytest.mark.cross_program
 @pytest.mark.xdist_group("nonfinite")
 def test_faults_in_a_training_run_never_reach_the_learner():
     """Two seeds vmapped; world 1's racer 0 acts NaN at step 3 and world 2's racer 1 starts from a
@@ -131,5 +134,8 @@ def test_faults_in_a_training_run_never_reach_the_learner():
     hits = np.argwhere(np.asarray(out.nonfinite))  # [seed, t, world, racer]
     assert {(int(w), int(r)) for _, _, w, r in hits} == {(NAN_WORLD, NAN_RACER), (QVEL_WORLD, QVEL_RACER)}
     _, _, clean = jax.jit(jax.vmap(clean_t._rollout))(start)
-    for name in ("raw_obs", "action", "reward", "terminated", "raced"):
+    for name in ("terminated", "raced"):
         np.testing.assert_array_equal(np.asarray(getattr(out, name))[:, :, [0, 3]], np.asarray(getattr(clean, name))[:, :, [0, 3]])
+    for name in ("raw_obs", "action", "reward"):  # the faulty and clean trainers: two programs
+        np.testing.assert_allclose(np.asarray(getattr(out, name))[:, :, [0, 3]],
+                                   np.asarray(getattr(clean, name))[:, :, [0, 3]], rtol=F32_RTOL, atol=F32_ATOL)

@@ -161,3 +161,34 @@ def test_the_papers_method_is_compared_with_its_ablations_and_each_comp_cell_wit
     pairs = {(t["variant"], c["variant"]) for t, c in stats._pairs(finals)}
     assert pairs == {("3A-Sh-Decent-Comp", "3A-Sh-Decent"), ("3A-Sh-Decent-Comp", "3A-Sh-Cent-Comp"),
                      ("3A-Sh-Decent-Comp", "3A-Sp-Decent-Comp"), ("3A-Sh-Cent-Comp", "3A-Sh-Cent")}
+
+
+def test_the_primary_endpoint_is_each_seeds_mean_over_its_last_tenth_of_evaluations(tmp_path):
+    assert [stats.primary_count(n) for n in (25, 30, 20, 10, 4, 1)] == [3, 3, 2, 1, 1, 1]  # rounded up, never 0
+    folder = tmp_path / "cell"
+    folder.mkdir()
+    lines = [json.dumps(dict(update=20 * u, seed=s, eval_return=100.0 * s + u)) for u in range(1, 26) for s in (1, 0)]
+    (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
+    # the last 3 of 25 evaluations (updates 460, 480, 500), in seed order though recorded seed 1 first
+    np.testing.assert_allclose(stats.primary_returns(str(folder)), [24.0, 124.0])
+    np.testing.assert_allclose(stats.seed_returns(str(folder)), [25.0, 125.0])  # the last one alone
+
+
+def test_a_permutation_p_counts_the_partitions_of_the_seeds_as_extreme_as_theirs():
+    # {3, 4} against {1, 2}: of the 6 ways to split the four, differences of means +2, +1, 0, 0, -1, -2
+    high, low = np.array([3.0, 4.0]), np.array([1.0, 2.0])
+    assert stats.permutation_p(high, low) == pytest.approx(2 / 6)
+    assert stats.permutation_p(high, low, "greater") == pytest.approx(1 / 6)
+    assert stats.permutation_p(low, high, "less") == pytest.approx(1 / 6)
+    assert stats.permutation_p(low, high, "greater") == pytest.approx(1.0)
+    # ten seeds each (184,756 partitions: exact), a clear gap: as rare as the two extreme partitions
+    a, b = np.arange(10.0), np.arange(10.0) + 100
+    assert stats.permutation_p(a, b) == pytest.approx(2 / 184_756)
+
+
+def test_the_iqm_keeps_the_middle_half_of_the_pooled_scores_whatever_task_they_come_from():
+    # task 0 evenly spread, task 1 three close scores and a far one: the pooled middle is mostly task 1's
+    scores = np.array([[0.0, 1.5], [1.0, 1.6], [2.0, 1.7], [3.0, 100.0]])  # [seeds, tasks]
+    np.testing.assert_array_equal(stats.iqm_kept(scores), [1, 3])
+    assert np.mean([2.0, 1.5, 1.6, 1.7]) == pytest.approx(sps.trim_mean(scores, 0.25, axis=None))  # those it keeps
+    np.testing.assert_array_equal(stats.iqm_kept(np.arange(40.0).reshape(10, 4)), [5, 5, 5, 5])

@@ -224,6 +224,26 @@ def test_a_cell_killed_mid_run_resumes_to_the_same_numbers(smoke, tmp_path):
 
 
 @SWEEP
+def test_a_cell_whose_newest_checkpoint_is_cut_short_resumes_to_the_same_numbers(smoke, tmp_path, capfd):
+    """A disk that filled, or a copy cut short: every file of the newest checkpoint (its config
+    JSON, orbax's metadata and manifests, the arrays) truncated to half its size."""
+    folder, _ = smoke
+    cell = cli.cells_of("smoke", "cpu", None, None)[-1]
+    cut = tmp_path / "smoke" / cell.name
+    shutil.copytree(folder / cell.name, cut)
+    (cut / "final.json").unlink()
+    newest = sorted((cut / "ckpt").iterdir())[-1]
+    for name in (p for p in newest.rglob("*") if p.is_file()):
+        os.truncate(name, name.stat().st_size // 2)
+    capfd.readouterr()
+    cli.main(["smoke", "--out", str(tmp_path), "--only", cell.name, "--no-progress"])
+    for name in ("metrics.jsonl", "evals.jsonl"):
+        assert _stable(_jsonl(cut / name)) == _stable(_jsonl(folder / cell.name / name))
+    lines = [line for line in capfd.readouterr().err.splitlines() if "checkpoint" in line]
+    assert len(lines) == 1 and lines[0].startswith(f"could not read checkpoint {newest} ("), lines
+
+
+@SWEEP
 def test_a_finished_cell_is_not_read_back_for_another_backend(smoke):
     from sweeps.runner import run_cell
 
@@ -391,6 +411,36 @@ def test_race_eval_runs_each_policy_in_its_own_race(smoke):
         competition=jnp.full_like(state.env_state.competition, none)))
     assert not np.allclose(race_eval.race_returns(trainer, blind)[0], race)  # the gaps reach the policy
     assert race_eval.main([str(comp)]) == [result]  # read back, not rerun
+
+
+@SWEEP
+def test_reproduce_on_another_cpu_says_so_and_judges_in_distribution(smoke, tmp_path, monkeypatch, capsys):
+    """A cell rerun where XLA compiles other CPU code (here: its record made to name another CPU):
+    the first line names both machines; the verdict is `consistent` within float32 tolerance and
+    in distribution, `inconsistent` where the evaluations moved, and never a bare NOT."""
+    from sweeps import machine, reproduce
+
+    folder, _ = smoke
+    cell = tmp_path / "MultiHopper__2A-Sh-Decent-Comp"
+    shutil.copytree(folder / cell.name, cell)
+    final = json.loads((cell / "final.json").read_text())
+    assert final["platform"]["cpu"] == machine.cpu_model() and final["platform"]["isa"] == machine.isa()
+    final["platform"].update(cpu="Another CPU", isa=["sse4_2", "avx", "avx2", "avx512f"])
+    (cell / "final.json").write_text(json.dumps(final))
+    [result] = reproduce.main([str(cell)])
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith(f"{cell}: trained on Another CPU (avx, avx2, avx512f), rerun on {machine.cpu_model()}")
+    assert lines[1].endswith("(Welch p 1, >= 0.05)") and ": consistent: " in lines[1]
+    assert result["elsewhere"]["verdict"] == "consistent" and not result["same_cpu_code"]
+    assert (cell / reproduce.ELSEWHERE_FILE).exists() and not (cell / reproduce.RESULT_FILE).exists()
+    every = result["updates"]
+    evals = _jsonl(cell / "evals.jsonl")
+    for r in evals:
+        if r["update"] == every:
+            r["eval_return"] += 1000.0  # far outside the rerun's spread
+    (cell / "evals.jsonl").write_text("".join(json.dumps(r) + "\n" for r in evals))
+    [moved] = reproduce.main([str(cell)])
+    assert moved["elsewhere"]["verdict"] == "inconsistent" and moved["elsewhere"]["welch_p"] < 0.05
 
 
 @SWEEP
