@@ -73,9 +73,7 @@ def holder_of(folder: str) -> Holder | None:
     try:
         with open(os.path.join(folder, CLAIM_FILE)) as f:
             return Holder(**json.load(f))
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError, TypeError):
+    except (OSError, ValueError, TypeError):  # none there, or one a crash cut short
         return None
 
 

@@ -123,7 +123,8 @@ def reproduce(folder: str, updates: int | None = None) -> dict:
     metrics, rerun_evals = rerun(final, done[0], updates)
     committed = read_jsonl(os.path.join(folder, "metrics.jsonl"))
     differ = {**differences(committed, metrics), **differences(evals, rerun_evals)}
-    here, same = machine.record(), machine.same_code(final["platform"], machine.record())
+    here = machine.record()
+    same = machine.same_code(final["platform"], here)
     result = {"code_version": code_version(), "trained_by": trained_by(folder, evals, updates),
               "finished_by": final["platform"]["code_version"],
               "updates": updates, "seeds": final["seeds"], "identical": not differ,
