@@ -34,6 +34,7 @@ def single(env, steps: int) -> float:
         *_, terminated, truncated, _ = env.step(env.action_space.sample())
         if terminated or truncated:
             env.reset()
+
     return _timed(lambda: env.reset(seed=0), step, steps)
 
 
@@ -42,6 +43,7 @@ def parallel(env, steps: int) -> float:
         env.step({a: env.action_space(a).sample() for a in env.agents})
         if not env.agents:
             env.reset()
+
     return _timed(lambda: env.reset(seed=0), step, steps)
 
 

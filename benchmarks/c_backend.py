@@ -54,8 +54,7 @@ from mjx_race import ffi  # noqa: E402
 
 SEEDS = 10
 # the paper's full-batch update at the issue's table shape, and the cpu budget's preset (CPU_1M)
-PRESETS = {"table": ppo.PPOConfig(rollout_length=256, num_worlds=16, num_epochs=15),
-           "cpu": ppo.config.CPU_1M}
+PRESETS = {"table": ppo.PPOConfig(rollout_length=256, num_worlds=16, num_epochs=15), "cpu": ppo.config.CPU_1M}
 
 
 def raw_batch(env, robots: int, steps: int):
@@ -67,7 +66,7 @@ def raw_batch(env, robots: int, steps: int):
 
     def timed() -> float:
         batch.state[:] = 0
-        batch.state[:, 1:1 + model.nq] = model.qpos0
+        batch.state[:, 1 : 1 + model.nq] = model.qpos0
         start = time.perf_counter()
         for u in ctrl:
             batch.ctrl[:] = u
@@ -141,7 +140,7 @@ def race_step(task: str, robots: int, steps: int, backend: str, **options):
 def _medians(timers: list, repeats: int) -> list[float]:
     """Each timer's median over `repeats` rounds, the timers taking turns (so that a slow spell of
     a shared machine falls on all of them alike)."""
-    rates = [[] for _ in timers]
+    rates: list[list[float]] = [[] for _ in timers]
     for _ in range(repeats):
         for r, timed in zip(rates, timers):
             r.append(timed())
@@ -153,47 +152,96 @@ def _exact_differs(task: str, options: dict) -> bool:
     return mjx_race.make(task, 1, backend="c", exact_contact_forces=True, **options).physics.exact
 
 
+PHYSICS_HEADERS = [
+    "task",
+    "B",
+    "raw mujoco.batch",
+    "c backend in jit (FFI)",
+    "jit / raw",
+    "jit / raw via pure_callback",
+    "c race step",
+    "race / raw",
+    "exact contact forces, FFI",
+    "exact contact forces, pure_callback",
+    "MJX race step, same options",
+]
+TRAIN_HEADERS = [
+    "task",
+    "N",
+    "backend",
+    "JAX devices",
+    "MuJoCo threads per device",
+    "training robot samples/s",
+    "raw mujoco.batch, same robots",
+    "train / raw",
+    "compile s",
+]
+
+
 def physics_table(args) -> None:
     rows = []
     for task in args.tasks:
         options = mjx_race.gymnasium_options(task) if args.gymnasium else {}
         env = mjx_race.make(task, 1, backend="c", **options)
         b = args.robots if task in ("MultiHopper", "MultiWalker2d") else args.robots // 2
-        timers = [raw_batch(env, b, args.steps), jitted_physics(env, b, args.steps, "ffi", **options),
-                  jitted_physics(env, b, args.steps, "callback", **options),
-                  race_step(task, b, args.steps, "c", **options)]
+        timers = [
+            raw_batch(env, b, args.steps),
+            jitted_physics(env, b, args.steps, "ffi", **options),
+            jitted_physics(env, b, args.steps, "callback", **options),
+            race_step(task, b, args.steps, "c", **options),
+        ]
         same = {f: getattr(env.task.physics, f) for f in ("integrator", "solver", "iterations", "ls_iterations")}
         exact = args.exact and _exact_differs(task, options)
         if exact:
-            timers += [jitted_physics(env, b, args.steps, call, exact_contact_forces=True, **options)
-                       for call in ("ffi", "callback")]
+            timers += [
+                jitted_physics(env, b, args.steps, call, exact_contact_forces=True, **options) for call in ("ffi", "callback")
+            ]
         if args.mjx:
             timers.append(race_step(task, b, max(5, args.steps // 20), "mjx", **same))
         raw, jitted, callback, race, *rest = _medians(timers, args.repeats)
         exact_rates, mjx = (rest[:2], rest[2:]) if exact else ([], rest)
-        rows.append([task, b, f"{raw:,.0f}", f"{jitted:,.0f}", f"{jitted / raw:.2f}", f"{callback / raw:.2f}",
-                     f"{race:,.0f}", f"{race / raw:.2f}",
-                     *([f"{r:,.0f}" for r in exact_rates] if exact else ["-", "-"]),
-                     f"{mjx[0]:,.0f}" if mjx else "-"])
+        rows.append(
+            [
+                task,
+                b,
+                f"{raw:,.0f}",
+                f"{jitted:,.0f}",
+                f"{jitted / raw:.2f}",
+                f"{callback / raw:.2f}",
+                f"{race:,.0f}",
+                f"{race / raw:.2f}",
+                *([f"{r:,.0f}" for r in exact_rates] if exact else ["-", "-"]),
+                f"{mjx[0]:,.0f}" if mjx else "-",
+            ]
+        )
         print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
-    headers = ["task", "B", "raw mujoco.batch", "c backend in jit (FFI)", "jit / raw",
-               "jit / raw via pure_callback", "c race step", "race / raw", "exact contact forces, FFI",
-               "exact contact forces, pure_callback", "MJX race step, same options"]
-    print(f"\nenv steps/s (medians of {args.repeats} interleaved rounds), 1 JAX device, {os.cpu_count()} "
-          f"MuJoCo threads, {'Gymnasium' if args.gymnasium else 'the c default'}'s physics options\n")
-    print(tabulate(rows, headers, tablefmt="github"))
+    print(
+        f"\nenv steps/s (medians of {args.repeats} interleaved rounds), 1 JAX device, {os.cpu_count()} "
+        f"MuJoCo threads, {'Gymnasium' if args.gymnasium else 'the c default'}'s physics options\n"
+    )
+    print(tabulate(rows, PHYSICS_HEADERS, tablefmt="github"))
 
 
-def train_timer(task: str, racers: int, updates: int, backend: str, devices: int, preset: str,
-                group_threads: int | None = None, call: str | None = None, **physics):
+def train_timer(
+    task: str,
+    racers: int,
+    updates: int,
+    backend: str,
+    devices: int,
+    preset: str,
+    group_threads: int | None = None,
+    call: str | None = None,
+    **physics,
+):
     """(timer, compile s): each call of the timer returns robot samples/s of `updates` updates of
     `preset` x 10 seeds on `backend` (with `physics` overrides) from the same start, over the
     first `devices` JAX devices as the sweep runs them (`ppo.seed_programs`: on `mjx` one sharded
     program; on `c` one program per device over its share of the seeds, each group's physics on
     `group_threads` MuJoCo threads, default CPUs / devices; `call`: how `c` calls MuJoCo)."""
     if len(jax.devices()) < devices or SEEDS % devices:
-        raise SystemExit(f"--devices {devices}: needs that many JAX devices (have {len(jax.devices())}) "
-                         f"and to divide the {SEEDS} seeds")
+        raise SystemExit(
+            f"--devices {devices}: needs that many JAX devices (have {len(jax.devices())}) and to divide the {SEEDS} seeds"
+        )
     cfg = PRESETS[preset]
     cfg = cfg.replace(total_env_steps=cfg.env_steps_per_update * updates)
     with c_call(call):
@@ -234,7 +282,7 @@ def _backends(args, task: str) -> list[tuple[str, str, dict]]:
     """(label, backend, physics overrides) of each training row."""
     task_config = mjx_race.tasks.TASKS[task]
     c = task_config.c_physics
-    rows = [(f"c (default, {c.integrator})", "c", {})]
+    rows: list[tuple[str, str, dict]] = [(f"c (default, {c.integrator})", "c", {})]
     if args.gymnasium and task_config.gymnasium_physics != c:
         rows.append(("c (Gymnasium's)", "c", mjx_race.gymnasium_options(task)))
     if args.euler and c.integrator != "euler":
@@ -254,63 +302,105 @@ def train_table(args) -> None:
         env = mjx_race.make(task, 1, backend="c")
         for racers in args.racers:
             robots = SEEDS * PRESETS[args.preset].num_worlds * racers
-            labels, timers = ["raw"], [raw_batch(env, robots, 100)]
+            labels: list[tuple[str, int, int | str, float]] = []  # (label, devices, threads, compile s) of each row
+            timers = [raw_batch(env, robots, 100)]  # the raw batch's, then each row's
             for (label, backend, physics), devices in itertools.product(_backends(args, task), args.devices):
-                for threads, call in itertools.product(_group_threads(args, backend, devices),
-                                                       args.calls if backend == "c" else [None]):
-                    timed, compile_s = train_timer(task, racers, args.updates, backend, devices, args.preset,
-                                                   threads, call, **physics)
+                for threads, call in itertools.product(
+                    _group_threads(args, backend, devices), args.calls if backend == "c" else [None]
+                ):
+                    timed, compile_s = train_timer(
+                        task, racers, args.updates, backend, devices, args.preset, threads, call, **physics
+                    )
                     labels.append((label + (f", {call}" if call else ""), devices, threads or "-", compile_s))
                     timers.append(timed)
             raw, *rates = _medians(timers, args.repeats)
-            for (label, devices, threads, compile_s), rate in zip(labels[1:], rates):
-                rows.append([task, racers, label, devices, threads, f"{rate:,.0f}", f"{raw:,.0f}",
-                             f"{rate / raw:.2f}", f"{compile_s:.1f}"])
+            for (label, devices, threads, compile_s), rate in zip(labels, rates):
+                rows.append(
+                    [
+                        task,
+                        racers,
+                        label,
+                        devices,
+                        threads,
+                        f"{rate:,.0f}",
+                        f"{raw:,.0f}",
+                        f"{rate / raw:.2f}",
+                        f"{compile_s:.1f}",
+                    ]
+                )
                 print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
         if args.sb3:
             rate = sb3_rate(task, args.sb3)
             rows.append([task, 1, "SB3 PPO (torch, Gymnasium's env)", "-", "-", f"{rate:,.0f}", "-", "-", "-"])
             print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
-    headers = ["task", "N", "backend", "JAX devices", "MuJoCo threads per device", "training robot samples/s",
-               "raw mujoco.batch, same robots", "train / raw", "compile s"]
     cfg = PRESETS[args.preset]
-    print(f"\n{SEEDS} seeds x {cfg.num_worlds} worlds x {cfg.rollout_length} steps, {cfg.num_minibatches} "
-          f"minibatches x {cfg.num_epochs} epochs ({args.preset}); medians of {args.repeats} interleaved "
-          f"rounds; raw batch: the c default's options, {os.cpu_count()} threads\n")
-    print(tabulate(rows, headers, tablefmt="github"))
+    print(
+        f"\n{SEEDS} seeds x {cfg.num_worlds} worlds x {cfg.rollout_length} steps, {cfg.num_minibatches} "
+        f"minibatches x {cfg.num_epochs} epochs ({args.preset}); medians of {args.repeats} interleaved "
+        f"rounds; raw batch: the c default's options, {os.cpu_count()} threads\n"
+    )
+    print(tabulate(rows, TRAIN_HEADERS, tablefmt="github"))
 
 
-def main():
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("what", choices=("physics", "train"))
     parser.add_argument("--tasks", nargs="+", default=None)
     parser.add_argument("--robots", type=int, default=512, help="physics: B (Ant and Humanoid: B / 2)")
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--racers", type=int, nargs="+", default=[3], help="train: N of each row (e.g. 1 3)")
-    parser.add_argument("--gymnasium", action="store_true",
-                        help="physics: Gymnasium's exact options; train: add a c row under them "
-                             "where they differ from the c default")
-    parser.add_argument("--devices", type=int, nargs="+", default=[1],
-                        help="train: JAX host devices of each row (e.g. 1 2)")
-    parser.add_argument("--group-threads", type=int, nargs="+", default=None,
-                        help="train: with --devices > 1 on c, each row once per MuJoCo thread count "
-                             "per device (default: CPUs / devices)")
-    parser.add_argument("--calls", nargs="+", choices=("ffi", "callback"), default=["ffi"],
-                        help="train: each c row per way of calling MuJoCo (the FFI handlers, the default; "
-                             "jax.pure_callback)")
-    parser.add_argument("--sb3", type=int, default=0, metavar="UPDATES",
-                        help="train: add Stable-Baselines3 PPO's rate over this many of its updates")
+    parser.add_argument(
+        "--gymnasium",
+        action="store_true",
+        help="physics: Gymnasium's exact options; train: add a c row under them where they differ from the c default",
+    )
+    parser.add_argument("--devices", type=int, nargs="+", default=[1], help="train: JAX host devices of each row (e.g. 1 2)")
+    parser.add_argument(
+        "--group-threads",
+        type=int,
+        nargs="+",
+        default=None,
+        help="train: with --devices > 1 on c, each row once per MuJoCo thread count per device (default: CPUs / devices)",
+    )
+    parser.add_argument(
+        "--calls",
+        nargs="+",
+        choices=("ffi", "callback"),
+        default=["ffi"],
+        help="train: each c row per way of calling MuJoCo (the FFI handlers, the default; jax.pure_callback)",
+    )
+    parser.add_argument(
+        "--sb3",
+        type=int,
+        default=0,
+        metavar="UPDATES",
+        help="train: add Stable-Baselines3 PPO's rate over this many of its updates",
+    )
+    return _train_arguments(parser)
+
+
+def _train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The options of the `train` table (and the shared timing rounds)."""
     parser.add_argument("--updates", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=5, help="interleaved timing rounds (each row once a round)")
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="table",
-                        help="train: the paper's full-batch update at the table shape, or the cpu preset")
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="table",
+        help="train: the paper's full-batch update at the table shape, or the cpu preset",
+    )
     parser.add_argument("--mjx", action="store_true", help="add the MJX column (minutes of compiling)")
-    parser.add_argument("--exact", action="store_true",
-                        help="physics: add the exact-contact-forces step (RK4 tasks that read cfrc_ext), "
-                             "through FFI and through pure_callback")
-    parser.add_argument("--euler", action="store_true",
-                        help="train: add a c row with Euler where the c default is RK4 (Ant)")
-    args = parser.parse_args()
+    parser.add_argument(
+        "--exact",
+        action="store_true",
+        help="physics: add the exact-contact-forces step (RK4 tasks that read cfrc_ext), through FFI and through pure_callback",
+    )
+    parser.add_argument("--euler", action="store_true", help="train: add a c row with Euler where the c default is RK4 (Ant)")
+    return parser
+
+
+def main():
+    args = _parser().parse_args()
     if args.what == "physics":
         args.tasks = args.tasks or ["MultiHopper", "MultiWalker2d", "MultiAnt", "MultiHumanoid"]
         physics_table(args)

@@ -56,15 +56,15 @@ _HOST_STEP = cphysics._host_step
 def _instrument() -> None:
     """Timers around the backend's host function and its batch's step (its own module's names)."""
     cphysics._host_step = _timed_host_step
-    cphysics.mj_batch = type("TimedBatchModule", (), {"Batch": _TimedBatch,
-                                                      "SimulationError": mj_batch.SimulationError})
+    cphysics.mj_batch = type("TimedBatchModule", (), {"Batch": _TimedBatch, "SimulationError": mj_batch.SimulationError})
 
 
 def measure(task: str, robots: int, steps: int, repeats: int) -> list[float]:
     """[raw, jit wall, outside the host fn, in it around the step, the step] in ms per step."""
     physics = mjx_race.make(task, robots, backend="c").physics
     model, frame_skip = physics.mj_model, physics.task.frame_skip
-    ctrl = np.random.default_rng(0).uniform(*model.actuator_ctrlrange.T, (steps, robots, model.nu))
+    low, high = model.actuator_ctrlrange.T
+    ctrl = np.random.default_rng(0).uniform(low, high, (steps, robots, model.nu))
     ctrl = ctrl.astype(np.float32)
     qpos = jnp.broadcast_to(jnp.asarray(model.qpos0, jnp.float32), (robots, physics.nq))
     start_data = physics.init(qpos, jnp.zeros((robots, physics.nv)))
@@ -139,13 +139,33 @@ def main() -> None:
     rows = []
     for task in args.tasks:
         raw, wall, outside, around, step = measure(task, args.robots, args.steps, args.repeats)
-        rows.append([task, args.robots, f"{raw:.2f}", f"{wall:.2f}", f"{outside:.2f}", f"{around:.2f}",
-                     f"{step:.2f}", f"{raw / wall:.2f}"])
+        rows.append(
+            [
+                task,
+                args.robots,
+                f"{raw:.2f}",
+                f"{wall:.2f}",
+                f"{outside:.2f}",
+                f"{around:.2f}",
+                f"{step:.2f}",
+                f"{raw / wall:.2f}",
+            ]
+        )
         print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
-    headers = ["task", "B", "raw mujoco.batch", "c backend in jit", "outside the host fn",
-               "host fn around the step", "Batch.step in the host fn", "jit / raw"]
-    print(f"\nms per step, medians of {args.repeats} rounds of {args.steps} steps, the c default's options, "
-          f"{mjx_race.cpu_count()} MuJoCo threads, {os.environ.get('JAX_PLATFORMS') or 'default'} JAX platform\n")
+    headers = [
+        "task",
+        "B",
+        "raw mujoco.batch",
+        "c backend in jit",
+        "outside the host fn",
+        "host fn around the step",
+        "Batch.step in the host fn",
+        "jit / raw",
+    ]
+    print(
+        f"\nms per step, medians of {args.repeats} rounds of {args.steps} steps, the c default's options, "
+        f"{mjx_race.cpu_count()} MuJoCo threads, {os.environ.get('JAX_PLATFORMS') or 'default'} JAX platform\n"
+    )
     print(tabulate(rows, headers, tablefmt="github"))
 
 

@@ -39,7 +39,7 @@ def stages(jitted, *args):
     return (t1 - t0, t2 - t1, time.perf_counter() - t2), compiled
 
 
-def cell_rows(cell, seen: set) -> list[list]:
+def cell_rows(cell, seen: set[int]) -> list[list]:
     trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg)
     programs = ppo.seed_programs(trainer, cell.seeds, tuple(jax.devices()))
     # a host-physics env's DeviceGroups compile the same programs once per device: time the first
@@ -50,8 +50,12 @@ def cell_rows(cell, seen: set) -> list[list]:
         spent = programs.compile_seconds - before
         return [[cell.name, "all three (shared with an earlier cell)", "-", "-", f"{spent:.2f}"]]
     seen.add(id(programs))
-    labels = {"init": "init", ("run", cell.chunk): f"run ({cell.chunk} updates)", "evaluate": "evaluate",
-              "evaluate_final": "evaluate (last update)"}
+    labels = {
+        "init": "init",
+        ("run", cell.chunk): f"run ({cell.chunk} updates)",
+        "evaluate": "evaluate",
+        "evaluate_final": "evaluate (last update)",
+    }
     rows = []
     for name, (jitted, args) in programs.jobs(cell.chunk).items():
         (trace, lower, compile_), compiled = stages(jitted, *args)
@@ -68,7 +72,8 @@ def main():
     parser.add_argument("--seeds", type=int, default=2)
     args = parser.parse_args()
     budget = grids.GRIDS[args.grid].budgets["cpu"]
-    seen, rows = set(), []
+    seen: set[int] = set()  # ids of the programs already built
+    rows: list[list] = []
     for v in args.variants:
         rows += cell_rows(make_cell(args.task, parse(v), args.seeds, budget), seen)
     print(f"{len(jax.devices())} devices, {args.seeds} seeds, {args.grid} budget shapes")

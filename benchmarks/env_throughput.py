@@ -19,6 +19,7 @@ request_host_devices()  # before JAX's first use; XLA_FLAGS that set a count win
 import argparse  # noqa: E402
 import functools  # noqa: E402
 import time  # noqa: E402
+from typing import Any  # noqa: E402
 
 import jax  # noqa: E402
 import mujoco  # noqa: E402
@@ -88,19 +89,17 @@ def main():
             for layout in args.layouts:
                 # `shared` needs a converged solver (mjx_race.make says why)
                 converged = dict(iterations=SHARED_MIN_ITERATIONS, ls_iterations=SHARED_MIN_ITERATIONS)
-                env = mjx_race.make(task, n, layout=layout, backend="mjx",
-                                    **(converged if layout == "shared" else {}))
+                options: dict[str, Any] = converged if layout == "shared" else {}
+                env = mjx_race.make(task, n, layout=layout, backend="mjx", **options)
                 rate, compile_s = mjx_rate(env, args.worlds, args.steps)
                 robots = 1 if layout == "vmap" else n
-                c = c_rate(env.physics.mj_model, robots, env.task.frame_skip,
-                           args.worlds * n // robots, args.steps)
-                rows.append([task, n, layout, f"{rate:,.0f}", f"{c:,.0f}", f"{rate / c:.2f}",
-                             f"{compile_s:.1f}"])
+                c = c_rate(env.physics.mj_model, robots, env.task.frame_skip, args.worlds * n // robots, args.steps)
+                rows.append([task, n, layout, f"{rate:,.0f}", f"{c:,.0f}", f"{rate / c:.2f}", f"{compile_s:.1f}"])
                 print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
-    headers = ["task", "N", "layout", "MJX robot-steps/s", "C MuJoCo robot-steps/s", "MJX / C",
-               "compile s"]
-    print(f"\n{len(jax.devices())} host devices, {os.cpu_count()} threads for C MuJoCo, "
-          f"{args.worlds} worlds x {args.steps} steps\n")
+    headers = ["task", "N", "layout", "MJX robot-steps/s", "C MuJoCo robot-steps/s", "MJX / C", "compile s"]
+    print(
+        f"\n{len(jax.devices())} host devices, {os.cpu_count()} threads for C MuJoCo, {args.worlds} worlds x {args.steps} steps\n"
+    )
     print(tabulate(rows, headers, tablefmt="github"))
 
 

@@ -16,14 +16,17 @@ import argparse
 import gymnasium
 import mujoco
 import numpy as np
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from tabulate import tabulate
 
 from mjx_race.physics import apply_profile
 from mjx_race.tasks import TASKS
 
 
-def _env(task, profile):
+def _env(task, profile) -> MujocoEnv:
     env = gymnasium.make(task.name).unwrapped
+    if not isinstance(env, MujocoEnv):
+        raise TypeError(f"{task.name} is not a Gymnasium MuJoCo env: {env!r}")
     apply_profile(env.model, profile)
     return env
 
@@ -54,7 +57,7 @@ def _one_step_error(gym_env, our_env, visited) -> float:
             mujoco.mj_resetData(env.model, env.data)
             env.set_state(qpos, qvel)
             obs.append(env.step(action)[0])
-        errors.append(np.linalg.norm(obs[1] - obs[0]) / max(np.linalg.norm(obs[0]), 1e-6))
+        errors.append(np.linalg.norm(obs[1] - obs[0]) / max(float(np.linalg.norm(obs[0])), 1e-6))
     return float(np.median(errors))
 
 
@@ -70,17 +73,32 @@ def main():
         g_ret, g_len, visited = _episodes(gym_env, seeds, args.steps, np.random.default_rng(0))
         o_ret, o_len, _ = _episodes(our_env, seeds, args.steps, np.random.default_rng(0))
         p, g = task.physics, task.gymnasium_physics
-        rows.append([
-            name, f"{g.integrator}/{g.solver} {g.iterations}/{g.ls_iterations}",
-            f"{p.integrator}/{p.solver} {p.iterations}/{p.ls_iterations}",
-            f"{_one_step_error(gym_env, our_env, visited):.1e}",
-            f"{g_ret:.1f} / {o_ret:.1f}", f"{g_len:.0f} / {o_len:.0f}",
-        ])
+        rows.append(
+            [
+                name,
+                f"{g.integrator}/{g.solver} {g.iterations}/{g.ls_iterations}",
+                f"{p.integrator}/{p.solver} {p.iterations}/{p.ls_iterations}",
+                f"{_one_step_error(gym_env, our_env, visited):.1e}",
+                f"{g_ret:.1f} / {o_ret:.1f}",
+                f"{g_len:.0f} / {o_len:.0f}",
+            ]
+        )
         print(rows[-1], flush=True)
     print()
-    print(tabulate(rows, ["task", "Gymnasium", "ours", "1-step rel. obs error",
-                          f"random return (<= {args.steps} steps) gym / ours", "length gym / ours"],
-                   tablefmt="github"))
+    print(
+        tabulate(
+            rows,
+            [
+                "task",
+                "Gymnasium",
+                "ours",
+                "1-step rel. obs error",
+                f"random return (<= {args.steps} steps) gym / ours",
+                "length gym / ours",
+            ],
+            tablefmt="github",
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -36,10 +36,12 @@ def main():
     parser.add_argument("--backends", nargs="+", default=list(stability.BACKENDS))
     parser.add_argument("--worlds", type=int, default=256)
     parser.add_argument("--steps", type=int, default=1000)
-    parser.add_argument("--profile", choices=PROFILE_NAMES, default="mjx",
-                        help="a backend's default profile, or Gymnasium's exact options")
-    parser.add_argument("--integrator", default=None,
-                        help="replace the profile's integrator (e.g. --profile gymnasium --integrator euler)")
+    parser.add_argument(
+        "--profile", choices=PROFILE_NAMES, default="mjx", help="a backend's default profile, or Gymnasium's exact options"
+    )
+    parser.add_argument(
+        "--integrator", default=None, help="replace the profile's integrator (e.g. --profile gymnasium --integrator euler)"
+    )
     args = parser.parse_args()
     rows = []
     for task in args.tasks:
@@ -52,9 +54,17 @@ def main():
                 start = time.perf_counter()
                 r = stability.check(config, backend, law, args.worlds, args.steps)
                 seconds = time.perf_counter() - start
-                rows.append([task, f"{profile.integrator} {profile.solver} {profile.iterations}/{profile.ls_iterations}",
-                             backend, law, f"{r.diverged}/{r.worlds}", f"{r.max_abs_qvel:.3g}",
-                             f"{seconds:.1f}"])
+                rows.append(
+                    [
+                        task,
+                        f"{profile.integrator} {profile.solver} {profile.iterations}/{profile.ls_iterations}",
+                        backend,
+                        law,
+                        f"{r.diverged}/{r.worlds}",
+                        f"{r.max_abs_qvel:.3g}",
+                        f"{seconds:.1f}",
+                    ]
+                )
                 print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
     headers = ["task", "profile", "backend", "controls", "diverged worlds", "max |qvel|", "seconds"]
     print(f"\n{args.worlds} worlds x {args.steps} env steps, no resets\n")

@@ -30,8 +30,7 @@ import ppo  # noqa: E402
 def ours(num_racers: int, worlds: int, rollout: int, updates: int) -> tuple[float, float]:
     """(env steps per second, compile seconds)."""
     env = mjx_race.make("MultiWalker2d", num_racers, backend="mjx")  # the MJX learner on a CPU
-    cfg = ppo.PPOConfig(rollout_length=rollout, num_worlds=worlds,
-                        total_env_steps=rollout * worlds * updates * 10)
+    cfg = ppo.PPOConfig(rollout_length=rollout, num_worlds=worlds, total_env_steps=rollout * worlds * updates * 10)
     trainer = ppo.make_train(env, cfg)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     mesh = Mesh(np.array(jax.devices()), ("worlds",))
@@ -80,10 +79,11 @@ def main():
         ratio = f"{rate / base:.1f}" if base else "n/a (install .[bench])"
         rows.append([f"ours, N = {n}", f"{rate:,.0f}", f"{rate * n:,.0f}", ratio, f"{compile_s:.1f}"])
     rows.append(["SB3 PPO, Walker2d-v5", f"{base:,.0f}" if base else "n/a", f"{base:,.0f}" if base else "n/a", "1.0", "-"])
-    print(f"\n{len(jax.devices())} host devices; ours: {args.worlds} worlds x {args.rollout} steps "
-          f"per update, 15 epochs on the whole batch\n")
-    print(tabulate(rows, ["run", "env steps/s", "robot samples/s", "env steps vs SB3", "compile s"],
-                   tablefmt="github"))
+    print(
+        f"\n{len(jax.devices())} host devices; ours: {args.worlds} worlds x {args.rollout} steps "
+        f"per update, 15 epochs on the whole batch\n"
+    )
+    print(tabulate(rows, ["run", "env steps/s", "robot samples/s", "env steps vs SB3", "compile s"], tablefmt="github"))
 
 
 if __name__ == "__main__":

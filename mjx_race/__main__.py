@@ -22,9 +22,7 @@ def random_race(task: str, num_racers: int, steps: int, worlds: int, seed: int =
     env = mjx_race.make(task, num_racers)
 
     def body(state, key):
-        action = jax.random.uniform(
-            key, (worlds, num_racers, env.action_size), minval=env.action_low, maxval=env.action_high
-        )
+        action = jax.random.uniform(key, (worlds, num_racers, env.action_size), minval=env.action_low, maxval=env.action_high)
         return jax.vmap(env.step)(state, action), None
 
     @jax.jit
@@ -47,8 +45,10 @@ def main(argv=None):
     parser.add_argument("--worlds", type=int, default=4)
     args = parser.parse_args(argv)
     distance, seconds = random_race(args.task, args.racers, args.steps, args.worlds)
-    print(f"{args.task}: {args.worlds} worlds x {args.racers} racers, {args.steps} random steps "
-          f"({seconds:.1f} s including compilation)")
+    print(
+        f"{args.task}: {args.worlds} worlds x {args.racers} racers, {args.steps} random steps "
+        f"({seconds:.1f} s including compilation)"
+    )
     print("forward distance of the current episode, per racer (mean over worlds):")
     for i, d in enumerate(distance.mean(axis=0)):
         print(f"  racer {i}: {d:+.3f} m")

@@ -40,15 +40,16 @@ def _osmesa_missing() -> bool:
 # fails on first use, as with a missing EGL); render.py reports GL_BACKEND_ERROR up front.
 GL_BACKEND_ERROR: str | None = None
 if _osmesa_missing():
-    sys.modules["mujoco.osmesa"] = None
+    # None in sys.modules makes an import raise ImportError (the import system's documented
+    # blocker); typeshed types the values as modules only
+    sys.modules["mujoco.osmesa"] = None  # type: ignore[assignment]
     GL_BACKEND_ERROR = "MUJOCO_GL=osmesa, but the OSMesa library (libOSMesa.so) is not installed"
 
 # mujoco-mjx imports its optional Warp backend on import and print()s both failures to stdout;
 # this project runs MJX's JAX implementation, so Warp's absence is expected, not news.
-WARP_ABSENT_LINES = frozenset({
-    "Failed to import warp: No module named 'warp'",
-    "Failed to import mujoco_warp: No module named 'warp'",
-})
+WARP_ABSENT_LINES = frozenset(
+    {"Failed to import warp: No module named 'warp'", "Failed to import mujoco_warp: No module named 'warp'"}
+)
 
 
 def _import_dropping_lines(module: str, dropped: frozenset[str]) -> None:

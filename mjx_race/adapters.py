@@ -18,6 +18,8 @@ converts at the boundary: numpy float32 observations, rewards as Python floats, 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import gymnasium
 import jax
 import numpy as np
@@ -25,10 +27,13 @@ from gymnasium import spaces
 from gymnasium.vector.utils import batch_space
 from pettingzoo import ParallelEnv
 
-from mjx_race.base import Env
-from mjx_race.env import make
+from mjx_race.base import Env, RaceState, Wrapper
+from mjx_race.env import RaceEnv, make
 from mjx_race.physics import single_model
 from mjx_race.tasks import TASKS, TaskConfig
+
+if TYPE_CHECKING:
+    from mjx_race.render import RaceRenderer
 
 AGENT_PREFIX = "racer_"
 GYM_NAMESPACE = "mjx_race"  # gymnasium.make("mjx_race/MultiHopper-v0", backend="c"), after importing this
@@ -39,25 +44,27 @@ DEFAULT_SIZE = (480, 640)  # rgb_array frames: height, width
 def _with_outputs(step):
     """step(state, action) -> (state, (final_obs, obs, reward, terminated, truncated, done)): what
     an adapter returns, fetched to the host in one transfer (`jax.device_get`) per step."""
+
     def stepped(state, action):
         s = step(state, action)
         return s, (s.final_obs, s.obs, s.reward, s.terminated, s.truncated, s.done)
+
     return stepped
 
 
 def _spaces(env: Env) -> tuple[spaces.Box, spaces.Box]:
     """One racer's (observation, action) Box spaces, float32."""
     obs = spaces.Box(-np.inf, np.inf, (env.obs_size,), np.float32)
-    act = spaces.Box(np.asarray(env.action_low, np.float32), np.asarray(env.action_high, np.float32),
-                     dtype=np.float32)
+    act = spaces.Box(np.asarray(env.action_low, np.float32), np.asarray(env.action_high, np.float32), dtype=np.float32)
     return obs, act
 
 
 class _Frames:
     """rgb_array frames of a race world through `mjx_race.render.RaceRenderer`, made on first use."""
 
-    def __init__(self, env: Env, height: int, width: int):
-        self.env, self.size, self._renderer = env, (height, width), None
+    def __init__(self, env: Wrapper, height: int, width: int):
+        self.env, self.size = env, (height, width)
+        self._renderer: RaceRenderer | None = None
 
     def frame(self, state) -> np.ndarray:
         if self._renderer is None:
@@ -76,6 +83,10 @@ class _Rendered:
     """`render()` (an rgb_array frame of the current world) and `close()` of an adapter."""
 
     RENDER_MODES = ("rgb_array",)
+    race: Wrapper  # `mjx_race.make`'s race
+    state: RaceState | None  # the current world, None before the first reset
+    render_mode: str | None
+    _frames: _Frames
 
     def _set_rendering(self, render_mode: str | None, size: tuple[int, int]) -> None:
         if render_mode not in (None, *self.RENDER_MODES):
@@ -101,9 +112,16 @@ class RaceParallelEnv(_Rendered, ParallelEnv):
 
     metadata = {"name": "mjx_race_v0", "render_modes": ["rgb_array"], "is_parallelizable": True}
 
-    def __init__(self, task: str = "MultiHopper", num_racers: int = 3, competition: str = "relative",
-                 backend: str = "auto", render_mode: str | None = None, size: tuple[int, int] = DEFAULT_SIZE,
-                 **options):
+    def __init__(
+        self,
+        task: str = "MultiHopper",
+        num_racers: int = 3,
+        competition: str = "relative",
+        backend: str = "auto",
+        render_mode: str | None = None,
+        size: tuple[int, int] = DEFAULT_SIZE,
+        **options,
+    ):
         self.race = make(task, num_racers, competition, backend, **options)
         self._set_rendering(render_mode, size)
         self.possible_agents = [f"{AGENT_PREFIX}{i}" for i in range(num_racers)]
@@ -137,12 +155,16 @@ class RaceParallelEnv(_Rendered, ParallelEnv):
         self.state, outputs = self._step(self.state, act)
         obs, _, reward, term, trunc, _ = jax.device_get(outputs)
         names = [self.possible_agents[i] for i in live]
-        out = ({a: obs[i] for a, i in zip(names, live)}, {a: float(reward[i]) for a, i in zip(names, live)},
-               {a: bool(term[i]) for a, i in zip(names, live)}, {a: bool(trunc[i]) for a, i in zip(names, live)},
-               {a: {} for a in names})
+        out: tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict]]
+        out = (
+            {a: obs[i] for a, i in zip(names, live)},
+            {a: float(reward[i]) for a, i in zip(names, live)},
+            {a: bool(term[i]) for a, i in zip(names, live)},
+            {a: bool(trunc[i]) for a, i in zip(names, live)},
+            {a: {} for a in names},
+        )
         self.agents = [a for a, i in zip(names, live) if not (term[i] or trunc[i])]
         return out
-
 
 
 class RaceGymEnv(_Rendered, gymnasium.Env):
@@ -152,8 +174,15 @@ class RaceGymEnv(_Rendered, gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
 
-    def __init__(self, task: str = "MultiHopper", backend: str = "auto", obs_slots: int = 1,
-                 render_mode: str | None = None, size: tuple[int, int] = DEFAULT_SIZE, **options):
+    def __init__(
+        self,
+        task: str = "MultiHopper",
+        backend: str = "auto",
+        obs_slots: int = 1,
+        render_mode: str | None = None,
+        size: tuple[int, int] = DEFAULT_SIZE,
+        **options,
+    ):
         self.race = make(task, 1, "none", backend, obs_slots=obs_slots, **options)
         self.observation_space, self.action_space = _spaces(self.race)
         self._set_rendering(render_mode, size)
@@ -183,8 +212,7 @@ def robot_task(robot: str) -> str:
     return ROBOTS[robot]
 
 
-def gymnasium_start(task: TaskConfig, init_qpos: np.ndarray, nv: int,
-                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def gymnasium_start(task: TaskConfig, init_qpos: np.ndarray, nv: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """(qpos [nq], qvel [nv]) float64 of a reset about `init_qpos` [nq], drawn from `rng` as
     Gymnasium v5's `reset_model` draws them (qpos first, then qvel; same calls, same order), so
     that one seed gives one start. Gymnasium's `init_qvel` is zero for every robot."""
@@ -195,20 +223,23 @@ def gymnasium_start(task: TaskConfig, init_qpos: np.ndarray, nv: int,
     return qpos, rng.uniform(low=-scale, high=scale, size=nv)
 
 
-def _reset_at(race: Env):
+def _reset_at(race: Wrapper):
     """reset_at(key, qpos [nq], qvel [nv]) -> RaceState: the race's own reset, its one racer put at
     a given start instead of at its key's noise (to be jitted).
 
     The start enters through the one seam where `RaceEnv.reset` draws it (`_fresh_data`), swapped
     only while this function is traced, so everything else of the reset stays the env's code."""
     bare = race.unwrapped
+    if not isinstance(bare, RaceEnv):
+        raise TypeError(f"a start is put into a RaceEnv's reset; {race!r} wraps {bare!r}")
 
     def reset_at(key, qpos, qvel):
-        bare._fresh_data = lambda _key: bare.physics.init(qpos[None], qvel[None])
+        setattr(bare, "_fresh_data", lambda _key: bare.physics.init(qpos[None], qvel[None]))
         try:
             return race.reset(key)
         finally:
-            del bare._fresh_data  # the class's own draw again, for AutoReset's resets in `step`
+            delattr(bare, "_fresh_data")  # the class's own draw again, for AutoReset's resets in `step`
+
     return reset_at
 
 
@@ -222,11 +253,18 @@ class SingleRobotEnv(RaceGymEnv):
     `**mjx_race.gymnasium_options(task)` for Gymnasium's integrator and solver options. For a
     race-trained policy, whose input has the slots, use `RaceGymEnv(task, obs_slots=N)`."""
 
-    def __init__(self, robot: str = "Hopper", backend: str = "auto", render_mode: str | None = None,
-                 size: tuple[int, int] = DEFAULT_SIZE, **options):
+    def __init__(
+        self,
+        robot: str = "Hopper",
+        backend: str = "auto",
+        render_mode: str | None = None,
+        size: tuple[int, int] = DEFAULT_SIZE,
+        **options,
+    ):
         if "obs_slots" in options:
-            raise ValueError("SingleRobotEnv has no competitive slots; for a padded observation use "
-                             "RaceGymEnv(task, obs_slots=N)")
+            raise ValueError(
+                "SingleRobotEnv has no competitive slots; for a padded observation use RaceGymEnv(task, obs_slots=N)"
+            )
         super().__init__(robot_task(robot), backend, render_mode=render_mode, size=size, **options)
         # Gymnasium's MujocoEnv: float64, unbounded; the action space is already its (ctrlrange, float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (self.race.proprio_size,), np.float64)
@@ -249,7 +287,6 @@ class SingleRobotEnv(RaceGymEnv):
         return self._own(obs), reward, terminated, truncated, info
 
 
-
 class RaceVectorEnv(gymnasium.vector.VectorEnv):
     """W worlds of one racer as a Gymnasium `VectorEnv`, stepped by one vmapped, jitted program.
 
@@ -260,8 +297,7 @@ class RaceVectorEnv(gymnasium.vector.VectorEnv):
 
     metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.SAME_STEP}
 
-    def __init__(self, task: str = "MultiHopper", num_envs: int = 16, backend: str = "auto",
-                 obs_slots: int = 1, **options):
+    def __init__(self, task: str = "MultiHopper", num_envs: int = 16, backend: str = "auto", obs_slots: int = 1, **options):
         self.race = make(task, 1, "none", backend, obs_slots=obs_slots, **options)
         self.num_envs = num_envs
         self.single_observation_space, self.single_action_space = _spaces(self.race)
@@ -269,8 +305,8 @@ class RaceVectorEnv(gymnasium.vector.VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._reset = jax.jit(jax.vmap(self.race.reset))
         self._step = jax.jit(jax.vmap(_with_outputs(self.race.step)))
-        self.state = None
-        self._np_random = np.random.default_rng()
+        self.state: RaceState | None = None
+        self._np_random: np.random.Generator = np.random.default_rng()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:

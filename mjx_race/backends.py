@@ -11,8 +11,14 @@ from mjx_race.tasks import TaskConfig
 MJX_LAYOUTS = {"vmap": VmapPhysics, "shared": SharedPhysics}
 
 
-def make_physics(task: TaskConfig, num_racers: int, layout: str, fields: frozenset[str], backend: str = "mjx",
-                 exact_contact_forces: bool = False):
+def make_physics(
+    task: TaskConfig,
+    num_racers: int,
+    layout: str,
+    fields: frozenset[str],
+    backend: str = "mjx",
+    exact_contact_forces: bool = False,
+):
     """The world's physics: MJX in the `vmap` or `shared` layout, or the C engine (`vmap` only).
     `fields`: the derived RacerView fields the task reads; MJX computes every field (cfrc_ext
     only if read), the C engine only these."""
@@ -20,7 +26,6 @@ def make_physics(task: TaskConfig, num_racers: int, layout: str, fields: frozens
         raise ValueError(f"unknown layout {layout!r}; allowed: {sorted(MJX_LAYOUTS)}")
     if backend == "c":
         if layout != "vmap":
-            raise ValueError(f"backend='c' steps each racer as its own simulation: layout must be "
-                             f"'vmap', got {layout!r}")
+            raise ValueError(f"backend='c' steps each racer as its own simulation: layout must be 'vmap', got {layout!r}")
         return CPhysics(task, num_racers, fields, exact_contact_forces=exact_contact_forces)
     return MJX_LAYOUTS[layout](task, num_racers, "cfrc_ext" in fields)

@@ -10,6 +10,8 @@ race of the tests implements only this contract.
 from __future__ import annotations
 
 import abc
+import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -135,7 +137,7 @@ class Wrapper(Env):
     def __init__(self, env: Env):
         self.env = env
 
-    def __getattr__(self, name):
+    def __getattr__(self, name: str) -> Any:
         # only reached for what this wrapper does not define: the inner env's attributes
         if name == "env":
             raise AttributeError(name)
@@ -180,12 +182,11 @@ class EpisodeStatistics(Wrapper):
             length=prev.length + state.racing.astype(jnp.int32),
             distance=out.x - state.x_start,
         )
-        return out.replace(episode=episode)
+        return dataclasses.replace(out, episode=episode)
 
 
 # what a step's outcome is: kept when AutoReset swaps in a new world
-_OUTCOME = ("final_obs", "reward", "terminated", "truncated", "raced", "nonfinite", "done", "terms",
-            "episode", "key")
+_OUTCOME = ("final_obs", "reward", "terminated", "truncated", "raced", "nonfinite", "done", "terms", "episode", "key")
 
 
 class AutoReset(Wrapper):
@@ -196,10 +197,10 @@ class AutoReset(Wrapper):
         reset_key = split_step_key(state.key)[2]
         out = self.env.step(state, action)
         fresh = self.env.reset(reset_key, out.competition)
-        fresh = fresh.replace(**{name: getattr(out, name) for name in _OUTCOME})
+        fresh = dataclasses.replace(fresh, **{name: getattr(out, name) for name in _OUTCOME})
         return jax.tree.map(lambda a, b: jnp.where(out.done, a, b), fresh, out)
 
 
-def wrap(env: Env) -> Env:
+def wrap(env: Env) -> Wrapper:
     """What learners step: `AutoReset(EpisodeStatistics(env))`."""
     return AutoReset(EpisodeStatistics(env))

@@ -20,6 +20,7 @@ import concurrent.futures
 import contextlib
 import ctypes
 import ctypes.util
+import dataclasses
 import functools
 import os
 import threading
@@ -88,17 +89,17 @@ def c_model(task: TaskConfig, needs_cfrc: bool) -> mujoco.MjModel:
         return single_model(task)
     spec, total_mass = load_spec(task.xml_path)
     spec.worldbody.first_body().add_site(name=RNE_SITE)
-    spec.add_sensor(type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, objtype=mujoco.mjtObj.mjOBJ_SITE,
-                    objname=RNE_SITE)
+    spec.add_sensor(type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=RNE_SITE)
     return apply_profile(compile_spec(spec, total_mass), task.physics)
 
 
 def state_offsets(model: mujoco.MjModel) -> dict:
     """{component: offset} in an integration-state row of qpos, qvel and the warm start (the row
     holds the components of STATE_SPEC in the order of their bits)."""
-    return {c: mujoco.mj_stateSize(model, int(STATE_SPEC) & (int(c) - 1))
-            for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL,
-                      mujoco.mjtState.mjSTATE_WARMSTART)}
+    return {
+        c: mujoco.mj_stateSize(model, int(STATE_SPEC) & (int(c) - 1))
+        for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL, mujoco.mjtState.mjSTATE_WARMSTART)
+    }
 
 
 CPUS_ENV = "MJX_RACE_CPUS"  # a cap on cpu_count: a scheduler's share of a node (a Ray task's CPUs)
@@ -150,11 +151,11 @@ class _Batches:
     one or makes one. Only the fields read are bound: a Batch copies out every bound field after
     each call, and Hopper's batch stepped 6 % slower with all six bound."""
 
-    def __init__(self, model: mujoco.MjModel, nthread: int, post_constraint: bool,
-                 fields: tuple[str, ...] = DERIVED):
+    def __init__(self, model: mujoco.MjModel, nthread: int, post_constraint: bool, fields: tuple[str, ...] = DERIVED):
         self.model, self.nthread, self.post_constraint = model, nthread, post_constraint
         self.fields, self.offsets = fields, state_offsets(model)
-        self._free, self._lock = {}, threading.Lock()
+        self._free: dict[tuple[int, int, bool], list] = {}  # (nsim, nthread, loop) -> free steppers
+        self._lock = threading.Lock()
 
     def _make(self, nsim: int, nthread: int, loop: bool):
         if loop:
@@ -208,11 +209,16 @@ class _Loop:
 
     def step(self, rows: np.ndarray, ctrl: np.ndarray, frame_skip: int) -> dict:
         n, d0 = rows.shape[0], self._datas[0]
-        out = {"state": np.empty_like(rows), "fault": np.zeros(n, bool),
-               **{f: np.empty((n,) + getattr(d0, f).shape) for f in self.fields}}
+        out = {
+            "state": np.empty_like(rows),
+            "fault": np.zeros(n, bool),
+            **{f: np.empty((n,) + getattr(d0, f).shape) for f in self.fields},
+        }
         size = -(-n // self.nthread)
-        jobs = [self._pool.submit(self._run, self._datas[k], rows, ctrl, frame_skip,
-                                  k * size, min(n, (k + 1) * size), out) for k in range(self.nthread)]
+        jobs = [
+            self._pool.submit(self._run, self._datas[k], rows, ctrl, frame_skip, k * size, min(n, (k + 1) * size), out)
+            for k in range(self.nthread)
+        ]
         for job in jobs:
             job.result()
         return out
@@ -265,18 +271,17 @@ def _pack(batches: _Batches, rows: np.ndarray | None, derived: dict, fields: tup
     m, parts = batches.model, []
     if rows is not None:
         qpos, qvel = (batches.offsets[c] for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL))
-        parts = [rows[:, qpos:qpos + m.nq], rows[:, qvel:qvel + m.nv]]
+        parts = [rows[:, qpos : qpos + m.nq], rows[:, qvel : qvel + m.nv]]
     parts += [derived[f].reshape(derived[f].shape[0], -1) for f in fields]
     out = np.empty((parts[0].shape[0], sum(p.shape[1] for p in parts)), np.float32)
     start = 0
     for p in parts:
-        out[:, start:start + p.shape[1]] = p
+        out[:, start : start + p.shape[1]] = p
         start += p.shape[1]
     return out
 
 
-def _batch_step(batches: _Batches, rows: np.ndarray, ctrl: np.ndarray, frame_skip: int,
-                fields: tuple[str, ...]):
+def _batch_step(batches: _Batches, rows: np.ndarray, ctrl: np.ndarray, frame_skip: int, fields: tuple[str, ...]):
     """(next rows [n, nstate], fault [n], packed floats) of one `mujoco.batch` call."""
     with batches.use(rows.shape[0], loop=False) as (batch, derived):
         batch.state[:] = rows
@@ -313,8 +318,15 @@ class CPhysics:
     layout = "vmap"
     backend = "c"
 
-    def __init__(self, task: TaskConfig, num_racers: int, fields: Collection[str] = DERIVED,
-                 nthread: int | None = None, exact_contact_forces: bool = False, call: str | None = None):
+    def __init__(
+        self,
+        task: TaskConfig,
+        num_racers: int,
+        fields: Collection[str] = DERIVED,
+        nthread: int | None = None,
+        exact_contact_forces: bool = False,
+        call: str | None = None,
+    ):
         """`call`: `ffi`, `callback` or `auto` (default $MJX_RACE_C_CALL, else `auto`: `mjx_race.ffi`)."""
         unknown = set(fields) - set(DERIVED)
         if unknown:
@@ -328,9 +340,16 @@ class CPhysics:
         m = self.mj_model
         self.nq, self.nv, self.nu, self.nbody = m.nq, m.nv, m.nu, m.nbody
         self.nstate = mujoco.mj_stateSize(m, STATE_SPEC)
-        self._shape = {"qpos": (m.nq,), "qvel": (m.nv,), "xpos": (m.nbody, 3), "xipos": (m.nbody, 3),
-                       "cinert": (m.nbody, 10), "cvel": (m.nbody, 6), "cfrc_ext": (m.nbody, 6),
-                       "qfrc_actuator": (m.nv,)}
+        self._shape = {
+            "qpos": (m.nq,),
+            "qvel": (m.nv,),
+            "xpos": (m.nbody, 3),
+            "xipos": (m.nbody, 3),
+            "cinert": (m.nbody, 10),
+            "cvel": (m.nbody, 6),
+            "cfrc_ext": (m.nbody, 6),
+            "qfrc_actuator": (m.nv,),
+        }
         post = exact_contact_forces and needs_cfrc and m.opt.integrator == RK4
         self.exact = post  # whether steps end in mj_rnePostConstraint (it changes only RK4's cfrc_ext)
         self._batches = _Batches(m, nthread or cpu_count(), post, self.fields)
@@ -357,7 +376,7 @@ class CPhysics:
         for name in names:
             shape = self._shape[name]
             size = int(np.prod(shape))
-            out[name] = floats[..., start:start + size].reshape(floats.shape[:-1] + shape)
+            out[name] = floats[..., start : start + size].reshape(floats.shape[:-1] + shape)
             start += size
         return out
 
@@ -367,9 +386,9 @@ class CPhysics:
         start, k = WORDS * self._offset[component], values.shape[-1]
         bits = f64_bits(values)
         if current is not None:
-            old = state[..., start:start + WORDS * k].reshape(values.shape + (WORDS,))
+            old = state[..., start : start + WORDS * k].reshape(values.shape + (WORDS,))
             bits = jnp.where((values == current)[..., None], old, bits)
-        return state.at[..., start:start + WORDS * k].set(bits.reshape(values.shape[:-1] + (-1,)))
+        return state.at[..., start : start + WORDS * k].set(bits.reshape(values.shape[:-1] + (-1,)))
 
     def _mask(self, names: tuple[str, ...]) -> np.int64:
         """The FFI handlers' bit mask of derived fields."""
@@ -377,13 +396,17 @@ class CPhysics:
 
     def _step_one(self, state: jax.Array, ctrl: jax.Array) -> CData:
         names = ("qpos", "qvel") + self.fields
-        shapes = (jax.ShapeDtypeStruct((WORDS * self.nstate,), jnp.uint32), self._packed(names),
-                  jax.ShapeDtypeStruct((), jnp.bool_))
+        shapes = (
+            jax.ShapeDtypeStruct((WORDS * self.nstate,), jnp.uint32),
+            self._packed(names),
+            jax.ShapeDtypeStruct((), jnp.bool_),
+        )
         ctrl = ctrl.astype(jnp.float32)
         if self.call == "ffi":
             call = jax.ffi.ffi_call(self._step_target, shapes, vmap_method="broadcast_all")
-            state, floats, fault = call(state, ctrl, fields=self._mask(self.fields),
-                                        frame_skip=np.int64(self.task.frame_skip), **self._attrs)
+            state, floats, fault = call(
+                state, ctrl, fields=self._mask(self.fields), frame_skip=np.int64(self.task.frame_skip), **self._attrs
+            )
         else:
             host = functools.partial(_host_step, self._batches, self.task.frame_skip)
             state, floats, fault = jax.pure_callback(host, shapes, state, ctrl, vmap_method="broadcast_all")
@@ -396,8 +419,9 @@ class CPhysics:
             call = jax.ffi.ffi_call(ffi.FORWARD_TARGET, shape, vmap_method="broadcast_all")
             floats = call(state, fields=self._mask(names), **self._attrs)
         else:
-            floats = jax.pure_callback(functools.partial(_host_kinematics, self._batches, names), shape,
-                                       state, vmap_method="broadcast_all")
+            floats = jax.pure_callback(
+                functools.partial(_host_kinematics, self._batches, names), shape, state, vmap_method="broadcast_all"
+            )
         return self._unpack(floats, names)
 
     def step(self, data: CData, ctrl: jax.Array) -> CData:
@@ -409,23 +433,22 @@ class CPhysics:
         of the fields the task reads, contact and actuator forces zero, body poses and velocities
         computed; the others None)."""
         state = jnp.broadcast_to(self._template, (qpos.shape[0],) + self._template.shape)
-        state = self._write(self._write(state, mujoco.mjtState.mjSTATE_QPOS, qpos),
-                            mujoco.mjtState.mjSTATE_QVEL, qvel)
+        state = self._write(self._write(state, mujoco.mjtState.mjSTATE_QPOS, qpos), mujoco.mjtState.mjSTATE_QVEL, qvel)
         n = qpos.shape[0]
         kinematic = tuple(f for f in self.fields if f in KINEMATIC)
         fields = {f: jnp.zeros((n,) + self._shape[f], jnp.float32) for f in self.fields}
         if kinematic:
             fields.update(self._kinematics(state, kinematic))
-        return CData(state=state, qpos=qpos.astype(jnp.float32), qvel=qvel.astype(jnp.float32),
-                     fault=jnp.zeros(n, bool), **fields)
+        return CData(
+            state=state, qpos=qpos.astype(jnp.float32), qvel=qvel.astype(jnp.float32), fault=jnp.zeros(n, bool), **fields
+        )
 
-    def set_state(self, data: CData, qpos: jax.Array, qvel: jax.Array,
-                  clear_warmstart: jax.Array | None = None) -> CData:
+    def set_state(self, data: CData, qpos: jax.Array, qvel: jax.Array, clear_warmstart: jax.Array | None = None) -> CData:
         """Every racer to the float32 qpos [N, nq], qvel [N, nv] (as float64); entries left at the
         data's own values keep their exact float64, so `set_state(d, view.qpos, view.qvel)` is d."""
         state = self._write(data.state, mujoco.mjtState.mjSTATE_QPOS, qpos, data.qpos)
         state = self._write(state, mujoco.mjtState.mjSTATE_QVEL, qvel, data.qvel)
-        data = data.replace(state=state, qpos=qpos, qvel=qvel)
+        data = dataclasses.replace(data, state=state, qpos=qpos, qvel=qvel)
         return self._clear(data, clear_warmstart)
 
     def hold(self, data: CData, out: jax.Array, qpos: jax.Array, clear_warmstart: jax.Array) -> CData:
@@ -433,21 +456,27 @@ class CPhysics:
         rest = jnp.zeros_like(data.qvel)
         state = self._write(data.state, mujoco.mjtState.mjSTATE_QPOS, qpos, data.qpos)
         state = self._write(state, mujoco.mjtState.mjSTATE_QVEL, rest)  # exact zeros, every entry
-        held = data.replace(state=state, qpos=qpos, qvel=rest)
-        data = jax.tree.map(lambda h, d: jnp.where(out.reshape(out.shape + (1,) * (d.ndim - 1)), h, d),
-                            held, data)
+        held = dataclasses.replace(data, state=state, qpos=qpos, qvel=rest)
+        data = jax.tree.map(lambda h, d: jnp.where(out.reshape(out.shape + (1,) * (d.ndim - 1)), h, d), held, data)
         return self._clear(data, clear_warmstart)
 
     def _clear(self, data: CData, clear: jax.Array | None) -> CData:
         if clear is None:
             return data
         zero = self._write(data.state, mujoco.mjtState.mjSTATE_WARMSTART, jnp.zeros((clear.shape[0], self.nv)))
-        return data.replace(state=jnp.where(clear[:, None], zero, data.state))
+        return dataclasses.replace(data, state=jnp.where(clear[:, None], zero, data.state))
 
     def fault(self, data: CData) -> jax.Array:
         return data.fault
 
     def view(self, data: CData) -> RacerView:
-        return RacerView(qpos=data.qpos, qvel=data.qvel, xpos=data.xpos, xipos=data.xipos,
-                         cinert=data.cinert, cvel=data.cvel, cfrc_ext=data.cfrc_ext,
-                         qfrc_actuator=data.qfrc_actuator)
+        return RacerView(
+            qpos=data.qpos,
+            qvel=data.qvel,
+            xpos=data.xpos,
+            xipos=data.xipos,
+            cinert=data.cinert,
+            cvel=data.cvel,
+            cfrc_ext=data.cfrc_ext,
+            qfrc_actuator=data.qfrc_actuator,
+        )

@@ -20,7 +20,16 @@ from mujoco import mjx
 from mjx_race import backends
 from mjx_race import physics as physics_lib
 from mjx_race.base import (  # noqa: F401 (EpisodeStats, PAIR_SIZE: re-exported)
-    PAIR_SIZE, Env, EpisodeStats, RaceState, RewardTerms, fresh_stats, split_step_key, wrap)
+    PAIR_SIZE,
+    Env,
+    EpisodeStats,
+    RaceState,
+    RewardTerms,
+    Wrapper,
+    fresh_stats,
+    split_step_key,
+    wrap,
+)
 from mjx_race.physics import RacerView
 from mjx_race.tasks import TASKS, PhysicsProfile, TaskConfig
 
@@ -52,15 +61,24 @@ class RaceEnv(Env):
       dt: seconds per environment step.
     """
 
-    def __init__(self, task_name: str, task: TaskConfig, num_racers: int, competition: str,
-                 layout: str = DEFAULT_LAYOUT, noise_scale: float = 1.0,
-                 obs_slots: int | None = None, backend: str = "mjx", exact_contact_forces: bool = False):
+    def __init__(
+        self,
+        task_name: str,
+        task: TaskConfig,
+        num_racers: int,
+        competition: str,
+        layout: str = DEFAULT_LAYOUT,
+        noise_scale: float = 1.0,
+        obs_slots: int | None = None,
+        backend: str = "mjx",
+        exact_contact_forces: bool = False,
+    ):
         self.task_name, self.task, self.num_racers = task_name, task, num_racers
+        self.episode_length = task.episode_length
         self.competition, self.layout, self.noise_scale = competition, layout, noise_scale
         self.obs_slots = num_racers if obs_slots is None else obs_slots
         self.backend, self.exact_contact_forces = backend, exact_contact_forces
-        self.physics = backends.make_physics(task, num_racers, layout, read_fields(task), backend,
-                                                exact_contact_forces)
+        self.physics = backends.make_physics(task, num_racers, layout, read_fields(task), backend, exact_contact_forces)
         single = physics_lib.single_model(task)
         self.nq, self.nv, self.action_size = single.nq, single.nv, single.nu
         self.dt = float(single.opt.timestep * task.frame_skip)
@@ -71,32 +89,53 @@ class RaceEnv(Env):
         self.proprio_size = int(proprio_obs(task, _rest_view(single)).shape[0])
 
     def __repr__(self):
-        return (f"RaceEnv({self.task_name}, num_racers={self.num_racers}, "
-                f"competition={self.competition!r}, layout={self.layout!r}, backend={self.backend!r})")
-
-    @property
-    def episode_length(self) -> int:
-        return self.task.episode_length
+        return (
+            f"RaceEnv({self.task_name}, num_racers={self.num_racers}, "
+            f"competition={self.competition!r}, layout={self.layout!r}, backend={self.backend!r})"
+        )
 
     def spec(self, competition: str | None = None) -> dict:
         """What `mjx_race.make(**spec)` needs to build this env again (JSON-ready); `competition`
         (one of COMPETITION_MODES, default this env's) names the mode it is built in."""
         competition = self.competition if competition is None else _known_competition(competition)
         base = TASKS[self.task_name]
-        overrides = {f.name: getattr(self.task, f.name) for f in dataclasses.fields(base)
-                     if f.name != "physics" and getattr(self.task, f.name) != getattr(base, f.name)}
+        overrides = {
+            f.name: getattr(self.task, f.name)
+            for f in dataclasses.fields(base)
+            if f.name != "physics" and getattr(self.task, f.name) != getattr(base, f.name)
+        }
         default = default_physics(base, self.backend)
-        overrides.update({f.name: getattr(self.task.physics, f.name) for f in dataclasses.fields(default)
-                          if getattr(self.task.physics, f.name) != getattr(default, f.name)})
-        return dict(task=self.task_name, num_racers=self.num_racers, competition=competition,
-                    layout=self.layout, noise_scale=self.noise_scale, obs_slots=self.obs_slots,
-                    backend=self.backend, exact_contact_forces=self.exact_contact_forces, **overrides)
+        overrides.update(
+            {
+                f.name: getattr(self.task.physics, f.name)
+                for f in dataclasses.fields(default)
+                if getattr(self.task.physics, f.name) != getattr(default, f.name)
+            }
+        )
+        return dict(
+            task=self.task_name,
+            num_racers=self.num_racers,
+            competition=competition,
+            layout=self.layout,
+            noise_scale=self.noise_scale,
+            obs_slots=self.obs_slots,
+            backend=self.backend,
+            exact_contact_forces=self.exact_contact_forces,
+            **overrides,
+        )
 
     def eval_env(self) -> "RaceEnv":
         """The one-racer environment of the paper's evaluation: obs [s, zeros(2 N_train)]."""
         return RaceEnv(
-            self.task_name, self.task, 1, "none", self.layout, self.noise_scale, self.obs_slots,
-            self.backend, self.exact_contact_forces,
+            self.task_name,
+            self.task,
+            1,
+            "none",
+            self.layout,
+            self.noise_scale,
+            self.obs_slots,
+            self.backend,
+            self.exact_contact_forces,
         )
 
     # ---------------------------------------------------------------- reset
@@ -163,21 +202,17 @@ class RaceEnv(Env):
             raise ValueError(f"action must have shape {expected}, got {tuple(action.shape)}")
         racing = state.racing
         sane_action = jnp.all(jnp.isfinite(action), axis=-1)
-        action = jnp.where(racing[:, None] & sane_action[:, None],
-                           jnp.clip(action, self.action_low, self.action_high), 0.0)
+        action = jnp.where(racing[:, None] & sane_action[:, None], jnp.clip(action, self.action_low, self.action_high), 0.0)
         data = self.physics.step(state.data, action)
         view = self.physics.view(data)
         key, obs_key, _ = split_step_key(state.key)
         x_now = forward_position(self.task, view, self._body_mass)
         proprio = jax.vmap(proprio_obs, (None, 0))(self.task, view)
-        sane = (sane_action & ~self.physics.fault(data)
-                & _sane_rows(view.qpos, view.qvel, x_now[:, None], proprio))
+        sane = sane_action & ~self.physics.fault(data) & _sane_rows(view.qpos, view.qvel, x_now[:, None], proprio)
         stepped = racing & sane  # raced this step and came out finite
         velocity = (x_now - state.x) / self.dt
         healthy = jax.vmap(is_healthy, (None, 0))(self.task, view) & sane
-        terms = jax.tree.map(
-            lambda t: jnp.where(stepped, t, 0.0), reward_terms(self.task, view, action, velocity, healthy)
-        )
+        terms = jax.tree.map(lambda t: jnp.where(stepped, t, 0.0), reward_terms(self.task, view, action, velocity, healthy))
         racing_next = racing & healthy
         x = jnp.where(stepped, x_now, state.x)
         v = jnp.where(racing_next, velocity, 0.0)
@@ -187,22 +222,32 @@ class RaceEnv(Env):
         data = self.physics.hold(data, ~racing_next, held_qpos, clear_warmstart=~sane)
         return self._stepped(state, data, obs, terms, racing, racing_next, healthy, sane, x, v, held_qpos, key)
 
-    def _stepped(self, state, data, obs, terms, racing, racing_next, healthy, sane, x, v, held_qpos,
-                 key) -> RaceState:
+    def _stepped(self, state, data, obs, terms, racing, racing_next, healthy, sane, x, v, held_qpos, key) -> RaceState:
         """The state after a step, before any auto-reset."""
         step_count = state.step_count + 1
         time_up = step_count >= self.task.episode_length
         return state.replace(
-            data=data, obs=obs, final_obs=obs, reward=terms.total(), terminated=racing & ~healthy,
-            truncated=racing_next & time_up, raced=racing, racing=racing_next,
-            nonfinite=racing & ~sane, done=time_up | ~jnp.any(racing_next), x=x, v=v,
-            held_qpos=held_qpos, step_count=step_count, terms=terms, key=key,
+            data=data,
+            obs=obs,
+            final_obs=obs,
+            reward=terms.total(),
+            terminated=racing & ~healthy,
+            truncated=racing_next & time_up,
+            raced=racing,
+            racing=racing_next,
+            nonfinite=racing & ~sane,
+            done=time_up | ~jnp.any(racing_next),
+            x=x,
+            v=v,
+            held_qpos=held_qpos,
+            step_count=step_count,
+            terms=terms,
+            key=key,
         )
 
     # ---------------------------------------------------------------- observation
 
-    def _observe(self, view: RacerView, x: jax.Array, v: jax.Array, key: jax.Array,
-                 competition: jax.Array) -> jax.Array:
+    def _observe(self, view: RacerView, x: jax.Array, v: jax.Array, key: jax.Array, competition: jax.Array) -> jax.Array:
         """[N, obs_size]: each racer's proprioceptive state, then its competitive part."""
         proprio = jax.vmap(proprio_obs, (None, 0))(self.task, view)
         return jnp.concatenate([proprio, self._competitive(x, v, key, competition)], axis=-1)
@@ -212,8 +257,9 @@ class RaceEnv(Env):
         """This env's mode as the index in COMPETITION_MODES that states carry."""
         return competition_index(self.competition)  # the module's function: checks the mode too
 
-    def _competitive(self, x: jax.Array, v: jax.Array, key: jax.Array, competition=None,
-                     racing: jax.Array | None = None) -> jax.Array:
+    def _competitive(
+        self, x: jax.Array, v: jax.Array, key: jax.Array, competition=None, racing: jax.Array | None = None
+    ) -> jax.Array:
         """[N, 2 * obs_slots] competitive observation o_i = [x_j - x_i, v_j - v_i for all j], zeros,
         or noise, by `competition` (an index in COMPETITION_MODES; default this env's); with
         `hide_fallen_rivals`, zero in the slots of racers not `racing` ([N], default all)."""
@@ -227,17 +273,20 @@ class RaceEnv(Env):
             relative = jnp.where(jnp.repeat(racing, PAIR_SIZE)[None, :], relative, 0.0)
         noise = self.noise_scale * jax.random.normal(key, shape)
         modes = {"relative": relative, "none": zeros, "noise": noise}
-        return jnp.select([competition == i for i in range(len(COMPETITION_MODES))],
-                          [modes[m] for m in COMPETITION_MODES])
+        return jnp.select([competition == i for i in range(len(COMPETITION_MODES))], [modes[m] for m in COMPETITION_MODES])
 
 
 def _rest_view(model: mujoco.MjModel) -> RacerView:
     """A RacerView of one racer at the model's rest state, for sizing the observation."""
     mj_data = mujoco.MjData(model)
     return RacerView(
-        qpos=jnp.asarray(mj_data.qpos), qvel=jnp.asarray(mj_data.qvel), xpos=jnp.asarray(mj_data.xpos),
-        xipos=jnp.asarray(mj_data.xipos), cinert=jnp.asarray(mj_data.cinert),
-        cvel=jnp.asarray(mj_data.cvel), cfrc_ext=jnp.asarray(mj_data.cfrc_ext),
+        qpos=jnp.asarray(mj_data.qpos),
+        qvel=jnp.asarray(mj_data.qvel),
+        xpos=jnp.asarray(mj_data.xpos),
+        xipos=jnp.asarray(mj_data.xipos),
+        cinert=jnp.asarray(mj_data.cinert),
+        cvel=jnp.asarray(mj_data.cvel),
+        cfrc_ext=jnp.asarray(mj_data.cfrc_ext),
         qfrc_actuator=jnp.asarray(mj_data.qfrc_actuator),
     )
 
@@ -264,11 +313,11 @@ def proprio_obs(task: TaskConfig, view: RacerView) -> jax.Array:
     blocks = own_x + [view.qpos[task.excluded_qpos :], jnp.clip(view.qvel, -task.clip_qvel, task.clip_qvel)]
     lo, hi = task.contact_force_range
     extras = {
-        "cfrc_ext_clipped": lambda: jnp.clip(view.cfrc_ext[1:], lo, hi).ravel(),
-        "cinert": lambda: view.cinert[1:].ravel(),
-        "cvel": lambda: view.cvel[1:].ravel(),
-        "qfrc_actuator": lambda: view.qfrc_actuator[ACTUATOR_QFRC_SKIP:],
-        "cfrc_ext": lambda: view.cfrc_ext[1:].ravel(),
+        "cfrc_ext_clipped": lambda: jnp.clip(view.computed("cfrc_ext")[1:], lo, hi).ravel(),
+        "cinert": lambda: view.computed("cinert")[1:].ravel(),
+        "cvel": lambda: view.computed("cvel")[1:].ravel(),
+        "qfrc_actuator": lambda: view.computed("qfrc_actuator")[ACTUATOR_QFRC_SKIP:],
+        "cfrc_ext": lambda: view.computed("cfrc_ext")[1:].ravel(),
     }
     blocks += [extras[name]() for name in task.obs_extras]
     return jnp.concatenate(blocks).astype(jnp.float32)
@@ -286,9 +335,9 @@ def read_fields(task: TaskConfig) -> frozenset[str]:
 def forward_position(task: TaskConfig, view: RacerView, body_mass: jax.Array) -> jax.Array:
     """[N] forward position of each racer, measured as the task's Gymnasium reward measures it."""
     if task.forward_measure == "main_body_x":
-        return view.xpos[:, 1, 0]
+        return view.computed("xpos")[:, 1, 0]
     if task.forward_measure == "mass_center_x":
-        return jnp.einsum("b,nb->n", body_mass, view.xipos[..., 0]) / jnp.sum(body_mass)
+        return jnp.einsum("b,nb->n", body_mass, view.computed("xipos")[..., 0]) / jnp.sum(body_mass)
     return view.qpos[:, 0]
 
 
@@ -312,13 +361,11 @@ def is_healthy(task: TaskConfig, view: RacerView) -> jax.Array:
     return healthy
 
 
-def reward_terms(
-    task: TaskConfig, view: RacerView, action: jax.Array, velocity: jax.Array, healthy: jax.Array
-) -> RewardTerms:
+def reward_terms(task: TaskConfig, view: RacerView, action: jax.Array, velocity: jax.Array, healthy: jax.Array) -> RewardTerms:
     """Gymnasium v5's weighted reward terms for racers [N] (costs are negative terms)."""
     contact_cost = jnp.zeros_like(velocity)  # tasks without a contact cost need no contact forces
     if task.contact_cost_weight > 0:
-        sq_forces = jnp.square(jnp.clip(view.cfrc_ext, *task.contact_force_range))
+        sq_forces = jnp.square(jnp.clip(view.computed("cfrc_ext"), *task.contact_force_range))
         contact_cost = task.contact_cost_weight * jnp.sum(sq_forces, axis=(1, 2))
     return RewardTerms(
         forward=task.forward_reward_weight * velocity,
@@ -373,12 +420,8 @@ def _split_overrides(task: TaskConfig, overrides: dict, backend: str) -> tuple[T
     unknown = sorted(set(overrides) - set(allowed))
     if unknown:
         raise ValueError(f"unknown override(s) {unknown}; allowed: {allowed}")
-    physics = dataclasses.replace(
-        default_physics(task, backend), **{k: v for k, v in overrides.items() if k in physics_keys}
-    )
-    task = dataclasses.replace(
-        task, physics=physics, **{k: v for k, v in overrides.items() if k in task_keys}
-    )
+    physics = dataclasses.replace(default_physics(task, backend), **{k: v for k, v in overrides.items() if k in physics_keys})
+    task = dataclasses.replace(task, physics=physics, **{k: v for k, v in overrides.items() if k in task_keys})
     task.validate()
     return task, {k: v for k, v in overrides.items() if k in ENV_OPTIONS}
 
@@ -391,7 +434,8 @@ def _check_converged(profile: PhysicsProfile) -> None:
             f"layout='shared' couples the racers through one constraint solver, so it needs a "
             f"converged one: iterations={profile.iterations}, ls_iterations={profile.ls_iterations} "
             f"are below {SHARED_MIN_ITERATIONS}; pass iterations={SHARED_MIN_ITERATIONS}, "
-            f"ls_iterations={SHARED_MIN_ITERATIONS} (or more), or use layout='vmap'")
+            f"ls_iterations={SHARED_MIN_ITERATIONS} (or more), or use layout='vmap'"
+        )
 
 
 def _known_competition(competition: str) -> str:
@@ -406,8 +450,7 @@ def competition_index(competition: str) -> int:
     return COMPETITION_MODES.index(_known_competition(competition))
 
 
-def make(task: str, num_racers: int = 3, competition: str = "relative", backend: str = "auto",
-         **overrides) -> Env:
+def make(task: str, num_racers: int = 3, competition: str = "relative", backend: str = "auto", **overrides) -> Wrapper:
     """Builds the race of `num_racers` copies of `task`'s robot, auto-reset and with episode
     statistics (`base.wrap`; `.unwrapped` is the bare `RaceEnv`).
 
@@ -441,11 +484,22 @@ def make(task: str, num_racers: int = 3, competition: str = "relative", backend:
     obs_slots = options.get("obs_slots", num_racers)
     if not isinstance(obs_slots, (int, np.integer)) or obs_slots < num_racers:
         raise ValueError(f"obs_slots must be an integer >= num_racers={num_racers}, got {obs_slots!r}")
-    return wrap(RaceEnv(task, config, int(num_racers), competition, layout, options.get("noise_scale", 1.0),
-                        int(obs_slots), backend, bool(options.get("exact_contact_forces", False))))
+    return wrap(
+        RaceEnv(
+            task,
+            config,
+            int(num_racers),
+            competition,
+            layout,
+            options.get("noise_scale", 1.0),
+            int(obs_slots),
+            backend,
+            bool(options.get("exact_contact_forces", False)),
+        )
+    )
 
 
-def from_spec(spec: dict) -> Env:
+def from_spec(spec: dict) -> Wrapper:
     """`make` from `RaceEnv.spec()`, also after a JSON round trip (lists back to tuples)."""
     spec = {k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()}
     spec.setdefault("backend", "mjx")  # specs written before the `c` backend existed

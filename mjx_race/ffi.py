@@ -81,9 +81,12 @@ def library() -> ctypes.CDLL | None:
                 _library.mjx_race_set_threads(_threads)  # a `threads` block opened while it loaded
             except (OSError, RuntimeError, subprocess.SubprocessError) as err:
                 _failure = str(err)
-                warnings.warn(f"mjx_race: the c backend's FFI handlers could not be built ({_failure}); "
-                              "it steps through jax.pure_callback instead (the same results, slower)",
-                              RuntimeWarning, stacklevel=3)
+                warnings.warn(
+                    f"mjx_race: the c backend's FFI handlers could not be built ({_failure}); "
+                    "it steps through jax.pure_callback instead (the same results, slower)",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
         return _library
 
 
@@ -123,8 +126,18 @@ def _command(cxx: list[str], output: str) -> list[str]:
     libmujoco = sorted(_wheel().glob("libmujoco.so*"))
     if not libmujoco:
         raise RuntimeError(f"no libmujoco.so* in {_wheel()}")
-    return [*cxx, *FLAGS, f"-I{jax.ffi.include_dir()}", f"-I{_wheel() / 'include'}", str(SOURCE),
-            f"-L{_wheel()}", f"-l:{libmujoco[-1].name}", f"-Wl,-rpath,{_wheel()}", "-o", output]
+    return [
+        *cxx,
+        *FLAGS,
+        f"-I{jax.ffi.include_dir()}",
+        f"-I{_wheel() / 'include'}",
+        str(SOURCE),
+        f"-L{_wheel()}",
+        f"-l:{libmujoco[-1].name}",
+        f"-Wl,-rpath,{_wheel()}",
+        "-o",
+        output,
+    ]
 
 
 def _target(cxx: list[str]) -> Path:
@@ -134,8 +147,17 @@ def _target(cxx: list[str]) -> Path:
         version = subprocess.run([*cxx, "--version"], capture_output=True, text=True, timeout=60).stdout
     except OSError as err:
         raise RuntimeError(f"the C++ compiler {shlex.join(cxx)} does not run: {err}") from err
-    key = "\n".join([SOURCE.read_text(), shlex.join(_command(cxx, "")), platform.machine(), version,
-                     mujoco.__version__, jax.__version__, jaxlib.__version__])
+    key = "\n".join(
+        [
+            SOURCE.read_text(),
+            shlex.join(_command(cxx, "")),
+            platform.machine(),
+            version,
+            mujoco.__version__,
+            jax.__version__,
+            jaxlib.__version__,
+        ]
+    )
     return cache_dir() / f"ffi-{hashlib.sha256(key.encode()).hexdigest()[:16]}" / "libmjx_race_ffi.so"
 
 
@@ -165,8 +187,11 @@ def _load(path: Path) -> ctypes.CDLL:
     lib.mjx_race_calls.argtypes = lib.mjx_race_set_threads.argtypes = [ctypes.c_int]
     lib.mjx_race_batches.argtypes = lib.mjx_race_release.argtypes = [ctypes.c_int64]
     lib.mjx_race_register.argtypes = [ctypes.c_int64, ctypes.c_void_p]
-    for target, handler in ((STEP_TARGET, lib.MjxRaceStep), (EXACT_STEP_TARGET, lib.MjxRaceStepExact),
-                            (FORWARD_TARGET, lib.MjxRaceForward)):
+    for target, handler in (
+        (STEP_TARGET, lib.MjxRaceStep),
+        (EXACT_STEP_TARGET, lib.MjxRaceStepExact),
+        (FORWARD_TARGET, lib.MjxRaceForward),
+    ):
         jax.ffi.register_ffi_target(target, jax.ffi.pycapsule(handler), platform="cpu")
     return lib
 
@@ -183,6 +208,8 @@ def register(model: mujoco.MjModel) -> int:
     """model's key, after making it name a copy of model for the handlers; `unregister` it when
     its user is gone."""
     key, lib = model_key(model), library()
+    if lib is None:  # `resolve_call` picks `ffi` only where the handlers loaded
+        raise RuntimeError(f"mjx_race: the c backend's FFI handlers are not loaded ({_failure}); call='ffi' needs them")
     with _users_lock:
         lib.mjx_race_register(key, model._address)
         _users[key] += 1

@@ -8,6 +8,7 @@ single-robot model (body 0 is the world body), so that observation and reward co
 
 from __future__ import annotations
 
+import abc
 import functools
 
 import jax
@@ -34,12 +35,23 @@ class RacerView:
 
     qpos: jax.Array  # [N, nq]
     qvel: jax.Array  # [N, nv]
-    xpos: jax.Array  # [N, nbody, 3]
-    xipos: jax.Array  # [N, nbody, 3]
-    cinert: jax.Array  # [N, nbody, 10]
-    cvel: jax.Array  # [N, nbody, 6]
-    cfrc_ext: jax.Array  # [N, nbody, 6]
-    qfrc_actuator: jax.Array  # [N, nv]
+    xpos: jax.Array | None  # [N, nbody, 3]
+    xipos: jax.Array | None  # [N, nbody, 3]
+    cinert: jax.Array | None  # [N, nbody, 10]
+    cvel: jax.Array | None  # [N, nbody, 6]
+    cfrc_ext: jax.Array | None  # [N, nbody, 6]
+    qfrc_actuator: jax.Array | None  # [N, nv]
+
+    def computed(self, name: str) -> jax.Array:
+        """The derived field `name` (`xpos`, ...); one the backend left out (not in the task's
+        `read_fields`) is an error naming it, not a None read further on."""
+        value = getattr(self, name)
+        if value is None:
+            raise ValueError(
+                f"RacerView.{name} was not computed: the c backend computes only the fields "
+                f"the task reads (mjx_race.env.read_fields)"
+            )
+        return value
 
 
 def apply_profile(model: mujoco.MjModel, profile: PhysicsProfile) -> mujoco.MjModel:
@@ -102,9 +114,7 @@ def shared_model(task: TaskConfig, num_racers: int) -> mujoco.MjModel:
     weighs each robot as Gymnasium does (not the whole scene).
     """
     if num_racers > MAX_SHARED_RACERS:
-        raise ValueError(
-            f"layout='shared' supports at most {MAX_SHARED_RACERS} racers, got {num_racers}"
-        )
+        raise ValueError(f"layout='shared' supports at most {MAX_SHARED_RACERS} racers, got {num_racers}")
     scene, _ = load_spec(task.xml_path)
     scene.delete(scene.body(ROBOT_ROOT_BODY))
     every_lane = sum(_lane_bit(k) for k in range(num_racers))
@@ -124,7 +134,7 @@ def shared_model(task: TaskConfig, num_racers: int) -> mujoco.MjModel:
 
 def lane_of_body(name: str) -> int | None:
     """The racer (lane) a body of the shared model belongs to, None for the scene's own."""
-    return int(name[len(LANE_PREFIX):].split("/")[0]) if name.startswith(LANE_PREFIX) else None
+    return int(name[len(LANE_PREFIX) :].split("/")[0]) if name.startswith(LANE_PREFIX) else None
 
 
 def lane_qpos_offset(shared: mujoco.MjModel, single: mujoco.MjModel, num_racers: int) -> np.ndarray:
@@ -171,16 +181,26 @@ def _programs(task: TaskConfig, shared_racers: int | None, post: bool):
     return mj_model, model, fresh, step
 
 
-class _MJXPhysics:
+class _MJXPhysics(abc.ABC):
     """What the MJX layouts share: holding racers, and fault reports (MJX has none)."""
 
     backend = "mjx"
+    num_racers: int
+
+    @abc.abstractmethod
+    def view(self, data: mjx.Data) -> RacerView:
+        """The racers' RacerView [N, ...] of the world's data."""
+
+    @abc.abstractmethod
+    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array, clear_warmstart: jax.Array | None = None) -> mjx.Data:
+        """Racer states qpos [N, nq], qvel [N, nv] (see the layouts')."""
 
     def hold(self, data: mjx.Data, out: jax.Array, qpos: jax.Array, clear_warmstart: jax.Array) -> mjx.Data:
         """Racers where `out` [N] to qpos [N, nq] at rest (a fallen racer is held where it fell)."""
         view = self.view(data)
-        return self.set_state(data, jnp.where(out[:, None], qpos, view.qpos),
-                              jnp.where(out[:, None], 0.0, view.qvel), clear_warmstart)
+        return self.set_state(
+            data, jnp.where(out[:, None], qpos, view.qpos), jnp.where(out[:, None], 0.0, view.qvel), clear_warmstart
+        )
 
     def fault(self, data: mjx.Data) -> jax.Array:
         """[N] bool: the engine reported a failed step (MJX reports none; non-finite states are
@@ -205,8 +225,7 @@ class VmapPhysics(_MJXPhysics):
         """One environment step of every racer under ctrl [N, nu]."""
         return jax.vmap(self._step)(data, ctrl)
 
-    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array,
-                  clear_warmstart: jax.Array | None = None) -> mjx.Data:
+    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array, clear_warmstart: jax.Array | None = None) -> mjx.Data:
         """Racer states qpos [N, nq], qvel [N, nv]; the solver's warm start is zeroed for racers
         where `clear_warmstart` [N] (a diverged step's would poison the next one)."""
         data = data.replace(qpos=qpos, qvel=qvel)
@@ -236,8 +255,7 @@ class SharedPhysics(_MJXPhysics):
         self.num_racers = num_racers
         single = single_model(task)
         self.nq, self.nv, self.nu, self.nbody = single.nq, single.nv, single.nu, single.nbody
-        self.mj_model, self.model, self._fresh, self._step = _programs(
-            task, num_racers, needs_cfrc)
+        self.mj_model, self.model, self._fresh, self._step = _programs(task, num_racers, needs_cfrc)
         # racers see their own qpos, as in the single-robot model
         self.qpos_offset = jnp.asarray(lane_qpos_offset(self.mj_model, single, num_racers), jnp.float32)
         lanes = np.arange(num_racers) * task.lane_spacing
@@ -261,8 +279,7 @@ class SharedPhysics(_MJXPhysics):
     def step(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
         return self._step(data, ctrl.reshape(-1))
 
-    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array,
-                  clear_warmstart: jax.Array | None = None) -> mjx.Data:
+    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array, clear_warmstart: jax.Array | None = None) -> mjx.Data:
         data = data.replace(qpos=(qpos + self.qpos_offset).reshape(-1), qvel=qvel.reshape(-1))
         if clear_warmstart is None:
             return data

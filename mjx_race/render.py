@@ -16,6 +16,7 @@ import dataclasses
 import math
 import os
 import warnings
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -25,13 +26,19 @@ from PIL import Image, ImageDraw, ImageFont
 
 import mjx_race
 from mjx_race import env as env_lib
-from mjx_race.base import Env
+from mjx_race.base import Wrapper
 from mjx_race import physics, xla_log
 from mjx_race.atomic import atomic_path, temporary_path
 
 LANE_COLORS = (  # RGBA of racer k, chosen apart from the floor's blue-grey and the sky
-    (0.90, 0.15, 0.15, 1.0), (0.15, 0.75, 0.20, 1.0), (0.95, 0.60, 0.05, 1.0), (0.70, 0.20, 0.85, 1.0),
-    (0.10, 0.80, 0.85, 1.0), (0.95, 0.90, 0.15, 1.0), (0.55, 0.35, 0.15, 1.0), (0.95, 0.45, 0.70, 1.0),
+    (0.90, 0.15, 0.15, 1.0),
+    (0.15, 0.75, 0.20, 1.0),
+    (0.95, 0.60, 0.05, 1.0),
+    (0.70, 0.20, 0.85, 1.0),
+    (0.10, 0.80, 0.85, 1.0),
+    (0.95, 0.90, 0.15, 1.0),
+    (0.55, 0.35, 0.15, 1.0),
+    (0.95, 0.45, 0.70, 1.0),
 )
 MAX_FPS = 50  # frames per second of the video; steps are skipped to play about in real time
 CAMERA_ELEVATION = -25.0
@@ -41,8 +48,10 @@ GIF_WIDTH = 320  # the GIF is a lighter copy for reports
 GIF_MAX_FRAMES = 150
 FONT_LINES = 24  # the legend's font is 1/FONT_LINES of the frame's height (at least MIN_FONT px)
 MIN_FONT = 10
-GL_HELP = ("headless rendering needs EGL (Debian: libegl1 and libegl-mesa0, or a GPU driver) or "
-           "OSMesa (Debian: libosmesa6, then MUJOCO_GL=osmesa)")
+GL_HELP = (
+    "headless rendering needs EGL (Debian: libegl1 and libegl-mesa0, or a GPU driver) or "
+    "OSMesa (Debian: libosmesa6, then MUJOCO_GL=osmesa)"
+)
 
 
 def require_gl_backend() -> None:
@@ -62,7 +71,7 @@ class Trajectory:
     dt: float
 
 
-def rollout(env: Env, key: jax.Array, steps: int, policy=None) -> Trajectory:
+def rollout(env: env_lib.RaceEnv | Wrapper, key: jax.Array, steps: int, policy=None) -> Trajectory:
     """`steps` steps from a reset by `key` (cut where the world ends); `policy(obs [N, D]) ->
     action [N, A]` (jittable), or uniform random actions over the control range when None.
 
@@ -113,17 +122,19 @@ class RaceRenderer:
         self.model = race_scene(task, num_racers)
         self.data = mujoco.MjData(self.model)
         self.qpos_offset = physics.lane_qpos_offset(self.model, physics.single_model(task), num_racers)
-        self.torso = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY,
-                                        f"{physics.LANE_PREFIX}{k}/{physics.ROBOT_ROOT_BODY}")
-                      for k in range(num_racers)]
+        self.torso = [
+            mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f"{physics.LANE_PREFIX}{k}/{physics.ROBOT_ROOT_BODY}")
+            for k in range(num_racers)
+        ]
         self.model.vis.global_.offwidth = max(width, self.model.vis.global_.offwidth)
         self.model.vis.global_.offheight = max(height, self.model.vis.global_.offheight)
         require_gl_backend()
         try:
             self.renderer = mujoco.Renderer(self.model, height, width)
         except Exception as err:  # the backend's own error names its library, not what to install
-            raise RuntimeError(f"MuJoCo could not open an OpenGL context "
-                               f"(MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}): {err}; {GL_HELP}") from err
+            raise RuntimeError(
+                f"MuJoCo could not open an OpenGL context (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}): {err}; {GL_HELP}"
+            ) from err
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self.camera.elevation, self.camera.azimuth = CAMERA_ELEVATION, CAMERA_AZIMUTH
@@ -177,8 +188,9 @@ def annotate(frame: np.ndarray, x: np.ndarray, start: np.ndarray, active: np.nda
         color = tuple(int(255 * c) for c in LANE_COLORS[k % len(LANE_COLORS)][:3])
         draw.rectangle((size // 2, y + 2, size // 2 + size - 4, y + size - 2), fill=color)
         status = "" if active[k] else " (out)"
-        draw.text((size // 2 + size + 2, y), f"{rank}. racer {k}  {x[k] - start[k]:+.2f} m{status}",
-                  fill=(255, 255, 255), font=font)
+        draw.text(
+            (size // 2 + size + 2, y), f"{rank}. racer {k}  {x[k] - start[k]:+.2f} m{status}", fill=(255, 255, 255), font=font
+        )
     return np.asarray(image)
 
 
@@ -201,11 +213,13 @@ def gif_comment(path: str) -> str | None:
 def _write_videos(frames, paths: list[str], fps: float, comment: str) -> None:
     import imageio.v2 as imageio
 
-    writers, gif_frames = {}, []
+    writers: dict[str, Any] = {}  # path -> imageio writer
+    gif_frames: list[np.ndarray] = []
     for path in paths:
         if path.endswith(".mp4"):
-            writers[path] = imageio.get_writer(temporary_path(path), fps=fps, codec="libx264",
-                                               macro_block_size=2, ffmpeg_log_level="error")
+            writers[path] = imageio.get_writer(
+                temporary_path(path), fps=fps, codec="libx264", macro_block_size=2, ffmpeg_log_level="error"
+            )
     for frame in frames:
         for writer in writers.values():
             writer.append_data(frame)
@@ -218,16 +232,23 @@ def _write_videos(frames, paths: list[str], fps: float, comment: str) -> None:
         if path.endswith(".gif"):
             w = min(GIF_WIDTH, gif_frames[0].shape[1])
             small = [Image.fromarray(f).resize((w, w * f.shape[0] // f.shape[1])) for f in gif_frames]
+            extra: dict[str, Any] = {"comment": comment.encode()} if comment else {}
             with atomic_path(path) as tmp:
-                small[0].save(tmp, save_all=True, append_images=small[1:], duration=int(1000 / fps), loop=0,
-                              **({"comment": comment.encode()} if comment else {}))
+                small[0].save(tmp, save_all=True, append_images=small[1:], duration=int(1000 / fps), loop=0, **extra)
     unknown = [p for p in paths if not p.endswith((".mp4", ".gif"))]
     if unknown:
         raise ValueError(f"unknown video format of {unknown}; allowed: .mp4, .gif")
 
 
-def render_trajectory(traj: Trajectory, task: env_lib.TaskConfig, paths: list[str], width: int = 640,
-                      height: int = 360, title: str = "", comment: str = "") -> dict:
+def render_trajectory(
+    traj: Trajectory,
+    task: env_lib.TaskConfig,
+    paths: list[str],
+    width: int = 640,
+    height: int = 360,
+    title: str = "",
+    comment: str = "",
+) -> dict:
     """Renders `traj` to `paths` (a GIF's comment: `comment`); returns {frames, fps, num_racers, size}."""
     num_racers = traj.qpos.shape[1]
     stride = max(1, math.ceil(1.0 / (traj.dt * MAX_FPS)))
@@ -247,9 +268,18 @@ def render_trajectory(traj: Trajectory, task: env_lib.TaskConfig, paths: list[st
     return dict(frames=len(times), fps=fps, num_racers=num_racers, size=(width, height))
 
 
-def render_race(env: Env | None = None, policy=None, steps: int = 1000, out: str = "race.mp4",
-                gif: bool = True, width: int = 640, height: int = 360, seed: int = 0,
-                title: str | None = None, comment: str = "") -> dict:
+def render_race(
+    env: env_lib.RaceEnv | Wrapper | None = None,
+    policy=None,
+    steps: int = 1000,
+    out: str = "race.mp4",
+    gif: bool = True,
+    width: int = 640,
+    height: int = 360,
+    seed: int = 0,
+    title: str | None = None,
+    comment: str = "",
+) -> dict:
     """Rolls out a race of `env` (default a 3-racer MultiHopper) under `policy(obs [N, D]) ->
     action [N, A]` (random actions when None) and renders it (a GIF's comment: `comment`);
     returns the paths and numbers."""
@@ -266,12 +296,12 @@ def render_race(env: Env | None = None, policy=None, steps: int = 1000, out: str
 
 
 def video_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The options every race-video command takes (this one and `python -m sweeps.render`)."""
-    parser.add_argument("--steps", type=int, default=1000)
+    """The options every race-video command takes (this one and `python -m sweep render`)."""
+    parser.add_argument("--steps", type=int, default=1000, help="physics steps of the rollout at most")
     parser.add_argument("--out", default="race.mp4", help=".mp4 (a .gif is written beside it) or .gif")
-    parser.add_argument("--no-gif", action="store_true")
-    parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--height", type=int, default=360)
+    parser.add_argument("--no-gif", action="store_true", help="no .gif beside the .mp4")
+    parser.add_argument("--width", type=int, default=640, help="frame width in pixels")
+    parser.add_argument("--height", type=int, default=360, help="frame height in pixels")
     parser.add_argument("--seed", type=int, default=0, help="key of the rollout")
     return parser
 
@@ -281,8 +311,9 @@ def report(info: dict) -> None:
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m mjx_race.render", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m mjx_race.render", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--task", default="MultiHopper", help=f"one of {list(mjx_race.TASKS)}")
     parser.add_argument("--racers", type=int, default=3)
     args = video_arguments(parser).parse_args(argv)

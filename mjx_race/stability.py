@@ -25,7 +25,7 @@ from mjx_race import physics as physics_lib
 from mjx_race.tasks import TaskConfig
 
 Law = Literal["bang", "uniform"]
-LAWS = ("bang", "uniform")
+LAWS: tuple[Law, ...] = ("bang", "uniform")
 BACKENDS = ("mjx", "c")
 C_CHUNK = 100  # environment steps per `mujoco.rollout` call (bounds the state buffer's memory)
 
@@ -63,7 +63,7 @@ def check_c(task: TaskConfig, law: Law, worlds: int, steps: int, seed: int = 0) 
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS  # [time, qpos, qvel, act, ...]
     state = np.zeros((worlds, mujoco.mj_stateSize(model, spec)))
     qpos, qvel = _initial(task, model, worlds, rng)
-    state[:, 1:1 + model.nq], state[:, 1 + model.nq:1 + model.nq + model.nv] = qpos, qvel
+    state[:, 1 : 1 + model.nq], state[:, 1 + model.nq : 1 + model.nq + model.nv] = qpos, qvel
     low, high = model.actuator_ctrlrange.T
     nthread = os.cpu_count() or 1
     data = [mujoco.MjData(model) for _ in range(nthread)]
@@ -75,7 +75,7 @@ def check_c(task: TaskConfig, law: Law, worlds: int, steps: int, seed: int = 0) 
             time = np.concatenate([state[:, None, 0], out[..., 0]], axis=1)
             # MuJoCo resets a simulation whose qpos, qvel or qacc blows up: time runs back
             diverged |= np.any(np.diff(time, axis=1) <= 0, axis=1) | ~np.all(np.isfinite(out), (1, 2))
-            vel = np.abs(out[..., 1 + model.nq:1 + model.nq + model.nv])
+            vel = np.abs(out[..., 1 + model.nq : 1 + model.nq + model.nv])
             max_qvel = max(max_qvel, float(np.max(vel, where=np.isfinite(vel), initial=0.0)))
             state = out[:, -1]
     return Stability(int(diverged.sum()), max_qvel, worlds, steps)
@@ -106,8 +106,7 @@ def check_mjx(task: TaskConfig, law: Law, worlds: int, steps: int, seed: int = 0
     return Stability(int(np.sum(bad)), float(top), worlds, steps)
 
 
-def check(task: TaskConfig, backend: str, law: Law, worlds: int = 256, steps: int = 1000,
-          seed: int = 0) -> Stability:
+def check(task: TaskConfig, backend: str, law: Law, worlds: int = 256, steps: int = 1000, seed: int = 0) -> Stability:
     """`check_mjx` or `check_c` by `backend` (one of BACKENDS)."""
     checks = {"mjx": check_mjx, "c": check_c}
     if backend not in checks:

@@ -46,9 +46,7 @@ class PhysicsProfile:
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; allowed: {sorted(SOLVERS)}")
         if self.iterations < 1 or self.ls_iterations < 1:
-            raise ValueError(
-                f"iterations and ls_iterations must be >= 1, got {self.iterations}, {self.ls_iterations}"
-            )
+            raise ValueError(f"iterations and ls_iterations must be >= 1, got {self.iterations}, {self.ls_iterations}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,8 +123,9 @@ class TaskConfig:
         if self.episode_length < 1:
             raise ValueError(f"episode_length must be >= 1, got {self.episode_length}")
         if self.observe_own_x and self.excluded_qpos < 1:
-            raise ValueError(f"observe_own_x=True with excluded_qpos={self.excluded_qpos}: x (qpos[0]) "
-                             f"is in the observation already")
+            raise ValueError(
+                f"observe_own_x=True with excluded_qpos={self.excluded_qpos}: x (qpos[0]) is in the observation already"
+            )
 
 
 # Physics profiles. Euler is about 3.5x cheaper than RK4 in MJX (docs/physics.md); solver iterations are

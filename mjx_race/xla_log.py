@@ -28,8 +28,7 @@ import subprocess
 import sys
 
 # The loader's line for one tuning feature (`prefer-...`, `fast-...`), as the later XLA skips them.
-FALSE_ALARM = re.compile(
-    rb"Loading XLA:CPU AOT result\. Target machine feature \+(?:prefer|fast)-[\w-]+ is not ")
+FALSE_ALARM = re.compile(rb"Loading XLA:CPU AOT result\. Target machine feature \+(?:prefer|fast)-[\w-]+ is not ")
 DRAIN_TIMEOUT_S = 2.0  # at exit, how long the filter may take to pass on the last lines
 
 _installed = False
@@ -49,8 +48,9 @@ def drop_cache_false_alarms() -> None:
         return
     original = os.dup(2)
     read_end, write_end = os.pipe()
-    process = subprocess.Popen([sys.executable, "-I", "-S", os.path.abspath(__file__)], stdin=read_end,
-                               stdout=original, start_new_session=True)  # Ctrl-C stops us, not it
+    process = subprocess.Popen(
+        [sys.executable, "-I", "-S", os.path.abspath(__file__)], stdin=read_end, stdout=original, start_new_session=True
+    )  # Ctrl-C stops us, not it
     os.close(read_end)
     if sys.stderr is not None:
         sys.stderr.flush()
@@ -71,8 +71,9 @@ def _is_open(fd: int) -> bool:
 
 def _text_stream(fd: int, like) -> io.TextIOWrapper:
     """An unbuffered text stream on `fd` with `like`'s encoding, as Python's own stderr is."""
-    return io.TextIOWrapper(io.FileIO(fd, "w", closefd=False), encoding=like.encoding,
-                            errors=like.errors, line_buffering=True, write_through=True)
+    return io.TextIOWrapper(
+        io.FileIO(fd, "w", closefd=False), encoding=like.encoding, errors=like.errors, line_buffering=True, write_through=True
+    )
 
 
 def _drain(process: subprocess.Popen, original: int) -> None:

@@ -7,5 +7,19 @@ from ppo.loop import DeviceGroups, SeedPrograms, fit, fit_seeds, seed_keys, seed
 from ppo.policy import Policy, load_policy
 from ppo.train import Trainer, TrainState, make_train
 
-__all__ = ["DeviceGroups", "PPOConfig", "Policy", "SeedPrograms", "Trainer", "TrainState", "evaluate", "fit", "fit_seeds",
-           "gae", "load_policy", "make_train", "seed_keys", "seed_programs"]
+__all__ = [
+    "DeviceGroups",
+    "PPOConfig",
+    "Policy",
+    "SeedPrograms",
+    "Trainer",
+    "TrainState",
+    "evaluate",
+    "fit",
+    "fit_seeds",
+    "gae",
+    "load_policy",
+    "make_train",
+    "seed_keys",
+    "seed_programs",
+]

@@ -16,6 +16,7 @@ import re
 import shutil
 import sys
 import traceback
+from collections.abc import Callable
 
 import jax
 import numpy as np
@@ -40,8 +41,9 @@ ROOT_KEY = "root"  # the key of a state that is a single leaf (an empty tree pat
 ORBAX_JSON_FILES = ("_CHECKPOINT_METADATA", "_METADATA")  # orbax's metadata beside the arrays
 
 
-def save(directory: str, state: TrainState, cfg: PPOConfig, step: int | None = None,
-         extra: dict | None = None, keep: int = KEEP) -> str:
+def save(
+    directory: str, state: TrainState, cfg: PPOConfig, step: int | None = None, extra: dict | None = None, keep: int = KEEP
+) -> str:
     """Writes `state` under directory/update_<step> and removes all but the newest `keep`.
 
     Complete only once its config file is there (written last, atomically): `latest` skips the
@@ -69,8 +71,11 @@ def latest(directory: str) -> str | None:
 def _complete(directory: str) -> list[str]:
     if not os.path.isdir(directory):
         return []
-    return [d for d in sorted(os.listdir(directory))
-            if d.startswith("update_") and os.path.exists(os.path.join(directory, d, CONFIG_FILE))]
+    return [
+        d
+        for d in sorted(os.listdir(directory))
+        if d.startswith("update_") and os.path.exists(os.path.join(directory, d, CONFIG_FILE))
+    ]
 
 
 STEP_FOLDER = re.compile(r"update_(\d+)")  # `save` names a checkpoint's folder after its step
@@ -125,8 +130,10 @@ def restore(path: str, like: TrainState) -> TrainState:
         names = {k: _saved_name(k, shapes) for k in payload}
         stored = {names[k]: x for k, x in payload.items()}
         _check_leaves(path, shapes, stored)
-        dropped = {k: jax.ShapeDtypeStruct(shapes[k], np.float32, sharding=here)  # read, then left
-                   for k in DROPPED_LEAVES & set(shapes) - set(stored)}
+        dropped = {
+            k: jax.ShapeDtypeStruct(shapes[k], np.float32, sharding=here)  # read, then left
+            for k in DROPPED_LEAVES & set(shapes) - set(stored)
+        }
         saved = ckpt.restore(where, {**jax.tree.map(target, stored), **dropped})
     saved = {k: saved[names[k]] for k in payload}
     flat, treedef = jax.tree_util.tree_flatten_with_path(like)
@@ -143,8 +150,7 @@ def _saved_name(key: str, shapes: dict[str, tuple]) -> str:
 RENAMED_LEAVES = {"env_state.raced": "env_state.active"}
 # leaves that older checkpoints hold and states no longer carry, ignored on restore: the `c`
 # backend's derived fields that its task does not read (computed every step until 0e0b9ae)
-DROPPED_LEAVES = frozenset(f"env_state.data.{f}" for f in
-                           ("xpos", "xipos", "cinert", "cvel", "cfrc_ext", "qfrc_actuator"))
+DROPPED_LEAVES = frozenset(f"env_state.data.{f}" for f in ("xpos", "xipos", "cinert", "cvel", "cfrc_ext", "qfrc_actuator"))
 
 
 class CheckpointMismatch(ValueError):
@@ -190,17 +196,23 @@ def _check_leaves(path: str, shapes: dict[str, tuple], payload: dict) -> None:
     """Raises CheckpointMismatch unless the saved {key: shape} are exactly the keys and shapes of
     `payload` (the state restored into, as `_payload` keys it)."""
     missing, extra = sorted(set(payload) - set(shapes)), sorted(set(shapes) - set(payload) - DROPPED_LEAVES)
-    wrong = [f"{k} {shapes[k]} saved, {np.shape(x)} expected" for k, x in sorted(payload.items())
-             if k in shapes and shapes[k] != np.shape(x)]
-    problems = [f"{what}: {_listed(names)}" for what, names in (
-        ("missing from the checkpoint", missing), ("in the checkpoint only", extra),
-        ("shape differs", wrong)) if names]
+    wrong = [
+        f"{k} {shapes[k]} saved, {np.shape(x)} expected"
+        for k, x in sorted(payload.items())
+        if k in shapes and shapes[k] != np.shape(x)
+    ]
+    problems = [
+        f"{what}: {_listed(names)}"
+        for what, names in (("missing from the checkpoint", missing), ("in the checkpoint only", extra), ("shape differs", wrong))
+        if names
+    ]
     if not problems:
         return
     by_index = bool(extra) and all(k.isdigit() for k in extra)
     legacy = " (its leaves are keyed by index: saved before checkpoints keyed them by tree path)"
-    raise CheckpointMismatch(f"checkpoint {path!r} does not match the state to restore into"
-                             f"{legacy if by_index else ''}; " + "; ".join(problems))
+    raise CheckpointMismatch(
+        f"checkpoint {path!r} does not match the state to restore into{legacy if by_index else ''}; " + "; ".join(problems)
+    )
 
 
 def _listed(names: list[str]) -> str:
@@ -230,14 +242,18 @@ def restore_latest(directory: str, like: TrainState) -> tuple[TrainState, int] |
             failed.append(f"{path} ({_reason(err)})")
             continue
         if failed:
-            print(f"could not read checkpoint {'; nor '.join(failed)}; resuming from {path} (update "
-                  f"{update}) instead", file=sys.stderr, flush=True)
+            print(
+                f"could not read checkpoint {'; nor '.join(failed)}; resuming from {path} (update {update}) instead",
+                file=sys.stderr,
+                flush=True,
+            )
         return state, update
     if failed:
         names = ", ".join(reversed(_complete(directory)))
         raise CheckpointUnreadable(
             f"no checkpoint in {directory!r} could be read: {'; '.join(failed)}. To start this run "
-            f"over, delete those damaged folders ({names}) or the whole folder {directory!r}") from None
+            f"over, delete those damaged folders ({names}) or the whole folder {directory!r}"
+        ) from None
     return None
 
 
@@ -249,7 +265,7 @@ def _reason(err: Exception) -> str:
         text = text.split(tail)[0]
     text = " ".join(text.split()) or "no message"
     if len(text) > REASON_CHARS:
-        text = f"{text[:REASON_CHARS // 2]} ... {text[-REASON_CHARS // 2:]}"
+        text = f"{text[: REASON_CHARS // 2]} ... {text[-REASON_CHARS // 2 :]}"
     leaves = re.findall(TENSORSTORE_LEAF, full)
     return f"{type(err).__name__}: {text}" + (f" (leaf {leaves[-1]})" if leaves else "")
 
@@ -265,13 +281,21 @@ def _drop_restore_aftermath() -> None:
     previous = sys.unraisablehook
     if getattr(previous, "drops_restore_aftermath", False):
         return
+    sys.unraisablehook = _AftermathHook(previous)
 
-    def hook(unraisable):
+
+class _AftermathHook:
+    """A `sys.unraisablehook`: drops what `_restore_aftermath` recognises, hands anything else to
+    the hook installed before it."""
+
+    drops_restore_aftermath = True  # marks the hook as installed (once per process)
+
+    def __init__(self, previous: Callable[[sys.UnraisableHookArgs], object]):
+        self.previous = previous
+
+    def __call__(self, unraisable: sys.UnraisableHookArgs) -> None:
         if not _restore_aftermath(unraisable):
-            previous(unraisable)
-
-    hook.drops_restore_aftermath = True
-    sys.unraisablehook = hook
+            self.previous(unraisable)
 
 
 def _restore_aftermath(unraisable) -> bool:
@@ -290,12 +314,14 @@ def _payload(state: TrainState) -> dict:
 
 def _keyed(state) -> dict:
     """{key of the leaf's tree path: leaf} of every leaf; two paths with one key are an error."""
-    out, paths = {}, {}
+    out: dict[str, object] = {}
+    paths: dict[str, str] = {}  # key -> the tree path that took it
     for path, x in jax.tree_util.tree_flatten_with_path(state)[0]:
         key = _key(path)
         if key in out:
-            raise ValueError(f"leaves {paths[key]} and {jax.tree_util.keystr(path)} both map to "
-                             f"checkpoint key {key!r}; rename one")
+            raise ValueError(
+                f"leaves {paths[key]} and {jax.tree_util.keystr(path)} both map to checkpoint key {key!r}; rename one"
+            )
         out[key], paths[key] = x, jax.tree_util.keystr(path)
     return out
 
@@ -319,8 +345,10 @@ def resolve(path: str) -> str:
         found = latest(candidate)
         if found:
             return found
-    raise NoCheckpoint(f"no complete checkpoint at or under {path!r} (looked for {CONFIG_FILE} "
-                            f"in it, in its update_* folders and in its ckpt/ folder)")
+    raise NoCheckpoint(
+        f"no complete checkpoint at or under {path!r} (looked for {CONFIG_FILE} "
+        f"in it, in its update_* folders and in its ckpt/ folder)"
+    )
 
 
 def load(path: str):

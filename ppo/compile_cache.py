@@ -11,5 +11,6 @@ COMPILE_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "mjx_race", "xla
 
 def use_compile_cache() -> None:
     """The sweeps' persistent compilation cache, COMPILE_CACHE (JAX_COMPILATION_CACHE_DIR wins where set)."""
-    if not jax.config.jax_compilation_cache_dir:
+    # jax's Config defines its options as attributes at run time, which its type does not declare
+    if not jax.config.jax_compilation_cache_dir:  # type: ignore[attr-defined]
         jax.config.update("jax_compilation_cache_dir", COMPILE_CACHE)

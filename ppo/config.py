@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 PolicySharing = Literal["shared", "separate"]
 CriticInput = Literal["local", "global"]
@@ -116,7 +116,8 @@ class PPOConfig:
         raise ValueError(
             f"total_env_steps={total:_} is not a whole number of updates of env_steps_per_update="
             f"{per_update:_} (rollout_length={self.rollout_length} x num_worlds={self.num_worlds}); "
-            f"nearest valid total_env_steps: {options}")
+            f"nearest valid total_env_steps: {options}"
+        )
 
     def validate(self, num_racers: int) -> None:
         """Raises ValueError naming a field whose value cannot work (total_env_steps included: it
@@ -152,7 +153,8 @@ class PPOConfig:
     @classmethod
     def from_dict(cls, raw: dict) -> "PPOConfig":
         """The config of a JSON record (`dataclasses.asdict` of one): lists back to tuples."""
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
+        fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
+        return cls(**fields)
 
     def replace(self, **changes) -> "PPOConfig":
         """A copy with `changes`; an unknown field is an error listing the fields."""
@@ -168,8 +170,14 @@ PAPER = PPOConfig()
 Adam 5e-4 annealed, entropy 0.01, 30M env steps."""
 
 CPU_1M = PAPER.replace(
-    rollout_length=128, num_worlds=16, num_minibatches=32, num_epochs=10, learning_rate=3e-4,
-    ent_coef=0.0, total_env_steps=1_024_000)
+    rollout_length=128,
+    num_worlds=16,
+    num_minibatches=32,
+    num_epochs=10,
+    learning_rate=3e-4,
+    ent_coef=0.0,
+    total_env_steps=1_024_000,
+)
 """The `cpu` budget's preset: PPO that learns within 1M env steps (the published 1M-step PPO
 settings' batch, minibatches, epochs, step size and no entropy bonus; the paper's discount, GAE
 lambda, clip, network and normalisation): 320 gradient steps per 2048 env steps, where the paper's

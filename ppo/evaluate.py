@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from typing import Protocol
 
 import jax
 import jax.numpy as jnp
@@ -11,13 +12,23 @@ from ppo import networks
 from ppo.train import Trainer, TrainState
 
 
-def policy_action(trainer: Trainer, state: TrainState, obs: jax.Array, first_only: bool = False,
-                  racer: int | jax.Array = 0):
+class ActorParams(Protocol):
+    """What `policy_action` reads of a state: a `TrainState`, or a policy file's `PolicyParams`."""
+
+    @property
+    def actor(self) -> dict: ...
+
+    @property
+    def normalizer(self) -> networks.Normalizer: ...
+
+
+def policy_action(trainer: Trainer, state: ActorParams, obs: jax.Array, first_only: bool = False, racer: int | jax.Array = 0):
     """The deterministic action (the distribution's mode) for obs [..., N, D] -> [..., N, A].
 
     With `separate` policies racer i's parameters act for racer i; `first_only` keeps only those
     of `racer` (0 unless told; a lone racer, as in the solo evaluation). `racer` may be traced.
     """
+
     def one(t):
         return jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, racer, 1), t)
 
@@ -28,8 +39,14 @@ def policy_action(trainer: Trainer, state: TrainState, obs: jax.Array, first_onl
 
 
 @functools.partial(jax.jit, static_argnames=("trainer", "solo", "episodes"))
-def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = True,
-             racer: int | jax.Array = 0, episodes: int | None = None) -> dict:
+def evaluate(
+    trainer: Trainer,
+    state: TrainState,
+    key: jax.Array,
+    solo: bool = True,
+    racer: int | jax.Array = 0,
+    episodes: int | None = None,
+) -> dict:
     """Mean return, length and forward distance over `episodes` (default `cfg.eval_episodes`)
     first episodes, and `eval_nonfinite`, the racers that a non-finite step put out during them.
 
@@ -57,5 +74,6 @@ def evaluate(trainer: Trainer, state: TrainState, key: jax.Array, solo: bool = T
     zeros = jnp.zeros((e, n))
     carry = (start, jnp.zeros(e, bool), zeros, jnp.zeros((e, n), jnp.int32), zeros, jnp.int32(0))
     (_, _, ret, length, dist, bad), _ = jax.lax.scan(step, carry, None, length=env.episode_length)
-    return dict(eval_return=ret.mean(), eval_length=length.mean(), eval_distance=dist.mean(),
-                eval_nonfinite=bad.astype(jnp.float32))
+    return dict(
+        eval_return=ret.mean(), eval_length=length.mean(), eval_distance=dist.mean(), eval_nonfinite=bad.astype(jnp.float32)
+    )

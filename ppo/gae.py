@@ -39,7 +39,5 @@ def gae(
         adv = jnp.where(active_t, adv, 0.0)
         return adv, adv
 
-    _, adv = jax.lax.scan(
-        backward, jnp.zeros_like(reward[0]), (delta, carry_on, active), reverse=True
-    )
+    _, adv = jax.lax.scan(backward, jnp.zeros_like(reward[0]), (delta, carry_on, active), reverse=True)
     return adv, jnp.where(active, adv + value, 0.0)

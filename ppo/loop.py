@@ -11,6 +11,7 @@ checkpoint ends where an uninterrupted one would.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import functools
 import time
 from collections.abc import Callable, Sequence
@@ -42,8 +43,8 @@ def state_sharding(abstract: TrainState, mesh: Mesh, num_seeds: int, num_worlds:
     if num_seeds % d == 0:
         return jax.tree.map(lambda _: spec(AXIS), abstract)
     if num_worlds % d == 0:
-        rest = jax.tree.map(lambda _: spec(), abstract.replace(env_state=None))
-        return rest.replace(env_state=jax.tree.map(lambda _: spec(None, AXIS), abstract.env_state))
+        replicated = jax.tree.map(lambda _: spec(), abstract)
+        return dataclasses.replace(replicated, env_state=jax.tree.map(lambda _: spec(None, AXIS), abstract.env_state))
     return jax.tree.map(lambda _: spec(), abstract)
 
 
@@ -59,10 +60,9 @@ class SeedPrograms:
         self.sharding = state_sharding(abstract, self.mesh, num_seeds, trainer.cfg.num_worlds)
         self.replicated = NamedSharding(self.mesh, PartitionSpec())  # small outputs, readable anywhere
         self.keys_spec = jax.ShapeDtypeStruct((num_seeds, 2), np.uint32, sharding=self.replicated)
-        self.state_spec = jax.tree.map(
-            lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), abstract, self.sharding)
+        self.state_spec = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), abstract, self.sharding)
         self.compile_seconds = 0.0
-        self._compiled = {}
+        self._compiled: dict[str | tuple[str, int], jax.stages.Compiled] = {}  # a name of `jobs` -> its program
 
     def jobs(self, num_updates: int) -> dict:
         """{name: (jitted function, abstract arguments)} of the programs this compiles on first use:
@@ -79,7 +79,8 @@ class SeedPrograms:
             "init": (jax.jit(self._init_fn, out_shardings=self.sharding), (self.keys_spec, index)),
             ("run", num_updates): (
                 jax.jit(run, static_argnums=1, out_shardings=(self.sharding, self.replicated)),
-                (self.state_spec, num_updates)),
+                (self.state_spec, num_updates),
+            ),
         }
         for name, episodes in evaluations.items():
             evaluate_all = jax.vmap(functools.partial(evaluate, self.trainer, episodes=episodes))
@@ -143,7 +144,7 @@ class DeviceGroups:
     def _each(self, call, *trees):
         """call(group, *its seeds' slices of trees) in every group at once, joined on the seed axis."""
         host, n = jax.tree.map(np.asarray, trees), self.num_seeds // len(self.groups)
-        parts = [jax.tree.map(lambda x: x[i * n:(i + 1) * n], host) for i in range(len(self.groups))]
+        parts = [jax.tree.map(lambda x: x[i * n : (i + 1) * n], host) for i in range(len(self.groups))]
         with mjx_race.threads(self.physics_threads):  # evaluation's env too: every physics call
             outs = list(self._pool.map(lambda job: jax.block_until_ready(call(*job)), zip(self.groups, *zip(*parts))))
         return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
@@ -189,8 +190,10 @@ def program_devices(trainer: Trainer, devices: tuple | None, num_seeds: int) -> 
     if not _host_physics(trainer):
         return devices
     if jax.process_count() > 1:  # its callbacks would gather every process's worlds onto one
-        raise ValueError("the c physics backend runs in one process: run a multi-host sweep with "
-                         "--backend mjx (or one process per host, each its own sweep)")
+        raise ValueError(
+            "the c physics backend runs in one process: run a multi-host sweep with "
+            "--backend mjx (or one process per host, each its own sweep)"
+        )
     return devices if num_seeds % len(devices) == 0 else devices[:1]
 
 
@@ -210,9 +213,16 @@ def _device_groups(trainer: Trainer, num_seeds: int, devices: tuple) -> DeviceGr
 
 
 def fit_seeds(
-    trainer: Trainer, keys: jax.Array, chunk: int = 10, ckpt_dir: str | None = None,
-    on_chunk: Callable[[dict], None] | None = None, progress: bool = True, devices: tuple | None = None,
-    desc: str | None = None, competition: str | None = None, until: int | None = None,
+    trainer: Trainer,
+    keys: jax.Array,
+    chunk: int = 10,
+    ckpt_dir: str | None = None,
+    on_chunk: Callable[[dict], None] | None = None,
+    progress: bool = True,
+    devices: tuple | None = None,
+    desc: str | None = None,
+    competition: str | None = None,
+    until: int | None = None,
 ) -> tuple[TrainState, list[dict]]:
     """Trains S = len(keys) seeds to `cfg.num_updates` (or to update `until`, the schedules still
     spanning cfg.num_updates: a run's beginning), evaluating after every chunk of updates;
@@ -232,8 +242,7 @@ def fit_seeds(
     state, done, eval_keys = _start(programs, keys, competition, ckpt_dir)
     meta = {"env": trainer.env.spec(competition), "seeds": len(keys)}
     records = []
-    with tqdm(total=until, initial=done, unit="update", desc=desc, leave=desc is None,
-              disable=not progress) as bar:
+    with tqdm(total=until, initial=done, unit="update", desc=desc, leave=desc is None, disable=not progress) as bar:
         while done < until:
             k = min(chunk, until - done)
             state, record = _chunk(programs, state, done, k, _fold_keys(eval_keys, done + k))
@@ -261,8 +270,7 @@ _fold_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))
 
 def _advance(bar: tqdm, k: int, record: dict) -> None:
     bar.update(k)
-    bar.set_postfix(sps=f"{record['steps_per_second']:,.0f}",
-                    eval=f"{np.mean(record['evaluation']['eval_return']):.1f}")
+    bar.set_postfix(sps=f"{record['steps_per_second']:,.0f}", eval=f"{np.mean(record['evaluation']['eval_return']):.1f}")
 
 
 def _chunk(programs: SeedPrograms, state: TrainState, done: int, k: int, eval_keys: jax.Array):
@@ -275,8 +283,12 @@ def _chunk(programs: SeedPrograms, state: TrainState, done: int, k: int, eval_ke
     # the run's endpoint, after its last update (not a shorter run's `until`), may have more episodes
     evaluation = programs.evaluate(state, eval_keys, final=done + k == programs.trainer.cfg.num_updates)
     rate = programs.num_seeds * k * programs.trainer.cfg.env_steps_per_update / seconds
-    return state, dict(update=done + k, metrics=jax.tree.map(np.asarray, metrics),
-                       evaluation=jax.tree.map(np.asarray, evaluation), steps_per_second=rate)
+    return state, dict(
+        update=done + k,
+        metrics=jax.tree.map(np.asarray, metrics),
+        evaluation=jax.tree.map(np.asarray, evaluation),
+        steps_per_second=rate,
+    )
 
 
 def _start(programs: SeedPrograms, keys: jax.Array, competition: str, ckpt_dir: str | None):

@@ -95,10 +95,11 @@ class BoxBeta:
         return self._log_prob_unit((action - self.low) / self.scale)
 
 
-def distribution(kind: str, head, low: jax.Array, high: jax.Array):
+def distribution(kind: str, head: tuple[jax.Array, jax.Array], low: jax.Array, high: jax.Array):
     """The policy's action distribution from the actor head (`sample_and_log_prob`, `log_prob`)."""
     if kind == "beta":
-        return BoxBeta(*head, low, high)
+        alpha, beta = head
+        return BoxBeta(alpha, beta, low, high)
     mean, log_std = head
     return distrax.MultivariateNormalDiag(mean, jnp.exp(log_std))
 

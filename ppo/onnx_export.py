@@ -38,8 +38,9 @@ def input_transform(policy: Policy) -> tuple[np.ndarray, ...]:
     `ppo.Trainer.normalize` transforms the racer's observation."""
     meta, cfg = policy.meta, policy.meta.config
     if cfg.get("input_norm", "none") != "none":
-        raise NotImplementedError(f"input_norm={cfg['input_norm']!r}: the ONNX graph has no input "
-                                  f"normalisation layer; allowed: 'none'")
+        raise NotImplementedError(
+            f"input_norm={cfg['input_norm']!r}: the ONNX graph has no input normalisation layer; allowed: 'none'"
+        )
     d, norm = meta.obs.obs_size, policy.normalizer
     racer = (lambda x: np.asarray(x)[policy.racer]) if meta.policy_sharing == "separate" else np.asarray
     center, scale = np.zeros(d, np.float32), np.ones(d, np.float32)
@@ -61,28 +62,42 @@ def policy_model(policy: Policy):
 
     meta = policy.meta
     layers = _dense_layers(policy)
-    consts, nodes = {}, []
+    consts: dict[str, np.ndarray] = {}  # initializer name -> value
+    nodes = []
     center, scale, low, high = input_transform(policy)
-    consts.update(center=center, scale=scale, in_low=low, in_high=high,
-                  act_low=np.asarray(meta.action_low, np.float32), act_high=np.asarray(meta.action_high, np.float32))
-    nodes += [helper.make_node("Sub", [INPUT, "center"], ["centered"]),
-              helper.make_node("Div", ["centered", "scale"], ["scaled"]),
-              helper.make_node("Max", ["scaled", "in_low"], ["floored"]),
-              helper.make_node("Min", ["floored", "in_high"], ["h0"])]
+    consts.update(
+        center=center,
+        scale=scale,
+        in_low=low,
+        in_high=high,
+        act_low=np.asarray(meta.action_low, np.float32),
+        act_high=np.asarray(meta.action_high, np.float32),
+    )
+    nodes += [
+        helper.make_node("Sub", [INPUT, "center"], ["centered"]),
+        helper.make_node("Div", ["centered", "scale"], ["scaled"]),
+        helper.make_node("Max", ["scaled", "in_low"], ["floored"]),
+        helper.make_node("Min", ["floored", "in_high"], ["h0"]),
+    ]
     h = "h0"
     for i, (kernel, bias) in enumerate(layers):
         consts[f"W{i}"], consts[f"b{i}"] = kernel, bias
         last = i == len(layers) - 1
-        nodes += [helper.make_node("MatMul", [h, f"W{i}"], [f"m{i}"]),
-                  helper.make_node("Add", [f"m{i}", f"b{i}"], ["out" if last else f"z{i}"])]
+        nodes += [
+            helper.make_node("MatMul", [h, f"W{i}"], [f"m{i}"]),
+            helper.make_node("Add", [f"m{i}", f"b{i}"], ["out" if last else f"z{i}"]),
+        ]
         if not last:
             nodes.append(helper.make_node("Tanh", [f"z{i}"], [f"h{i + 1}"]))
             h = f"h{i + 1}"
     nodes += _head_nodes(meta, consts)
     graph = helper.make_graph(
-        nodes, "policy", [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["batch", meta.obs.obs_size])],
+        nodes,
+        "policy",
+        [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["batch", meta.obs.obs_size])],
         [helper.make_tensor_value_info(OUTPUT, TensorProto.FLOAT, ["batch", meta.action_size])],
-        [onnx.numpy_helper.from_array(_constant(v), k) for k, v in consts.items()])
+        [onnx.numpy_helper.from_array(_constant(v), k) for k, v in consts.items()],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="mjx_race")
     model.ir_version = IR_VERSION
     helper.set_model_props(model, {"policy_meta": meta.to_json(), "seed": str(policy.seed), "racer": str(policy.racer)})
@@ -110,19 +125,22 @@ def _head_nodes(meta, consts: dict) -> list:
     """Nodes from the MLP's `out` to the clipped deterministic `action`."""
     from onnx import helper
 
-    clip = [helper.make_node("Max", ["mode", "act_low"], ["raised"]),
-            helper.make_node("Min", ["raised", "act_high"], [OUTPUT])]
+    clip = [helper.make_node("Max", ["mode", "act_low"], ["raised"]), helper.make_node("Min", ["raised", "act_high"], [OUTPUT])]
     if meta.distribution != "beta":
         return [helper.make_node("Identity", ["out"], ["mode"])] + clip
     low, high = consts["act_low"], consts["act_high"]
-    consts.update(one=np.float32(networks.BETA_OFFSET), span=high - low,
-                  split=np.array([meta.action_size, meta.action_size], np.int64))
-    return [helper.make_node("Softplus", ["out"], ["soft"]), helper.make_node("Add", ["soft", "one"], ["ab"]),
-            helper.make_node("Split", ["ab", "split"], ["alpha", "beta"], axis=-1),
-            helper.make_node("Add", ["alpha", "beta"], ["total"]),
-            helper.make_node("Div", ["alpha", "total"], ["unit"]),
-            helper.make_node("Mul", ["unit", "span"], ["spanned"]),
-            helper.make_node("Add", ["spanned", "act_low"], ["mode"])] + clip
+    consts.update(
+        one=np.float32(networks.BETA_OFFSET), span=high - low, split=np.array([meta.action_size, meta.action_size], np.int64)
+    )
+    return [
+        helper.make_node("Softplus", ["out"], ["soft"]),
+        helper.make_node("Add", ["soft", "one"], ["ab"]),
+        helper.make_node("Split", ["ab", "split"], ["alpha", "beta"], axis=-1),
+        helper.make_node("Add", ["alpha", "beta"], ["total"]),
+        helper.make_node("Div", ["alpha", "total"], ["unit"]),
+        helper.make_node("Mul", ["unit", "span"], ["spanned"]),
+        helper.make_node("Add", ["spanned", "act_low"], ["mode"]),
+    ] + clip
 
 
 def write_onnx(path: str, out_dir: str) -> list[str]:

@@ -26,13 +26,16 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization, struct
 
+from mjx_race.base import Env, RaceState
 from ppo import networks
 
 POLICY_FILE = "policies.msgpack"
 FORMAT = "mjx_race-policies-1"  # bumped whenever the layout above changes
-COMPETITIVE_LAYOUT = ("[x_j - x_i, v_j - v_i] for j = 0..obs_slots-1 (forward position and velocity "
-                      "gaps to each racer j, the racer's own pair zero); zeros when alone or `none`, "
-                      "N(0, noise_scale) noise for `noise`")
+COMPETITIVE_LAYOUT = (
+    "[x_j - x_i, v_j - v_i] for j = 0..obs_slots-1 (forward position and velocity "
+    "gaps to each racer j, the racer's own pair zero); zeros when alone or `none`, "
+    "N(0, noise_scale) noise for `noise`"
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,19 +93,36 @@ class PolicyMeta:
         return cls(**raw)
 
 
-def describe(trainer, seeds: int, update: int, competition: str, variant: str | None = None,
-             code_version: str = "unknown") -> PolicyMeta:
+def describe(
+    trainer, seeds: int, update: int, competition: str, variant: str | None = None, code_version: str = "unknown"
+) -> PolicyMeta:
     """The PolicyMeta of `seeds` seeds of `trainer` (a `ppo.Trainer`) in `competition` mode."""
     env, cfg = trainer.env, trainer.cfg
     return PolicyMeta(
-        task=env.task_name, gym_id=env.task.name, num_racers=env.num_racers, competition=competition,
-        variant=variant, policy_sharing=cfg.policy_sharing, critic_input=cfg.critic_input, seeds=seeds,
-        racers=env.num_racers if trainer.separate else 1, default_racer=0, update=int(update),
-        obs=ObsLayout(env.proprio_size, env.obs_slots, env.obs_size), action_size=env.action_size,
+        task=env.task_name,
+        gym_id=env.task.name,
+        num_racers=env.num_racers,
+        competition=competition,
+        variant=variant,
+        policy_sharing=cfg.policy_sharing,
+        critic_input=cfg.critic_input,
+        seeds=seeds,
+        racers=env.num_racers if trainer.separate else 1,
+        default_racer=0,
+        update=int(update),
+        obs=ObsLayout(env.proprio_size, env.obs_slots, env.obs_size),
+        action_size=env.action_size,
         action_low=tuple(np.asarray(env.action_low).tolist()),
-        action_high=tuple(np.asarray(env.action_high).tolist()), distribution=cfg.distribution,
-        hidden_sizes=tuple(cfg.hidden_sizes), normalize_obs=cfg.normalize_obs, obs_clip=networks.OBS_CLIP,
-        var_eps=networks.VAR_EPS, code_version=code_version, env=env.spec(competition), config=cfg.to_record())
+        action_high=tuple(np.asarray(env.action_high).tolist()),
+        distribution=cfg.distribution,
+        hidden_sizes=tuple(cfg.hidden_sizes),
+        normalize_obs=cfg.normalize_obs,
+        obs_clip=networks.OBS_CLIP,
+        var_eps=networks.VAR_EPS,
+        code_version=code_version,
+        env=env.spec(competition),
+        config=cfg.to_record(),
+    )
 
 
 def policy_arrays(state) -> dict:
@@ -110,6 +130,7 @@ def policy_arrays(state) -> dict:
     tree = {"actor": state.actor, "normalizer": dataclasses.asdict(state.normalizer)}
     if jax.process_count() > 1:  # seeds sharded over processes: every process joins the gather
         from jax.experimental import multihost_utils
+
         tree = multihost_utils.process_allgather(tree, tiled=True)
     return jax.tree.map(np.asarray, tree)
 
@@ -130,9 +151,11 @@ def save_policies(path: str, meta: PolicyMeta, arrays: dict) -> str:
 def _check_shapes(meta: PolicyMeta, arrays: dict) -> None:
     lead = (meta.seeds, meta.racers) if meta.policy_sharing == "separate" else (meta.seeds,)
     for name, x in jax.tree_util.tree_flatten_with_path(arrays)[0]:
-        if np.shape(x)[:len(lead)] != lead:
-            raise ValueError(f"policy leaf {jax.tree_util.keystr(name)} is {np.shape(x)}: expected a "
-                             f"leading {lead} (seeds{', racers' if len(lead) == 2 else ''})")
+        if np.shape(x)[: len(lead)] != lead:
+            raise ValueError(
+                f"policy leaf {jax.tree_util.keystr(name)} is {np.shape(x)}: expected a "
+                f"leading {lead} (seeds{', racers' if len(lead) == 2 else ''})"
+            )
 
 
 def _file(path: str) -> str:
@@ -143,8 +166,10 @@ def read_policies(path: str) -> tuple[PolicyMeta, dict]:
     """(meta, {actor, normalizer} of every seed) of a policy file or a cell folder holding one."""
     path = _file(path)
     if not os.path.exists(path):
-        raise FileNotFoundError(f"no policy file at {path!r} (a finished sweep cell writes {POLICY_FILE}; "
-                                f"`python -m sweep export CELL` writes it from the cell's checkpoint)")
+        raise FileNotFoundError(
+            f"no policy file at {path!r} (a finished sweep cell writes {POLICY_FILE}; "
+            f"`python -m sweep export CELL` writes it from the cell's checkpoint)"
+        )
     with open(path, "rb") as f:
         payload = serialization.msgpack_restore(f.read())
     if payload.get("format") != FORMAT:
@@ -152,18 +177,33 @@ def read_policies(path: str) -> tuple[PolicyMeta, dict]:
     return PolicyMeta.from_json(payload["meta"]), {k: payload[k] for k in ("actor", "normalizer")}
 
 
+_NO_RACE = "a policy file's trainer has no race to reset or step: ppo.policy.evaluation_state rebuilds it"
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
-class _PolicyEnv:
+class _PolicyEnv(Env):
     """What a `ppo.Trainer`'s policy path (`ppo.evaluate.policy_action`) reads of its env: sizes
-    and the action box, without building the race."""
+    and the action box (`obs_size` is `Env`'s, from proprio_size and obs_slots), without building
+    the race: it can neither reset nor step."""
 
     num_racers: int
     action_size: int
     obs_slots: int
     proprio_size: int
-    obs_size: int
     action_low: jax.Array
     action_high: jax.Array
+
+    def reset(self, key: jax.Array, competition: jax.Array | int | None = None) -> RaceState:
+        raise NotImplementedError(_NO_RACE)
+
+    def step_env(self, state: RaceState, action: jax.Array) -> RaceState:
+        raise NotImplementedError(_NO_RACE)
+
+    def eval_env(self) -> Env:
+        raise NotImplementedError(_NO_RACE)
+
+    def spec(self, competition: str | None = None) -> dict:
+        raise NotImplementedError(_NO_RACE)
 
 
 def policy_trainer(meta: PolicyMeta):
@@ -175,11 +215,18 @@ def policy_trainer(meta: PolicyMeta):
 
     unknown = sorted(set(meta.config) - {f.name for f in dataclasses.fields(PPOConfig)})
     if unknown:
-        raise ValueError(f"the policy file's config has fields this code does not know: {unknown} "
-                         f"(written by code version {meta.code_version}: run that code)")
-    env = _PolicyEnv(meta.num_racers, meta.action_size, meta.obs.obs_slots, meta.obs.proprio_size,
-                     meta.obs.obs_size, jnp.asarray(meta.action_low, jnp.float32),
-                     jnp.asarray(meta.action_high, jnp.float32))
+        raise ValueError(
+            f"the policy file's config has fields this code does not know: {unknown} "
+            f"(written by code version {meta.code_version}: run that code)"
+        )
+    env = _PolicyEnv(
+        meta.num_racers,
+        meta.action_size,
+        meta.obs.obs_slots,
+        meta.obs.proprio_size,
+        jnp.asarray(meta.action_low, jnp.float32),
+        jnp.asarray(meta.action_high, jnp.float32),
+    )
     return Trainer(env, PPOConfig.from_dict(meta.config))
 
 
@@ -227,6 +274,7 @@ class Policy:
         def act(obs):  # a lone racer: [..., 1, D], `racer`'s parameters, as the solo evaluation
             one = policy_action(trainer, state, obs[..., None, :], first_only=True, racer=self.racer)
             return self._clip(one[..., 0, :])
+
         return jax.jit(act)
 
     @functools.cached_property
@@ -244,8 +292,10 @@ class Policy:
             pad = np.zeros(obs.shape[:-1] + (layout.obs_size - layout.proprio_size,), np.float32)
             return np.concatenate([obs, pad], -1)
         if obs.shape[-1] != layout.obs_size:
-            raise ValueError(f"observation of shape {obs.shape}: its last axis must be {layout.proprio_size} "
-                             f"({self.meta.gym_id}'s) or {layout.obs_size} (with the competitive part)")
+            raise ValueError(
+                f"observation of shape {obs.shape}: its last axis must be {layout.proprio_size} "
+                f"({self.meta.gym_id}'s) or {layout.obs_size} (with the competitive part)"
+            )
         return obs
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -266,8 +316,10 @@ def load_policy(path: str, seed: int = 0, racer: int | None = None) -> Policy:
         raise ValueError(f"seed {seed!r} out of range: {path!r} holds seeds 0..{meta.seeds - 1}")
     racer = meta.default_racer if racer is None else racer
     if not (isinstance(racer, (int, np.integer)) and 0 <= racer < meta.racers):
-        raise ValueError(f"racer {racer!r} out of range: {path!r} holds {meta.racers} "
-                         f"polic{'ies' if meta.racers > 1 else 'y'} per seed (racers 0..{meta.racers - 1})")
+        raise ValueError(
+            f"racer {racer!r} out of range: {path!r} holds {meta.racers} "
+            f"polic{'ies' if meta.racers > 1 else 'y'} per seed (racers 0..{meta.racers - 1})"
+        )
     actor, normalizer = _device_arrays(jax.tree.map(lambda x: np.asarray(x)[seed], arrays))
     return Policy(meta, int(seed), int(racer), actor, normalizer)
 
@@ -293,7 +345,10 @@ def evaluation_state(path: str):
     keys = jax.random.split(jax.random.PRNGKey(0), meta.seeds)  # worlds only: evaluate draws its own starts
     state = jax.jit(jax.vmap(trainer.init, in_axes=(0, None)))(keys, competition_index(meta.competition))
     actor, normalizer = _device_arrays(arrays)
-    if jax.tree.structure(actor) != jax.tree.structure(state.actor):
-        raise ValueError(f"{path!r}: its actor's parameters {jax.tree.structure(actor)} are not the "
-                         f"config's actor's {jax.tree.structure(state.actor)}")
+    # jaxlib ships no stub of its pytree module, so mypy cannot resolve PyTreeDef's comparison
+    if jax.tree.structure(actor) != jax.tree.structure(state.actor):  # type: ignore[operator]
+        raise ValueError(
+            f"{path!r}: its actor's parameters {jax.tree.structure(actor)} are not the "
+            f"config's actor's {jax.tree.structure(state.actor)}"
+        )
     return trainer, state.replace(actor=actor, normalizer=normalizer, update=jnp.full(meta.seeds, meta.update))

@@ -28,8 +28,9 @@ class RewardScaler:
         return cls(jnp.zeros((num_worlds, num_racers)), Normalizer.create(1))
 
 
-def scale_rewards(scaler: RewardScaler, reward: jax.Array, episode_end: jax.Array, active: jax.Array,
-                  gamma: float) -> tuple[RewardScaler, jax.Array]:
+def scale_rewards(
+    scaler: RewardScaler, reward: jax.Array, episode_end: jax.Array, active: jax.Array, gamma: float
+) -> tuple[RewardScaler, jax.Array]:
     """(updated scaler, scaled rewards [T, W, N]) of a rollout's reward, episode_end and active
     [T, W, N]: the returns run through the rollout, the variance takes in every active step's
     return, and every reward is divided by the updated standard deviation."""

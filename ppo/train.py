@@ -165,9 +165,7 @@ class Trainer:
             return actor, critic, self.optimizer.init((actor, critic)), networks.Normalizer.create(env.obs_size)
 
         if self.separate:
-            actor, critic, opt, norm = jax.vmap(init_one)(
-                jax.random.split(actor_key, n), jax.random.split(critic_key, n)
-            )
+            actor, critic, opt, norm = jax.vmap(init_one)(jax.random.split(actor_key, n), jax.random.split(critic_key, n))
         else:
             actor, critic, opt, norm = init_one(actor_key, critic_key)
         scaler = RewardScaler.create(self.cfg.num_worlds, n) if self.cfg.normalize_rewards else None
@@ -186,11 +184,21 @@ class Trainer:
             value = self._value(state.critic, self.critic_obs(obs))
             nxt = jax.vmap(self.env.step, axis_name=WORLD_AXIS)(env_state, action)
             out = Transition(
-                raw_obs=env_state.obs, obs=obs, action=action, log_prob=log_prob, value=value,
-                reward=nxt.reward, terminated=nxt.terminated, truncated=nxt.truncated, raced=nxt.raced,
-                done=jnp.broadcast_to(nxt.done[:, None], nxt.raced.shape), final_obs=nxt.final_obs,
-                nonfinite=nxt.nonfinite, episode_return=nxt.episode.episode_return,
-                episode_distance=nxt.episode.distance)
+                raw_obs=env_state.obs,
+                obs=obs,
+                action=action,
+                log_prob=log_prob,
+                value=value,
+                reward=nxt.reward,
+                terminated=nxt.terminated,
+                truncated=nxt.truncated,
+                raced=nxt.raced,
+                done=jnp.broadcast_to(nxt.done[:, None], nxt.raced.shape),
+                final_obs=nxt.final_obs,
+                nonfinite=nxt.nonfinite,
+                episode_return=nxt.episode.episode_return,
+                episode_distance=nxt.episode.distance,
+            )
             return nxt, out
 
         key, rollout_key = jax.random.split(state.key)
@@ -204,10 +212,10 @@ class Trainer:
         c = self.cfg
         final = self.normalize(state.normalizer, out.final_obs)
         next_value = self._value(state.critic, self.critic_obs(final))
-        adv, target = gae(reward, out.value, next_value, out.terminated, _episode_end(out),
-                          out.raced, c.gamma, c.gae_lambda)
-        return Batch(out.obs, self.critic_obs(out.obs), out.action, out.log_prob,
-                     out.value, adv, target, out.raced.astype(jnp.float32))
+        adv, target = gae(reward, out.value, next_value, out.terminated, _episode_end(out), out.raced, c.gamma, c.gae_lambda)
+        return Batch(
+            out.obs, self.critic_obs(out.obs), out.action, out.log_prob, out.value, adv, target, out.raced.astype(jnp.float32)
+        )
 
     # ------------------------------------------------------------ update
 
@@ -220,12 +228,12 @@ class Trainer:
         pg, clip_frac = losses.policy_loss(log_prob, batch.log_prob, adv, batch.weight, c.clip_eps)
         v_loss = losses.value_loss(self.critic_net.apply(critic, batch.critic_obs), batch.target, batch.weight)
         entropy = losses.weighted_mean(
-            networks.entropy(c.distribution, head, self.env.action_low, self.env.action_high), batch.weight)
+            networks.entropy(c.distribution, head, self.env.action_low, self.env.action_high), batch.weight
+        )
         log_ratio = log_prob - batch.log_prob
         approx_kl = losses.weighted_mean(jnp.exp(log_ratio) - 1 - log_ratio, batch.weight)
         total = pg + c.vf_coef * v_loss - c.ent_coef * entropy
-        return total, dict(policy_loss=pg, value_loss=v_loss, entropy=entropy, approx_kl=approx_kl,
-                           clip_fraction=clip_frac)
+        return total, dict(policy_loss=pg, value_loss=v_loss, entropy=entropy, approx_kl=approx_kl, clip_fraction=clip_frac)
 
     def _sgd(self, actor, critic, opt_state, batch: Batch, key):
         """num_epochs x num_minibatches gradient steps of one agent on its flat batch [B, ...]."""
@@ -241,12 +249,10 @@ class Trainer:
             if c.num_minibatches == 1:  # a full-batch gradient does not depend on the order
                 return jax.lax.scan(sgd_step, carry, jax.tree.map(lambda x: x[None], batch))
             perm = jax.random.permutation(k, batch.weight.shape[0])
-            shuffled = jax.tree.map(
-                lambda x: x[perm].reshape((c.num_minibatches, -1) + x.shape[1:]), batch)
+            shuffled = jax.tree.map(lambda x: x[perm].reshape((c.num_minibatches, -1) + x.shape[1:]), batch)
             return jax.lax.scan(sgd_step, carry, shuffled)
 
-        (params, opt_state), info = jax.lax.scan(
-            epoch, ((actor, critic), opt_state), jax.random.split(key, c.num_epochs))
+        (params, opt_state), info = jax.lax.scan(epoch, ((actor, critic), opt_state), jax.random.split(key, c.num_epochs))
         return params[0], params[1], opt_state, jax.tree.map(jnp.mean, info)
 
     def train_step(self, state: TrainState) -> tuple[TrainState, dict]:
@@ -258,6 +264,10 @@ class Trainer:
         """The PPO update on a rollout `out` that led to `env_state`: (new state, metrics)."""
         scaler, reward = state.reward_scaler, out.reward
         if self.cfg.normalize_rewards:
+            if scaler is None:
+                raise ValueError(
+                    "cfg.normalize_rewards=True, but the state has no reward_scaler (`init` makes one under this config)"
+                )
             scaler, reward = scale_rewards(scaler, reward, _episode_end(out), out.raced, self.cfg.gamma)
         batch = self._batch(state, out, reward)
         key, fit_key = jax.random.split(key)

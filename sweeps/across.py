@@ -33,8 +33,9 @@ def task_means(scores: np.ndarray) -> list[Interval]:
     from rliable import library as rly
 
     with stats.global_numpy_seed(stats.BOOTSTRAP_SEED):  # each estimate alone reproducible, as stats' IQM
-        point, ci = rly.get_interval_estimates({"x": scores}, lambda x: x.mean(axis=0), reps=stats.BOOTSTRAP_RESAMPLES,
-                                               confidence_interval_size=stats.CONFIDENCE)
+        point, ci = rly.get_interval_estimates(
+            {"x": scores}, lambda x: x.mean(axis=0), reps=stats.BOOTSTRAP_RESAMPLES, confidence_interval_size=stats.CONFIDENCE
+        )
     return [Interval(float(p), float(lo), float(hi)) for p, lo, hi in zip(point["x"], *ci["x"])]
 
 
@@ -44,8 +45,9 @@ def _paired(treat: np.ndarray, ctrl: np.ndarray, func, reps: int) -> Interval:
     from rliable import library as rly
 
     with stats.global_numpy_seed(stats.BOOTSTRAP_SEED):
-        point, ci = rly.get_interval_estimates({"x": [treat, ctrl]}, lambda x, y: np.array([func(x, y)]), reps=reps,
-                                               confidence_interval_size=stats.CONFIDENCE)
+        point, ci = rly.get_interval_estimates(
+            {"x": [treat, ctrl]}, lambda x, y: np.array([func(x, y)]), reps=reps, confidence_interval_size=stats.CONFIDENCE
+        )
     return Interval(float(point["x"][0]), float(ci["x"][0, 0]), float(ci["x"][1, 0]))
 
 
@@ -82,8 +84,9 @@ def _over_tasks(cells: claims.Cells, claim: claims.Claim) -> tuple[tuple[str, ..
 def is_competition(claim: claims.Claim) -> bool:
     """Whether the claim is Comp against Decent at one N (the probability of improvement's pairs)."""
     treat, ctrl = parse(claim.treatment), parse(claim.control)
-    return (treat.competition, ctrl.competition) == ("relative", "none") and \
-        dataclasses.replace(treat, competition="none") == ctrl
+    return (treat.competition, ctrl.competition) == ("relative", "none") and dataclasses.replace(
+        treat, competition="none"
+    ) == ctrl
 
 
 def contrasts(cells: claims.Cells) -> list[Contrast]:
@@ -97,10 +100,18 @@ def contrasts(cells: claims.Cells) -> list[Contrast]:
             continue  # rliable's bootstraps need a [seeds, tasks] matrix of each
         mean = lambda x, y: x.mean(axis=0).mean() - y.mean(axis=0).mean()  # noqa: E731
         iqm = lambda x, y: metrics.aggregate_iqm(x) - metrics.aggregate_iqm(y)  # noqa: E731
-        improvement = (_paired(treat, ctrl, metrics.probability_of_improvement, CONTRAST_RESAMPLES)
-                       if is_competition(claim) else None)
-        out.append(Contrast(claim, tasks, _paired(treat, ctrl, mean, CONTRAST_RESAMPLES),
-                            _paired(treat, ctrl, iqm, CONTRAST_RESAMPLES), improvement))
+        improvement = (
+            _paired(treat, ctrl, metrics.probability_of_improvement, CONTRAST_RESAMPLES) if is_competition(claim) else None
+        )
+        out.append(
+            Contrast(
+                claim,
+                tasks,
+                _paired(treat, ctrl, mean, CONTRAST_RESAMPLES),
+                _paired(treat, ctrl, iqm, CONTRAST_RESAMPLES),
+                improvement,
+            )
+        )
     return out
 
 
@@ -120,13 +131,23 @@ def task_means_table(cells: claims.Cells) -> str:
             continue
         got = dict(zip(mine, task_means(scores)))
         rows.append([variant, *(str(got[t]) if t in got else "-" for t in tasks)])
-    return tabulate(rows, ["variant", *(t.removeprefix("Multi") for t in tasks)], tablefmt="github",
-                    disable_numparse=True)
+    return tabulate(rows, ["variant", *(t.removeprefix("Multi") for t in tasks)], tablefmt="github", disable_numparse=True)
 
 
 def contrasts_table(found: list[Contrast]) -> str:
-    rows = [[f"{c.claim.treatment} vs {c.claim.control}", _names(c.tasks), str(c.mean_difference),
-             str(c.iqm_difference), str(c.improvement) if c.improvement else "-"] for c in found]
-    return tabulate(rows, ["treatment vs control", "tasks", "difference of mean scores",
-                           "difference of IQMs", "probability of improvement"], tablefmt="github",
-                    disable_numparse=True)
+    rows = [
+        [
+            f"{c.claim.treatment} vs {c.claim.control}",
+            _names(c.tasks),
+            str(c.mean_difference),
+            str(c.iqm_difference),
+            str(c.improvement) if c.improvement else "-",
+        ]
+        for c in found
+    ]
+    return tabulate(
+        rows,
+        ["treatment vs control", "tasks", "difference of mean scores", "difference of IQMs", "probability of improvement"],
+        tablefmt="github",
+        disable_numparse=True,
+    )

@@ -99,15 +99,15 @@ def acquire(folder: str, say=print) -> Holder:
         held = holder_of(folder)
         if held is not None and (held.host != mine.host or _alive(held)):
             where = "" if held.host == mine.host else f"; if it is gone, delete {path}"
-            raise FolderClaimed(f"{folder} is being written by {held.describe()}: one writer per "
-                                f"folder; wait for it, or pass another --out{where}")
+            raise FolderClaimed(
+                f"{folder} is being written by {held.describe()}: one writer per "
+                f"folder; wait for it, or pass another --out{where}"
+            )
         with contextlib.suppress(FileNotFoundError):  # another run may have taken it over first
             os.replace(path, f"{path}.stale.{mine.pid}")
             os.unlink(f"{path}.stale.{mine.pid}")
-            say(f"{folder}: taking over the claim of {held.describe() if held else 'an unreadable file'}"
-                f" (that process is gone)")
-    raise FolderClaimed(f"{folder}: could not claim it after {TAKE_OVER_TRIES} tries; another run "
-                        f"keeps taking it over")
+            say(f"{folder}: taking over the claim of {held.describe() if held else 'an unreadable file'} (that process is gone)")
+    raise FolderClaimed(f"{folder}: could not claim it after {TAKE_OVER_TRIES} tries; another run keeps taking it over")
 
 
 def release(folder: str, holder: Holder) -> None:

@@ -38,23 +38,53 @@ class Claim:
 
 
 CLAIMS = (
-    Claim("Competition improves a shared 3-racer policy (Results; its text says about +13 % Ant, +16 % "
-          "Walker2d, +11 % HalfCheetah, its table gives the effects tested)", "3A-Sh-Decent-Comp", "3A-Sh-Decent",
-          IMPROVED_TASKS),
-    Claim("... but not on Hopper, whose potential is already explored (Results)",
-          "3A-Sh-Decent-Comp", "3A-Sh-Decent", ("MultiHopper",), improves=False, margin_over=IMPROVED_TASKS),
-    Claim("Agents learn from the rivals' information, beyond what noise of its size gives "
-          "(Learning from competition)", "3A-Sh-Decent-Comp", "3A-Sh-Decent-Noi", IMPROVED_TASKS),
-    Claim("Noise in that place already helps exploration (Learning from competition)",
-          "3A-Sh-Decent-Noi", "3A-Sh-Decent", IMPROVED_TASKS),
-    Claim("Competition helps with 2 racers (Discussion: regardless of racer number, except Hopper)",
-          "2A-Sh-Decent-Comp", "2A-Sh-Decent", IMPROVED_TASKS),
+    Claim(
+        "Competition improves a shared 3-racer policy (Results; its text says about +13 % Ant, +16 % "
+        "Walker2d, +11 % HalfCheetah, its table gives the effects tested)",
+        "3A-Sh-Decent-Comp",
+        "3A-Sh-Decent",
+        IMPROVED_TASKS,
+    ),
+    Claim(
+        "... but not on Hopper, whose potential is already explored (Results)",
+        "3A-Sh-Decent-Comp",
+        "3A-Sh-Decent",
+        ("MultiHopper",),
+        improves=False,
+        margin_over=IMPROVED_TASKS,
+    ),
+    Claim(
+        "Agents learn from the rivals' information, beyond what noise of its size gives (Learning from competition)",
+        "3A-Sh-Decent-Comp",
+        "3A-Sh-Decent-Noi",
+        IMPROVED_TASKS,
+    ),
+    Claim(
+        "Noise in that place already helps exploration (Learning from competition)",
+        "3A-Sh-Decent-Noi",
+        "3A-Sh-Decent",
+        IMPROVED_TASKS,
+    ),
+    Claim(
+        "Competition helps with 2 racers (Discussion: regardless of racer number, except Hopper)",
+        "2A-Sh-Decent-Comp",
+        "2A-Sh-Decent",
+        IMPROVED_TASKS,
+    ),
     Claim("... with 4 racers", "4A-Sh-Decent-Comp", "4A-Sh-Decent", IMPROVED_TASKS),
     Claim("... with 5 racers", "5A-Sh-Decent-Comp", "5A-Sh-Decent", IMPROVED_TASKS),
-    Claim("3 racers sharing a policy, without competition, beat one robot: more data (Results)",
-          "3A-Sh-Decent", "SA", IMPROVED_TASKS),
-    Claim("A shared policy beats one policy per racer, on every task (Ablation)",
-          "3A-Sh-Decent-Comp", "3A-Sp-Decent-Comp", TABLE_TASKS),
+    Claim(
+        "3 racers sharing a policy, without competition, beat one robot: more data (Results)",
+        "3A-Sh-Decent",
+        "SA",
+        IMPROVED_TASKS,
+    ),
+    Claim(
+        "A shared policy beats one policy per racer, on every task (Ablation)",
+        "3A-Sh-Decent-Comp",
+        "3A-Sp-Decent-Comp",
+        TABLE_TASKS,
+    ),
     Claim("A centralised critic input harms (Ablation)", "3A-Sh-Decent-Comp", "3A-Sh-Cent-Comp", TABLE_TASKS),
 )
 
@@ -148,8 +178,8 @@ def _holm_ruled_out(cells: Cells, pairs: list) -> dict[int, float]:
     for i, (claim, task) in enumerate(pairs):
         effect = paper_effect(claim, task)
         if effect is not None and effect > 0:
-            returns = [stats.seed_returns(cells[task, v][1]) for v in (claim.treatment, claim.control)]
-            if (p := ruled_out_p(*returns, effect)) is not None:
+            treatment, control = (stats.seed_returns(cells[task, v][1]) for v in (claim.treatment, claim.control))
+            if (p := ruled_out_p(treatment, control, effect)) is not None:
                 ruled[i] = p
     return stats.holm_p(ruled)
 
@@ -157,13 +187,22 @@ def _holm_ruled_out(cells: Cells, pairs: list) -> dict[int, float]:
 def tests(cells: Cells) -> list[Test]:
     """Every claim on every task whose two cells finished, Holm-corrected over the file per kind
     of test (the module's docstring)."""
-    pairs = [(claim, task) for claim in CLAIMS for task in claim.tasks
-             if (task, claim.treatment) in cells and (task, claim.control) in cells]
-    compare = lambda claim, task, basis: _compare(task, cells[task, claim.treatment],  # noqa: E731
-                                                  cells[task, claim.control], basis)
+    pairs = [
+        (claim, task)
+        for claim in CLAIMS
+        for task in claim.tasks
+        if (task, claim.treatment) in cells and (task, claim.control) in cells
+    ]
+
+    def compare(claim, task, basis):
+        return _compare(task, cells[task, claim.treatment], cells[task, claim.control], basis)
+
     env = stats.holm([compare(claim, task, "env steps") for claim, task in pairs])
-    differ = {i: (claim, task) for i, (claim, task) in enumerate(pairs)
-              if parse(claim.treatment).num_racers != parse(claim.control).num_racers}
+    differ = {
+        i: (claim, task)
+        for i, (claim, task) in enumerate(pairs)
+        if parse(claim.treatment).num_racers != parse(claim.control).num_racers
+    }
     robot = dict(zip(differ, stats.holm([compare(claim, task, "robot samples") for claim, task in differ.values()])))
     ruled = _holm_ruled_out(cells, pairs)
     return [Test(claim, e, robot.get(i), ruled.get(i)) for i, ((claim, _), e) in enumerate(zip(pairs, env))]

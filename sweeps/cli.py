@@ -1,11 +1,9 @@
-"""`python -m sweep [GRID] [--budget cpu|paper] [--seeds K] [--out DIR] [--only PATTERN] [--set F=V]`.
+"""`python -m sweep [COMMAND] ...`: a grid's cells trained, planned or reported, and the commands
+that read a finished cell back (reproduce, eval, render, export, tensorboard, tuning).
 
-Runs every cell of a grid (finished cells are read back, an interrupted one resumes from its
-checkpoint), then writes the grid's summary, table, curves and report and prints the table.
-
-`python -m sweep export CELL [CELL ...] [--onnx DIR]` writes a finished cell's policy file from its
-checkpoint (`sweeps.export`); `python -m sweep tensorboard RESULTS_DIR` its records as TensorBoard
-event files (`sweeps.tensorboard`).
+A bare grid name, or no command at all, means `run`: `python -m sweep table --budget cpu` is
+`python -m sweep run table --budget cpu`, and `python -m sweep` alone trains the quick grid.
+`python -m sweep COMMAND --help` gives each command's arguments.
 """
 
 from __future__ import annotations
@@ -14,6 +12,7 @@ import argparse
 import contextlib
 import dataclasses
 import fnmatch
+import importlib
 import os
 import sys
 
@@ -69,14 +68,24 @@ def grid_physics(grid, task: str, backend: str, physics: dict | None, gymnasium:
     `--gymnasium-physics` asks for them on the `c` backend, Gymnasium's exact options."""
     on_c = mjx_race.env.resolve_backend(backend) == "c"
     if gymnasium and not on_c:
-        raise SystemExit(f"--gymnasium-physics runs MuJoCo's C engine: it needs --backend c, not {backend!r} "
-                         f"(MJX has no PGS solver, Humanoid's)")
+        raise SystemExit(
+            f"--gymnasium-physics runs MuJoCo's C engine: it needs --backend c, not {backend!r} "
+            f"(MJX has no PGS solver, Humanoid's)"
+        )
     pinned = (grid.gymnasium_physics or gymnasium) and on_c
     return {**(mjx_race.gymnasium_options(task) if pinned else {}), **(physics or {})}
 
 
-def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, backend: str = "auto",
-             overrides: dict | None = None, physics: dict | None = None, gymnasium: bool = False):
+def cells_of(
+    grid_name: str,
+    budget: str,
+    seeds: int | None,
+    only: str | None,
+    backend: str = "auto",
+    overrides: dict | None = None,
+    physics: dict | None = None,
+    gymnasium: bool = False,
+):
     if grid_name not in GRIDS:
         raise SystemExit(f"unknown grid {grid_name!r}; known grids: {sorted(GRIDS)}")
     grid = GRIDS[grid_name]
@@ -86,9 +95,18 @@ def cells_of(grid_name: str, budget: str, seeds: int | None, only: str | None, b
         raise SystemExit(f"--seeds must be >= 1, got {seeds}")
     if backend not in mjx_race.BACKENDS:
         raise SystemExit(f"unknown backend {backend!r}; allowed: {list(mjx_race.BACKENDS)}")
-    cells = [make_cell(t, parse(v), seeds or grid.seeds, grid.budgets[budget], backend, overrides,
-                       grid_physics(grid, t, backend, physics, gymnasium))
-             for t, v in grid.run_order()]  # by default variant by variant: comparisons complete early
+    cells = [
+        make_cell(
+            t,
+            parse(v),
+            seeds or grid.seeds,
+            grid.budgets[budget],
+            backend,
+            overrides,
+            grid_physics(grid, t, backend, physics, gymnasium),
+        )
+        for t, v in grid.run_order()
+    ]  # by default variant by variant: comparisons complete early
     try:
         for cell in cells:
             cell.physics_record()
@@ -109,14 +127,18 @@ def with_policy_evals(final: dict, folder: str) -> dict:
     without that result, and says so, rather than failing the grid's report."""
     gym, race, each = (_evaluation(module, folder) for module in (gym_eval, race_eval, racer_eval))
     if gym is not None:
-        final = dict(final, gym_return_mean=gym["gym_return_mean"], gym_return_std=gym["gym_return_std"],
-                     gym_ratio=gym["ratio"])
+        final = dict(final, gym_return_mean=gym["gym_return_mean"], gym_return_std=gym["gym_return_std"], gym_ratio=gym["ratio"])
     if race is not None:
-        final = dict(final, race_return_mean=race["race_return_mean"], race_return_std=race["race_return_std"],
-                     race_ratio=race["ratio"])
+        final = dict(
+            final, race_return_mean=race["race_return_mean"], race_return_std=race["race_return_std"], race_ratio=race["ratio"]
+        )
     if each is not None:
-        final = dict(final, racers_alone_return=each["racer_return_mean"], racers_alone_mean=each["mean_over_racers"],
-                     racers_alone_std=each["mean_over_racers_std"])
+        final = dict(
+            final,
+            racers_alone_return=each["racer_return_mean"],
+            racers_alone_mean=each["mean_over_racers"],
+            racers_alone_std=each["mean_over_racers_std"],
+        )
     return final
 
 
@@ -126,64 +148,210 @@ def _evaluation(module, folder: str) -> dict | None:
     try:
         return module.evaluate_cell(folder)
     except checkpoint.NoCheckpoint as err:
-        sys.stderr.write(f"{folder}: no up-to-date {module.RESULT_FILE} and no checkpoint to compute it from "
-                         f"({err}); the report leaves it out\n")
+        sys.stderr.write(
+            f"{folder}: no up-to-date {module.RESULT_FILE} and no checkpoint to compute it from "
+            f"({err}); the report leaves it out\n"
+        )
         return None
 
 
-def _add_cluster_options(parser: argparse.ArgumentParser) -> None:
-    """More than one machine: --distributed (one MJX program over hosts) or --executor ray."""
-    parser.add_argument("--distributed", action="store_true",
-                        help="multi-host: jax.distributed.initialize() first (auto-detected on Slurm, "
-                             "Open MPI and TPU pods; else give the three options below; see docs/multi_host.md)")
+PROG = "python -m sweep"
+RUN_DESCRIPTION = """Runs every cell of GRID (finished cells are read back, an interrupted one resumes
+from its checkpoint), evaluates each cell's policies (`eval`), then writes the grid's summary,
+table, curves and report and prints the table. `python -m sweep GRID ...` is this command."""
+
+
+def _add_cell_options(parser: argparse.ArgumentParser) -> None:
+    """The grid and its cells' settings: what run, plan and report share (a cell never mixes settings)."""
+    parser.add_argument("grid", nargs="?", default="quick", metavar="GRID", help=f"one of {sorted(GRIDS)} (default: quick)")
+    parser.add_argument("--budget", default="cpu", help="cpu (minutes-hours here) or paper (30M/50M steps)")
+    parser.add_argument("--seeds", type=int, default=None, metavar="K", help="seeds per cell (default: the grid's)")
+    parser.add_argument("--out", default="results", help="results root; the grid writes to OUT/GRID")
+    parser.add_argument("--only", default=None, help="glob on cell names, e.g. 'MultiHopper__SA'")
+    parser.add_argument("--backend", default="auto", help="physics: auto (c on a CPU, mjx on an accelerator), mjx or c")
+    parser.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="override a PPOConfig field of every cell (repeatable), e.g. --set gamma=0.99; "
+        "use with its own --out: a cell never mixes settings",
+    )
+    parser.add_argument(
+        "--physics",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="override a physics option of the backend's default profile (repeatable), "
+        "e.g. --physics integrator=rk4; recorded and checked like --set",
+    )
+    parser.add_argument(
+        "--gymnasium-physics",
+        action="store_true",
+        help="run Gymnasium's exact physics options (c backend; the sa grid's default), "
+        "not the backend's cheaper default; --physics applies on top",
+    )
+
+
+def _add_distributed_options(parser: argparse.ArgumentParser) -> None:
+    """One MJX program over several hosts (--distributed), and the devices of this one."""
+    parser.add_argument(
+        "--devices", type=int, default=None, metavar="K", help="shard over the first K devices (default: all of them)"
+    )
+    parser.add_argument(
+        "--distributed",
+        action="store_true",
+        help="multi-host: jax.distributed.initialize() first (auto-detected on Slurm, "
+        "Open MPI and TPU pods; else give the three options below; see docs/multi_host.md)",
+    )
     parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
     parser.add_argument("--num-processes", type=int, default=None, help="with --distributed")
     parser.add_argument("--process-id", type=int, default=None, help="with --distributed")
-    # --executor ray: the cells as Ray tasks on a cluster (sweeps/ray_executor.py, docs/multi_host.md)
-    parser.add_argument("--executor", choices=("local", "ray"), default="local",
-                        help="local: the cells one after another in this process; ray: each cell a Ray task "
-                             "on a cluster (pip install -e '.[ray]'; --out on a filesystem every node sees)")
-    parser.add_argument("--ray-address", default=None, metavar="HOST:PORT",
-                        help="with --executor ray: the Ray head to connect to, or auto (default: a cluster "
-                             "started on this node, else a local one of this machine's CPUs)")
-    parser.add_argument("--ray-cpus-per-cell", type=int, default=None, metavar="K",
-                        help="with --executor ray: CPUs (= host devices) of each cell's task (default: the "
-                             "largest divisor of the seeds that the largest node has)")
+
+
+def _add_ray_options(parser: argparse.ArgumentParser) -> None:
+    """The cells as Ray tasks on a cluster (sweeps/ray_executor.py, docs/multi_host.md)."""
+    parser.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="local: the cells one after another in this process; ray: each cell a Ray task "
+        "on a cluster (pip install -e '.[ray]'; --out on a filesystem every node sees)",
+    )
+    parser.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="HOST:PORT",
+        help="with --executor ray: the Ray head to connect to, or auto (default: a cluster "
+        "started on this node, else a local one of this machine's CPUs)",
+    )
+    parser.add_argument(
+        "--ray-cpus-per-cell",
+        type=int,
+        default=None,
+        metavar="K",
+        help="with --executor ray: CPUs (= host devices) of each cell's task (default: the "
+        "largest divisor of the seeds that the largest node has)",
+    )
+
+
+def _add_report_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-video", action="store_true", help="no race GIF in the report")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_cell_options(parser)
+    _add_distributed_options(parser)
+    _add_ray_options(parser)
+    modes = parser.add_mutually_exclusive_group()
+    modes.add_argument("--plan", action="store_true", help="the same as `python -m sweep plan GRID`: run nothing")
+    modes.add_argument("--report-only", action="store_true", help="the same as `python -m sweep report GRID`: train nothing")
+    parser.add_argument(
+        "--reuse",
+        default=None,
+        metavar="DIR",
+        help="copy every cell finished in DIR (e.g. results/sa) with this grid's settings and seeds instead of training it again",
+    )
+    _add_report_options(parser)
+
+
+def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_cell_options(parser)
+    parser.add_argument(
+        "--reuse",
+        default=None,
+        metavar="DIR",
+        help="count every cell finished in DIR with this grid's settings and seeds as done "
+        "(reused), as `run --reuse DIR` would copy it",
+    )
+    _add_ray_options(parser)  # --executor ray: priced for the cluster's CPUs, its cells side by side
+
+
+def _add_report_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_cell_options(parser)
+    _add_distributed_options(parser)  # reading a checkpoint back is collective in a multi-host run
+    _add_report_options(parser)
+
+
+def _add_evaluations(parser: argparse.ArgumentParser) -> None:
+    kinds = parser.add_subparsers(
+        dest="kind", metavar="KIND", required=True, help="`python -m sweep eval KIND --help` gives its arguments"
+    )
+    for kind, summary in EVALUATIONS.items():
+        kinds.add_parser(kind, help=summary, add_help=False)  # its module's parser reads the rest
+
+
+COMMANDS = {  # `python -m sweep COMMAND`: its line in `python -m sweep --help`
+    "run": "train a grid's cells, then write its report (the default)",
+    "plan": "a grid's cells in run order, what is done and the time left",
+    "report": "rewrite a grid's report from its finished cells; train nothing",
+    "reproduce": "rerun finished cells' first updates; compare their records",
+    "eval": "finished cells' policies in Gymnasium, their race, each alone",
+    "render": "a trained cell's race on video",
+    "export": "a finished cell's policy file, and ONNX models",
+    "tensorboard": "a sweep's records as TensorBoard event files",
+    "tuning": "the cpu preset's tuning runs tabulated (ROOT/tuning.md)",
+    "compact": "finished cells' metrics.jsonl stored as metrics.parquet",
+}
+EVALUATIONS = {  # `python -m sweep eval KIND`
+    "gym": "each seed's policy in Gymnasium's own env (CELL/gym_eval.json)",
+    "race": "each seed's policy in its training race (CELL/race_eval.json)",
+    "racers": "each racer's own policy alone, one per racer (CELL/racer_eval.json)",
+}
+FORWARDS = {  # commands that are another module's main(argv), its own --help included
+    ("reproduce",): "sweeps.reproduce",
+    ("eval", "gym"): "sweeps.gym_eval",
+    ("eval", "race"): "sweeps.race_eval",
+    ("eval", "racers"): "sweeps.racer_eval",
+    ("render",): "sweeps.render",
+    ("export",): "sweeps.export",
+    ("tensorboard",): "sweeps.tensorboard",
+    ("tuning",): "sweeps.tuning",
+    ("compact",): "sweeps.records",
+}
+OWN_COMMANDS = {"run": _add_run_arguments, "plan": _add_plan_arguments, "report": _add_report_arguments, "eval": _add_evaluations}
+HELP = ("-h", "--help")
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sweep", description=__doc__)
-    parser.add_argument("grid", nargs="?", default="quick", help=f"one of {sorted(GRIDS)}")
-    parser.add_argument("--budget", default="cpu", help="cpu (minutes-hours here) or paper (30M/50M steps)")
-    parser.add_argument("--seeds", type=int, default=None, help="seeds per cell (default: the grid's)")
-    parser.add_argument("--out", default="results", help="results root; the grid writes to OUT/GRID")
-    parser.add_argument("--only", default=None, help="glob on cell names, e.g. 'MultiHopper__SA'")
-    parser.add_argument("--backend", default="auto",
-                        help="physics: auto (c on a CPU, mjx on an accelerator), mjx or c")
-    parser.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                        help="override a PPOConfig field of every cell (repeatable), e.g. --set gamma=0.99; "
-                             "use with its own --out: a cell never mixes settings")
-    parser.add_argument("--physics", action="append", metavar="FIELD=VALUE",
-                        help="override a physics option of the backend's default profile (repeatable), "
-                             "e.g. --physics integrator=rk4; recorded and checked like --set")
-    parser.add_argument("--gymnasium-physics", action="store_true",
-                        help="run Gymnasium's exact physics options (c backend; the sa grid's default), "
-                             "not the backend's cheaper default; --physics applies on top")
-    parser.add_argument("--devices", type=int, default=None,
-                        help="shard over the first K devices (default: all of them)")
-    _add_cluster_options(parser)
-    modes = parser.add_mutually_exclusive_group()
-    modes.add_argument("--plan", action="store_true",
-                       help="list the cells in run order with their robot samples, what is done and "
-                            "the time left; run nothing")
-    modes.add_argument("--report-only", action="store_true",
-                       help="write the report of the cells already finished; train nothing")
-    parser.add_argument("--reuse", default=None, metavar="DIR",
-                        help="copy every cell finished in DIR (e.g. results/sa) with this grid's "
-                             "settings and seeds instead of training it again")
-    parser.add_argument("--no-video", action="store_true", help="no race GIF in the report")
-    parser.add_argument("--no-progress", action="store_true")
+    """The command line of `python -m sweep run` (and so of `python -m sweep GRID ...`)."""
+    parser = argparse.ArgumentParser(prog=f"{PROG} run", description=RUN_DESCRIPTION)
+    _add_run_arguments(parser)
     return parser
+
+
+def _command_parser() -> argparse.ArgumentParser:
+    """`python -m sweep COMMAND ...`; a forwarded command's parser is its module's (`FORWARDS`)."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=f"grids: {', '.join(sorted(GRIDS))}\n"
+        "the environments' own commands: python -m mjx_race TASK (a race of\n"
+        "random actions), python -m mjx_race.render (its video)",
+    )
+    commands = parser.add_subparsers(
+        dest="command", metavar="COMMAND", title="commands", help="one of the below; a grid name or nothing means run"
+    )
+    for name, summary in COMMANDS.items():
+        own = OWN_COMMANDS.get(name)
+        sub = commands.add_parser(
+            name, help=summary, add_help=own is not None, description=RUN_DESCRIPTION if name == "run" else summary
+        )
+        if own is not None:
+            own(sub)
+    return parser
+
+
+def _command_line(argv: list[str]) -> list[str]:
+    """`argv` with its command first: nothing, an option or a grid name first (the command line
+    before there were commands) means `run`; a first word that is neither is an error naming both."""
+    if not argv or (argv[0].startswith("-") and argv[0] not in HELP):
+        return ["run", *argv]
+    if argv[0] in COMMANDS or argv[0] in HELP:
+        return argv
+    if argv[0] in GRIDS:
+        return ["run", *argv]
+    raise SystemExit(f"{PROG}: {argv[0]!r} is neither a command nor a grid; commands: {list(COMMANDS)}; grids: {sorted(GRIDS)}")
 
 
 def _initialize_distributed(coordinator: str | None, num_processes: int | None, process_id: int | None):
@@ -193,16 +361,21 @@ def _initialize_distributed(coordinator: str | None, num_processes: int | None, 
     XLA's own timeout aborts the process from C++ with a stack trace (nothing Python can catch),
     so a watchdog exits first, with the message and status DISTRIBUTED_EXIT_CODE.
     """
-    who = (f"process {process_id if process_id is not None else '(auto)'} of "
-           f"{num_processes if num_processes is not None else '(auto)'}")
+    who = (
+        f"process {process_id if process_id is not None else '(auto)'} of "
+        f"{num_processes if num_processes is not None else '(auto)'}"
+    )
 
-    message = (f"--distributed: {who} did not join coordinator {coordinator or '(auto-detected)'} with all "
-               f"its peers within {DISTRIBUTED_TIMEOUT_S} s: start every process with the same --coordinator "
-               f"and --num-processes, each with its own --process-id, and check the address is reachable")
+    message = (
+        f"--distributed: {who} did not join coordinator {coordinator or '(auto-detected)'} with all "
+        f"its peers within {DISTRIBUTED_TIMEOUT_S} s: start every process with the same --coordinator "
+        f"and --num-processes, each with its own --process-id, and check the address is reachable"
+    )
     with watchdog.exit_after(DISTRIBUTED_TIMEOUT_S, message, DISTRIBUTED_EXIT_CODE):
         # XLA's deadline is later than ours: the watchdog speaks first
-        jax.distributed.initialize(coordinator, num_processes, process_id,
-                                   initialization_timeout=DISTRIBUTED_TIMEOUT_S + XLA_TIMEOUT_MARGIN_S)
+        jax.distributed.initialize(
+            coordinator, num_processes, process_id, initialization_timeout=DISTRIBUTED_TIMEOUT_S + XLA_TIMEOUT_MARGIN_S
+        )
 
 
 def _reuse(cells: list, source: str, out: str, show: bool) -> None:
@@ -212,8 +385,7 @@ def _reuse(cells: list, source: str, out: str, show: bool) -> None:
     if jax.process_count() > 1:  # the other processes would not wait for process 0's copy
         raise SystemExit("--reuse copies in one process: run it once without --distributed first")
     try:
-        copied = [c.name for c in cells
-                  if reuse_cell(c, os.path.join(source, c.name), os.path.join(out, c.name))]
+        copied = [c.name for c in cells if reuse_cell(c, os.path.join(source, c.name), os.path.join(out, c.name))]
     except SettingsDiffer as err:
         raise SystemExit(f"--reuse: {err}") from None
     if show and copied:
@@ -234,8 +406,16 @@ def _setup(args) -> tuple:
 def _cells(args, only: str | None, grid: str | None = None) -> list:
     """The cells of `grid` (default the command's) that the command line asks for (`only`: a glob
     on their names, or all), with its settings."""
-    return cells_of(grid or args.grid, args.budget, args.seeds, only, args.backend, parse_overrides(args.set),
-                    parse_overrides(args.physics, "--physics"), args.gymnasium_physics)
+    return cells_of(
+        grid or args.grid,
+        args.budget,
+        args.seeds,
+        only,
+        args.backend,
+        parse_overrides(args.set),
+        parse_overrides(args.physics, "--physics"),
+        args.gymnasium_physics,
+    )
 
 
 def _findings(args) -> str:
@@ -243,7 +423,8 @@ def _findings(args) -> str:
     grids finished under this command's settings (a cell of other settings is an error)."""
     from sweeps import findings  # scipy, statsmodels: imported where a report is written
 
-    cells, done, table_finals = {}, {}, []
+    cells: dict[tuple[str, str], tuple[dict, str]] = {}  # (task, variant) -> (final record, folder)
+    done, table_finals = {}, []
     for name in FINDINGS_GRIDS:
         grid_cells = _cells(args, None, name)
         folders = [(c, os.path.join(args.out, name, c.name)) for c in grid_cells]
@@ -256,20 +437,22 @@ def _findings(args) -> str:
     return findings.write_findings(args.out, cells, done, table_finals)
 
 
-COMMANDS = {"export": "sweeps.export", "tensorboard": "sweeps.tensorboard"}  # `python -m sweep COMMAND ...`: not grids
-
-
-def main(argv=None) -> dict:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in COMMANDS:
-        import importlib
-
-        return importlib.import_module(COMMANDS[argv[0]]).main(argv[1:])
-    args = _parser().parse_args(argv)
+def main(argv: list[str] | None = None) -> dict | list | str:
+    """`python -m sweep [COMMAND] ...`: run, plan and report return what `_run` does (the plan's
+    text, the report's paths); a forwarded command what its module's main returns."""
+    argv = _command_line(sys.argv[1:] if argv is None else list(argv))
+    for path, module in FORWARDS.items():
+        if tuple(argv[: len(path)]) == path:
+            return importlib.import_module(module).main(argv[len(path) :])
+    parsed = _command_parser().parse_args(argv)  # only run, plan and report get here
+    # plan's and report's own options, and run's defaults for the options they lack
+    args = argparse.Namespace(**{**vars(_parser().parse_args([])), **vars(parsed)})
+    args.plan = args.plan or args.command == "plan"
+    args.report_only = args.report_only or args.command == "report"
     try:
         return _run(args)
     except (SettingsDiffer, claim.FolderClaimed) as err:  # its message names what is wrong and what to do
-        raise SystemExit(f"python -m sweep {args.grid}: {err}") from None
+        raise SystemExit(f"{PROG} {args.grid}: {err}") from None
 
 
 def _run(args) -> dict:
@@ -292,8 +475,9 @@ def _run(args) -> dict:
             raise SystemExit(f"--report-only: no finished cell of grid {args.grid!r} under {out}")
     devices = _setup(args)
     if jax.process_count() > 1 and mjx_race.env.resolve_backend(args.backend) == "c":
-        raise SystemExit(f"--backend {args.backend} runs MuJoCo's C engine here, in one process only: "
-                         f"give a multi-host sweep --backend mjx")
+        raise SystemExit(
+            f"--backend {args.backend} runs MuJoCo's C engine here, in one process only: give a multi-host sweep --backend mjx"
+        )
     os.makedirs(out, exist_ok=True)
     # one writer per grid folder (process 0 writes every file of a multi-process run); reading
     # finished cells back trains nothing and takes no claim
@@ -313,12 +497,14 @@ def _train_and_report(args, cells: list, out: str, devices) -> dict:
         if args.executor == "ray" and not args.report_only:  # --executor ray: run_cell in Ray tasks
             from sweeps import ray_executor
 
-            finals = ray_executor.run_cells(cells, out, with_policy_evals, args.ray_address, args.ray_cpus_per_cell,
-                                            show, desc=f"grid {args.grid}")
+            finals = ray_executor.run_cells(
+                cells, out, with_policy_evals, args.ray_address, args.ray_cpus_per_cell, show, desc=f"grid {args.grid}"
+            )
         else:
-            finals = [with_policy_evals(run_cell(cell, os.path.join(out, cell.name), show, devices),
-                                        os.path.join(out, cell.name))
-                      for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=not show)]
+            finals = [
+                with_policy_evals(run_cell(cell, os.path.join(out, cell.name), show, devices), os.path.join(out, cell.name))
+                for cell in tqdm(cells, desc=f"grid {args.grid}", unit="cell", disable=not show)
+            ]
     except checkpoint.CheckpointUnreadable as err:  # its message says what to delete
         raise SystemExit(str(err)) from None
     return _report(args, out, finals) if jax.process_index() == 0 else {}

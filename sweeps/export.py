@@ -36,6 +36,7 @@ def write_policies(folder: str, trainer, state, variant, code_version: str) -> s
 def _host(x):
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
+
         return multihost_utils.process_allgather(x, tiled=True)
     return jax.device_get(x)
 
@@ -47,7 +48,12 @@ def export_cell(folder: str) -> str:
     trainer, state = final_policies(folder, update)  # NoCheckpoint, ValueError: not here, not finished
     final = final_record(folder)
     version = final.get("platform", {}).get("code_version", "unknown")
-    return write_policies(folder, trainer, state, parse(final["variant"]), version)
+    path = write_policies(folder, trainer, state, parse(final["variant"]), version)
+    if path is None:  # `python -m sweep export` is one process, process 0
+        raise RuntimeError(
+            f"export_cell runs in one process; this is process {jax.process_index()}, and only process 0 writes the policy file"
+        )
+    return path
 
 
 def cell_policies(folder: str, update: int):
@@ -62,21 +68,28 @@ def cell_policies(folder: str, update: int):
             raise checkpoint.NoCheckpoint(f"{err}; nor a policy file {path!r}") from None
     meta, _ = policy_file.read_policies(path)
     if meta.update != update:
-        raise ValueError(f"{path} is at update {meta.update}, but {folder}/evals.jsonl ends at update "
-                         f"{update}: a policy file of another run")
+        raise ValueError(
+            f"{path} is at update {meta.update}, but {folder}/evals.jsonl ends at update {update}: a policy file of another run"
+        )
     return policy_file.evaluation_state(path)
 
 
 def main(argv=None) -> list[str]:
     """`python -m sweep export CELL [CELL ...] [--onnx DIR]`: the policy files written, then the
     ONNX models."""
-    parser = argparse.ArgumentParser(prog="python -m sweep export", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("cells", nargs="+", help="finished sweep cell folders with a checkpoint, e.g. "
-                                                 "results/table/MultiAnt__5A-Sh-Decent-Comp")
-    parser.add_argument("--onnx", metavar="DIR", default=None,
-                        help="also write one ONNX model per seed (and racer) into DIR (DIR/CELL with "
-                             "several cells); a cell without a checkpoint converts its policy file")
+    parser = argparse.ArgumentParser(
+        prog="python -m sweep export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "cells", nargs="+", help="finished sweep cell folders with a checkpoint, e.g. results/table/MultiAnt__5A-Sh-Decent-Comp"
+    )
+    parser.add_argument(
+        "--onnx",
+        metavar="DIR",
+        default=None,
+        help="also write one ONNX model per seed (and racer) into DIR (DIR/CELL with "
+        "several cells); a cell without a checkpoint converts its policy file",
+    )
     args = parser.parse_args(argv)
     written = []
     for folder in args.cells:

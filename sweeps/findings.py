@@ -46,9 +46,21 @@ from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
 from ppo.config import CPU_1M, PAPER
-from sweeps import across, reproduce, sensitivity, stats
-from sweeps.claims import (ALPHA, CLAIMS, IMPROVED_TASKS, TABLE_TASKS, Cells, Claim, Test, claimed_effect,
-                           paper_effect, table_effect, task_key, tests)
+from sweeps import across, conclusion, reproduce, sensitivity, stats
+from sweeps.claims import (
+    ALPHA,
+    CLAIMS,
+    IMPROVED_TASKS,
+    TABLE_TASKS,
+    Cells,
+    Claim,
+    Test,
+    claimed_effect,
+    paper_effect,
+    table_effect,
+    task_key,
+    tests,
+)
 from sweeps.records import evaluations, short_version
 from sweeps.report import PAPER_MAX_RACERS, RACERS_FILE, X_AXES, curve_path, plot_racers, table_markdown
 from sweeps.variants import parse
@@ -90,14 +102,36 @@ def _claims_table(found: list[Test]) -> str:
     rows = []
     for t in found:
         e = t.env_steps
-        rows.append([t.claim.text, e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}",
-                     f"{e.treatment_mean:.0f} vs {e.control_mean:.0f}", f"{e.difference:+.0f} ({_pct(e.relative)})",
-                     f"[{e.ci_low:+.0f}, {e.ci_high:+.0f}]", f"{e.p_holm:.3g}",
-                     _effect_cell(t.claim, e.task, t.p_ruled_out), f"**{t.verdict}**", _robot_cell(t)])
-    return tabulate(rows, ["claim (paper's section)", "task", "treatment vs control", "ours: means",
-                           "difference (relative)", "95 % CI (unadjusted)", "p (Holm)",
-                           "paper's effect (Holm p that ours is below it)", "verdict",
-                           "at equal robot samples (Holm p)"], tablefmt="github")
+        rows.append(
+            [
+                t.claim.text,
+                e.task.removeprefix("Multi"),
+                f"{e.treatment} vs {e.control}",
+                f"{e.treatment_mean:.0f} vs {e.control_mean:.0f}",
+                f"{e.difference:+.0f} ({_pct(e.relative)})",
+                f"[{e.ci_low:+.0f}, {e.ci_high:+.0f}]",
+                f"{e.p_holm:.3g}",
+                _effect_cell(t.claim, e.task, t.p_ruled_out),
+                f"**{t.verdict}**",
+                _robot_cell(t),
+            ]
+        )
+    return tabulate(
+        rows,
+        [
+            "claim (paper's section)",
+            "task",
+            "treatment vs control",
+            "ours: means",
+            "difference (relative)",
+            "95 % CI (unadjusted)",
+            "p (Holm)",
+            "paper's effect (Holm p that ours is below it)",
+            "verdict",
+            "at equal robot samples (Holm p)",
+        ],
+        tablefmt="github",
+    )
 
 
 POWER = 0.8  # the power of the detectable-effect table
@@ -118,7 +152,8 @@ POWER_NOTE = (
     f"a count of seeds needed below that is marked as a floor. An "
     f"inconclusive verdict whose paper's effect is far below what the seeds can detect says only that: "
     f"more seeds, not more evidence against "
-    f"the claim, would settle it. Stds here are over seeds with ddof 1, as the tests use.")
+    f"the claim, would settle it. Stds here are over seeds with ddof 1, as the tests use."
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,10 +189,15 @@ def power_of(t: Test, cells: Cells) -> Power:
 def _power_row(t: Test, p: Power) -> list[str]:
     e = t.env_steps
     relative = f" ({100 * p.relative:.1f} %)" if p.relative is not None else ""
-    return [e.task.removeprefix("Multi"), f"{e.treatment} vs {e.control}", f"{p.seeds[0]}, {p.seeds[1]}",
-            f"{p.stds[0]:.0f}, {p.stds[1]:.0f}", "-" if np.isnan(p.detectable) else f"{p.detectable:.0f}{relative}",
-            _effect_cell(t.claim, e.task),
-            _needed_text(p.needed)]
+    return [
+        e.task.removeprefix("Multi"),
+        f"{e.treatment} vs {e.control}",
+        f"{p.seeds[0]}, {p.seeds[1]}",
+        f"{p.stds[0]:.0f}, {p.stds[1]:.0f}",
+        "-" if np.isnan(p.detectable) else f"{p.detectable:.0f}{relative}",
+        _effect_cell(t.claim, e.task),
+        _needed_text(p.needed),
+    ]
 
 
 def _needed_text(needed: int | float | None) -> str:
@@ -175,10 +215,10 @@ def welch_power(difference: float, stds: tuple[float, float], seeds: tuple[int, 
     (s1, s2), (n, m) = stds, seeds
     if min(n, m) < MIN_SEEDS:
         return float("nan")
-    v1, v2 = s1 ** 2 / n, s2 ** 2 / m
+    v1, v2 = s1**2 / n, s2**2 / m
     if v1 + v2 == 0:
         return 1.0 if difference else ALPHA
-    df = (v1 + v2) ** 2 / (v1 ** 2 / (n - 1) + v2 ** 2 / (m - 1))
+    df = (v1 + v2) ** 2 / (v1**2 / (n - 1) + v2**2 / (m - 1))
     nc, critical = difference / np.sqrt(v1 + v2), sps.t.isf(ALPHA / 2, df)
     return float(sps.nct.sf(critical, df, nc) + sps.nct.sf(critical, df, -nc))
 
@@ -208,17 +248,29 @@ def _seeds_needed(difference: float, stds: tuple[float, float]) -> int | float:
 
 def _power_table(found: list[Test], powers: list[Power]) -> str:
     rows = [_power_row(t, p) for t, p in zip(found, powers)]
-    return tabulate(rows, ["task", "treatment vs control", "seeds", "std (treatment, control)",
-                           f"detectable difference ({100 * POWER:.0f} % power)", "paper's effect",
-                           "seeds per cell for the paper's effect"], tablefmt="github", disable_numparse=True)
+    return tabulate(
+        rows,
+        [
+            "task",
+            "treatment vs control",
+            "seeds",
+            "std (treatment, control)",
+            f"detectable difference ({100 * POWER:.0f} % power)",
+            "paper's effect",
+            "seeds per cell for the paper's effect",
+        ],
+        tablefmt="github",
+        disable_numparse=True,
+    )
 
 
 def _missing(cells: Cells) -> list[str]:
     """The claims' tasks still waiting for a cell."""
     out = []
     for claim in CLAIMS:
-        waiting = [t.removeprefix("Multi") for t in claim.tasks
-                   if (t, claim.treatment) not in cells or (t, claim.control) not in cells]
+        waiting = [
+            t.removeprefix("Multi") for t in claim.tasks if (t, claim.treatment) not in cells or (t, claim.control) not in cells
+        ]
         if waiting:
             out.append(f"- {claim.text}: {claim.treatment} vs {claim.control} on {', '.join(waiting)}")
     return out
@@ -232,26 +284,34 @@ def _settings(cells: Cells) -> str:
     where it departs from the paper's, the physics per task, the devices."""
     finals = [f for f, _ in cells.values()]
     cfg = finals[0]["config"]
-    physics = {f["task"].removeprefix("Multi"): "{integrator} {solver} {iterations}/{ls_iterations}".format(**f["physics"])
-               for f in finals if "physics" in f}
+    physics = {
+        f["task"].removeprefix("Multi"): "{integrator} {solver} {iterations}/{ls_iterations}".format(**f["physics"])
+        for f in finals
+        if "physics" in f
+    }
     devices = sorted({f.get("platform", {}).get("devices", "?") for f in finals}, key=str)
-    return (f"Every cell: the `cpu` preset (`ppo.config.CPU_1M`): {cfg['total_env_steps']:,} env steps, "
-            f"{cfg['num_worlds']} worlds x {cfg['rollout_length']} steps per update, {cfg['num_minibatches']} "
-            f"minibatches x {cfg['num_epochs']} epochs, Adam {cfg['learning_rate']:g} annealed"
-            f"{_task_departures(finals)}; {finals[0]['seeds']} seeds per cell; backend "
-            f"`{finals[0]['env']['backend']}`, JAX devices {', '.join(map(str, devices))}; physics (integrator, "
-            "solver, iterations / line search): " + ", ".join(f"{t} {p}" for t, p in physics.items())
-            + ". The runs read back refuse other settings (`sweeps/runner.check_settings`), so none of "
-            "them mixes settings. " + _paper_departures(finals))
+    return (
+        f"Every cell: the `cpu` preset (`ppo.config.CPU_1M`): {cfg['total_env_steps']:,} env steps, "
+        f"{cfg['num_worlds']} worlds x {cfg['rollout_length']} steps per update, {cfg['num_minibatches']} "
+        f"minibatches x {cfg['num_epochs']} epochs, Adam {cfg['learning_rate']:g} annealed"
+        f"{_task_departures(finals)}; {finals[0]['seeds']} seeds per cell; backend "
+        f"`{finals[0]['env']['backend']}`, JAX devices {', '.join(map(str, devices))}; physics (integrator, "
+        "solver, iterations / line search): "
+        + ", ".join(f"{t} {p}" for t, p in physics.items())
+        + ". The runs read back refuse other settings (`sweeps/runner.check_settings`), so none of "
+        "them mixes settings. " + _paper_departures(finals)
+    )
 
 
 def _task_departures(finals: list[dict]) -> str:
-    """", and where cells differ from it: every cell gamma 0.9; Ant init_log_std -0.5", or "": the
+    """ ", and where cells differ from it: every cell gamma 0.9; Ant init_log_std -0.5", or "": the
     PPOConfig fields off the cpu preset that all cells share, then those a task's cells share and
     others lack (fields of the variant left out: the cell's name says them)."""
     preset = CPU_1M.to_record()
-    off = lambda group: {k: v for k, v in _shared_config(group).items()  # noqa: E731
-                         if k in preset and k not in VARIANT_FIELDS and preset[k] != v}
+
+    def off(group):
+        return {k: v for k, v in _shared_config(group).items() if k in preset and k not in VARIANT_FIELDS and preset[k] != v}
+
     every, by_task = off(finals), {}
     for task in dict.fromkeys(f["task"] for f in finals):
         mine = off([f for f in finals if f["task"] == task])
@@ -267,7 +327,7 @@ def _shared_config(finals: list[dict]) -> dict:
 
 
 def _fields(values: dict) -> str:
-    """"init_log_std -0.5, num_worlds 16": config fields as the pages print them."""
+    """ "init_log_std -0.5, num_worlds 16": config fields as the pages print them."""
     return ", ".join(f"{k} {_value(v)}" for k, v in sorted(values.items()))
 
 
@@ -282,13 +342,18 @@ def _paper_departures(finals: list[dict]) -> str:
     """Where the PPO of every cell differs from the paper's (`ppo.config.PAPER`), as a sentence;
     fields that differ between the cells (a task's own) are in `_task_departures`."""
     paper = PAPER.to_record()
-    differ = [f"{k} {_value(paper[k])} to {_value(v)}" for k, v in _shared_config(finals).items()
-              if k in paper and k not in VARIANT_FIELDS and paper[k] != v]
+    differ = [
+        f"{k} {_value(paper[k])} to {_value(v)}"
+        for k, v in _shared_config(finals).items()
+        if k in paper and k not in VARIANT_FIELDS and paper[k] != v
+    ]
     if not differ:
         return "Every field the cells share is the paper's PPO (`ppo.config.PAPER`)."
-    return (f"This PPO departs from the paper's (`ppo.config.PAPER`, with its authors' earlier code where the "
-            f"paper is silent) in {', '.join(differ)}: the verdicts are on this learner at this budget, not on "
-            "a shorter run of the paper's (docs/cpu_preset.md has why).")
+    return (
+        f"This PPO departs from the paper's (`ppo.config.PAPER`, with its authors' earlier code where the "
+        f"paper is silent) in {', '.join(differ)}: the verdicts are on this learner at this budget, not on "
+        "a shorter run of the paper's (docs/cpu_preset.md has why)."
+    )
 
 
 def _started_by(folder: str) -> str | None:
@@ -315,10 +380,12 @@ def _provenance(cells: Cells) -> str:
             resumed.append(f"{name} ({' to '.join(ends)})")
         if any(v.endswith("+dirty") for v in ends):
             dirty.append(name)
-    return (f"Code versions: {', '.join(sorted(versions))}"
-            + (f"; resumed under another version than started them: {', '.join(resumed)}" if resumed else "")
-            + (f"; started or finished with uncommitted changes (`+dirty`): {', '.join(dirty)}" if dirty else "")
-            + ".")
+    return (
+        f"Code versions: {', '.join(sorted(versions))}"
+        + (f"; resumed under another version than started them: {', '.join(resumed)}" if resumed else "")
+        + (f"; started or finished with uncommitted changes (`+dirty`): {', '.join(dirty)}" if dirty else "")
+        + "."
+    )
 
 
 ROUNDING_NOTE = (
@@ -327,8 +394,9 @@ ROUNDING_NOTE = (
     "thresholds and cancellations (clip fraction, KL, policy loss), come from a learner program "
     "that rounds otherwise, not from another computation: the settings are the same "
     "(`check_settings`), and from there the runs part, as two runs a rounding apart do. On "
-    "HalfCheetah SA this was bisected to `ppo.DeviceGroups` (docs/reproducibility.md, \"Does the code here "
-    "still compute what trained a cell?\").")
+    'HalfCheetah SA this was bisected to `ppo.DeviceGroups` (docs/reproducibility.md, "Does the code here '
+    'still compute what trained a cell?").'
+)
 
 
 def _first_difference(record: dict) -> tuple[int, dict]:
@@ -350,7 +418,7 @@ def _difference(name: str, record: dict) -> str:
     if None in there.values():
         size = "a record missing"
     else:
-        low, high = min(there, key=there.get), max(there, key=there.get)
+        low, high = min(there, key=there.__getitem__), max(there, key=there.__getitem__)
         size = f"relative differences from {there[low]:.1g} ({low}) to {there[high]:.1g} ({high})"
     where = "in its learning only, its rollout equal" if _learning_only(record) else "in its rollout"
     return f"{name}, trained by {short_version(record['trained_by'])} (from update {first}, {where}: {size})"
@@ -374,14 +442,17 @@ def _reproduced(cells: Cells) -> str:
     same = [name for name, r in found.items() if r["identical"]]
     differing = {name: r for name, r in found.items() if not r["identical"]}
     differ = [_difference(name, r) for name, r in differing.items()]
-    return (f"Retrained by code version {', '.join(versions)} for their first {'/'.join(map(str, updates))} updates "
-            f"(`python -m sweeps.reproduce`; it retrains from update 0, so it checks the code that started each "
-            f"cell, and a resumed cell's later updates are checked by its settings only), "
-            f"{len(same)} of {len(found)} cells matched their "
-            f"records bit for bit"
-            + (f"; differ: {'; '.join(differ)}" if differ else "")
-            + (f"; not retrained: {', '.join(missing)}" if missing else "") + "."
-            + (" " + ROUNDING_NOTE if any(map(_learning_only, differing.values())) else ""))
+    return (
+        f"Retrained by code version {', '.join(versions)} for their first {'/'.join(map(str, updates))} updates "
+        f"(`python -m sweeps.reproduce`; it retrains from update 0, so it checks the code that started each "
+        f"cell, and a resumed cell's later updates are checked by its settings only), "
+        f"{len(same)} of {len(found)} cells matched their "
+        f"records bit for bit"
+        + (f"; differ: {'; '.join(differ)}" if differ else "")
+        + (f"; not retrained: {', '.join(missing)}" if missing else "")
+        + "."
+        + (" " + ROUNDING_NOTE if any(map(_learning_only, differing.values())) else "")
+    )
 
 
 RACE_NOTE = (
@@ -395,20 +466,28 @@ RACE_NOTE = (
     "in the race. A cell with one policy per racer (`Sp`) is evaluated alone, and in Gymnasium, by "
     "racer 0's policy (the paper does not say which; `ppo.evaluate`), and in its race by all N, each "
     "racer its own, so its ratio here is of the N policies to one of them; the next table has it "
-    "against the mean over them. ± is the std over seeds (ddof 0).")
+    "against the mean over them. ± is the std over seeds (ddof 0)."
+)
 
 
 def _ratio_spread(cells: Cells) -> str:
     """The range of race / alone over the finished cells of a shared policy without competition, as a
     sentence ("" without one): an `Sp` cell's ratio is of N policies to one, not of the starts alone."""
-    ratios = [f["race_ratio"] for (_, v), (f, _) in cells.items() if "race_ratio" in f and np.isfinite(f["race_ratio"])
-              and (parse(v).competition, parse(v).policy_sharing) == ("none", "shared")]
+    ratios = [
+        f["race_ratio"]
+        for (_, v), (f, _) in cells.items()
+        if "race_ratio" in f
+        and np.isfinite(f["race_ratio"])
+        and (parse(v).competition, parse(v).policy_sharing) == ("none", "shared")
+    ]
     if not ratios:
         return ""
     if len(ratios) == 1:
         return f"The one cell without competition (input zero alone and in the race) has race / alone {ratios[0]:.2f}."
-    return (f"Over the {len(ratios)} cells without competition (input zero alone and in the race) race / alone runs from "
-            f"{min(ratios):.2f} to {max(ratios):.2f}: ratios within that say nothing of the input.")
+    return (
+        f"Over the {len(ratios)} cells without competition (input zero alone and in the race) race / alone runs from "
+        f"{min(ratios):.2f} to {max(ratios):.2f}: ratios within that say nothing of the input."
+    )
 
 
 EACH_POLICY_NOTE = (
@@ -418,33 +497,53 @@ EACH_POLICY_NOTE = (
     "evaluations, so racer 0's number here differs from the page's by the starts alone), and the mean "
     "over them: where racer 0's is far from the others', it does not stand for them; the mean over "
     "racers, and its std over seeds, do not hang on which policy is picked. In its race / mean over "
-    "racers: the race's mean over its N policies against theirs alone.")
+    "racers: the race's mean over its N policies against theirs alone."
+)
 
 
 def _racers_alone_table(cells: Cells) -> str:
     def row(f: dict) -> list[str]:
-        return [f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
-                ", ".join(f"{m:.0f}" for m in f["racers_alone_return"]),
-                f"{f['racers_alone_mean']:.0f} ± {f['racers_alone_std']:.0f}",
-                # a mean at or below 0 has no ratio that reads as a share
-                f"{f['race_return_mean'] / f['racers_alone_mean']:.2f}"
-                if "race_return_mean" in f and f["racers_alone_mean"] > 0 else "-"]
+        return [
+            f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
+            ", ".join(f"{m:.0f}" for m in f["racers_alone_return"]),
+            f"{f['racers_alone_mean']:.0f} ± {f['racers_alone_std']:.0f}",
+            # a mean at or below 0 has no ratio that reads as a share
+            f"{f['race_return_mean'] / f['racers_alone_mean']:.2f}"
+            if "race_return_mean" in f and f["racers_alone_mean"] > 0
+            else "-",
+        ]
 
-    return _per_cell_table(cells, "racers_alone_mean", row, ["alone, racer 0 (the page's)",
-                           "each racer's policy (mean over seeds)", "mean over racers",
-                           "in its race / mean over racers"],
-                           "No cell of one policy per racer has finished yet.")
+    return _per_cell_table(
+        cells,
+        "racers_alone_mean",
+        row,
+        [
+            "alone, racer 0 (the page's)",
+            "each racer's policy (mean over seeds)",
+            "mean over racers",
+            "in its race / mean over racers",
+        ],
+        "No cell of one policy per racer has finished yet.",
+    )
 
 
 def _per_cell_table(cells: Cells, field: str, row, headers: list[str], empty: str) -> str:
     """A table of task, variant and `row(final)` (right-aligned) for each cell whose final record
     has `field`, tasks in the paper's order; `empty` where none has."""
-    rows = [[task.removeprefix("Multi"), variant, *row(f)]
-            for (task, variant), (f, _) in sorted(cells.items(), key=_task_order) if field in f]
+    rows = [
+        [task.removeprefix("Multi"), variant, *row(f)]
+        for (task, variant), (f, _) in sorted(cells.items(), key=_task_order)
+        if field in f
+    ]
     if not rows:
         return empty
-    return tabulate(rows, ["task", "variant", *headers], tablefmt="github", disable_numparse=True,
-                    colalign=("left", "left") + ("right",) * len(headers))
+    return tabulate(
+        rows,
+        ["task", "variant", *headers],
+        tablefmt="github",
+        disable_numparse=True,
+        colalign=("left", "left") + ("right",) * len(headers),
+    )
 
 
 def _task_order(item) -> int:
@@ -454,12 +553,19 @@ def _task_order(item) -> int:
 
 def _race_table(cells: Cells) -> str:
     def row(f: dict) -> list[str]:
-        return [f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
-                f"{f['race_return_mean']:.0f} ± {f['race_return_std']:.0f}", f"{f['race_ratio']:.2f}"]
+        return [
+            f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
+            f"{f['race_return_mean']:.0f} ± {f['race_return_std']:.0f}",
+            f"{f['race_ratio']:.2f}",
+        ]
 
-    return _per_cell_table(cells, "race_return_mean", row,
-                           ["alone (the paper's evaluation)", "in its own race", "race / alone"],
-                           "No cell of several racers has finished yet.")
+    return _per_cell_table(
+        cells,
+        "race_return_mean",
+        row,
+        ["alone (the paper's evaluation)", "in its own race", "race / alone"],
+        "No cell of several racers has finished yet.",
+    )
 
 
 IQM_NOTE = (
@@ -469,7 +575,8 @@ IQM_NOTE = (
     "comparable with another's where both cover the same tasks. The SA means divide as fixed "
     "numbers, as rliable's reference scores do, so the CI is conditional on them and leaves out "
     "SA's own seed spread. At these equal env steps an N-racer variant learned from N times SA's "
-    "robot samples (one policy per racer, `Sp`: each of its N from as many as SA's).")
+    "robot samples (one policy per racer, `Sp`: each of its N from as many as SA's)."
+)
 
 
 def _iqm_table(cells: Cells) -> str:
@@ -478,14 +585,20 @@ def _iqm_table(cells: Cells) -> str:
         return "No variant has finished beside SA on a task yet."
     keys = sorted(cells, key=task_key)
     scores = stats.normalised_scores(cells)  # the same matrices the IQM pools, columns in `cells`' order
-    rows = [[variant, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", stats.iqm_tasks(keys, variant),
-             _kept(cells, variant, scores[variant])] for variant, (m, lo, hi) in iqm.items()]
-    return tabulate(rows, ["variant", "IQM (score 1: SA)", f"{stats.CONFIDENCE:.0%} CI", "tasks",
-                           "seeds its middle 50 % keeps, per task"], tablefmt="github", disable_numparse=True)
+    rows = [
+        [variant, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", stats.iqm_tasks(keys, variant), _kept(cells, variant, scores[variant])]
+        for variant, (m, lo, hi) in iqm.items()
+    ]
+    return tabulate(
+        rows,
+        ["variant", "IQM (score 1: SA)", f"{stats.CONFIDENCE:.0%} CI", "tasks", "seeds its middle 50 % keeps, per task"],
+        tablefmt="github",
+        disable_numparse=True,
+    )
 
 
 def _kept(cells: Cells, variant: str, scores: np.ndarray) -> str:
-    """"Ant 3 of 10, Hopper 2 of 10": `stats.iqm_kept` of the variant's [seeds, tasks] `scores`,
+    """ "Ant 3 of 10, Hopper 2 of 10": `stats.iqm_kept` of the variant's [seeds, tasks] `scores`,
     whose columns are its tasks with SA in `cells`' order (`stats.normalised_scores`)."""
     tasks = [t for t, v in cells if v == variant and (t, "SA") in cells]
     kept = dict(zip(tasks, stats.iqm_kept(scores)))
@@ -501,7 +614,8 @@ ACROSS_NOTE = (
     "tasks: the difference of mean scores (each task weighs alike), of IQMs, and, for competition "
     "against none, rliable's probability of improvement (P(a treatment seed beats a control seed), the "
     "mean over tasks: 0.5 is no effect), each with a 95 % stratified-bootstrap CI ({reps:,} resamples; "
-    "`sweeps.across`; [methods]({link})). The SA means divide as fixed numbers here too.")
+    "`sweeps.across`; [methods]({link})). The SA means divide as fixed numbers here too."
+)
 
 
 def _across_section(cells: Cells) -> list[str]:
@@ -509,8 +623,11 @@ def _across_section(cells: Cells) -> list[str]:
     if not any(v == "SA" for _, v in cells):
         return []
     found = across.contrasts(cells)
-    return [ACROSS_NOTE.format(reps=across.CONTRAST_RESAMPLES, link=sensitivity.METHODS_LINK),
-            across.task_means_table(cells), across.contrasts_table(found) if found else "No claim has its cells and SA yet."]
+    return [
+        ACROSS_NOTE.format(reps=across.CONTRAST_RESAMPLES, link=sensitivity.METHODS_LINK),
+        across.task_means_table(cells),
+        across.contrasts_table(found) if found else "No claim has its cells and SA yet.",
+    ]
 
 
 SENSITIVITY_NOTE = (
@@ -521,38 +638,51 @@ SENSITIVITY_NOTE = (
     "effect ruled out with its own uncertainty: our log ratio of means against the paper's, the "
     "variances of both (its table's stds over its {seeds} seeds) summed; (e) for a cell of one policy per "
     "racer (`Sp`), the mean over its racers' policies alone (`racer_eval.json`) in place of racer 0's. "
-    "A cell: the verdict, then the Holm p of the two-sided test and, after \";\", of the ruled-out test; "
-    "\"-\": the alternative does not apply. A verdict is **robust** where every alternative that applies "
-    "gives it, else **fragile**.")
+    'A cell: the verdict, then the Holm p of the two-sided test and, after ";", of the ruled-out test; '
+    '"-": the alternative does not apply. A verdict is **robust** where every alternative that applies '
+    "gives it, else **fragile**."
+)
 
 
 def _sensitivity_section(cells: Cells, robust: list) -> str:
     """The primary endpoint, the verdicts under each alternative (`sweeps.sensitivity`), and how
     alike paired cells' seeds are."""
-    fragile = [f"{s.test.env_steps.task.removeprefix('Multi')} {s.test.claim.treatment} vs {s.test.claim.control}"
-               for s in robust if not s.robust]
-    count = (f"{len(robust) - len(fragile)} of {len(robust)} verdicts are robust"
-             + (f"; fragile: {', '.join(fragile)}." if fragile else "."))
+    fragile = [
+        f"{s.test.env_steps.task.removeprefix('Multi')} {s.test.claim.treatment} vs {s.test.claim.control}"
+        for s in robust
+        if not s.robust
+    ]
+    count = f"{len(robust) - len(fragile)} of {len(robust)} verdicts are robust" + (
+        f"; fragile: {', '.join(fragile)}." if fragile else "."
+    )
     pairs = sensitivity.pairings(cells)
-    return "\n\n".join([sensitivity.primary_sentence(cells),
-                         SENSITIVITY_NOTE.format(link=sensitivity.METHODS_LINK, seeds=sensitivity.PAPER_SEEDS),
-                         count, sensitivity.sensitivity_table(robust), sensitivity.pairing_sentence(pairs),
-                         *([sensitivity.pairing_table(pairs)] if pairs else [])])
+    return "\n\n".join(
+        [
+            sensitivity.primary_sentence(cells),
+            SENSITIVITY_NOTE.format(link=sensitivity.METHODS_LINK, seeds=sensitivity.PAPER_SEEDS),
+            count,
+            sensitivity.sensitivity_table(robust),
+            sensitivity.pairing_sentence(pairs),
+            *([sensitivity.pairing_table(pairs)] if pairs else []),
+        ]
+    )
 
 
 CURVES_NOTE = (
     "Evaluation return alone, mean over seeds (shaded: ± std), one line per variant, against env "
     "steps (the paper's axis: what each cell's verdict compares) and against robot samples (the "
     "data a shared policy learned from: N per env step; each of an `Sp` cell's N policies learned "
-    "from 1/N of them). Drawn by each grid's report.")
+    "from 1/N of them). Drawn by each grid's report."
+)
 
 
 def _curves_table(cells: Cells, root: str) -> str:
     """Each grid's curve PNGs under `root`, a row per task: links relative to results/README.md."""
     rows = []
     for grid_dir in dict.fromkeys(os.path.dirname(d) for _, d in cells.values()):
-        for task in dict.fromkeys(t for (t, _), (_, d) in sorted(cells.items(), key=_task_order)
-                                  if os.path.dirname(d) == grid_dir):
+        for task in dict.fromkeys(
+            t for (t, _), (_, d) in sorted(cells.items(), key=_task_order) if os.path.dirname(d) == grid_dir
+        ):
             paths = [curve_path(grid_dir, task, x) for x in X_AXES]
             if all(map(os.path.exists, paths)):
                 links = [f"![{os.path.basename(p)}]({os.path.relpath(p, root)})" for p in paths]
@@ -566,14 +696,18 @@ PAPER_BUDGET_NOTE = (
     "The paper's authors' earlier code trains each cell for 30M env steps (50M for Walker2d; the paper "
     "itself says only that it records its numbers after convergence), 30-50x this budget, with the paper's "
     "full-batch PPO (`--budget paper`, a GPU job: the same commands with `--budget paper` on an "
-    "accelerator, where `auto` picks the MJX backend).")
+    "accelerator, where `auto` picks the MJX backend)."
+)
 TREND_NOTE = (
     "So the verdicts on the cells still rising are about early learning: whether competition "
     "speeds learning up, not where it converges. An effect that shows only near convergence, as "
-    "the paper measured, is outside what this budget can test; its claims stay open there.")
-UNSHOWN_NOTE = ("On {tasks} most cells were not shown to be still rising: where their change is small too, "
-                "the verdicts there are nearer to where learning converges with these settings, though not "
-                "with the paper's.")
+    "the paper measured, is outside what this budget can test; its claims stay open there."
+)
+UNSHOWN_NOTE = (
+    "On {tasks} most cells were not shown to be still rising: where their change is small too, "
+    "the verdicts there are nearer to where learning converges with these settings, though not "
+    "with the paper's."
+)
 
 
 def _trend_rows(cells: Cells) -> list[tuple[tuple[str, str], stats.Trend, float]]:
@@ -593,19 +727,22 @@ def _rising_per_task(rows: list) -> tuple[dict, dict]:
 
 
 def _counts(per_task: dict) -> str:
-    """"Ant 7 of 8, Walker2d 3 of 13": cells rising of cells, per task."""
+    """ "Ant 7 of 8, Walker2d 3 of 13": cells rising of cells, per task."""
     return ", ".join(f"{t.removeprefix('Multi')} {r} of {n}" for t, (r, n) in per_task.items())
 
 
 def _rising_line(rows: list) -> str:
-    """"In short"'s line on the cells still rising at the end (`_trend_rows`' rows)."""
+    """ "In short"'s line on the cells still rising at the end (`_trend_rows`' rows)."""
     rising, per_task = _rising_per_task(rows)
-    head = (f"- {sum(rising.values())} of {len(rows)} finished cells were still rising when they ended "
-            f"(by task: {_counts(per_task)})")
+    head = (
+        f"- {sum(rising.values())} of {len(rows)} finished cells were still rising when they ended (by task: {_counts(per_task)})"
+    )
     if not any(rising.values()):
-        return head + " (below, \"What the paper's budget would add\")."
-    return (head + ": the verdicts on them are about early learning, where the paper compares after convergence "
-            "(below, \"What the paper's budget would add\").")
+        return head + ' (below, "What the paper\'s budget would add").'
+    return (
+        head + ": the verdicts on them are about early learning, where the paper compares after convergence "
+        '(below, "What the paper\'s budget would add").'
+    )
 
 
 def _trend_sentences(found: list[Test], rows: list, share: str) -> str:
@@ -614,23 +751,31 @@ def _trend_sentences(found: list[Test], rows: list, share: str) -> str:
     rising, per_task = _rising_per_task(rows)
     unshown = [f"{t.removeprefix('Multi')} {v} ({_pct(tr.relative)})" for (t, v), tr, p in rows if not p < ALPHA]
     counts = _counts(per_task)
-    decided = [f"{t.env_steps.task.removeprefix('Multi')} {t.claim.treatment} vs {t.claim.control} ({t.verdict})"
-               for t in found if t.verdict != "inconclusive"
-               and any(rising.get((t.env_steps.task, v)) for v in (t.claim.treatment, t.claim.control))]
+    decided = [
+        f"{t.env_steps.task.removeprefix('Multi')} {t.claim.treatment} vs {t.claim.control} ({t.verdict})"
+        for t in found
+        if t.verdict != "inconclusive" and any(rising.get((t.env_steps.task, v)) for v in (t.claim.treatment, t.claim.control))
+    ]
     levelled = [t.removeprefix("Multi") for t, (r, n) in per_task.items() if 2 * r < n]
-    return (f"At this budget {sum(rising.values())} of {len(rows)} finished cells (each task and variant once "
-            f"over both grids) were still rising when they ended (each seed's mean evaluation return over the "
-            f"last {share} of its evaluations against the {share} before: paired t-test over seeds, one-sided, "
-            f"Holm-corrected over the cells, p < {ALPHA}; a small rise can be significant, so read the change "
-            f"beside it); by task: {counts}" + (f"; not shown to rise: {', '.join(unshown)}" if unshown else "")
-            + (f". {TREND_NOTE} " if any(rising.values()) else ". ")
-            + (f"Verdicts other than inconclusive with a cell still rising: {'; '.join(decided)}."
-               if decided else "No verdict other than inconclusive has a cell still rising.")
-            + (" " + UNSHOWN_NOTE.format(tasks=_join(levelled)) if levelled else ""))
+    return (
+        f"At this budget {sum(rising.values())} of {len(rows)} finished cells (each task and variant once "
+        f"over both grids) were still rising when they ended (each seed's mean evaluation return over the "
+        f"last {share} of its evaluations against the {share} before: paired t-test over seeds, one-sided, "
+        f"Holm-corrected over the cells, p < {ALPHA}; a small rise can be significant, so read the change "
+        f"beside it); by task: {counts}"
+        + (f"; not shown to rise: {', '.join(unshown)}" if unshown else "")
+        + (f". {TREND_NOTE} " if any(rising.values()) else ". ")
+        + (
+            f"Verdicts other than inconclusive with a cell still rising: {'; '.join(decided)}."
+            if decided
+            else "No verdict other than inconclusive has a cell still rising."
+        )
+        + (" " + UNSHOWN_NOTE.format(tasks=_join(levelled)) if levelled else "")
+    )
 
 
 def _join(names: list[str]) -> str:
-    """"A", "A and B", "A, B and C"."""
+    """ "A", "A and B", "A, B and C"."""
     return " and ".join(filter(None, [", ".join(names[:-1]), names[-1]]))
 
 
@@ -640,23 +785,50 @@ def _trend_section(found: list[Test], found_rows: list) -> str:
     if not found_rows:
         return PAPER_BUDGET_NOTE
     share = f"{100 * stats.TREND_SHARE:.0f} %"
-    rows = [[task.removeprefix("Multi"), variant, f"{t.first_update}-{t.last_update}", f"{t.before:.0f}",
-             f"{t.after:.0f}", _pct(t.relative), f"{t.rising} of {t.seeds}",
-             "-" if np.isnan(t.p_value) else f"{t.p_value:.3g}", "-" if np.isnan(p) else f"{p:.3g}"]
-            for (task, variant), t, p in found_rows]
-    table = tabulate(rows, ["task", "variant", f"last {share} (updates)", f"mean return, the {share} before",
-                            f"mean return, last {share}", "change", "seeds rising", "p", "p (Holm)"],
-                     tablefmt="github", disable_numparse=True, colalign=("left", "left", *["right"] * 7))
+    rows = [
+        [
+            task.removeprefix("Multi"),
+            variant,
+            f"{t.first_update}-{t.last_update}",
+            f"{t.before:.0f}",
+            f"{t.after:.0f}",
+            _pct(t.relative),
+            f"{t.rising} of {t.seeds}",
+            "-" if np.isnan(t.p_value) else f"{t.p_value:.3g}",
+            "-" if np.isnan(p) else f"{p:.3g}",
+        ]
+        for (task, variant), t, p in found_rows
+    ]
+    table = tabulate(
+        rows,
+        [
+            "task",
+            "variant",
+            f"last {share} (updates)",
+            f"mean return, the {share} before",
+            f"mean return, last {share}",
+            "change",
+            "seeds rising",
+            "p",
+            "p (Holm)",
+        ],
+        tablefmt="github",
+        disable_numparse=True,
+        colalign=("left", "left", *["right"] * 7),
+    )
     return "\n\n".join([PAPER_BUDGET_NOTE, _trend_sentences(found, found_rows, share), table])
 
 
 def _short(t: Test, robustness: str | None = None) -> str:
-    """"Ant **supported** (robust, +74.2 %; at equal robot samples -8.8 %)": `robustness` where
+    """ "Ant **supported** (robust, +74.2 %; at equal robot samples -8.8 %)": `robustness` where
     given (`sweeps.sensitivity`); the last part only where the two cells' racers differ, so that
     equal robot samples is another comparison."""
     e, r = t.env_steps, t.robot_samples
-    return (f"{e.task.removeprefix('Multi')} **{t.verdict}** ({robustness + ', ' if robustness else ''}{_pct(e.relative)}"
-            + (f"; at equal robot samples {_pct(r.relative)}" if r is not None else "") + ")")
+    return (
+        f"{e.task.removeprefix('Multi')} **{t.verdict}** ({robustness + ', ' if robustness else ''}{_pct(e.relative)}"
+        + (f"; at equal robot samples {_pct(r.relative)}" if r is not None else "")
+        + ")"
+    )
 
 
 def _in_short(found: list[Test], powers: list[Power], robust: list | None = None) -> str:
@@ -670,14 +842,16 @@ def _in_short(found: list[Test], powers: list[Power], robust: list | None = None
         if mine:
             lines.append(f"- {claim.text}: " + ", ".join(_short(t, marks.get(id(t))) for t in mine) + ".")
     relative = [p.relative for p in powers if p.relative is not None]
-    claimed = [p for p in powers if p.claimed is not None and p.relative is not None]
+    claimed = [(p.claimed, p.relative) for p in powers if p.claimed is not None and p.relative is not None]
     if relative:
-        below = sum(p.claimed < p.relative for p in claimed)
-        lines.append(f"- At these seeds' spread Welch's two-sided t-test (p < {ALPHA}, before Holm's correction) "
-                     f"finds with {100 * POWER:.0f} % power a difference of {100 * min(relative):.1f} to "
-                     f"{100 * max(relative):.1f} % of the control; the paper's own gain is smaller than that on "
-                     f"{below} of the {len(claimed)} tests where its table gives a gain the claim states "
-                     f"(below, \"What the seeds can tell apart\").")
+        below = sum(gain < detectable for gain, detectable in claimed)
+        lines.append(
+            f"- At these seeds' spread Welch's two-sided t-test (p < {ALPHA}, before Holm's correction) "
+            f"finds with {100 * POWER:.0f} % power a difference of {100 * min(relative):.1f} to "
+            f"{100 * max(relative):.1f} % of the control; the paper's own gain is smaller than that on "
+            f"{below} of the {len(claimed)} tests where its table gives a gain the claim states "
+            f'(below, "What the seeds can tell apart").'
+        )
     return "\n".join(lines)
 
 
@@ -686,7 +860,8 @@ RACERS_NOTE = (
     "equal env steps (ours {steps}; the paper's after convergence, 30M in its authors' code, 50M for Walker2d), "
     "mean ± std over seeds (ddof 0); "
     "N = 1 is SA on both lines, and a shared policy learns from N times its robot samples. Solid: "
-    "ours; dotted, hollow: the paper's table (`sweeps/paper_table.csv`).")
+    "ours; dotted, hollow: the paper's table (`sweeps/paper_table.csv`)."
+)
 
 
 def racers_by_task(cells: Cells) -> dict:
@@ -716,8 +891,11 @@ def competition_signs(cells: Cells) -> list[float]:
     """Comp's mean minus Decent's, one per (task, N >= 2) of the tasks the paper sees a gain on
     (IMPROVED_TASKS) where both cells finished, in task then N order."""
     pairs = [(task, n) for task in IMPROVED_TASKS for n in range(2, PAPER_MAX_RACERS + 1)]
-    return [cells[t, f"{n}A-Sh-Decent-Comp"][0]["eval_return_mean"] - cells[t, f"{n}A-Sh-Decent"][0]["eval_return_mean"]
-            for t, n in pairs if (t, f"{n}A-Sh-Decent-Comp") in cells and (t, f"{n}A-Sh-Decent") in cells]
+    return [
+        cells[t, f"{n}A-Sh-Decent-Comp"][0]["eval_return_mean"] - cells[t, f"{n}A-Sh-Decent"][0]["eval_return_mean"]
+        for t, n in pairs
+        if (t, f"{n}A-Sh-Decent-Comp") in cells and (t, f"{n}A-Sh-Decent") in cells
+    ]
 
 
 def _sign_test(cells: Cells) -> str | None:
@@ -728,11 +906,18 @@ def _sign_test(cells: Cells) -> str | None:
         return None
     below = sum(d < 0 for d in differences)
     p = sps.binomtest(below, len(differences)).pvalue
-    return (f"Pooled over racer counts (the Discussion: competition helps regardless of N), on "
-            f"{', '.join(t.removeprefix('Multi') for t in IMPROVED_TASKS)}: Comp's mean is below Decent's on "
-            f"{below} of {len(differences)} (task, N) pairs. A two-sided sign test over them (each pair from its own "
-            f"training runs, of its own task or racer count, so the signs are independent under no effect; one "
-            f"test, outside the page's Holm families): p = {p:.2g}")
+    return (
+        f"Pooled over racer counts (the Discussion: competition helps regardless of N), on "
+        f"{', '.join(t.removeprefix('Multi') for t in IMPROVED_TASKS)}: Comp's mean is below Decent's on "
+        f"{below} of {len(differences)} (task, N) pairs. A two-sided sign test over them (each pair from its own "
+        f"training runs, of its own task or racer count, so the signs are independent under no effect; one "
+        f"test, outside the page's Holm families): p = {p:.2g}"
+    )
+
+
+def _conclusion(robust: list, cells: Cells, root: str) -> str:
+    line = conclusion.conclusion_line(robust, cells, root)
+    return f"{line}\n" if line else ""
 
 
 def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: str, racers: bool = False) -> str:
@@ -750,8 +935,17 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         "# Does competition help? The paper's claims at the CPU budget",
         f"Written by `python -m sweep table` and `python -m sweep ablation` from the records under "
         f"`results/` (`sweeps/findings.py`). Cells done: {progress}.",
-        *(["## In short", _in_short(found, powers, robust) + _pooled_line(pooled) + f"\n{_rising_line(trends)}"]
-          if found else []),
+        *(
+            [
+                "## In short",
+                _conclusion(robust, cells, root)
+                + _in_short(found, powers, robust)
+                + _pooled_line(pooled)
+                + f"\n{_rising_line(trends)}",
+            ]
+            if found
+            else []
+        ),
         "## What ran",
         _settings(cells) if cells else "No cell has finished yet.",
         *([_provenance(cells), _reproduced(cells)] if cells else []),
@@ -764,27 +958,45 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
     if missing:
         parts += ["Still to run:", "\n".join(missing)]
     if found:
-        parts += ["### How much the verdicts hang on the choices", _sensitivity_section(cells, robust),
-                  "### What the seeds can tell apart", POWER_NOTE, _power_table(found, powers)]
+        parts += [
+            "### How much the verdicts hang on the choices",
+            _sensitivity_section(cells, robust),
+            "### What the seeds can tell apart",
+            POWER_NOTE,
+            _power_table(found, powers),
+        ]
     return "\n\n".join(parts + _beside_the_paper(cells, table_finals, root, racers, pooled, found, trends)) + "\n"
 
 
-def _beside_the_paper(cells: Cells, table_finals: list[dict], root: str, racers: bool, pooled: str | None,
-                      found: list[Test], trends: list) -> list[str]:
+def _beside_the_paper(
+    cells: Cells, table_finals: list[dict], root: str, racers: bool, pooled: str | None, found: list[Test], trends: list
+) -> list[str]:
     """The page's sections after the claims: the table, across tasks, racers, curves, races, budget."""
-    return ["## The table beside the paper's",
-              "Returns alone, with the real-Gymnasium ratio (the share of the return the same policy "
-              "keeps in Gymnasium's own v5 env); ± is the std over seeds (ddof 0, as the records keep it); "
-              "`table/report.md` has the per-grid statistics (Holm-corrected over that grid's own rows, and at "
-              "equal robot samples read at SA's, so its p-values differ from this page's).",
-              table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
-              "## Across tasks", IQM_NOTE, _iqm_table(cells), *_across_section(cells),
-              "## Against the number of racers", _racers_section(cells, racers, pooled),
-              "## Learning curves", CURVES_NOTE, _curves_table(cells, root),
-              "## Alone and in the race", RACE_NOTE, _race_table(cells),
-              _ratio_spread(cells) or "No cell without competition has run in its race yet.",
-              EACH_POLICY_NOTE, _racers_alone_table(cells),
-              "## What the paper's budget would add", _trend_section(found, trends)]
+    return [
+        "## The table beside the paper's",
+        "Returns alone, with the real-Gymnasium ratio (the share of the return the same policy "
+        "keeps in Gymnasium's own v5 env); ± is the std over seeds (ddof 0, as the records keep it); "
+        "`table/report.md` has the per-grid statistics (Holm-corrected over that grid's own rows, and at "
+        "equal robot samples read at SA's, so its p-values differ from this page's).",
+        table_markdown(table_finals) if table_finals else "No `table` cell has finished yet.",
+        "## Across tasks",
+        IQM_NOTE,
+        _iqm_table(cells),
+        *_across_section(cells),
+        "## Against the number of racers",
+        _racers_section(cells, racers, pooled),
+        "## Learning curves",
+        CURVES_NOTE,
+        _curves_table(cells, root),
+        "## Alone and in the race",
+        RACE_NOTE,
+        _race_table(cells),
+        _ratio_spread(cells) or "No cell without competition has run in its race yet.",
+        EACH_POLICY_NOTE,
+        _racers_alone_table(cells),
+        "## What the paper's budget would add",
+        _trend_section(found, trends),
+    ]
 
 
 def write_findings(root: str, cells: Cells, done: dict, table_finals: list[dict]) -> str:

@@ -4,7 +4,8 @@ A mechanism cell (`3A-Sh-Decent-Comp+rival-fixed-scale`, ...) is read against th
 its task and racer count in `results/table`: the gap is Decent's score minus the plain treated
 variant's (Comp, or Noi for a noise mechanism). A mechanism that changes only the treated variant
 closes (treated+m - treated) / gap of it; one that changes Decent too (own-x, layernorm) is read
-against its own Decent+m where that cell has run: 1 - (Decent+m - treated+m) / gap. 1 closes the
+against its own Decent+m where that cell has run: 1 - (Decent+m - treated+m) / gap (until then
+as one of the treated variant only, and the page says so). 1 closes the
 gap, 0 leaves it, below 0 widens it. Scores are each seed's primary endpoint
 (`stats.primary_returns`); the 95 % CI resamples every cell's seeds on its own (a percentile
 bootstrap, fixed seed), as the cells are independent runs.
@@ -20,7 +21,7 @@ from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
 from sweeps import stats
-from sweeps.variants import Variant, parse
+from sweeps.variants import MECHANISMS, Variant, parse
 
 GAP_FILE = "gap.md"
 RESAMPLES = 10_000
@@ -55,12 +56,19 @@ def _closed(treated: np.ndarray, plain: np.ndarray, decent: np.ndarray, twin: np
     return float(1.0 - (twin.mean() - treated.mean()) / gap)
 
 
-def _bootstrap(samples: list[np.ndarray | None], rng: np.random.Generator) -> tuple[float, float]:
-    """Percentile CI of `_closed` over independent resamples of each cell's seeds."""
+def _bootstrap(
+    samples: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None], rng: np.random.Generator
+) -> tuple[float, float]:
+    """Percentile CI of `_closed` over independent resamples of each cell's seeds (`_closed`'s
+    arguments, drawn in their order)."""
+
+    def drawn(s: np.ndarray) -> np.ndarray:
+        return s[rng.integers(0, len(s), len(s))]
+
+    treated, plain, decent, twin = samples
     draws = []
     for _ in range(RESAMPLES):
-        drawn = [None if s is None else s[rng.integers(0, len(s), len(s))] for s in samples]
-        draws.append(_closed(*drawn))
+        draws.append(_closed(drawn(treated), drawn(plain), drawn(decent), None if twin is None else drawn(twin)))
     lo, hi = np.percentile(draws, [2.5, 97.5])
     return float(lo), float(hi)
 
@@ -76,28 +84,61 @@ def gap_of(task: str, variant: str, mechanism_root: str, table_root: str) -> Gap
         return None
     treated = stats.primary_returns(os.path.join(mechanism_root, f"{task}__{variant}"))
     plain_s, decent_s = map(stats.primary_returns, folders)
-    changes_decent = twin_name != variant and os.path.exists(os.path.join(twin, "final.json"))
-    twin_s = stats.primary_returns(twin) if changes_decent else None
-    samples = [treated, plain_s, decent_s, twin_s]
-    return Gap(task, variant, twin_name if changes_decent else decent, float(treated.mean()),
-               float(plain_s.mean()), float(decent_s.mean()), _closed(*samples),
-               _bootstrap(samples, np.random.default_rng(SEED)))
+    changes_decent = twin_name != variant and "none" in MECHANISMS[v.mechanism].competitions
+    twin_ran = changes_decent and os.path.exists(os.path.join(twin, "final.json"))
+    twin_s = stats.primary_returns(twin) if twin_ran else None
+    samples = (treated, plain_s, decent_s, twin_s)
+    # until its Decent twin has run, a mechanism of both is read as one of the treated variant only
+    control = twin_name if twin_ran else decent + (f" (table; {twin_name} not run yet)" if changes_decent else "")
+    return Gap(
+        task,
+        variant,
+        control,
+        float(treated.mean()),
+        float(plain_s.mean()),
+        float(decent_s.mean()),
+        _closed(*samples),
+        _bootstrap(samples, np.random.default_rng(SEED)),
+    )
 
 
 def gap_markdown(gaps: list[Gap]) -> str:
-    rows = [[g.task.removeprefix("Multi"), g.variant, f"{g.treated:.0f}", f"{g.plain:.0f}", f"{g.decent:.0f}",
-             g.control, f"{g.closed:+.2f} [{g.ci[0]:+.2f}, {g.ci[1]:+.2f}]"] for g in gaps]
-    headers = ["task", "mechanism cell", "its score", "plain treated (table)", "Decent (table)",
-               "read against", "share of the gap closed [95 % CI]"]
+    rows = [
+        [
+            g.task.removeprefix("Multi"),
+            g.variant,
+            f"{g.treated:.0f}",
+            f"{g.plain:.0f}",
+            f"{g.decent:.0f}",
+            g.control,
+            f"{g.closed:+.2f} [{g.ci[0]:+.2f}, {g.ci[1]:+.2f}]",
+        ]
+        for g in gaps
+    ]
+    headers = [
+        "task",
+        "mechanism cell",
+        "its score",
+        "plain treated (table)",
+        "Decent (table)",
+        "read against",
+        "share of the gap closed [95 % CI]",
+    ]
     return tabulate(rows, headers, tablefmt="github") if rows else "No mechanism cell with its plain cells yet."
 
 
 def write_gap(mechanism_root: str, table_root: str, finals: list[dict]) -> str:
     """Writes mechanism_root/GAP_FILE from the finished mechanism cells `finals`; returns its path."""
-    found = [g for f in finals if parse(f["variant"]).mechanism and parse(f["variant"]).competition != "none"
-             if (g := gap_of(f["task"], f["variant"], mechanism_root, table_root)) is not None]
-    text = "\n\n".join(["# How much of the Comp-Decent gap each mechanism closes", " ".join(__doc__.split()),
-                        gap_markdown(found)]) + "\n"
+    found = [
+        g
+        for f in finals
+        if parse(f["variant"]).mechanism and parse(f["variant"]).competition != "none"
+        if (g := gap_of(f["task"], f["variant"], mechanism_root, table_root)) is not None
+    ]
+    text = (
+        "\n\n".join(["# How much of the Comp-Decent gap each mechanism closes", " ".join(__doc__.split()), gap_markdown(found)])
+        + "\n"
+    )
     path = os.path.join(mechanism_root, GAP_FILE)
     write_atomic(path, text)
     return path

@@ -88,8 +88,18 @@ _PAPER = Budget(PAPER, chunk=10, paper_steps=True)
 _CPU_1M = Budget(CPU_1M, chunk=20, task_fields=CPU_1M_TASK_FIELDS)  # 500 updates of 2048 env steps: 25 evaluations
 # In the order they run (a grid runs variant by variant, each over all its tasks): the paper's
 # comparisons first, SA, then Decent and Comp at N = 2 and 3, Noi, then N = 4 and 5.
-_TABLE_VARIANTS = ("SA", "2A-Sh-Decent", "2A-Sh-Decent-Comp", "3A-Sh-Decent", "3A-Sh-Decent-Comp",
-                   "3A-Sh-Decent-Noi", "4A-Sh-Decent", "4A-Sh-Decent-Comp", "5A-Sh-Decent", "5A-Sh-Decent-Comp")
+_TABLE_VARIANTS = (
+    "SA",
+    "2A-Sh-Decent",
+    "2A-Sh-Decent-Comp",
+    "3A-Sh-Decent",
+    "3A-Sh-Decent-Comp",
+    "3A-Sh-Decent-Noi",
+    "4A-Sh-Decent",
+    "4A-Sh-Decent-Comp",
+    "5A-Sh-Decent",
+    "5A-Sh-Decent-Comp",
+)
 
 # Issue 40's grids. `mechanism`: the cpu preset at 1M steps on the cells where Comp trails Decent
 # most (Ant 3A, Walker2d 5A, HalfCheetah 5A), one mechanism of `sweeps.variants.MECHANISMS` per cell,
@@ -99,23 +109,32 @@ _TABLE_VARIANTS = ("SA", "2A-Sh-Decent", "2A-Sh-Decent-Comp", "3A-Sh-Decent", "3
 FINAL_EVAL_EPISODES = 10
 _CPU_1M_ENDPOINT = dataclasses.replace(_CPU_1M, cfg=CPU_1M.replace(final_eval_episodes=FINAL_EVAL_EPISODES))
 LONG_STEPS = 5_120_000  # 2500 updates of 2048 env steps: 125 evaluations at cpu's chunk of 20
-_CPU_5M = dataclasses.replace(
-    _CPU_1M, cfg=CPU_1M.replace(total_env_steps=LONG_STEPS, final_eval_episodes=FINAL_EVAL_EPISODES))
+_CPU_5M = dataclasses.replace(_CPU_1M, cfg=CPU_1M.replace(total_env_steps=LONG_STEPS, final_eval_episodes=FINAL_EVAL_EPISODES))
 _ANT, _WALKER, _CHEETAH = "MultiAnt", "MultiWalker2d", "MultiHalfCheetah"
 # Ant 3A's rival-fixed-scale and own-x first (its gap opens over training), then each mechanism on
 # Walker2d and HalfCheetah 5A (Comp; Decent too where the mechanism changes Decent: own-x,
 # layernorm; fallen-hidden not on HalfCheetah, which never falls), then Ant 3A's other mechanisms.
 _MECHANISM_CELLS = (
-    (_ANT, "3A-Sh-Decent-Comp+rival-fixed-scale"), (_ANT, "3A-Sh-Decent-Comp+own-x"), (_ANT, "3A-Sh-Decent+own-x"),
-    (_WALKER, "5A-Sh-Decent-Comp+rival-fixed-scale"), (_CHEETAH, "5A-Sh-Decent-Comp+rival-fixed-scale"),
-    (_WALKER, "5A-Sh-Decent-Comp+own-x"), (_WALKER, "5A-Sh-Decent+own-x"),
-    (_CHEETAH, "5A-Sh-Decent-Comp+own-x"), (_CHEETAH, "5A-Sh-Decent+own-x"),
-    (_WALKER, "5A-Sh-Decent-Comp+layernorm"), (_WALKER, "5A-Sh-Decent+layernorm"),
-    (_CHEETAH, "5A-Sh-Decent-Comp+layernorm"), (_CHEETAH, "5A-Sh-Decent+layernorm"),
+    (_ANT, "3A-Sh-Decent-Comp+rival-fixed-scale"),
+    (_ANT, "3A-Sh-Decent-Comp+own-x"),
+    (_ANT, "3A-Sh-Decent+own-x"),
+    (_WALKER, "5A-Sh-Decent-Comp+rival-fixed-scale"),
+    (_CHEETAH, "5A-Sh-Decent-Comp+rival-fixed-scale"),
+    (_WALKER, "5A-Sh-Decent-Comp+own-x"),
+    (_WALKER, "5A-Sh-Decent+own-x"),
+    (_CHEETAH, "5A-Sh-Decent-Comp+own-x"),
+    (_CHEETAH, "5A-Sh-Decent+own-x"),
+    (_WALKER, "5A-Sh-Decent-Comp+layernorm"),
+    (_WALKER, "5A-Sh-Decent+layernorm"),
+    (_CHEETAH, "5A-Sh-Decent-Comp+layernorm"),
+    (_CHEETAH, "5A-Sh-Decent+layernorm"),
     (_WALKER, "5A-Sh-Decent-Comp+fallen-hidden"),
-    (_WALKER, "5A-Sh-Decent-Noi+noise-raw-scale"), (_CHEETAH, "5A-Sh-Decent-Noi+noise-raw-scale"),
-    (_ANT, "3A-Sh-Decent-Comp+layernorm"), (_ANT, "3A-Sh-Decent+layernorm"),
-    (_ANT, "3A-Sh-Decent-Comp+fallen-hidden"), (_ANT, "3A-Sh-Decent-Noi+noise-raw-scale"),
+    (_WALKER, "5A-Sh-Decent-Noi+noise-raw-scale"),
+    (_CHEETAH, "5A-Sh-Decent-Noi+noise-raw-scale"),
+    (_ANT, "3A-Sh-Decent-Comp+layernorm"),
+    (_ANT, "3A-Sh-Decent+layernorm"),
+    (_ANT, "3A-Sh-Decent-Comp+fallen-hidden"),
+    (_ANT, "3A-Sh-Decent-Noi+noise-raw-scale"),
 )
 _LONG_TASKS = ("MultiHopper", _WALKER, _CHEETAH, _ANT)  # Ant last: if the measured time allows
 _LONG_VARIANTS = ("3A-Sh-Decent", "3A-Sh-Decent-Comp", "3A-Sh-Decent-Noi")
@@ -127,33 +146,61 @@ def _unique(items) -> tuple:
 
 GRIDS = {
     "smoke": Grid(
-        "smoke", ("MultiHopper",), ("2A-Sh-Decent", "2A-Sh-Decent-Comp"), 2,
-        {"cpu": Budget(CPU_1M.replace(rollout_length=16, num_worlds=8, total_env_steps=2 * 16 * 8, num_epochs=2,
-                                        num_minibatches=2), chunk=1), "paper": _PAPER},
-        "the tests' grid: two cells of one compiled program (competition is data)"),
+        "smoke",
+        ("MultiHopper",),
+        ("2A-Sh-Decent", "2A-Sh-Decent-Comp"),
+        2,
+        {
+            "cpu": Budget(
+                CPU_1M.replace(rollout_length=16, num_worlds=8, total_env_steps=2 * 16 * 8, num_epochs=2, num_minibatches=2),
+                chunk=1,
+            ),
+            "paper": _PAPER,
+        },
+        "the tests' grid: two cells of one compiled program (competition is data)",
+    ),
     "quick": Grid(
-        "quick", ("MultiHopper",), ("SA", "2A-Sh-Decent-Comp"), 2,
+        "quick",
+        ("MultiHopper",),
+        ("SA", "2A-Sh-Decent-Comp"),
+        2,
         {"cpu": Budget(CPU_1M.replace(total_env_steps=102_400), chunk=10), "paper": _PAPER},
-        "minutes on 2 cores: the default of `python -m sweep`"),
+        "minutes on 2 cores: the default of `python -m sweep`",
+    ),
     "sa": Grid(
-        "sa", ALL_TASKS, ("SA",), 10, {"cpu": _CPU_1M, "paper": _PAPER},
-        "single-agent PPO on every task, beside the published 1M-step PPO scores", gymnasium_physics=True),
-    "table": Grid(
-        "table", PAPER_TABLE_TASKS, _TABLE_VARIANTS, 10,
+        "sa",
+        ALL_TASKS,
+        ("SA",),
+        10,
         {"cpu": _CPU_1M, "paper": _PAPER},
-        "the paper's table"),
+        "single-agent PPO on every task, beside the published 1M-step PPO scores",
+        gymnasium_physics=True,
+    ),
+    "table": Grid("table", PAPER_TABLE_TASKS, _TABLE_VARIANTS, 10, {"cpu": _CPU_1M, "paper": _PAPER}, "the paper's table"),
     "ablation": Grid(
-        "ablation", PAPER_TABLE_TASKS,
-        ("3A-Sh-Decent", "3A-Sh-Cent", "3A-Sh-Cent-Comp", "3A-Sp-Decent-Comp", "3A-Sh-Decent-Comp"), 10,
+        "ablation",
+        PAPER_TABLE_TASKS,
+        ("3A-Sh-Decent", "3A-Sh-Cent", "3A-Sh-Cent-Comp", "3A-Sp-Decent-Comp", "3A-Sh-Decent-Comp"),
+        10,
         {"cpu": _CPU_1M, "paper": _PAPER},
-        "the paper's ablation of sharing, critic input and competition"),
+        "the paper's ablation of sharing, critic input and competition",
+    ),
     "mechanism": Grid(
-        "mechanism", _unique(t for t, _ in _MECHANISM_CELLS), _unique(v for _, v in _MECHANISM_CELLS), 10,
+        "mechanism",
+        _unique(t for t, _ in _MECHANISM_CELLS),
+        _unique(v for _, v in _MECHANISM_CELLS),
+        10,
         {"cpu": _CPU_1M_ENDPOINT},
-        "issue 40: which change to the competition channel closes Comp's gap to Decent (beside the "
-        "table grid's plain cells)", cells=_MECHANISM_CELLS),
+        "issue 40: which change to the competition channel closes Comp's gap to Decent (beside the table grid's plain cells)",
+        cells=_MECHANISM_CELLS,
+    ),
     "long": Grid(
-        "long", _LONG_TASKS, _LONG_VARIANTS, 10, {"cpu": _CPU_5M},
+        "long",
+        _LONG_TASKS,
+        _LONG_VARIANTS,
+        10,
+        {"cpu": _CPU_5M},
         "issue 40: the main claim at 5,120,000 env steps, task by task",
-        cells=tuple((t, v) for t in _LONG_TASKS for v in _LONG_VARIANTS)),
+        cells=tuple((t, v) for t in _LONG_TASKS for v in _LONG_VARIANTS),
+    ),
 }

@@ -1,6 +1,6 @@
 """A trained cell's policy, alone, in Gymnasium's own v5 env (C MuJoCo, Gymnasium's code and physics).
 
-`python -m sweeps.gym_eval CELL [CELL ...] [--episodes E]` prints, per seed, the mean return of E
+`python -m sweep eval gym CELL [CELL ...] [--episodes E]` prints, per seed, the mean return of E
 episodes in Gymnasium beside our own final evaluation's, and writes them to CELL/gym_eval.json
 (read back while the cell's final update and E are unchanged). The policies are
 the cell's newest checkpoint's or, without one (a clone: checkpoints are not committed), its
@@ -33,6 +33,7 @@ RESULT_FILE = "gym_eval.json"
 
 def seed_policy(trainer, state):
     """A jitted [S, D] -> [S, A] action of every seed's policy on its own observation row."""
+
     def one(seed_state, obs):
         return policy_action(trainer, seed_state, obs[None], first_only=True)[0]
 
@@ -60,8 +61,9 @@ def gym_returns(trainer, state, episodes: int = GYM_EPISODES) -> np.ndarray:
     ours = ours[0]
     width = ours(np.zeros(envs[0].observation_space.shape)).shape[0]
     if width != trainer.env.proprio_size:
-        raise ValueError(f"{trainer.env.task.name}'s observation is {width} wide, ours "
-                         f"{trainer.env.proprio_size}: not the same env")
+        raise ValueError(
+            f"{trainer.env.task.name}'s observation is {width} wide, ours {trainer.env.proprio_size}: not the same env"
+        )
     pad = trainer.env.obs_size - width  # the competitive part, zero as in our solo evaluation
     act = seed_policy(trainer, state)
     returns = np.zeros((seeds, episodes))
@@ -91,10 +93,15 @@ def evaluate_cell(folder: str, episodes: int = GYM_EPISODES) -> dict:
     trainer, state = cell_policies(folder, update)  # the checkpoint's, else the policy file's
     gym = gym_returns(trainer, state, episodes)
     result = {
-        "task": trainer.env.task.name, "update": update, "episodes": episodes,
-        "gym_return": gym.mean(1).tolist(), "gym_return_mean": float(gym.mean()),
-        "gym_return_std": float(gym.mean(1).std()), "our_return": ours,
-        "our_return_mean": float(np.mean(ours)), "ratio": float(gym.mean() / np.mean(ours)),
+        "task": trainer.env.task.name,
+        "update": update,
+        "episodes": episodes,
+        "gym_return": gym.mean(1).tolist(),
+        "gym_return_mean": float(gym.mean()),
+        "gym_return_std": float(gym.mean(1).std()),
+        "our_return": ours,
+        "our_return_mean": float(np.mean(ours)),
+        "ratio": float(gym.mean() / np.mean(ours)),
         "ratio_per_seed": (gym.mean(1) / np.asarray(ours)).tolist(),
         "gymnasium": gymnasium.__version__,
     }
@@ -108,8 +115,9 @@ def _own_evaluation(folder: str) -> tuple[int, list[float]]:
 
 
 def main(argv=None) -> list[dict]:
-    parser = argparse.ArgumentParser(prog="python -m sweeps.gym_eval", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m sweep eval gym", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("cells", nargs="+", help="sweep cell folders, e.g. results/sa/MultiHopper__SA")
     parser.add_argument("--episodes", type=int, default=GYM_EPISODES, help="episodes per seed")
     args = parser.parse_args(argv)
@@ -117,8 +125,10 @@ def main(argv=None) -> list[dict]:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
     results = [evaluate_cell(folder, args.episodes) for folder in args.cells]
     for folder, r in zip(args.cells, results):
-        print(f"{folder}: Gymnasium {r['gym_return_mean']:.0f} ± {r['gym_return_std']:.0f}, "
-              f"ours {r['our_return_mean']:.0f}, ratio {r['ratio']:.3f}")
+        print(
+            f"{folder}: Gymnasium {r['gym_return_mean']:.0f} ± {r['gym_return_std']:.0f}, "
+            f"ours {r['our_return_mean']:.0f}, ratio {r['ratio']:.3f}"
+        )
         for s, (g, o) in enumerate(zip(r["gym_return"], r["our_return"])):
             print(f"  seed {s}: Gymnasium {g:.1f}, ours {o:.1f}")
     return results

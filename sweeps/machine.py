@@ -14,8 +14,21 @@ import os
 import platform
 
 # the instruction-set extensions that change what XLA's CPU code computes or how it rounds
-ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512dq", "avx512bw", "avx512vl",
-             "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_tile")
+ISA_FLAGS = (
+    "sse4_2",
+    "avx",
+    "avx2",
+    "fma",
+    "f16c",
+    "avx512f",
+    "avx512dq",
+    "avx512bw",
+    "avx512vl",
+    "avx512_vnni",
+    "avx512_bf16",
+    "avx512_fp16",
+    "amx_tile",
+)
 ISA_CAP_FLAG = "--xla_cpu_max_isa"  # XLA's cap on the ISA it compiles for (e.g. =AVX2)
 DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"  # recorded as `devices` instead
 CPUINFO = "/proc/cpuinfo"
@@ -55,8 +68,11 @@ def record() -> dict:
 
 def describe(rec: dict) -> str:
     """One machine record in words: `AMD EPYC (avx2, fma; XLA_FLAGS --xla_cpu_max_isa=AVX2)`."""
-    isa_text = "ISA not recorded" if rec.get("isa") is None else ", ".join(
-        f for f in rec["isa"] if f.startswith(("avx", "fma", "amx"))) or "no AVX"
+    isa_text = (
+        "ISA not recorded"
+        if rec.get("isa") is None
+        else ", ".join(f for f in rec["isa"] if f.startswith(("avx", "fma", "amx"))) or "no AVX"
+    )
     flags = f"; XLA_FLAGS {rec['xla_flags']}" if rec.get("xla_flags") else ""
     return f"{rec.get('cpu', 'an unrecorded CPU')} ({isa_text}{flags})"
 
@@ -66,5 +82,8 @@ def same_code(trained: dict, here: dict) -> bool:
     the same CPU model, ISA extensions (where recorded: older records name the model only) and
     ISA cap. Only then are the two runs' bits comparable."""
     cap = lambda rec: [f for f in (rec.get("xla_flags") or "").split() if f.startswith(ISA_CAP_FLAG)]  # noqa: E731
-    return (trained.get("cpu") == here.get("cpu") and cap(trained) == cap(here)
-            and (trained.get("isa") is None or trained.get("isa") == here.get("isa")))
+    return (
+        trained.get("cpu") == here.get("cpu")
+        and cap(trained) == cap(here)
+        and (trained.get("isa") is None or trained.get("isa") == here.get("isa"))
+    )

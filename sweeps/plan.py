@@ -72,7 +72,7 @@ def _finished_in(folder: str) -> list[tuple[dict, str]]:
     """(final record, folder) of every cell finished under `folder` (a grid's output)."""
     names = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
     found = [(cell_status(os.path.join(folder, n)), os.path.join(folder, n)) for n in names]
-    return [(status[2], d) for status, d in found if status[0] == "done"]
+    return [(final, d) for (state, _, final), d in found if state == "done" and final is not None]
 
 
 def sibling_costs(out: str) -> dict[str, tuple[float, float]]:
@@ -80,8 +80,7 @@ def sibling_costs(out: str) -> dict[str, tuple[float, float]]:
     prices a grid none of whose cells of a task has finished yet (seconds per env step and racer
     hardly depend on the run's length or its mechanism)."""
     root, own = os.path.split(os.path.normpath(out))
-    return step_costs([found for name in sorted(GRIDS) if name != own
-                       for found in _finished_in(os.path.join(root, name))])
+    return step_costs([found for name in sorted(GRIDS) if name != own for found in _finished_in(os.path.join(root, name))])
 
 
 def _statuses(cells: list, out: str, reuse: str | None) -> list[tuple[str, int, dict | None]]:
@@ -96,30 +95,33 @@ def _statuses(cells: list, out: str, reuse: str | None) -> list[tuple[str, int, 
     return statuses
 
 
-def plan_rows(cells: list, out: str, reuse: str | None = None,
-              hours_each: list | None = None) -> tuple[list[list], int, float | None]:
+def plan_rows(
+    cells: list, out: str, reuse: str | None = None, hours_each: list | None = None
+) -> tuple[list[list], int, float | None]:
     """Rows (cell, robot samples, status, ETA), the count of cells done (reused ones included) and
     the hours left over all cells (None if a task has no finished cell, here or in `reuse`, to
     measure its speed by); `hours_each`, if given, gets each cell's hours left (None where unknown)."""
     statuses = _statuses(cells, out, reuse)
     finished = [(f, os.path.join(out, c.name)) for c, (_, _, f) in zip(cells, statuses) if f]
     here = {os.path.basename(d) for _, d in finished}  # a reused cell copied here counts once
-    costs = step_costs(finished + [(f, d) for f, d in (_finished_in(reuse) if reuse else [])
-                                   if os.path.basename(d) not in here])
+    costs = step_costs(finished + [(f, d) for f, d in (_finished_in(reuse) if reuse else []) if os.path.basename(d) not in here])
     if any(cell.task not in costs for cell in cells):  # a new grid: its tasks' speed in the others
         costs = {**sibling_costs(out), **costs}
-    rows, left_s = [], 0.0
+    rows: list[list] = []
+    left_s: float | None = 0.0
     for cell, (status, done, _) in zip(cells, statuses):
         samples = cell.cfg.total_env_steps * cell.variant.num_racers * cell.seeds
-        steps_left = 0 if status in ("done", "reused") else cell.seeds * (
-            cell.cfg.total_env_steps - done * cell.cfg.env_steps_per_update)
+        steps_left = (
+            0 if status in ("done", "reused") else cell.seeds * (cell.cfg.total_env_steps - done * cell.cfg.env_steps_per_update)
+        )
         cost = costs.get(cell.task)
         eta = steps_left * (cost[0] + cost[1] * cell.variant.num_racers) if cost else None
         left_s = None if left_s is None or (steps_left and eta is None) else left_s + (eta or 0.0)
         if hours_each is not None:
             hours_each.append(None if steps_left and eta is None else (eta or 0.0) / 3600)
-        label = {"started": f"started (update {done} of {cell.cfg.num_updates})",
-                 "reused": f"done in {reuse} (reused)"}.get(status, status)
+        label = {"started": f"started (update {done} of {cell.cfg.num_updates})", "reused": f"done in {reuse} (reused)"}.get(
+            status, status
+        )
         rows.append([cell.name, f"{samples:,}", label, UNKNOWN if eta is None else f"{eta / 3600:.2f} h"])
     done_cells = sum(status in ("done", "reused") for status, _, _ in statuses)
     return rows, done_cells, None if left_s is None else left_s / 3600
@@ -134,14 +136,18 @@ def plan_text(grid_name: str, cells: list, out: str, reuse: str | None = None, c
     table = tabulate(rows, ["cell (in run order)", "robot samples", "status", "time left"], tablefmt="github")
     total = UNKNOWN if hours is None else f"{hours:.1f} h"
     where = "its finished cells" + (f" and {reuse}'s" if reuse else "") + " (else the other grids')"
-    text = (f"grid {grid_name}: {done} of {len(rows)} cells done, about {total} left at the speed of "
-            f"{where} (per task; {UNKNOWN} where a task has none yet)")
+    text = (
+        f"grid {grid_name}: {done} of {len(rows)} cells done, about {total} left at the speed of "
+        f"{where} (per task; {UNKNOWN} where a task has none yet)"
+    )
     if cluster is not None:  # --executor ray
         wall = parallel_hours(each, cluster["slots"])
         n, at_once = cluster["nodes"], cluster["slots"]
-        text += (f"\non the Ray cluster ({n} node{'s' * (n != 1)}, {cluster['cpus']} CPUs: {at_once} "
-                 f"cell{'s' * (at_once != 1)} at once, {cluster['cpus_per_cell']} CPUs each): about "
-                 f"{UNKNOWN if wall is None else f'{wall:.1f} h'} left, if a cell trains there at the speed it did here")
+        text += (
+            f"\non the Ray cluster ({n} node{'s' * (n != 1)}, {cluster['cpus']} CPUs: {at_once} "
+            f"cell{'s' * (at_once != 1)} at once, {cluster['cpus_per_cell']} CPUs each): about "
+            f"{UNKNOWN if wall is None else f'{wall:.1f} h'} left, if a cell trains there at the speed it did here"
+        )
     return f"{text}\n\n{table}"
 
 
@@ -149,9 +155,10 @@ def parallel_hours(hours: list[float | None], at_once: int) -> float | None:
     """Hours until the last of cells taking `hours` each (None: unknown, then so is the answer)
     ends, `at_once` side by side, each next one in run order starting where one ends: how a Ray
     cluster places tasks of one shape."""
-    if any(h is None for h in hours):
+    known = [h for h in hours if h is not None]
+    if len(known) < len(hours):
         return None
     free = [0.0] * max(1, at_once)
-    for h in hours:
+    for h in known:
         heapq.heappush(free, heapq.heappop(free) + h)
     return max(free)

@@ -2,7 +2,7 @@
 
 The paper evaluates a policy alone, the competitive part of its input zero (`RaceEnv.eval_env`),
 so a policy trained on its rivals' gaps (`Comp`) or on noise (`Noi`) meets there an input it never
-saw in training; a `Decent` policy saw zeros all along. `python -m sweeps.race_eval CELL [CELL ...]`
+saw in training; a `Decent` policy saw zeros all along. `python -m sweep eval race CELL [CELL ...]`
 runs every seed's final policy deterministically in its training race (N racers, the cell's own
 competition mode, the solo evaluation's episodes: `ppo.evaluate` with solo=False, the mean over
 racers) and writes CELL/race_eval.json, read back while the cell's final update is unchanged
@@ -48,11 +48,18 @@ def evaluate_cell(folder: str) -> dict | None:
     trainer, state = cell_policies(folder, update)  # the checkpoint's, else the policy file's
     race, nonfinite = race_returns(trainer, state)
     alone = np.array([r["eval_return"] for r in finals])
-    result = {"update": update, "num_racers": trainer.env.num_racers, "episodes": trainer.cfg.eval_episodes,
-              "race_return": race.tolist(), "race_return_mean": float(race.mean()),
-              "race_return_std": float(race.std()), "alone_return": alone.tolist(),
-              "alone_return_mean": float(alone.mean()), "ratio": float(race.mean() / alone.mean()),
-              "race_nonfinite": float(nonfinite.sum())}
+    result = {
+        "update": update,
+        "num_racers": trainer.env.num_racers,
+        "episodes": trainer.cfg.eval_episodes,
+        "race_return": race.tolist(),
+        "race_return_mean": float(race.mean()),
+        "race_return_std": float(race.std()),
+        "alone_return": alone.tolist(),
+        "alone_return_mean": float(alone.mean()),
+        "ratio": float(race.mean() / alone.mean()),
+        "race_nonfinite": float(nonfinite.sum()),
+    }
     return store(folder, RESULT_FILE, result)
 
 
@@ -63,13 +70,16 @@ def _racers(folder: str) -> int:
 def _describe(folder: str, r: dict | None) -> str:
     if r is None:
         return f"{folder}: one racer, no race to run"
-    return (f"{folder}: in the race {r['race_return_mean']:.0f} ± {r['race_return_std']:.0f}, "
-            f"alone {r['alone_return_mean']:.0f}, race / alone {r['ratio']:.3f}")
+    return (
+        f"{folder}: in the race {r['race_return_mean']:.0f} ± {r['race_return_std']:.0f}, "
+        f"alone {r['alone_return_mean']:.0f}, race / alone {r['ratio']:.3f}"
+    )
 
 
 def main(argv=None) -> list[dict | None]:
-    return evaluate_cells_main(argv, "python -m sweeps.race_eval", __doc__,
-                               "results/table/MultiAnt__2A-Sh-Decent-Comp", evaluate_cell, _describe)
+    return evaluate_cells_main(
+        argv, "python -m sweep eval race", __doc__, "results/table/MultiAnt__2A-Sh-Decent-Comp", evaluate_cell, _describe
+    )
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 Alone, and in Gymnasium, such a cell is evaluated by racer 0's policy (`ppo.evaluate`; the paper
 does not say which), as one policy is what a solo evaluation runs. Racer 0 is one draw of N
-policies trained side by side, so `python -m sweeps.racer_eval CELL [CELL ...]` runs each of them
+policies trained side by side, so `python -m sweep eval racers CELL [CELL ...]` runs each of them
 the same way (`ppo.evaluate`, solo, the solo evaluation's episodes, the same starts for all N) and
 writes CELL/racer_eval.json, read back while the cell's final update is unchanged: whether racer
 0 stands for the others, and the mean over all N policies, a number with less spread from the
@@ -50,10 +50,16 @@ def evaluate_cell(folder: str) -> dict | None:
     trainer, state = cell_policies(folder, update)  # the checkpoint's, else the policy file's
     returns, nonfinite = racer_returns(trainer, state)
     over_racers = returns.mean(axis=1)
-    result = {"update": update, "num_racers": trainer.env.num_racers, "episodes": trainer.cfg.eval_episodes,
-              "racer_return": returns.tolist(), "racer_return_mean": returns.mean(axis=0).tolist(),
-              "mean_over_racers": float(over_racers.mean()), "mean_over_racers_std": float(over_racers.std()),
-              "racer_nonfinite": float(nonfinite.sum())}
+    result = {
+        "update": update,
+        "num_racers": trainer.env.num_racers,
+        "episodes": trainer.cfg.eval_episodes,
+        "racer_return": returns.tolist(),
+        "racer_return_mean": returns.mean(axis=0).tolist(),
+        "mean_over_racers": float(over_racers.mean()),
+        "mean_over_racers_std": float(over_racers.std()),
+        "racer_nonfinite": float(nonfinite.sum()),
+    }
     return store(folder, RESULT_FILE, result)
 
 
@@ -61,13 +67,16 @@ def _describe(folder: str, r: dict | None) -> str:
     if r is None:
         return f"{folder}: one shared policy, evaluated alone already"
     each = ", ".join(f"{m:.0f}" for m in r["racer_return_mean"])
-    return (f"{folder}: each racer's policy alone {each} (mean over seeds); over racers "
-            f"{r['mean_over_racers']:.0f} ± {r['mean_over_racers_std']:.0f}")
+    return (
+        f"{folder}: each racer's policy alone {each} (mean over seeds); over racers "
+        f"{r['mean_over_racers']:.0f} ± {r['mean_over_racers_std']:.0f}"
+    )
 
 
 def main(argv=None) -> list[dict | None]:
-    return evaluate_cells_main(argv, "python -m sweeps.racer_eval", __doc__,
-                               "results/ablation/MultiHopper__3A-Sp-Decent-Comp", evaluate_cell, _describe)
+    return evaluate_cells_main(
+        argv, "python -m sweep eval racers", __doc__, "results/ablation/MultiHopper__3A-Sp-Decent-Comp", evaluate_cell, _describe
+    )
 
 
 if __name__ == "__main__":

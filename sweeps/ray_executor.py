@@ -30,8 +30,12 @@ import pickle
 import socket
 import uuid
 import warnings
+from typing import TYPE_CHECKING
 
 from sweeps import watchdog  # plain Python: a worker imports JAX only after its devices are set
+
+if TYPE_CHECKING:
+    from tqdm.auto import tqdm
 
 CONNECT_TIMEOUT_S = 15  # for the head of --ray-address to accept a TCP connection
 INIT_TIMEOUT_S = 120  # for ray.init to connect (or start a local instance) once the head answers
@@ -53,6 +57,7 @@ def _ray():
 
 # ---------------------------------------------------------------- connecting to the cluster
 
+
 def _check_reachable(address: str) -> None:
     """One line naming `address` if nothing accepts a TCP connection there within CONNECT_TIMEOUT_S
     (ray.init itself would keep retrying for a long time)."""
@@ -65,9 +70,11 @@ def _check_reachable(address: str) -> None:
     except ValueError:
         return  # not host:port: left to ray.init's own message
     except OSError as err:
-        raise SystemExit(f"--ray-address {address}: no Ray cluster answers there within {CONNECT_TIMEOUT_S} s "
-                         f"({err.strerror or err}); start one (ray start --head) or pass its head's address "
-                         f"(docs/multi_host.md)") from None
+        raise SystemExit(
+            f"--ray-address {address}: no Ray cluster answers there within {CONNECT_TIMEOUT_S} s "
+            f"({err.strerror or err}); start one (ray start --head) or pass its head's address "
+            f"(docs/multi_host.md)"
+        ) from None
 
 
 @contextlib.contextmanager
@@ -86,8 +93,10 @@ def connected(address: str | None):
         _check_reachable(address)
 
     # ray.init blocks in C++ (nothing Python can interrupt): the watchdog exits with the one line
-    message = (f"--ray-address {where}: ray.init did not connect within {INIT_TIMEOUT_S} s; "
-               f"check that a Ray head of this Ray version runs there")
+    message = (
+        f"--ray-address {where}: ray.init did not connect within {INIT_TIMEOUT_S} s; "
+        f"check that a Ray head of this Ray version runs there"
+    )
     with watchdog.exit_after(INIT_TIMEOUT_S, message, EXIT_CODE):
         try:
             with warnings.catch_warnings():  # Ray starts its daemons by fork and exec: JAX's fork warning is moot
@@ -104,8 +113,11 @@ def connected(address: str | None):
 
 def nodes(ray) -> list[dict]:
     """The cluster's alive nodes that have CPUs: {id, ip, cpus}."""
-    return [{"id": n["NodeID"], "ip": n["NodeManagerAddress"], "cpus": int(n["Resources"].get("CPU", 0))}
-            for n in ray.nodes() if n["Alive"] and n["Resources"].get("CPU", 0) >= 1]
+    return [
+        {"id": n["NodeID"], "ip": n["NodeManagerAddress"], "cpus": int(n["Resources"].get("CPU", 0))}
+        for n in ray.nodes()
+        if n["Alive"] and n["Resources"].get("CPU", 0) >= 1
+    ]
 
 
 def cpus_for(cells: list, found: list[dict], asked: int | None) -> int:
@@ -116,8 +128,7 @@ def cpus_for(cells: list, found: list[dict], asked: int | None) -> int:
         raise SystemExit("--executor ray: the Ray cluster has no node with a CPU")
     if asked is not None:
         if not 1 <= asked <= largest:
-            raise SystemExit(f"--ray-cpus-per-cell must be in 1..{largest} (the CPUs of the cluster's largest "
-                             f"node), got {asked}")
+            raise SystemExit(f"--ray-cpus-per-cell must be in 1..{largest} (the CPUs of the cluster's largest node), got {asked}")
         return asked
     seeds = min(c.seeds for c in cells) if cells else 1
     return max(k for k in range(1, min(seeds, largest) + 1) if all(c.seeds % k == 0 for c in cells))
@@ -138,6 +149,7 @@ def cluster_for_plan(cells: list, address: str | None, asked: int | None) -> dic
 
 # ---------------------------------------------------------------- the shared folder
 
+
 def _read_token(path: str) -> tuple[str, str | None]:
     """In a task on one node: (host, the token file's text, or None if this node cannot read it)."""
     try:
@@ -157,30 +169,38 @@ def check_shared_folder(ray, out: str, found: list[dict]) -> None:
         f.write(token)
     reader = ray.remote(num_cpus=0, max_retries=0)(_read_token)
     try:
-        refs = {reader.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["id"], soft=False)).remote(path): n
-                for n in found}
+        refs = {
+            reader.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["id"], soft=False)).remote(path): n for n in found
+        }
         ready, late = ray.wait(list(refs), num_returns=len(refs), timeout=CHECK_TIMEOUT_S)
         if late:
             node = refs[late[0]]
-            raise SystemExit(f"--executor ray: node {node['ip']} ({node['id'][:8]}) did not start a worker within "
-                             f"{CHECK_TIMEOUT_S} s to check it sees {out}")
+            raise SystemExit(
+                f"--executor ray: node {node['ip']} ({node['id'][:8]}) did not start a worker within "
+                f"{CHECK_TIMEOUT_S} s to check it sees {out}"
+            )
         for ref in ready:
             node = refs[ref]
             try:
                 host, seen = ray.get(ref)
             except Exception as err:  # its worker could not import this code, say
                 reason = (str(err).strip().splitlines() or [type(err).__name__])[-1]
-                raise SystemExit(f"--executor ray: node {node['ip']} could not run the check of {out}: {reason} "
-                                 f"(every node needs this checkout installed at the same path)") from None
+                raise SystemExit(
+                    f"--executor ray: node {node['ip']} could not run the check of {out}: {reason} "
+                    f"(every node needs this checkout installed at the same path)"
+                ) from None
             if seen != token:
-                raise SystemExit(f"--executor ray: node {node['ip']} (host {host}) cannot read {path}, which the driver "
-                                 f"wrote: --out must be on a filesystem every node sees at the same path")
+                raise SystemExit(
+                    f"--executor ray: node {node['ip']} (host {host}) cannot read {path}, which the driver "
+                    f"wrote: --out must be on a filesystem every node sees at the same path"
+                )
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(path)
 
 
 # ---------------------------------------------------------------- in the worker
+
 
 def _worker_devices(cpus: int) -> tuple:
     """This worker process's JAX as `python -m sweep` sets it up (sweep.py, cli._setup), with one
@@ -199,8 +219,10 @@ def _worker_devices(cpus: int) -> tuple:
     use_compile_cache()
     devices = jax.devices()
     if devices[0].platform == "cpu" and len(devices) != cpus:
-        raise RuntimeError(f"this Ray worker's JAX shows {len(devices)} CPU devices, not the task's {cpus}: "
-                           f"its XLA started before the task set XLA_FLAGS")
+        raise RuntimeError(
+            f"this Ray worker's JAX shows {len(devices)} CPU devices, not the task's {cpus}: "
+            f"its XLA started before the task set XLA_FLAGS"
+        )
     _hold_cpus(cpus)
     return tuple(devices[:cpus])
 
@@ -232,10 +254,17 @@ def _cell_claimed(folder: str, task: str, node: str):
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, ATTEMPT_FILE)
     held, earlier = claim.holder_of(folder), _read_json(path)
-    if (held is not None and earlier is not None and earlier.get("task") == task
-            and held.host != socket.gethostname() and [held.host, held.pid] == [earlier.get("host"), earlier.get("pid")]):
-        print(f"{folder}: taking over the claim of {held.describe()}, an earlier attempt of this Ray task "
-              f"(Ray ran it again: that worker or node is gone)")
+    if (
+        held is not None
+        and earlier is not None
+        and earlier.get("task") == task
+        and held.host != socket.gethostname()
+        and [held.host, held.pid] == [earlier.get("host"), earlier.get("pid")]
+    ):
+        print(
+            f"{folder}: taking over the claim of {held.describe()}, an earlier attempt of this Ray task "
+            f"(Ray ran it again: that worker or node is gone)"
+        )
         claim.release(folder, held)
     with claim.claimed(folder) as mine:
         with open(path, "w") as f:
@@ -259,12 +288,16 @@ def train_cell(cell_bytes: bytes, folder: str, cpus: int) -> tuple[dict, str, st
 
     cell = pickle.loads(cell_bytes)
     context = ray.get_runtime_context()
-    with _cell_claimed(folder, context.get_task_id(), context.get_node_id()):
+    task_id = context.get_task_id()
+    if task_id is None:  # Ray gives every task an id; only a driver or an actor's process has none
+        raise RuntimeError("train_cell runs as a Ray task (ray_executor's remote function)")
+    with _cell_claimed(folder, task_id, context.get_node_id()):
         final = runner.run_cell(cell, folder, progress=False, devices=devices)
     return final, context.get_node_id(), ray.util.get_node_ip_address()
 
 
 # ---------------------------------------------------------------- the driver
+
 
 def _updates_done(folder: str) -> int:
     """Updates a running cell has recorded: the `update` of the last line of its `evals.jsonl`
@@ -288,7 +321,7 @@ class _Progress:
 
         self.tqdm, self.out, self.show = tqdm, out, show
         self.bar = tqdm(total=len(cells), desc=desc, unit="cell", disable=not show)
-        self.running: dict[str, object] = {}
+        self.running: dict[str, tqdm] = {}
 
     def poll(self, pending: list) -> None:
         if not self.show:
@@ -299,8 +332,9 @@ class _Progress:
             folder = os.path.join(self.out, cell.name)
             bar = self.running.get(cell.name)
             if bar is None and claim.holder_of(folder) is not None:
-                bar = self.running[cell.name] = self.tqdm(total=cell.cfg.num_updates, desc=cell.name, unit="update",
-                                                          leave=False, position=len(self.running))
+                bar = self.running[cell.name] = self.tqdm(
+                    total=cell.cfg.num_updates, desc=cell.name, unit="update", leave=False, position=len(self.running)
+                )
             if bar is not None:
                 bar.n = _updates_done(folder)
                 bar.refresh()
@@ -332,12 +366,21 @@ def _raise_from(err: Exception, cell) -> None:
     if cause is not None:
         raise err
     reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
-    raise SystemExit(f"{cell.name}: its Ray task failed ({reason}) after {MAX_RETRIES} retries; run the command "
-                     f"again to resume it from its newest checkpoint") from None
+    raise SystemExit(
+        f"{cell.name}: its Ray task failed ({reason}) after {MAX_RETRIES} retries; run the command "
+        f"again to resume it from its newest checkpoint"
+    ) from None
 
 
-def run_cells(cells: list, out: str, evaluate, address: str | None = None, cpus_per_cell: int | None = None,
-              show: bool = True, desc: str = "grid") -> list[dict]:
+def run_cells(
+    cells: list,
+    out: str,
+    evaluate,
+    address: str | None = None,
+    cpus_per_cell: int | None = None,
+    show: bool = True,
+    desc: str = "grid",
+) -> list[dict]:
     """`runner.run_cell` of each cell of `cells` into OUT/CELL as a Ray task, then on the driver
     `evaluate(final, folder)` (`cli.with_policy_evals`) of each as it ends; returns those finals in
     the order of `cells`. Finished cells are read back without a task."""

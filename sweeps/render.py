@@ -1,4 +1,4 @@
-"""A trained cell's race on video: `python -m sweeps.render SOURCE [--seed-index I] [--steps 1000]
+"""A trained cell's race on video: `python -m sweep render SOURCE [--seed-index I] [--steps 1000]
 [--out race.mp4]`, SOURCE a sweep cell's folder (its best seed by final evaluation unless
 `--seed-index`), a checkpoint folder, or one checkpoint. The drawing is `mjx_race.render`'s."""
 
@@ -64,14 +64,23 @@ def render_cell(source: str, seed_index: int | None = None, **video) -> dict:
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m sweeps.render", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m sweep render", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("source", help="sweep cell folder, checkpoint folder or checkpoint")
     parser.add_argument("--seed-index", type=int, default=None, help="which trained seed (default: best)")
     args = render.video_arguments(parser).parse_args(argv)
     try:
-        info = render_cell(args.source, args.seed_index, steps=args.steps, out=args.out, gif=not args.no_gif,
-                           width=args.width, height=args.height, seed=args.seed)
+        info = render_cell(
+            args.source,
+            args.seed_index,
+            steps=args.steps,
+            out=args.out,
+            gif=not args.no_gif,
+            width=args.width,
+            height=args.height,
+            seed=args.seed,
+        )
     except (FileNotFoundError, ValueError, RuntimeError) as err:  # a bad argument or no OpenGL
         raise SystemExit(f"python -m sweeps.render: {err}") from err
     render.report(info)

@@ -23,10 +23,28 @@ from sweeps.variants import parse  # noqa: E402
 PAPER_TABLE = os.path.join(os.path.dirname(__file__), "paper_table.csv")
 PUBLISHED_PPO = os.path.join(os.path.dirname(__file__), "ppo_baselines.csv")
 PUBLISHED_STEPS = 1_000_000  # the published PPO scores shown: those at the cpu budget's length
-SUMMARY_FIELDS = ("task", "variant", "num_racers", "seeds", "eval_return_mean", "eval_return_std",
-                  "gym_return_mean", "gym_return_std", "gym_ratio", "race_return_mean", "race_return_std",
-                  "race_ratio", "env_steps", "robot_samples", "wall_s",
-                  "compile_s", "steps_per_second", "finite", "nonfinite", "eval_nonfinite")
+SUMMARY_FIELDS = (
+    "task",
+    "variant",
+    "num_racers",
+    "seeds",
+    "eval_return_mean",
+    "eval_return_std",
+    "gym_return_mean",
+    "gym_return_std",
+    "gym_ratio",
+    "race_return_mean",
+    "race_return_std",
+    "race_ratio",
+    "env_steps",
+    "robot_samples",
+    "wall_s",
+    "compile_s",
+    "steps_per_second",
+    "finite",
+    "nonfinite",
+    "eval_nonfinite",
+)
 X_AXES = {"env_steps": "environment steps", "robot_samples": "robot samples"}
 LINE_STYLES = {"none": "-", "relative": "--", "noise": ":"}  # per competition mode: Decent, Comp, Noi
 BAND_ALPHA = 0.12  # the +- std bands: light, as up to ten of them overlap
@@ -75,10 +93,32 @@ def table_markdown(finals: list[dict]) -> str:
         if not f.get("finite", True):  # a run that produced NaN failed: no number for it
             ours, gym = "failed (non-finite records)", "-"
         theirs = f"{mean} ± {std}" if std else (mean or "-")
-        rows.append([task, f["variant"], f["seeds"], ours, gym, theirs, published.get(task, "-"),
-                     f"{f['env_steps']:,}", f"{f['robot_samples']:,}", f.get("nonfinite", "-")])
-    headers = ["task", "variant", "seeds", "ours (eval return)", "in Gymnasium v5 (ratio)", "paper (30M env steps, Walker2d 50M)",
-               "published PPO, 1M steps", "env steps", "robot samples", "non-finite racers"]
+        rows.append(
+            [
+                task,
+                f["variant"],
+                f["seeds"],
+                ours,
+                gym,
+                theirs,
+                published.get(task, "-"),
+                f"{f['env_steps']:,}",
+                f"{f['robot_samples']:,}",
+                f.get("nonfinite", "-"),
+            ]
+        )
+    headers = [
+        "task",
+        "variant",
+        "seeds",
+        "ours (eval return)",
+        "in Gymnasium v5 (ratio)",
+        "paper (30M env steps, Walker2d 50M)",
+        "published PPO, 1M steps",
+        "env steps",
+        "robot samples",
+        "non-finite racers",
+    ]
     return tabulate(rows, headers, tablefmt="github")
 
 
@@ -95,21 +135,36 @@ def curve_path(out: str, task: str, x_key: str) -> str:
 
 # one colour per variant without its competition part (3A-Sh-Decent and 3A-Sh-Decent-Comp share
 # one), the same on every task's and every grid's plots
-BASE_COLOURS = {"SA": "C0", "2A-Sh-Decent": "C1", "3A-Sh-Decent": "C2", "4A-Sh-Decent": "C3",
-                "5A-Sh-Decent": "C4", "3A-Sh-Cent": "C5", "3A-Sp-Decent": "C6", "3A-Sp-Cent": "C7"}
+BASE_COLOURS = {
+    "SA": "C0",
+    "2A-Sh-Decent": "C1",
+    "3A-Sh-Decent": "C2",
+    "4A-Sh-Decent": "C3",
+    "5A-Sh-Decent": "C4",
+    "3A-Sh-Cent": "C5",
+    "3A-Sp-Decent": "C6",
+    "3A-Sp-Cent": "C7",
+}
 # the `mechanism` grid's: one colour per mechanism (a darker one at 3A), its Comp and Decent (or
 # Noi) cells told apart by line style as above
-BASE_COLOURS.update({
-    "3A-Sh-Decent+rival-fixed-scale": "darkgoldenrod", "5A-Sh-Decent+rival-fixed-scale": "goldenrod",
-    "3A-Sh-Decent+own-x": "teal", "5A-Sh-Decent+own-x": "darkturquoise",
-    "3A-Sh-Decent+layernorm": "indigo", "5A-Sh-Decent+layernorm": "mediumpurple",
-    "3A-Sh-Decent+fallen-hidden": "sienna", "5A-Sh-Decent+fallen-hidden": "peru",
-    "3A-Sh-Decent+noise-raw-scale": "olive", "5A-Sh-Decent+noise-raw-scale": "yellowgreen",
-})
+BASE_COLOURS.update(
+    {
+        "3A-Sh-Decent+rival-fixed-scale": "darkgoldenrod",
+        "5A-Sh-Decent+rival-fixed-scale": "goldenrod",
+        "3A-Sh-Decent+own-x": "teal",
+        "5A-Sh-Decent+own-x": "darkturquoise",
+        "3A-Sh-Decent+layernorm": "indigo",
+        "5A-Sh-Decent+layernorm": "mediumpurple",
+        "3A-Sh-Decent+fallen-hidden": "sienna",
+        "5A-Sh-Decent+fallen-hidden": "peru",
+        "3A-Sh-Decent+noise-raw-scale": "olive",
+        "5A-Sh-Decent+noise-raw-scale": "yellowgreen",
+    }
+)
 OTHER_COLOURS = ("C8", "C9")  # for variants of no grid here, in the order a plot meets them
 
 
-def line_style(variant: str, others: dict) -> dict:
+def line_style(variant: str, others: dict[str, str]) -> dict:
     """A variant's line: its BASE_COLOURS colour (else one of OTHER_COLOURS, kept in `others` per
     plot) and a style per competition mode."""
     v = parse(variant)
@@ -123,7 +178,7 @@ def plot_curves(out: str, task: str, curves: dict) -> list[str]:
     paths = []
     for x_key, label in X_AXES.items():
         fig, ax = plt.subplots(figsize=(7, 4))
-        others = {}
+        others: dict[str, str] = {}  # base variant -> its colour of OTHER_COLOURS in this plot
         for variant, records in curves.items():
             updates = sorted({r["update"] for r in records})
             x = [next(r[x_key] for r in records if r["update"] == u) for u in updates]
@@ -153,20 +208,31 @@ TABLE_NOTE = (
     "average return over 10 trials\" of its README (v3), CleanRL's over 3 seeds (v4) (sweeps/ppo_baselines.csv; the paper's "
     "own baseline columns are in sweeps/paper_table.csv). Robot samples: all racers' together; with "
     "one policy per racer (`Sp`) each policy learned from 1/N of them. Non-finite racers: "
-    "training racers put out by a non-finite action or physics state, over the whole run and all seeds. ")
-STATS_NOTE = ("Each Comp cell against its controls (the same variant without competition, and with "
-              "noise; the paper's method, Sh-Decent-Comp, also against the ablation's Sh-Cent-Comp and "
-              "Sp-Decent-Comp), at equal env steps (final evaluations){robot}: Welch's t-test, a bootstrap "
-              "95 % CI of the difference of means, Holm's correction over each basis's rows (* where p < 0.05)."
-              "{iqm} `sweeps/stats.py` says how.")
+    "training racers put out by a non-finite action or physics state, over the whole run and all seeds. "
+)
+STATS_NOTE = (
+    "Each Comp cell against its controls (the same variant without competition, and with "
+    "noise; the paper's method, Sh-Decent-Comp, also against the ablation's Sh-Cent-Comp and "
+    "Sp-Decent-Comp), at equal env steps (final evaluations){robot}: Welch's t-test, a bootstrap "
+    "95 % CI of the difference of means, Holm's correction over each basis's rows (* where p < 0.05)."
+    "{iqm} `sweeps/stats.py` says how."
+)
 STATS_SA_PARTS = dict(
-    robot=(" and at equal robot samples (curves read at the SA cell's robot samples, each seed's linearly "
-           "between its evaluations; Comp against SA too: for two cells of N racers each that is 1/N of the "
-           "way into their runs, a comparison of early learning, where `results/README.md` compares cells of "
-           "the same racers at their end only)"),
-    iqm=" Then the IQM of SA-normalised returns over tasks with stratified bootstrap CIs (rliable).")
-STATS_NO_SA_PARTS = dict(robot="", iqm=(" This grid has no SA cell, so no rows at equal robot samples and no "
-                                        "IQM over tasks here: `results/README.md` has them across the grids."))
+    robot=(
+        " and at equal robot samples (curves read at the SA cell's robot samples, each seed's linearly "
+        "between its evaluations; Comp against SA too: for two cells of N racers each that is 1/N of the "
+        "way into their runs, a comparison of early learning, where `results/README.md` compares cells of "
+        "the same racers at their end only)"
+    ),
+    iqm=" Then the IQM of SA-normalised returns over tasks with stratified bootstrap CIs (rliable).",
+)
+STATS_NO_SA_PARTS = dict(
+    robot="",
+    iqm=(
+        " This grid has no SA cell, so no rows at equal robot samples and no "
+        "IQM over tasks here: `results/README.md` has them across the grids."
+    ),
+)
 
 
 def stats_note(finals: list[dict]) -> str:
@@ -207,8 +273,7 @@ def race_gif(out: str, final: dict) -> str:
     if gif_comment(path) == stamp:
         return path  # made from this very run of the cell
     try:
-        render_cell(cell, steps=VIDEO_STEPS, out=path, gif=False, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1],
-                    comment=stamp)
+        render_cell(cell, steps=VIDEO_STEPS, out=path, gif=False, width=VIDEO_SIZE[0], height=VIDEO_SIZE[1], comment=stamp)
     except NoCheckpoint as err:  # a cell read back without checkpoints (a clone), its GIF of another run
         stale = f"{os.path.basename(path)} is of another run of the cell; " if os.path.exists(path) else ""
         return f"no video: {stale}{err}"
@@ -227,13 +292,15 @@ def _races(out: str, finals: list[dict]) -> tuple[list[str], list[str]]:
             ok = gif.endswith(".gif")
             gifs += [gif] if ok else []
             shown = f"![race]({os.path.basename(gif)})" if ok else gif
-            races.append(f"**{task}, {cell['variant']}** (best seed; until every racer is out, "
-                         f"at most {VIDEO_STEPS} steps):\n\n{shown}\n")
+            races.append(
+                f"**{task}, {cell['variant']}** (best seed; until every racer is out, at most {VIDEO_STEPS} steps):\n\n{shown}\n"
+            )
     return gifs, races
 
 
-def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = True,
-                 cells_done: tuple[int, int] | None = None) -> dict:
+def write_report(
+    out: str, grid_name: str, finals: list[dict], videos: bool = True, cells_done: tuple[int, int] | None = None
+) -> dict:
     """Writes every output of the grid (`cells_done`: (done, total) of the whole grid, shown);
     returns their paths."""
     write_summary(out, finals)
@@ -241,8 +308,7 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
     write_atomic(os.path.join(out, "table.md"), table + "\n")
     plots = []
     for task in dict.fromkeys(f["task"] for f in finals):
-        curves = {f["variant"]: evaluations(os.path.join(out, f"{task}__{f['variant']}"))
-                  for f in finals if f["task"] == task}
+        curves = {f["variant"]: evaluations(os.path.join(out, f"{task}__{f['variant']}")) for f in finals if f["task"] == task}
         plots += plot_curves(out, task, curves)
     links = "\n".join(f"![{os.path.basename(p)}]({os.path.basename(p)})" for p in plots)
     gifs, races = _races(out, finals) if videos else ([], [])
@@ -251,13 +317,14 @@ def write_report(out: str, grid_name: str, finals: list[dict], videos: bool = Tr
 
     numbers = stats.stats_markdown(out, finals)
     write_atomic(os.path.join(out, "stats.md"), numbers + "\n")
-    stats_md = (f"\n## Statistics\n\n{stats_note(finals)}\n\n{numbers}\n" if numbers else "")
+    stats_md = f"\n## Statistics\n\n{stats_note(finals)}\n\n{numbers}\n" if numbers else ""
     progress = f"Cells done: {cells_done[0]} of the grid's {cells_done[1]}. " if cells_done else ""
-    report = (f"# Grid `{grid_name}`\n\n{progress}{TABLE_NOTE}[summary.csv](summary.csv)\n\n{table}\n\n"
-              f"## Learning curves\n\n{links}\n{stats_md}{race_md}")
+    report = (
+        f"# Grid `{grid_name}`\n\n{progress}{TABLE_NOTE}[summary.csv](summary.csv)\n\n{table}\n\n"
+        f"## Learning curves\n\n{links}\n{stats_md}{race_md}"
+    )
     write_atomic(os.path.join(out, "report.md"), report)
-    return {"table": os.path.join(out, "table.md"), "report": os.path.join(out, "report.md"),
-            "plots": plots, "videos": gifs}
+    return {"table": os.path.join(out, "table.md"), "report": os.path.join(out, "report.md"), "plots": plots, "videos": gifs}
 
 
 # the paper's table gives two settings per racer count N (SA at N = 1 for both): its lines here
@@ -273,8 +340,11 @@ PAPER_STYLE = dict(linestyle=":", marker="o", markerfacecolor="none")
 def racer_points(finals: dict, setting: str) -> list[tuple[int, float, float]]:
     """(N, mean, std) of a task's cells of `setting` (the paper's CSV's, as "Sh-Decent"), SA as
     N = 1, in N's order; `finals`: {variant: final record} of one task."""
-    return sorted((f["num_racers"], f["eval_return_mean"], f["eval_return_std"]) for v, f in finals.items()
-                  if v == "SA" or paper_setting(v) == setting)
+    return sorted(
+        (f["num_racers"], f["eval_return_mean"], f["eval_return_std"])
+        for v, f in finals.items()
+        if v == "SA" or paper_setting(v) == setting
+    )
 
 
 def paper_racer_points(task: str, setting: str) -> list[tuple[int, float, float]]:
@@ -294,12 +364,13 @@ def plot_racers(path: str, by_task: dict) -> str:
     fig, axes = plt.subplots(1, len(by_task), figsize=(PANEL_SIZE[0] * len(by_task), PANEL_SIZE[1]), squeeze=False)
     for ax, (task, finals) in zip(axes[0], by_task.items()):
         for setting, (colour, shift) in RACER_SETTINGS.items():
-            for source, points, style in (("ours", racer_points(finals, setting), OURS_STYLE),
-                                          ("the paper", paper_racer_points(task, setting), PAPER_STYLE)):
+            for source, points, style in (
+                ("ours", racer_points(finals, setting), OURS_STYLE),
+                ("the paper", paper_racer_points(task, setting), PAPER_STYLE),
+            ):
                 if points:
                     n, mean, std = map(np.asarray, zip(*points))
-                    ax.errorbar(n + shift, mean, yerr=std, color=colour, capsize=3, label=f"{setting} ({source})",
-                                **style)
+                    ax.errorbar(n + shift, mean, yerr=std, color=colour, capsize=3, label=f"{setting} ({source})", **style)
         ax.set(title=task.removeprefix("Multi"), xlabel="racers N (1: SA)", xticks=range(1, PAPER_MAX_RACERS + 1))
     axes[0][0].set_ylabel("evaluation return (alone)")
     entries = {label: handle for ax in axes[0] for handle, label in zip(*ax.get_legend_handles_labels())}

@@ -1,4 +1,4 @@
-"""Does the code here reproduce a finished cell? `python -m sweeps.reproduce CELL [CELL ...]`.
+"""Does the code here reproduce a finished cell? `python -m sweep reproduce CELL [CELL ...]`.
 
 A campaign runs for days, and its cells are trained by the code of the day: `results/README.md`
 names several code versions. A cell's records are only comparable with the others' if the code
@@ -33,7 +33,7 @@ from mjx_race.atomic import write_atomic
 from mjx_race.host_devices import request_host_devices
 from ppo.compile_cache import use_compile_cache
 from sweeps import machine
-from sweeps.records import cached, evaluations, final_record, read_jsonl, short_version
+from sweeps.records import cached, evaluations, final_record, read_metrics, short_version
 from sweeps.runner import SEED_ROOT, code_version, update_records
 from sweeps.variants import parse
 
@@ -68,14 +68,24 @@ def rerun(final: dict, every: int, updates: int) -> tuple[list[dict], list[dict]
     trainer = ppo.make_train(env, ppo.PPOConfig.from_dict(final["config"]))
     devices = jax.devices()
     if len(devices) < final["platform"]["devices"]:
-        raise SystemExit(f"{final['task']}__{final['variant']} ran on {final['platform']['devices']} devices; "
-                         f"JAX sees {len(devices)} here")
-    _, chunks = ppo.fit_seeds(trainer, ppo.seed_keys(SEED_ROOT, final["seeds"]), every, progress=False,
-                              devices=tuple(devices[: final["platform"]["devices"]]), until=updates,
-                              competition=parse(final["variant"]).competition)
+        raise SystemExit(
+            f"{final['task']}__{final['variant']} ran on {final['platform']['devices']} devices; JAX sees {len(devices)} here"
+        )
+    _, chunks = ppo.fit_seeds(
+        trainer,
+        ppo.seed_keys(SEED_ROOT, final["seeds"]),
+        every,
+        progress=False,
+        devices=tuple(devices[: final["platform"]["devices"]]),
+        until=updates,
+        competition=parse(final["variant"]).competition,
+    )
     metrics = [r for chunk in chunks for r in update_records(chunk)]
-    evals = [{"update": chunk["update"], "seed": s, **{n: float(v[s]) for n, v in chunk["evaluation"].items()}}
-             for chunk in chunks for s in range(final["seeds"])]
+    evals = [
+        {"update": chunk["update"], "seed": s, **{n: float(v[s]) for n, v in chunk["evaluation"].items()}}
+        for chunk in chunks
+        for s in range(final["seeds"])
+    ]
     return metrics, evals
 
 
@@ -121,15 +131,22 @@ def reproduce(folder: str, updates: int | None = None) -> dict:
     if updates % done[0]:
         raise SystemExit(f"--updates {updates}: must be a multiple of {done[0]}, the cell's evaluation interval")
     metrics, rerun_evals = rerun(final, done[0], updates)
-    committed = read_jsonl(os.path.join(folder, "metrics.jsonl"))
+    committed = read_metrics(folder)
     differ = {**differences(committed, metrics), **differences(evals, rerun_evals)}
     here = machine.record()
     same = machine.same_code(final["platform"], here)
-    result = {"code_version": code_version(), "trained_by": trained_by(folder, evals, updates),
-              "finished_by": final["platform"]["code_version"],
-              "updates": updates, "seeds": final["seeds"], "identical": not differ,
-              "differs": differ, "trained_on": {k: final["platform"].get(k) for k in ("cpu", "isa", "xla_flags")},
-              "rerun_on": here, "same_cpu_code": same}
+    result = {
+        "code_version": code_version(),
+        "trained_by": trained_by(folder, evals, updates),
+        "finished_by": final["platform"]["code_version"],
+        "updates": updates,
+        "seeds": final["seeds"],
+        "identical": not differ,
+        "differs": differ,
+        "trained_on": {k: final["platform"].get(k) for k in ("cpu", "isa", "xla_flags")},
+        "rerun_on": here,
+        "same_cpu_code": same,
+    }
     if not same:
         result["elsewhere"] = elsewhere(committed, metrics, evals, rerun_evals, updates)
     if jax.process_index() == 0:
@@ -137,8 +154,7 @@ def reproduce(folder: str, updates: int | None = None) -> dict:
     return result
 
 
-def elsewhere(committed: list[dict], metrics: list[dict], evals: list[dict], rerun_evals: list[dict],
-              updates: int) -> dict:
+def elsewhere(committed: list[dict], metrics: list[dict], evals: list[dict], rerun_evals: list[dict], updates: int) -> dict:
     """What a rerun on another CPU code can show: {first_update_relative (the largest relative
     difference of a rollout metric at update 1, over seeds), committed and rerun `DISTRIBUTION_FIELD`
     at `updates` [S], Welch's p, verdict `consistent` or `inconsistent`}."""
@@ -147,35 +163,51 @@ def elsewhere(committed: list[dict], metrics: list[dict], evals: list[dict], rer
     found = differences(committed, [{k: v for k, v in r.items() if k not in LEARNING} for r in rollout])
     relative = [d["relative"] for d in found.values()]
     largest = None if None in relative else max(relative, default=0.0)  # None: a record missing
-    old, new = ([r[DISTRIBUTION_FIELD] for r in sorted(rs, key=lambda r: r["seed"]) if r["update"] == updates]
-                for rs in (evals, rerun_evals))
+    old, new = (
+        [r[DISTRIBUTION_FIELD] for r in sorted(rs, key=lambda r: r["seed"]) if r["update"] == updates]
+        for rs in (evals, rerun_evals)
+    )
     p = float(sps.ttest_ind(old, new, equal_var=False).pvalue) if len(old) > 1 and old != new else 1.0
     ok = largest is not None and largest <= ROLLOUT_RTOL and p >= ALPHA
-    return {"first_update": first, "first_update_relative": largest, "field": DISTRIBUTION_FIELD,
-            "committed": old, "rerun": new, "welch_p": p, "verdict": "consistent" if ok else "inconsistent"}
+    return {
+        "first_update": first,
+        "first_update_relative": largest,
+        "field": DISTRIBUTION_FIELD,
+        "committed": old,
+        "rerun": new,
+        "welch_p": p,
+        "verdict": "consistent" if ok else "inconsistent",
+    }
 
 
 def verdict_line(folder: str, r: dict) -> str:
     """The lines `main` prints for one cell: on another CPU code, first what machine each ran on."""
-    head = (f"{folder}: trained by {short_version(r['trained_by'])}, rerun by {short_version(r['code_version'])} "
-            f"for {r['updates']} updates x {r['seeds']} seeds: ")
+    head = (
+        f"{folder}: trained by {short_version(r['trained_by'])}, rerun by {short_version(r['code_version'])} "
+        f"for {r['updates']} updates x {r['seeds']} seeds: "
+    )
     if r["same_cpu_code"]:
         return head + "reproduced " + ("bit for bit" if r["identical"] else "NOT: " + _listed(r["differs"]))
     e = r["elsewhere"]
-    where = (f"{folder}: trained on {machine.describe(r['trained_on'])}, rerun on {machine.describe(r['rerun_on'])}: "
-             f"XLA compiles other CPU code here, so bits are not expected; comparing update {e['first_update']} "
-             f"to relative {ROLLOUT_RTOL:.0e} and the evaluations in distribution over seeds")
+    where = (
+        f"{folder}: trained on {machine.describe(r['trained_on'])}, rerun on {machine.describe(r['rerun_on'])}: "
+        f"XLA compiles other CPU code here, so bits are not expected; comparing update {e['first_update']} "
+        f"to relative {ROLLOUT_RTOL:.0e} and the evaluations in distribution over seeds"
+    )
     first = "missing" if e["first_update_relative"] is None else f"{e['first_update_relative']:.1e}"
-    return (f"{where}\n{head}{e['verdict']}: update {e['first_update']}'s rollout differs by at most "
-            f"relative {first}; {e['field']} at update {r['updates']}: {np.mean(e['committed']):.1f} ± "
-            f"{np.std(e['committed']):.1f} committed, {np.mean(e['rerun']):.1f} ± {np.std(e['rerun']):.1f} "
-            f"rerun (Welch p {e['welch_p']:.2g}, {'>=' if e['welch_p'] >= ALPHA else '<'} {ALPHA})")
+    return (
+        f"{where}\n{head}{e['verdict']}: update {e['first_update']}'s rollout differs by at most "
+        f"relative {first}; {e['field']} at update {r['updates']}: {np.mean(e['committed']):.1f} ± "
+        f"{np.std(e['committed']):.1f} committed, {np.mean(e['rerun']):.1f} ± {np.std(e['rerun']):.1f} "
+        f"rerun (Welch p {e['welch_p']:.2g}, {'>=' if e['welch_p'] >= ALPHA else '<'} {ALPHA})"
+    )
 
 
 def _listed(differs: dict) -> str:
-    return ", ".join(f"{k} (update {d['update']}, " + ("missing" if d["relative"] is None else
-                                                       f"relative {d['relative']:.1e}") + ")"
-                     for k, d in differs.items())
+    return ", ".join(
+        f"{k} (update {d['update']}, " + ("missing" if d["relative"] is None else f"relative {d['relative']:.1e}") + ")"
+        for k, d in differs.items()
+    )
 
 
 def checked(folder: str, updates: int | None) -> bool:
@@ -186,14 +218,18 @@ def checked(folder: str, updates: int | None) -> bool:
 
 
 def main(argv=None) -> list[dict]:
-    parser = argparse.ArgumentParser(prog="python -m sweeps.reproduce", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m sweep reproduce", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("cells", nargs="+", help="finished cell folders, e.g. results/table/MultiHopper__SA")
-    parser.add_argument("--updates", type=int, default=None,
-                        help="updates to rerun (a multiple of the cell's evaluation interval; default one)")
-    parser.add_argument("--missing", action="store_true",
-                        help=f"only the cells whose {RESULT_FILE} is absent or of another run or --updates "
-                             "(what a campaign still has to check)")
+    parser.add_argument(
+        "--updates", type=int, default=None, help="updates to rerun (a multiple of the cell's evaluation interval; default one)"
+    )
+    parser.add_argument(
+        "--missing",
+        action="store_true",
+        help=f"only the cells whose {RESULT_FILE} is absent or of another run or --updates (what a campaign still has to check)",
+    )
     args = parser.parse_args(argv)
     code_version()  # now: the record names the code this process imported, not a later commit's
     request_host_devices()  # as `python -m sweep` does: one CPU device per core (a no-op once JAX has started)

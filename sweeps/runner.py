@@ -1,6 +1,7 @@
 """Running one cell of a grid: its seeds vmapped in one compiled program, resumable.
 
-A cell's folder holds `metrics.jsonl` (one record per update and seed), `evals.jsonl` (one per
+A cell's folder holds `metrics.jsonl` (one record per update and seed; once done, the same
+records as `metrics.parquet`: `sweeps.records.read_metrics` reads either), `evals.jsonl` (one per
 evaluation and seed), `ckpt/` (orbax, the seed-batched TrainState after the latest chunks) and,
 once done, `final.json`. Files are written to a temporary name and renamed, so a crash leaves the
 last complete version; records are written before the checkpoint they lead to, and a resume
@@ -29,6 +30,7 @@ from ppo.loop import program_devices
 from sweeps import export
 from sweeps import machine
 from sweeps.grids import Budget, distribution_for
+from sweeps.records import METRICS_PARQUET, compact_metrics, has_metrics, read_metrics
 from sweeps.variants import MECHANISMS, Mechanism, Variant
 
 
@@ -63,8 +65,15 @@ class Cell:
         return dataclasses.asdict(profile)
 
 
-def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, backend: str = "auto",
-              overrides: dict | None = None, physics: dict | None = None) -> Cell:
+def make_cell(
+    task: str,
+    variant: Variant,
+    seeds: int,
+    budget: Budget,
+    backend: str = "auto",
+    overrides: dict | None = None,
+    physics: dict | None = None,
+) -> Cell:
     """A grid's cell: the budget's PPO preset with the variant's fields and then `overrides`
     (`python -m sweep --set field=value`: tuning and checks, e.g. a Gaussian policy on HalfCheetah),
     on the backend's default physics with `physics` overrides (`--physics`); the variant's
@@ -72,18 +81,32 @@ def make_cell(task: str, variant: Variant, seeds: int, budget: Budget, backend: 
     options."""
     mechanism = MECHANISMS[variant.mechanism] if variant.mechanism else Mechanism()
     if mechanism.needs_falls and mjx_race.tasks.TASKS[task].health_check == "none":
-        raise ValueError(f"{task}__{variant.name}: {variant.mechanism} needs racers that fall, and "
-                         f"{task}'s never do (no health check)")
+        raise ValueError(
+            f"{task}__{variant.name}: {variant.mechanism} needs racers that fall, and {task}'s never do (no health check)"
+        )
     cfg = budget.config_for(
-        task, policy_sharing=variant.policy_sharing, critic_input=variant.critic_input,
-        distribution=distribution_for(task), **dict(mechanism.config))
-    return Cell(task, variant, seeds, cfg.replace(**(overrides or {})), budget.chunk, backend,
-                tuple(sorted((physics or {}).items())), tuple(sorted(mechanism.env)))
+        task,
+        policy_sharing=variant.policy_sharing,
+        critic_input=variant.critic_input,
+        distribution=distribution_for(task),
+        **dict(mechanism.config),
+    )
+    return Cell(
+        task,
+        variant,
+        seeds,
+        cfg.replace(**(overrides or {})),
+        budget.chunk,
+        backend,
+        tuple(sorted((physics or {}).items())),
+        tuple(sorted(mechanism.env)),
+    )
 
 
 @functools.cache
-def trainer_for(task: str, num_racers: int, cfg: ppo.PPOConfig, backend: str = "auto",
-                physics: tuple = (), env_options: tuple = ()) -> ppo.Trainer:
+def trainer_for(
+    task: str, num_racers: int, cfg: ppo.PPOConfig, backend: str = "auto", physics: tuple = (), env_options: tuple = ()
+) -> ppo.Trainer:
     """One Trainer per (task, N, config, physics, race options) in this process. The competition
     mode is data (see `ppo.fit_seeds`), so cells that differ only in it, and reruns, reuse
     compiled programs."""
@@ -104,11 +127,14 @@ def _write_records(path: str, records: list[dict]) -> None:
 def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | None = None) -> dict:
     """Trains (or resumes) `cell` into `folder`; returns its final record.
 
-    `metrics.jsonl`: every update's training metrics per seed; `evals.jsonl`: every evaluation
-    per seed, with env steps, robot samples, wall time and steps per second (compilation excluded).
+    `metrics.jsonl`: every update's training metrics per seed, `metrics.parquet` once the cell is
+    done; `evals.jsonl`: every evaluation per seed, with env steps, robot samples, wall time and
+    steps per second (compilation excluded).
     """
     final = finished_final(cell, folder)
     if final is not None:
+        if jax.process_index() == 0:
+            compact_metrics(folder)  # a crash cut short its compaction: done now (else nothing to do)
         return final
     code_version()  # now, before any later commit: the final record names the code that ran
     _claim(cell, folder)
@@ -133,13 +159,21 @@ def run_cell(cell: Cell, folder: str, progress: bool = True, devices: tuple | No
                 _write_records(path, records[name])
 
     trainer = trainer_for(cell.task, cell.variant.num_racers, cell.cfg, cell.backend, cell.physics, cell.env_options)
-    state, _ = ppo.fit_seeds(trainer, ppo.seed_keys(SEED_ROOT, cell.seeds), cell.chunk, ckpt_dir, on_chunk,
-                             progress, devices, desc=cell.name, competition=cell.variant.competition)
+    keys = ppo.seed_keys(SEED_ROOT, cell.seeds)
+    state, _ = ppo.fit_seeds(
+        trainer, keys, cell.chunk, ckpt_dir, on_chunk, progress, devices, desc=cell.name, competition=cell.variant.competition
+    )
     final = _final_record(cell, records, compile_s[-1] if compile_s else 0.0, trainer, devices)
-    export.write_policies(folder, trainer, state, cell.variant, code_version())  # before final.json: done = both
+    _write_final(folder, final, trainer, state, cell)
+    return final
+
+
+def _write_final(folder: str, final: dict, trainer, state, cell: Cell) -> None:
+    """The cell's policy file, then its final record (the two make it done), then its metrics compacted."""
+    export.write_policies(folder, trainer, state, cell.variant, code_version())
     if jax.process_index() == 0:
         write_atomic(os.path.join(folder, "final.json"), json.dumps(final, indent=1))
-    return final
+        compact_metrics(folder)  # done: no chunk rewrites its metrics again
 
 
 def _records_so_far(folder: str, ckpt_dir: str) -> tuple[dict, dict]:
@@ -147,7 +181,21 @@ def _records_so_far(folder: str, ckpt_dir: str) -> tuple[dict, dict]:
     latest = checkpoint.latest(ckpt_dir)
     done = checkpoint.update_of(latest) if latest else 0
     paths = {name: os.path.join(folder, f"{name}.jsonl") for name in ("metrics", "evals")}
-    return paths, {name: _read_records(path, done) for name, path in paths.items()}
+    return paths, {"metrics": _metrics_so_far(folder, paths["metrics"], done), "evals": _read_records(paths["evals"], done)}
+
+
+def _metrics_so_far(folder: str, path: str, upto: int) -> list[dict]:
+    """The cell's metrics records up to update `upto`. A finished cell trained on again (its
+    final.json deleted) has them as `metrics.parquet`, which its chunks' rewrites of `path` would
+    leave stale: they go back to `path` whole, written before the parquet file is removed."""
+    if not has_metrics(folder):
+        return []
+    metrics = read_metrics(folder)
+    parquet = os.path.join(folder, METRICS_PARQUET)
+    if jax.process_index() == 0 and os.path.exists(parquet):
+        _write_records(path, metrics)
+        os.remove(parquet)
+    return [r for r in metrics if r["update"] <= upto]
 
 
 def finished_final(cell: Cell, folder: str) -> dict | None:
@@ -172,8 +220,10 @@ def reuse_cell(cell: Cell, source: str, folder: str) -> bool:
     final = _read_json(final_path)
     check_settings(final, cell, source)
     if final.get("seeds") != cell.seeds:
-        raise SettingsDiffer(f"{source} ran {final.get('seeds')} seeds, {cell.name} asks {cell.seeds}: "
-                         f"pass --seeds {final.get('seeds')} or leave --reuse out")
+        raise SettingsDiffer(
+            f"{source} ran {final.get('seeds')} seeds, {cell.name} asks {cell.seeds}: "
+            f"pass --seeds {final.get('seeds')} or leave --reuse out"
+        )
     if jax.process_index() == 0:
         tmp = temporary_path(folder)
         shutil.rmtree(tmp, ignore_errors=True)  # a copy a crash cut short
@@ -198,9 +248,12 @@ def _claim(cell: Cell, folder: str) -> None:
         if checkpoint.latest(os.path.join(folder, "ckpt")):
             return
     if jax.process_index() == 0:
-        settings = {"config": cell.cfg.to_record(), "code_version": code_version(),
-                    "env": {"backend": mjx_race.env.resolve_backend(cell.backend)},
-                    "physics": cell.physics_record()}
+        settings = {
+            "config": cell.cfg.to_record(),
+            "code_version": code_version(),
+            "env": {"backend": mjx_race.env.resolve_backend(cell.backend)},
+            "physics": cell.physics_record(),
+        }
         write_atomic(path, json.dumps(settings, indent=1))
 
 
@@ -215,16 +268,19 @@ def check_settings(final: dict, cell: Cell, folder: str) -> None:
     done = final.get("env", {}).get("backend", "mjx")  # cells from before the `c` backend: MJX
     asked = mjx_race.env.resolve_backend(cell.backend)
     if done != asked:
-        raise SettingsDiffer(f"{folder} finished on backend {done!r}, not {asked!r}: pass --backend "
-                         f"{done}, or another --out, or delete the folder to rerun it")
+        raise SettingsDiffer(
+            f"{folder} finished on backend {done!r}, not {asked!r}: pass --backend "
+            f"{done}, or another --out, or delete the folder to rerun it"
+        )
     want = cell.cfg.to_record()
     # a field added since the record was written had its default's behaviour then
     had = {**ppo.PPOConfig().to_record(), **final.get("config", {})}
     differ = sorted(k for k in want if had.get(k) != want[k])
     if differ:
         pairs = ", ".join(f"{k}={had.get(k)!r} (asked {want[k]!r})" for k in differ)
-        raise SettingsDiffer(f"{folder} ran with other PPO settings: {pairs}; use another --out, "
-                         f"or delete the folder to rerun it")
+        raise SettingsDiffer(
+            f"{folder} ran with other PPO settings: {pairs}; use another --out, or delete the folder to rerun it"
+        )
     _check_physics(final, cell, folder)
 
 
@@ -234,8 +290,9 @@ def _check_physics(final: dict, cell: Cell, folder: str) -> None:
     if ran is None or ran == want:
         return
     pairs = ", ".join(f"{k}={ran.get(k)!r} (asked {want[k]!r})" for k in sorted(want) if ran.get(k) != want[k])
-    raise SettingsDiffer(f"{folder} ran with other physics: {pairs}; pass --physics FIELD=VALUE, "
-                     f"another --out, or delete the folder to rerun it")
+    raise SettingsDiffer(
+        f"{folder} ran with other physics: {pairs}; pass --physics FIELD=VALUE, another --out, or delete the folder to rerun it"
+    )
 
 
 def _resumed_from(chunk: dict) -> int:
@@ -249,8 +306,11 @@ def update_records(chunk: dict) -> list[dict]:
     metrics = chunk["metrics"]
     seeds, k = next(iter(metrics.values())).shape
     first = chunk["update"] - k + 1
-    return [{"update": first + i, "seed": s, **{n: float(v[s, i]) for n, v in metrics.items()}}
-            for i in range(k) for s in range(seeds)]
+    return [
+        {"update": first + i, "seed": s, **{n: float(v[s, i]) for n, v in metrics.items()}}
+        for i in range(k)
+        for s in range(seeds)
+    ]
 
 
 def _eval_records(chunk: dict, cell: Cell, wall: float) -> list[dict]:
@@ -265,18 +325,25 @@ def _eval_records(chunk: dict, cell: Cell, wall: float) -> list[dict]:
     return out
 
 
-def _final_record(cell: Cell, records: dict, compile_s: float, trainer: ppo.Trainer,
-                  devices: tuple | None) -> dict:
+def _final_record(cell: Cell, records: dict, compile_s: float, trainer: ppo.Trainer, devices: tuple | None) -> dict:
     evals, metrics = records["evals"], records["metrics"]
     last = max(r["update"] for r in evals)
     finals = [r["eval_return"] for r in evals if r["update"] == last]
     rates = [r["steps_per_second"] for r in evals if r["seed"] == 0]
     finite = all(np.isfinite(v) for r in evals + metrics for v in r.values() if isinstance(v, float))
+    race = trainer.env.unwrapped  # the cell's RaceEnv, inside its wrappers: its task, backend and physics
+    if not isinstance(race, mjx_race.RaceEnv):
+        raise TypeError(f"a sweep cell trains on a race (mjx_race.make); {trainer.env!r} wraps {race!r}")
     return {
-        "task": cell.task, "variant": cell.variant.name, "num_racers": cell.variant.num_racers,
-        "seeds": cell.seeds, "eval_return_mean": float(np.mean(finals)),
-        "eval_return_std": float(np.std(finals)), **cell.cfg.samples_after(last, cell.variant.num_racers),
-        "wall_s": max(r["wall_s"] for r in evals), "compile_s": compile_s,
+        "task": cell.task,
+        "variant": cell.variant.name,
+        "num_racers": cell.variant.num_racers,
+        "seeds": cell.seeds,
+        "eval_return_mean": float(np.mean(finals)),
+        "eval_return_std": float(np.std(finals)),
+        **cell.cfg.samples_after(last, cell.variant.num_racers),
+        "wall_s": max(r["wall_s"] for r in evals),
+        "compile_s": compile_s,
         "steps_per_second": float(np.median(rates)),
         # a run with a non-finite record failed: the report shows it as such, never as a number
         "finite": bool(finite),
@@ -284,10 +351,12 @@ def _final_record(cell: Cell, records: dict, compile_s: float, trainer: ppo.Trai
         "eval_nonfinite": int(sum(r.get("eval_nonfinite", 0.0) for r in evals)),
         # the trainer's env is shared by the cell's competition modes (data to `fit_seeds`): its own
         # `competition` is a default no run used, so the record names the cell's
-        "config": dataclasses.asdict(cell.cfg), "env": trainer.env.spec(cell.variant.competition),
-        "physics": dataclasses.asdict(trainer.env.task.physics),
-        "platform": platform_record(program_devices(trainer, devices, cell.seeds), trainer.env.backend,
-                                    getattr(trainer.env.physics, "call", None)),
+        "config": dataclasses.asdict(cell.cfg),
+        "env": trainer.env.spec(cell.variant.competition),
+        "physics": dataclasses.asdict(race.task.physics),
+        "platform": platform_record(
+            program_devices(trainer, devices, cell.seeds), race.backend, getattr(race.physics, "call", None)
+        ),
     }
 
 
@@ -301,11 +370,17 @@ def platform_record(devices: tuple, backend: str, call: str | None = None) -> di
     import mujoco
 
     return {
-        "code_version": code_version(), "jax": jax.__version__, "mujoco": mujoco.__version__,
-        "mujoco_mjx": importlib.metadata.version("mujoco-mjx"), "physics_backend": backend,
+        "code_version": code_version(),
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "mujoco_mjx": importlib.metadata.version("mujoco-mjx"),
+        "physics_backend": backend,
         "physics_call": call,
-        "platform": devices[0].platform, "device_kind": devices[0].device_kind,
-        "devices": len(devices), "processes": jax.process_count(), **machine.record(),
+        "platform": devices[0].platform,
+        "device_kind": devices[0].device_kind,
+        "devices": len(devices),
+        "processes": jax.process_count(),
+        **machine.record(),
     }
 
 
@@ -315,8 +390,12 @@ def code_version(here: str = os.path.dirname(os.path.abspath(__file__))) -> str:
     records a running sweep keeps changing), or the package's; read once per process, when its
     first cell starts (the code it imported)."""
     try:
-        git = lambda *a: subprocess.run(["git", "-C", here, *a], capture_output=True, text=True,  # noqa: E731
-                                        check=True, timeout=GIT_TIMEOUT_S).stdout.strip()
+
+        def git(*a):
+            return subprocess.run(
+                ["git", "-C", here, *a], capture_output=True, text=True, check=True, timeout=GIT_TIMEOUT_S
+            ).stdout.strip()
+
         changed = git("status", "--porcelain", "--untracked-files=no", "--", ":/", ":!/results")
         return git("rev-parse", "HEAD") + ("+dirty" if changed else "")
     except (OSError, subprocess.SubprocessError):

@@ -68,9 +68,11 @@ class Sensitivity:
 Scores = Callable[[str], np.ndarray]  # a cell's folder -> [S] its seeds' scores
 
 
-def _scores(cells: claims.Cells, claim: claims.Claim, task: str, read: Scores = stats.seed_returns):
+def _scores(
+    cells: claims.Cells, claim: claims.Claim, task: str, read: Scores = stats.seed_returns
+) -> tuple[np.ndarray, np.ndarray]:
     """([S] treatment, [S] control): the two cells' seeds as `read` scores them."""
-    return tuple(read(cells[task, v][1]) for v in (claim.treatment, claim.control))
+    return read(cells[task, claim.treatment][1]), read(cells[task, claim.control][1])
 
 
 def _gain(claim: claims.Claim, task: str) -> float | None:
@@ -82,8 +84,7 @@ def _gain(claim: claims.Claim, task: str) -> float | None:
 def _welch(treat: np.ndarray, ctrl: np.ndarray, gain: float | None) -> Evidence:
     """The page's own tests (Welch, two-sided; `claims.ruled_out_p`) of these scores."""
     ruled = claims.ruled_out_p(treat, ctrl, gain) if gain is not None else None
-    return Evidence(float(treat.mean() - ctrl.mean()),
-                    float(sps.ttest_ind(treat, ctrl, equal_var=False).pvalue), ruled)
+    return Evidence(float(treat.mean() - ctrl.mean()), float(sps.ttest_ind(treat, ctrl, equal_var=False).pvalue), ruled)
 
 
 def last_evaluation(cells: claims.Cells, claim: claims.Claim, task: str) -> Evidence:
@@ -101,8 +102,9 @@ def permutation(cells: claims.Cells, claim: claims.Claim, task: str) -> Evidence
     the ruled-out test permutes the treatment against the control scaled by 1 + the effect."""
     treat, ctrl = _scores(cells, claim, task)
     gain = _gain(claim, task)
-    ruled = (stats.permutation_p(treat, (1 + gain) * ctrl, "less")
-             if gain is not None and ctrl.mean() > 0 else None)  # as `ruled_out_p`: no ratio of a mean <= 0
+    ruled = (
+        stats.permutation_p(treat, (1 + gain) * ctrl, "less") if gain is not None and ctrl.mean() > 0 else None
+    )  # as `ruled_out_p`: no ratio of a mean <= 0
     return Evidence(float(treat.mean() - ctrl.mean()), stats.permutation_p(treat, ctrl), ruled)
 
 
@@ -124,14 +126,16 @@ def paper_cells(claim: claims.Claim, task: str) -> tuple[Summary, Summary] | Non
     out on `task` (for a margin, those of the task giving it); None where a number or std is missing."""
     source = task
     if claim.margin_over:
-        gains = {t: claims.table_effect(claim, t) for t in claim.margin_over}
-        source = min((t for t, g in gains.items() if g is not None), key=gains.get)
+        gains = {t: g for t in claim.margin_over if (g := claims.table_effect(claim, t)) is not None}
+        source = min(gains, key=gains.__getitem__)
     paper = paper_numbers()
-    rows = [paper.get((source.removeprefix("Multi"), paper_setting(v), parse(v).num_racers))
-            for v in (claim.treatment, claim.control)]
-    if not all(r and r[0] and r[1] for r in rows):
-        return None
-    return tuple(Summary(float(m), float(s), PAPER_SEEDS) for m, s in rows)
+    summaries = []
+    for v in (claim.treatment, claim.control):
+        row = paper.get((source.removeprefix("Multi"), paper_setting(v), parse(v).num_racers))
+        if not (row and row[0] and row[1]):
+            return None
+        summaries.append(Summary(float(row[0]), float(row[1]), PAPER_SEEDS))
+    return summaries[0], summaries[1]
 
 
 def spread_ruled_out_p(treat: Summary, ctrl: Summary, paper_treat: Summary, paper_ctrl: Summary) -> float | None:
@@ -141,10 +145,10 @@ def spread_ruled_out_p(treat: Summary, ctrl: Summary, paper_treat: Summary, pape
     means = [treat, ctrl, paper_treat, paper_ctrl]
     if min(m.mean for m in means) <= 0:
         return None
-    terms = np.array([m.std ** 2 / (m.seeds * m.mean ** 2) for m in means])
+    terms = np.array([m.std**2 / (m.seeds * m.mean**2) for m in means])
     if terms.sum() == 0:
         return None
-    df = terms.sum() ** 2 / np.sum(terms ** 2 / np.array([m.seeds - 1 for m in means]))
+    df = terms.sum() ** 2 / np.sum(terms**2 / np.array([m.seeds - 1 for m in means]))
     gap = np.log(treat.mean / ctrl.mean) - np.log(paper_treat.mean / paper_ctrl.mean)
     return float(sps.t.cdf(gap / np.sqrt(terms.sum()), df))
 
@@ -177,12 +181,17 @@ def mean_over_racers(cells: claims.Cells, claim: claims.Claim, task: str) -> Evi
     """(e) An Sp cell scored by the mean over its racers' policies, not racer 0's; applies where a
     cell of the test is Sp and has that record."""
     separate = [v for v in (claim.treatment, claim.control) if parse(v).policy_sharing == "separate"]
-    if not separate or any(racers_mean(cells[task, v][1]) is None for v in separate):
+    means: dict[str, np.ndarray] = {}  # folder of an Sp cell -> its racers' mean
+    for v in separate:
+        scores = racers_mean(cells[task, v][1])
+        if scores is None:
+            return None
+        means[cells[task, v][1]] = scores
+    if not means:
         return None
-    folders = {cells[task, v][1] for v in separate}
 
     def read(folder: str) -> np.ndarray:
-        return racers_mean(folder) if folder in folders else stats.seed_returns(folder)
+        return means[folder] if folder in means else stats.seed_returns(folder)
 
     return _welch(*_scores(cells, claim, task, read), _gain(claim, task))
 
@@ -207,8 +216,10 @@ def _holm_verdicts(found: list[claims.Test], evidence: list[Evidence]) -> list[V
     per family as `claims.tests` corrects: the two-sided tests, and the ruled-out tests."""
     two_sided = stats.holm_p({i: e.p_value for i, e in enumerate(evidence)})
     ruled = stats.holm_p({i: e.p_ruled_out for i, e in enumerate(evidence) if e.p_ruled_out is not None})
-    return [Verdict(claims.verdict_of(t.claim, e.difference, two_sided[i], ruled.get(i)), two_sided[i], ruled.get(i))
-            for i, (t, e) in enumerate(zip(found, evidence))]
+    return [
+        Verdict(claims.verdict_of(t.claim, e.difference, two_sided[i], ruled.get(i)), two_sided[i], ruled.get(i))
+        for i, (t, e) in enumerate(zip(found, evidence))
+    ]
 
 
 def sensitivity(cells: claims.Cells, found: list[claims.Test]) -> list[Sensitivity]:
@@ -228,7 +239,7 @@ def robustness(s: Sensitivity) -> str:
 
 
 def _cell(v: Verdict | None) -> str:
-    """"**not supported** (0.012; 0.048)": the verdict, the Holm p of the two-sided test and,
+    """ "**not supported** (0.012; 0.048)": the verdict, the Holm p of the two-sided test and,
     where there is one, of the ruled-out test."""
     if v is None:
         return "-"
@@ -237,10 +248,21 @@ def _cell(v: Verdict | None) -> str:
 
 
 def sensitivity_table(found: list[Sensitivity]) -> str:
-    rows = [[s.test.env_steps.task.removeprefix("Multi"), f"{s.test.claim.treatment} vs {s.test.claim.control}",
-             *map(_cell, s.verdicts), f"**{robustness(s)}**"] for s in found]
-    return tabulate(rows, ["task", "treatment vs control", *(a.name for a in ALTERNATIVES), "verdict"],
-                    tablefmt="github", disable_numparse=True)
+    rows = [
+        [
+            s.test.env_steps.task.removeprefix("Multi"),
+            f"{s.test.claim.treatment} vs {s.test.claim.control}",
+            *map(_cell, s.verdicts),
+            f"**{robustness(s)}**",
+        ]
+        for s in found
+    ]
+    return tabulate(
+        rows,
+        ["task", "treatment vs control", *(a.name for a in ALTERNATIVES), "verdict"],
+        tablefmt="github",
+        disable_numparse=True,
+    )
 
 
 def primary_sentence(cells: claims.Cells) -> str:
@@ -250,31 +272,38 @@ def primary_sentence(cells: claims.Cells) -> str:
     configs = [final["config"] for final, _ in cells.values()]
     each = sorted({c.get("eval_episodes") for c in configs} - {None})
     last = sorted({c.get("final_eval_episodes") or c.get("eval_episodes") for c in configs} - {None})
-    return (f"The primary endpoint ([methods]({METHODS_LINK})): each seed's mean evaluation return over the last "
-            f"{100 * stats.PRIMARY_SHARE:.0f} % of its evaluations ({named} here; `sweeps.stats.primary_returns`). "
-            f"Episodes per evaluation in these cells: {', '.join(map(str, each))} (`PPOConfig.eval_episodes`), "
-            f"{', '.join(map(str, last))} in the last one (`final_eval_episodes`; a cell recording more uses them).")
+    return (
+        f"The primary endpoint ([methods]({METHODS_LINK})): each seed's mean evaluation return over the last "
+        f"{100 * stats.PRIMARY_SHARE:.0f} % of its evaluations ({named} here; `sweeps.stats.primary_returns`). "
+        f"Episodes per evaluation in these cells: {', '.join(map(str, each))} (`PPOConfig.eval_episodes`), "
+        f"{', '.join(map(str, last))} in the last one (`final_eval_episodes`; a cell recording more uses them)."
+    )
 
 
 def _robust_claims(found: list[Sensitivity], verdict: str) -> list[str]:
-    """"treatment vs control on Ant, Walker2d" for each claim with a robust `verdict`, file order."""
+    """ "treatment vs control on Ant, Walker2d" for each claim with a robust `verdict`, file order."""
     out = []
     for claim in claims.CLAIMS:
-        tasks = [s.test.env_steps.task.removeprefix("Multi") for s in found
-                 if s.test.claim is claim and s.robust and s.test.verdict == verdict]
+        tasks = [
+            s.test.env_steps.task.removeprefix("Multi")
+            for s in found
+            if s.test.claim is claim and s.robust and s.test.verdict == verdict
+        ]
         if tasks:
             out.append(f"{claim.treatment} vs {claim.control} on {', '.join(tasks)}")
     return out
 
 
 def headline(found: list[Sensitivity]) -> str:
-    """"In short"'s first line: only the verdicts that hold under every alternative."""
+    """ "In short"'s first line: only the verdicts that hold under every alternative."""
     robust = sum(s.robust for s in found)
-    parts = [f"{v} ({'; '.join(names)})" for v in ("not supported", "supported")
-             if (names := _robust_claims(found, v))]
-    return (f"- **What holds under every alternative** ({robust} of {len(found)} verdicts are robust, "
-            f"{len(found) - robust} fragile; below, \"How much the verdicts hang on the choices\"): "
-            + ("; ".join(parts) if parts else "no verdict other than inconclusive") + ".")
+    parts = [f"{v} ({'; '.join(names)})" for v in ("not supported", "supported") if (names := _robust_claims(found, v))]
+    return (
+        f"- **What holds under every alternative** ({robust} of {len(found)} verdicts are robust, "
+        f'{len(found) - robust} fragile; below, "How much the verdicts hang on the choices"): '
+        + ("; ".join(parts) if parts else "no verdict other than inconclusive")
+        + "."
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -306,18 +335,25 @@ def pairing_sentence(found: list[Pairing]) -> str:
         return "No task has both a Comp and a Decent cell yet."
     r = np.array([p.r for p in found])
     low = sum(p.p_value < stats.ALPHA for p in found)
-    return (f"Seeds share keys across cells: seed s of every cell trains from the same key "
-            f"(`sweeps.runner.SEED_ROOT`), so cells whose networks have the same shapes (the Comp, Decent and "
-            f"Noi cells of a task and N) start seed s from the same initial parameters and resets. "
-            f"The page's tests treat two cells' seeds as independent "
-            f"samples. How alike they are: Pearson's r over seeds of Comp's last evaluations against Decent's, "
-            f"per task and N, runs from {r.min():+.2f} to {r.max():+.2f} (median {np.median(r):+.2f}) over "
-            f"{len(found)} pairs, {low} of them with p < {stats.ALPHA} (scipy's, unadjusted). A positive r would "
-            f"make the unpaired tests conservative (a paired test would have more power), a negative r the reverse.")
+    return (
+        f"Seeds share keys across cells: seed s of every cell trains from the same key "
+        f"(`sweeps.runner.SEED_ROOT`), so cells whose networks have the same shapes (the Comp, Decent and "
+        f"Noi cells of a task and N) start seed s from the same initial parameters and resets. "
+        f"The page's tests treat two cells' seeds as independent "
+        f"samples. How alike they are: Pearson's r over seeds of Comp's last evaluations against Decent's, "
+        f"per task and N, runs from {r.min():+.2f} to {r.max():+.2f} (median {np.median(r):+.2f}) over "
+        f"{len(found)} pairs, {low} of them with p < {stats.ALPHA} (scipy's, unadjusted). A positive r would "
+        f"make the unpaired tests conservative (a paired test would have more power), a negative r the reverse."
+    )
 
 
 def pairing_table(found: list[Pairing]) -> str:
     racers = sorted({p.racers for p in found})
-    rows = [[task.removeprefix("Multi"), *(next((f"{p.r:+.2f}" for p in found if p.task == task and p.racers == n), "-")
-                                           for n in racers)] for task in dict.fromkeys(p.task for p in found)]
+    rows = [
+        [
+            task.removeprefix("Multi"),
+            *(next((f"{p.r:+.2f}" for p in found if p.task == task and p.racers == n), "-") for n in racers),
+        ]
+        for task in dict.fromkeys(p.task for p in found)
+    ]
     return tabulate(rows, ["task", *(f"r, {n}A" for n in racers)], tablefmt="github", disable_numparse=True)

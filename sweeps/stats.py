@@ -19,6 +19,7 @@ import collections
 import contextlib
 import dataclasses
 import os
+from typing import Any, Literal
 
 import numpy as np
 from scipy import stats as sps
@@ -37,7 +38,8 @@ PRIMARY_SHARE = 0.1  # the primary endpoint: each seed's mean over its last tent
 PERMUTATION_RESAMPLES = 200_000  # above C(20, 10) = 184,756: two cells of 10 seeds are permuted exactly
 PERMUTATION_SEED = 0  # where a test has more partitions than that, its Monte-Carlo p is reproducible
 CONTROLS = {"none": "no competition", "noise": "noise"}
-ABLATIONS = (("critic_input", "global"), ("policy_sharing", "separate"))  # the ablation's changes to it
+# the ablation's changes to it: (Variant field, value)
+ABLATIONS: tuple[tuple[str, Any], ...] = (("critic_input", "global"), ("policy_sharing", "separate"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +88,7 @@ def primary_returns(folder: str) -> np.ndarray:
     episodes it ran, so a final evaluation of more episodes counts with its own lower noise)."""
     records = evaluations(folder)
     updates = sorted({r["update"] for r in records})
-    last = set(updates[-primary_count(len(updates)):])
+    last = set(updates[-primary_count(len(updates)) :])
     returns = collections.defaultdict(list)
     for r in records:
         if r["update"] in last:
@@ -94,14 +96,22 @@ def primary_returns(folder: str) -> np.ndarray:
     return np.array([np.mean(returns[s]) for s in sorted(returns)])
 
 
-def permutation_p(treatment: np.ndarray, control: np.ndarray, alternative: str = "two-sided") -> float:
+def permutation_p(
+    treatment: np.ndarray, control: np.ndarray, alternative: Literal["two-sided", "less", "greater"] = "two-sided"
+) -> float:
     """p of the difference of means of two samples of seeds under relabelling the seeds
     (scipy's permutation test: exact where the partitions are at most PERMUTATION_RESAMPLES,
     else Monte Carlo from PERMUTATION_SEED); `alternative` as scipy's, of treatment - control."""
-    result = sps.permutation_test((treatment, control), lambda a, b, axis: a.mean(axis) - b.mean(axis),
-                                  permutation_type="independent", vectorized=True, alternative=alternative,
-                                  n_resamples=PERMUTATION_RESAMPLES, batch=20_000,
-                                  rng=np.random.default_rng(PERMUTATION_SEED))
+    result = sps.permutation_test(
+        (treatment, control),
+        lambda a, b, axis: a.mean(axis) - b.mean(axis),
+        permutation_type="independent",
+        vectorized=True,
+        alternative=alternative,
+        n_resamples=PERMUTATION_RESAMPLES,
+        batch=20_000,
+        rng=np.random.default_rng(PERMUTATION_SEED),
+    )
     return float(result.pvalue)
 
 
@@ -134,23 +144,41 @@ def trend(folder: str) -> Trend:
     returns = {(r["seed"], r["update"]): r["eval_return"] for r in records}
     seeds = sorted({r["seed"] for r in records})
     window = lambda us: np.array([np.mean([returns[s, u] for u in us]) for s in seeds])  # noqa: E731
-    before, after = window(updates[-2 * k:-k]), window(updates[-k:])
+    before, after = window(updates[-2 * k : -k]), window(updates[-k:])
     p = sps.ttest_rel(after, before, alternative="greater").pvalue if np.any(after != before) else np.nan
-    return Trend(updates[-k], updates[-1], float(before.mean()), float(after.mean()),
-                 float((after.mean() - before.mean()) / abs(before.mean())) if before.mean() else float("nan"),
-                 int(np.sum(after > before)), len(seeds), float(p))
+    return Trend(
+        updates[-k],
+        updates[-1],
+        float(before.mean()),
+        float(after.mean()),
+        float((after.mean() - before.mean()) / abs(before.mean())) if before.mean() else float("nan"),
+        int(np.sum(after > before)),
+        len(seeds),
+        float(p),
+    )
 
 
 def compare(treatment: np.ndarray, control: np.ndarray) -> dict:
     """Mean difference, relative difference, bootstrap CI and Welch's p of two samples of seeds."""
     diff = float(treatment.mean() - control.mean())
-    ci = sps.bootstrap((treatment, control), lambda a, b, axis: a.mean(axis) - b.mean(axis),
-                       n_resamples=BOOTSTRAP_RESAMPLES, confidence_level=CONFIDENCE, method="percentile",
-                       rng=np.random.default_rng(BOOTSTRAP_SEED)).confidence_interval
+    ci = sps.bootstrap(
+        (treatment, control),
+        lambda a, b, axis: a.mean(axis) - b.mean(axis),
+        n_resamples=BOOTSTRAP_RESAMPLES,
+        confidence_level=CONFIDENCE,
+        method="percentile",
+        rng=np.random.default_rng(BOOTSTRAP_SEED),
+    ).confidence_interval
     p = float(sps.ttest_ind(treatment, control, equal_var=False).pvalue)
-    return dict(treatment_mean=float(treatment.mean()), control_mean=float(control.mean()), difference=diff,
-                relative=diff / abs(float(control.mean())) if control.mean() else float("nan"),
-                ci_low=float(ci.low), ci_high=float(ci.high), p_value=p)
+    return dict(
+        treatment_mean=float(treatment.mean()),
+        control_mean=float(control.mean()),
+        difference=diff,
+        relative=diff / abs(float(control.mean())) if control.mean() else float("nan"),
+        ci_low=float(ci.low),
+        ci_high=float(ci.high),
+        p_value=p,
+    )
 
 
 def holm_p(p_values: dict) -> dict:
@@ -201,26 +229,41 @@ def comparisons(out: str, finals: list[dict]) -> list[Comparison]:
     sa = {f["task"]: f for f in finals if f["variant"] == "SA"}
     found = []
     for treat, ctrl in _pairs(finals):
-        found.append(Comparison(treat["task"], treat["variant"], ctrl["variant"], "env steps", treat["env_steps"],
-                                **compare(seed_returns(folder(treat)), seed_returns(folder(ctrl)))))
+        found.append(
+            Comparison(
+                treat["task"],
+                treat["variant"],
+                ctrl["variant"],
+                "env steps",
+                treat["env_steps"],
+                **compare(seed_returns(folder(treat)), seed_returns(folder(ctrl))),
+            )
+        )
         if treat["task"] not in sa:
             continue
         at = sa[treat["task"]]["robot_samples"]
         for other in (ctrl, sa[treat["task"]]):  # Comp vs SA comes twice (per control): kept once
-            found.append(Comparison(treat["task"], treat["variant"], other["variant"], "robot samples", at,
-                                    **compare(seed_returns(folder(treat), at), seed_returns(folder(other), at))))
+            found.append(
+                Comparison(
+                    treat["task"],
+                    treat["variant"],
+                    other["variant"],
+                    "robot samples",
+                    at,
+                    **compare(seed_returns(folder(treat), at), seed_returns(folder(other), at)),
+                )
+            )
     unique = list({(c.task, c.treatment, c.control, c.basis): c for c in found}.values())
     return holm(unique)
 
 
 def normalized_iqm(out: str, finals: list[dict]) -> dict[str, tuple[float, float, float]]:
     """`iqm_over_tasks` of one grid's finished cells (`finals`, each under out/TASK__VARIANT)."""
-    return iqm_over_tasks({(f["task"], f["variant"]): (f, os.path.join(out, f"{f['task']}__{f['variant']}"))
-                           for f in finals})
+    return iqm_over_tasks({(f["task"], f["variant"]): (f, os.path.join(out, f"{f['task']}__{f['variant']}")) for f in finals})
 
 
 def iqm_tasks(keys, variant: str) -> str:
-    """"Ant, Walker2d": the tasks `iqm_over_tasks` pools for `variant`, those of `keys` ((task,
+    """ "Ant, Walker2d": the tasks `iqm_over_tasks` pools for `variant`, those of `keys` ((task,
     variant) pairs, in the order given) that have both the variant and SA."""
     keys = list(keys)
     sa = {t for t, v in keys if v == "SA"}
@@ -237,8 +280,12 @@ def iqm_over_tasks(cells: dict) -> dict[str, tuple[float, float, float]]:
     iqm = {}
     for variant, score in normalised_scores(cells).items():  # each alone: its CI must not depend on the other cells
         with global_numpy_seed(BOOTSTRAP_SEED):  # rliable resamples with np.random's global state
-            point, ci = rly.get_interval_estimates({variant: score}, lambda x: np.array([metrics.aggregate_iqm(x)]),
-                                                   reps=BOOTSTRAP_RESAMPLES, confidence_interval_size=CONFIDENCE)
+            point, ci = rly.get_interval_estimates(
+                {variant: score},
+                lambda x: np.array([metrics.aggregate_iqm(x)]),
+                reps=BOOTSTRAP_RESAMPLES,
+                confidence_interval_size=CONFIDENCE,
+            )
         iqm[variant] = (float(point[variant][0]), float(ci[variant][0, 0]), float(ci[variant][1, 0]))
     return iqm
 
@@ -261,7 +308,7 @@ def iqm_kept(scores: np.ndarray) -> np.ndarray:
     its middle 50 %, as scipy's trim_mean cuts a quarter of the pooled count from each end."""
     flat, task = scores.ravel(), np.tile(np.arange(scores.shape[1]), scores.shape[0])
     cut = int(0.25 * flat.size)
-    kept = np.argsort(flat, kind="stable")[cut:flat.size - cut]
+    kept = np.argsort(flat, kind="stable")[cut : flat.size - cut]
     return np.bincount(task[kept], minlength=scores.shape[1])
 
 
@@ -280,9 +327,45 @@ def _families(found: list[Comparison]) -> str:
     """The Holm families of this grid's page, named with their sizes."""
     sizes = collections.Counter(c.basis for c in found if not np.isnan(c.p_value))
     named = " and ".join(f"the {n} row{'s' * (n != 1)} at equal {basis}" for basis, n in sizes.items())
-    return (f"Holm's correction is over each basis's rows of this grid: {named}. `results/README.md` "
-            "corrects the paper's claims over its own families, across both grids, so a comparison's "
-            "Holm p there can differ from this page's.")
+    return (
+        f"Holm's correction is over each basis's rows of this grid: {named}. `results/README.md` "
+        "corrects the paper's claims over its own families, across both grids, so a comparison's "
+        "Holm p there can differ from this page's."
+    )
+
+
+COMPARISON_HEADERS = [
+    "task",
+    "treatment",
+    "control",
+    "compared at equal",
+    "at",
+    "treatment",
+    "control",
+    "difference",
+    "relative",
+    f"{CONFIDENCE:.0%} CI",
+    "p (Welch)",
+    "p (Holm)",
+]
+
+
+def _comparison_row(c: Comparison) -> list[str]:
+    """One row of `COMPARISON_HEADERS` (a star where Holm's p is below ALPHA)."""
+    return [
+        c.task.removeprefix("Multi"),
+        c.treatment,
+        c.control,
+        c.basis,
+        f"{c.at:,}",
+        f"{c.treatment_mean:.0f}",
+        f"{c.control_mean:.0f}",
+        f"{c.difference:+.0f}",
+        f"{100 * c.relative:+.1f} %",
+        f"[{c.ci_low:+.0f}, {c.ci_high:+.0f}]",
+        f"{c.p_value:.3g}",
+        f"{c.p_holm:.3g}" + (" *" if c.p_holm < ALPHA else ""),
+    ]
 
 
 def stats_markdown(out: str, finals: list[dict]) -> str:
@@ -290,19 +373,14 @@ def stats_markdown(out: str, finals: list[dict]) -> str:
     found, iqm = comparisons(out, finals), normalized_iqm(out, finals)
     parts = []
     if found:
-        rows = [[c.task.removeprefix("Multi"), c.treatment, c.control, c.basis, f"{c.at:,}",
-                 f"{c.treatment_mean:.0f}", f"{c.control_mean:.0f}", f"{c.difference:+.0f}",
-                 f"{100 * c.relative:+.1f} %", f"[{c.ci_low:+.0f}, {c.ci_high:+.0f}]", f"{c.p_value:.3g}",
-                 f"{c.p_holm:.3g}" + (" *" if c.p_holm < ALPHA else "")] for c in found]
         parts.append(_families(found))
-        parts.append(tabulate(rows, ["task", "treatment", "control", "compared at equal", "at", "treatment",
-                                     "control", "difference", "relative", f"{CONFIDENCE:.0%} CI", "p (Welch)",
-                                     "p (Holm)"], tablefmt="github"))
+        parts.append(tabulate([_comparison_row(c) for c in found], COMPARISON_HEADERS, tablefmt="github"))
     if iqm:
         keys = [(f["task"], f["variant"]) for f in finals]
         rows = [[v, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", iqm_tasks(keys, v)] for v, (m, lo, hi) in iqm.items()]
-        parts.append("IQM over tasks and seeds of the final return / the task's SA mean (rows comparable where "
-                     "their tasks are the same):\n\n"
-                     + tabulate(rows, ["variant", "IQM", f"{CONFIDENCE:.0%} CI (stratified bootstrap)", "tasks"],
-                                tablefmt="github"))
+        parts.append(
+            "IQM over tasks and seeds of the final return / the task's SA mean (rows comparable where "
+            "their tasks are the same):\n\n"
+            + tabulate(rows, ["variant", "IQM", f"{CONFIDENCE:.0%} CI (stratified bootstrap)", "tasks"], tablefmt="github")
+        )
     return "\n\n".join(parts)

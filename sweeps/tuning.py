@@ -1,4 +1,4 @@
-"""The `cpu` preset's tuning, tabulated: `python -m sweeps.tuning [ROOT]`.
+"""The `cpu` preset's tuning, tabulated: `python -m sweep tuning [ROOT]`.
 
 `sweeps/tune_cpu_preset.sh` trains each candidate (the preset, or the preset with `--set`
 overrides) into ROOT/<candidate>/table/<cell>/; this reads every finished cell back and writes
@@ -48,20 +48,45 @@ def differences(config: dict, task: str) -> str:
 
 
 def tuning_table(cells: list[dict]) -> str:
-    rows = [[c["task"].removeprefix("Multi"), c["variant"], c["candidate"], differences(c["config"], c["task"]),
-             f"{c['eval_return_mean']:.0f} ± {c['eval_return_std']:.0f}" if c.get("finite", True) else "failed",
-             ", ".join(f"{r:.0f}" for r in c["per_seed"]),
-             f"{c['at_samples'][1].mean():.0f} ± {c['at_samples'][1].std():.0f} at {c['at_samples'][0]:,}",
-             f"{c['env_steps']:,}", f"{c['wall_s']:.0f}"]
-            for c in sorted(cells, key=lambda c: (c["task"], c["variant"], c["candidate"]))]
-    headers = ["task", "variant", "candidate", "differs from the preset in", "final eval return",
-               "per seed", "at equal robot samples", "env steps", "wall s"]
+    rows = [
+        [
+            c["task"].removeprefix("Multi"),
+            c["variant"],
+            c["candidate"],
+            differences(c["config"], c["task"]),
+            f"{c['eval_return_mean']:.0f} ± {c['eval_return_std']:.0f}" if c.get("finite", True) else "failed",
+            ", ".join(f"{r:.0f}" for r in c["per_seed"]),
+            f"{c['at_samples'][1].mean():.0f} ± {c['at_samples'][1].std():.0f} at {c['at_samples'][0]:,}",
+            f"{c['env_steps']:,}",
+            f"{c['wall_s']:.0f}",
+        ]
+        for c in sorted(cells, key=lambda c: (c["task"], c["variant"], c["candidate"]))
+    ]
+    headers = [
+        "task",
+        "variant",
+        "candidate",
+        "differs from the preset in",
+        "final eval return",
+        "per seed",
+        "at equal robot samples",
+        "env steps",
+        "wall s",
+    ]
     return tabulate(rows, headers, tablefmt="github")
 
 
 def main(argv=None) -> str:
-    parser = argparse.ArgumentParser(prog="python -m sweeps.tuning", description=__doc__)
-    parser.add_argument("root", nargs="?", default=TUNING_ROOT)
+    parser = argparse.ArgumentParser(
+        prog="python -m sweep tuning", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "root",
+        nargs="?",
+        default=TUNING_ROOT,
+        metavar="ROOT",
+        help=f"the candidates' folder, ROOT/<candidate>/<grid>/<cell>/ (default {TUNING_ROOT})",
+    )
     args = parser.parse_args(argv)
     cells = finished_cells(args.root)
     if not cells:

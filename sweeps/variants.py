@@ -10,8 +10,9 @@ SHARING = {"Sh": "shared", "Sp": "separate"}
 CRITIC = {"Decent": "local", "Cent": "global"}
 COMPETITION = {"": "none", "Comp": "relative", "Noi": "noise"}
 _NAME = re.compile(r"^(?P<n>\d+)A-(?P<share>[A-Za-z]+)-(?P<critic>[A-Za-z]+)(?:-(?P<comp>[A-Za-z]+))?$")
-GRAMMAR = ("SA, or <X>A-<Sh|Sp>-<Decent|Cent>[-<Comp|Noi>] with X >= 1 racers "
-           "(e.g. 3A-Sh-Decent-Comp), then optionally +<mechanism>")
+GRAMMAR = (
+    "SA, or <X>A-<Sh|Sp>-<Decent|Cent>[-<Comp|Noi>] with X >= 1 racers (e.g. 3A-Sh-Decent-Comp), then optionally +<mechanism>"
+)
 ALL_MODES = tuple(COMPETITION.values())
 
 
@@ -90,8 +91,10 @@ def parse(name: str) -> Variant:
     allowed = MECHANISMS[mechanism].competitions
     if variant.competition not in allowed:
         names = [k or "(none: Decent/Cent)" for k, v in COMPETITION.items() if v in allowed]
-        raise ValueError(f"variant {name!r}: {mechanism} changes nothing under competition "
-                         f"{variant.competition!r} (it would rerun {base}); allowed: {names}")
+        raise ValueError(
+            f"variant {name!r}: {mechanism} changes nothing under competition "
+            f"{variant.competition!r} (it would rerun {base}); allowed: {names}"
+        )
     return variant
 
 

@@ -13,6 +13,7 @@ from collections.abc import Iterator
 def exit_after(seconds: float, message: str, code: int) -> Iterator[None]:
     """Within the block: after `seconds`, writes `message` (one line) to stderr and exits the process
     with `code` at once; a block that ends first cancels it."""
+
     def give_up():
         sys.stderr.write(message.rstrip("\n") + "\n")
         sys.stderr.flush()

@@ -18,8 +18,7 @@ TWO_DEVICES = f"{HOST_DEVICES_FLAG}=2"
 request_host_devices(2, override=True)
 # XLA's persistent cache: a second run of the suite on one machine skips XLA compilation (CI,
 # from a clean clone, starts empty; keys include the program and the jax version).
-os.environ.setdefault(
-    "JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".pytest_cache", "xla"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".pytest_cache", "xla"))
 # Loading from it, XLA logs a false "SIGILL" ERROR per program on an AVX-512 CPU (mjx_race/xla_log.py
 # says why); pytest's capture of file descriptor 2 keeps those inside a failing test's report, and
 # would undo at every test the filter that `python -m sweep` installs, so none is installed here.

@@ -51,16 +51,31 @@ class PointRace(Env):
     def reset(self, key, competition=None):
         key, sub = jax.random.split(key)
         n = self.num_racers
-        mode = jnp.asarray(competition_index(self.competition) if competition is None else competition,
-                           jnp.int32)
+        mode = jnp.asarray(competition_index(self.competition) if competition is None else competition, jnp.int32)
         x = 0.05 * jax.random.normal(sub, (n,))
         v, zeros, on = jnp.zeros(n), jnp.zeros(n), jnp.ones(n, bool)
         obs = self._obs(x, v, mode)
         return RaceState(
-            data=jnp.stack([x, v], -1), obs=obs, final_obs=obs, reward=zeros, terminated=~on,
-            truncated=~on, raced=on, racing=on, nonfinite=~on, done=jnp.array(False), x=x, v=v, x_start=x,
-            held_qpos=x[:, None], step_count=jnp.array(0, jnp.int32), competition=mode,
-            terms=RewardTerms(zeros, zeros, zeros, zeros), episode=fresh_stats(n), key=key)
+            data=jnp.stack([x, v], -1),
+            obs=obs,
+            final_obs=obs,
+            reward=zeros,
+            terminated=~on,
+            truncated=~on,
+            raced=on,
+            racing=on,
+            nonfinite=~on,
+            done=jnp.array(False),
+            x=x,
+            v=v,
+            x_start=x,
+            held_qpos=x[:, None],
+            step_count=jnp.array(0, jnp.int32),
+            competition=mode,
+            terms=RewardTerms(zeros, zeros, zeros, zeros),
+            episode=fresh_stats(n),
+            key=key,
+        )
 
     def step_env(self, state, action):
         a = jnp.where(state.racing, jnp.clip(action[:, 0], -1, 1), 0.0)
@@ -73,10 +88,22 @@ class PointRace(Env):
         time_up = count >= EPISODE
         obs = self._obs(x, jnp.where(racing, v, 0.0), state.competition)
         return state.replace(
-            data=jnp.stack([x, v], -1), obs=obs, final_obs=obs, reward=reward, terminated=fell,
-            truncated=racing & time_up, raced=state.racing, racing=racing, nonfinite=jnp.zeros_like(fell),
-            done=time_up | ~jnp.any(racing), x=x, v=jnp.where(racing, v, 0.0), step_count=count,
-            terms=RewardTerms(v, -CTRL_WEIGHT * a**2, 0 * v, 0 * v), key=split_step_key(state.key)[0])
+            data=jnp.stack([x, v], -1),
+            obs=obs,
+            final_obs=obs,
+            reward=reward,
+            terminated=fell,
+            truncated=racing & time_up,
+            raced=state.racing,
+            racing=racing,
+            nonfinite=jnp.zeros_like(fell),
+            done=time_up | ~jnp.any(racing),
+            x=x,
+            v=jnp.where(racing, v, 0.0),
+            step_count=count,
+            terms=RewardTerms(v, -CTRL_WEIGHT * a**2, 0 * v, 0 * v),
+            key=split_step_key(state.key)[0],
+        )
 
 
 def make(num_racers: int, competition: str = "relative", obs_slots: int | None = None) -> Env:

@@ -17,6 +17,7 @@ TASK, RACERS, WORLDS = "MultiHopper", 3, 4
 ADAPTERS = pytest.mark.xdist_group("adapters")
 
 
+@pytest.mark.slow
 @ADAPTERS
 def test_parallel_env_passes_pettingzoos_api_and_seed_tests():
     env = RaceParallelEnv(TASK, RACERS, backend="c")
@@ -46,6 +47,7 @@ def test_a_random_policy_races_through_the_parallel_env_until_every_racer_is_out
     env.close()
 
 
+@pytest.mark.slow
 @ADAPTERS
 def test_one_racer_env_passes_gymnasiums_check_env():
     made = gymnasium.make(f"mjx_race/{TASK}-v0", backend="c", render_mode="rgb_array", size=(96, 128))
@@ -57,9 +59,10 @@ def test_one_racer_env_passes_gymnasiums_check_env():
     assert env.observation_space.shape == (env.race.obs_size,)
     padded = RaceGymEnv(TASK, backend="c", obs_slots=RACERS)  # a 3-racer race's policy, alone
     first, _ = padded.reset(seed=1)
-    assert first.shape == (env.race.proprio_size + 2 * RACERS,) and not first[env.race.proprio_size:].any()
+    assert first.shape == (env.race.proprio_size + 2 * RACERS,) and not first[env.race.proprio_size :].any()
 
 
+@pytest.mark.slow
 @ADAPTERS
 def test_vector_env_resets_each_world_in_the_same_step():
     env = RaceVectorEnv(TASK, WORLDS, backend="c")
@@ -77,6 +80,7 @@ def test_vector_env_resets_each_world_in_the_same_step():
     assert not np.array_equal(infos["final_obs"][ended], obs[ended])  # the next episode's start
 
 
+@pytest.mark.slow
 @ADAPTERS
 def test_stable_baselines3_ppo_trains_on_the_gymnasium_adapter():
     from stable_baselines3 import PPO

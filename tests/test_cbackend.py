@@ -55,6 +55,7 @@ def test_the_c_default_is_gymnasiums_solver_with_euler_where_measured():
         assert mjx_race.make(name, 1, backend="c").task.physics == task.c_physics
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", mjx_race.TASKS)
 def test_one_racer_is_gymnasiums_env_for_1000_steps(task):
     env = mjx_race.make(task, 1, backend="c", **EXACT, **mjx_race.gymnasium_options(task))
@@ -71,8 +72,7 @@ def test_one_racer_is_gymnasiums_env_for_1000_steps(task):
         obs, reward, terminated, _ = gym_ref.step(ref, action[0].astype(np.float64))
         ours = np.asarray(state.final_obs[0, : env.proprio_size])
         worst = max(worst, float(np.max(np.abs(ours - obs) / np.maximum(1.0, np.abs(obs)))))
-        np.testing.assert_allclose(float(state.reward[0]), reward, rtol=REWARD_RTOL, atol=REWARD_RTOL,
-                                   err_msg=f"step {t}")
+        np.testing.assert_allclose(float(state.reward[0]), reward, rtol=REWARD_RTOL, atol=REWARD_RTOL, err_msg=f"step {t}")
         assert bool(state.terminated[0]) == bool(terminated), f"step {t}"
         assert not bool(state.nonfinite[0])
         if bool(state.done):  # a new episode: Gymnasium starts from our reset state
@@ -83,18 +83,21 @@ def test_one_racer_is_gymnasiums_env_for_1000_steps(task):
         assert ends > 0  # the resets were exercised too
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["MultiAnt", "MultiHumanoid"])
 def test_fast_contact_forces_change_only_the_contact_terms(task):
     """The default (fast) path under RK4: the same trajectory, bit for bit, as the exact one; only
     cfrc_ext-derived quantities differ."""
-    fast, exact = (mjx_race.make(task, 1, backend="c", exact_contact_forces=e, **mjx_race.gymnasium_options(task))
-                   for e in (False, True))
+    fast, exact = (
+        mjx_race.make(task, 1, backend="c", exact_contact_forces=e, **mjx_race.gymnasium_options(task)) for e in (False, True)
+    )
     actions = jax.random.uniform(jax.random.PRNGKey(5), (60, 1, fast.action_size), minval=-1)
 
     def run(env):
         def body(s, a):
             s = env.step(s, a)
             return s, (env.physics.view(s.data).qpos, s.terms.contact, s.final_obs)
+
         return jax.jit(lambda k: jax.lax.scan(body, env.reset(k), actions)[1])(jax.random.PRNGKey(6))
 
     (q_fast, c_fast, o_fast), (q_exact, c_exact, o_exact) = run(fast), run(exact)
@@ -104,6 +107,7 @@ def test_fast_contact_forces_change_only_the_contact_terms(task):
     np.testing.assert_array_equal(o_fast[..., :n_kin], o_exact[..., :n_kin])
 
 
+@pytest.mark.slow
 def test_racers_of_a_world_are_independent():
     """Each racer of a 3-racer HalfCheetah world, bit for bit, is a 1-racer world run alone."""
     three, one = (mjx_race.make("MultiHalfCheetah", n, backend="c") for n in (3, 1))
@@ -113,6 +117,7 @@ def test_racers_of_a_world_are_independent():
         def body(s, a):
             s = env.step(s, a)
             return s, env.physics.view(s.data).qpos
+
         return jax.jit(lambda s: jax.lax.scan(body, s, acts)[1])(state)
 
     start = jax.jit(three.reset)(jax.random.PRNGKey(4))
@@ -120,8 +125,8 @@ def test_racers_of_a_world_are_independent():
     view = three.physics.view(start.data)
     for i in range(3):
         alone = jax.jit(one.reset)(jax.random.PRNGKey(0))
-        alone = alone.replace(data=one.physics.set_state(alone.data, view.qpos[i:i + 1], view.qvel[i:i + 1]))
-        np.testing.assert_array_equal(np.asarray(run(one, alone, actions[:, i:i + 1]))[:, 0], together[:, i])
+        alone = alone.replace(data=one.physics.set_state(alone.data, view.qpos[i : i + 1], view.qvel[i : i + 1]))
+        np.testing.assert_array_equal(np.asarray(run(one, alone, actions[:, i : i + 1]))[:, 0], together[:, i])
 
 
 def test_the_c_backend_computes_only_the_fields_its_task_reads():
@@ -147,6 +152,7 @@ def _new_calls(before: dict[int, int]) -> dict[int, int]:
     return {n: c - before[n] for n, c in _thread_calls().items() if c > before[n]}
 
 
+@pytest.mark.slow
 def test_threads_set_each_physics_calls_mujoco_threads_and_keep_its_results(monkeypatch):
     env = mjx_race.make("MultiHalfCheetah", 1, backend="c")
     assert env.physics.call == "ffi"
@@ -176,8 +182,9 @@ def test_threads_set_each_physics_calls_mujoco_threads_and_keep_its_results(monk
     assert [b.nthread for key, free in batches._free.items() for b, _ in free] == [1]
 
 
-@pytest.mark.parametrize("task,exact", [("MultiHopper", False), ("MultiAnt", False), ("MultiHumanoid", False),
-                                        ("MultiAnt", True)])
+@pytest.mark.parametrize(
+    "task,exact", [("MultiHopper", False), ("MultiAnt", False), ("MultiHumanoid", False), ("MultiAnt", True)]
+)
 def test_the_ffi_and_callback_calls_give_the_same_bits(task, exact):
     """The FFI handlers (the default) and the pure_callback path, vmapped over 4 worlds of 3
     racers from a reset's kinematics, 12 steps with one racer's NaN control: the same states,
@@ -222,6 +229,7 @@ def test_both_calls_compute_with_denormals_as_mujoco_does():
         assert np.asarray(xpos)[0, 1, 0] == np.float32(tiny) != 0, call
 
 
+@pytest.mark.slow
 def test_the_last_user_of_a_model_frees_its_ffi_batches():
     import gc
 
@@ -263,6 +271,7 @@ print(mine.count("/jax/compilation_cache/cache_hits"), mine.count("/jax/compilat
 """
 
 
+@pytest.mark.slow
 def test_a_cached_c_program_runs_the_same_model_in_a_new_process(tmp_path):
     """FFI calls, unlike callbacks, may be kept in XLA's persistent cache (a rerun of a sweep
     cell loads its programs), so a program names its model by a hash of the model's contents:
@@ -275,8 +284,12 @@ def test_a_cached_c_program_runs_the_same_model_in_a_new_process(tmp_path):
     assert key(hopper) == key(mjx_race.make("MultiHopper", 3, backend="c").physics)
     assert key(hopper) != key(mjx_race.make("MultiHopper", 1, backend="c", integrator="rk4").physics)
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path / "xla"), JAX_PLATFORMS="cpu")
-    runs = [subprocess.run([sys.executable, "-c", CACHED_C_STEP], capture_output=True, text=True, env=env,
-                           timeout=600, check=True).stdout.splitlines()[-1].split() for _ in range(2)]
+    runs = [
+        subprocess.run([sys.executable, "-c", CACHED_C_STEP], capture_output=True, text=True, env=env, timeout=600, check=True)
+        .stdout.splitlines()[-1]
+        .split()
+        for _ in range(2)
+    ]
     (cold_hits, cold_misses, cold_call, cold), (warm_hits, warm_misses, warm_call, warm) = runs
     assert cold_call == warm_call == "ffi"
     assert (int(cold_hits), int(cold_misses)) == (0, 2) and (int(warm_hits), int(warm_misses)) == (2, 0)
@@ -306,24 +319,27 @@ def test_without_a_compiler_the_c_backend_falls_back_to_the_callback(tmp_path, m
 
 # ---------------------------------------------------------------- the learner on the C backend
 
-CFG = ppo.PPOConfig(rollout_length=8, num_worlds=2, total_env_steps=8 * 2 * 4, num_epochs=2,
-                    eval_episodes=1)
+CFG = ppo.PPOConfig(rollout_length=8, num_worlds=2, total_env_steps=8 * 2 * 4, num_epochs=2, eval_episodes=1)
 
 
 @pytest.fixture(scope="module")
 def c_runs(tmp_path_factory):
     trainer = ppo.make_train(mjx_race.make("MultiHopper", 2, backend="c", episode_length=50), CFG)
     devices = tuple(jax.devices())
-    fit = lambda keys, devs, chunk=2, **kw: ppo.fit_seeds(trainer, keys, chunk, progress=False,  # noqa: E731
-                                                          devices=devs, **kw)
-    return dict(trainer=trainer, fit=fit, devices=devices, two=fit(ppo.seed_keys(0, 2), devices),
-                tmp=tmp_path_factory.mktemp("c_ckpt"))
+
+    def fit(keys, devs, chunk=2, **kw):
+        return ppo.fit_seeds(trainer, keys, chunk, progress=False, devices=devs, **kw)
+
+    return dict(
+        trainer=trainer, fit=fit, devices=devices, two=fit(ppo.seed_keys(0, 2), devices), tmp=tmp_path_factory.mktemp("c_ckpt")
+    )
 
 
 def _leaves(tree):
     return [np.asarray(x) for x in jax.tree.leaves(tree)]
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("c_learner")
 def test_c_backend_learner_is_deterministic_and_seed_and_chunk_independent(c_runs):
     fit, devices, (two, _) = c_runs["fit"], c_runs["devices"], c_runs["two"]
@@ -358,6 +374,7 @@ class Crash(Exception):
     pass
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("c_learner")
 def test_c_backend_run_resumes_after_a_crash(c_runs):
     fit, devices, (two, _) = c_runs["fit"], c_runs["devices"], c_runs["two"]

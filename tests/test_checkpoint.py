@@ -22,8 +22,7 @@ pytestmark = pytest.mark.xdist_group("ppo")
 
 CHUNK = 2  # updates per chunk: a run of UPDATES leaves checkpoints at 2 and 4
 UPDATES = 4
-TINY = ppo.PPOConfig(rollout_length=10, num_worlds=4, total_env_steps=10 * 4 * UPDATES, num_epochs=2,
-                     eval_episodes=1)
+TINY = ppo.PPOConfig(rollout_length=10, num_worlds=4, total_env_steps=10 * 4 * UPDATES, num_epochs=2, eval_episodes=1)
 RACERS = 2
 
 
@@ -56,6 +55,7 @@ def saved(trainer, tmp_path_factory):
 # ---------------------------------------------------------------- 1. leaves by tree path
 
 
+@pytest.mark.slow
 def test_leaves_are_keyed_by_tree_path_and_round_trip(saved):
     path, state = saved
     keys = set(checkpoint._payload(state))
@@ -65,6 +65,7 @@ def test_leaves_are_keyed_by_tree_path_and_round_trip(saved):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_other_hidden_sizes_name_the_leaves_and_the_checkpoint(saved):
     path, _ = saved
     other = ppo.make_train(probe_env.make(RACERS), TINY.replace(hidden_sizes=(32,)))
@@ -81,18 +82,23 @@ def test_other_hidden_sizes_name_the_leaves_and_the_checkpoint(saved):
         checkpoint.restore_latest(os.path.dirname(path), like)
 
 
+@pytest.mark.slow
 def test_a_renamed_leaf_is_named_not_misassigned(saved):
     """Same leaf count and shapes, one name changed: index matching would restore it silently."""
     path, state = saved
     params = dict(state.actor["params"])
     params["Renamed"] = params.pop("MLP_0")
     like = state.replace(actor={"params": params})
-    with pytest.raises(ValueError, match=r"missing from the checkpoint: actor\.params\.Renamed\.Dense_0\.bias"
-                       r".*in the checkpoint only: actor\.params\.MLP_0\.Dense_0\.bias") as err:
+    with pytest.raises(
+        ValueError,
+        match=r"missing from the checkpoint: actor\.params\.Renamed\.Dense_0\.bias"
+        r".*in the checkpoint only: actor\.params\.MLP_0\.Dense_0\.bias",
+    ) as err:
         checkpoint.restore(path, like)
     assert path in str(err.value)
 
 
+@pytest.mark.slow
 def test_a_checkpoint_from_before_a_rename_still_restores(trainer, tmp_path, monkeypatch):
     """RENAMED_LEAVES: a leaf saved under its old name (env_state.active, now .raced) reads back."""
     state = _host_state(trainer)
@@ -148,11 +154,16 @@ def test_host_leaves_land_on_this_processs_first_device(saved, monkeypatch):
 
 # OCDBT data files of a checkpoint: all of them (the arrays' metadata too: orbax cannot list them)
 # or only the arrays' chunks (listed, then unreadable)
-DAMAGE = {"all data": os.path.join("**", "d", "*"), "array chunks": os.path.join("ocdbt.process_*", "d", "*"),
-          # and each other kind of file it holds: ours, orbax's metadata, OCDBT's manifests, all at once
-          "config file": checkpoint.CONFIG_FILE, "array metadata": "_METADATA",
-          "checkpoint metadata": "_CHECKPOINT_METADATA", "manifests": os.path.join("**", "manifest.ocdbt"),
-          "every file": os.path.join("**", "*")}
+DAMAGE = {
+    "all data": os.path.join("**", "d", "*"),
+    "array chunks": os.path.join("ocdbt.process_*", "d", "*"),
+    # and each other kind of file it holds: ours, orbax's metadata, OCDBT's manifests, all at once
+    "config file": checkpoint.CONFIG_FILE,
+    "array metadata": "_METADATA",
+    "checkpoint metadata": "_CHECKPOINT_METADATA",
+    "manifests": os.path.join("**", "manifest.ocdbt"),
+    "every file": os.path.join("**", "*"),
+}
 
 
 def _damage(path: str, pattern: str = DAMAGE["all data"]) -> None:
@@ -173,9 +184,9 @@ def _train(trainer, ckpt_dir):
     return ppo.fit_seeds(trainer, ppo.seed_keys(0, 1), CHUNK, str(ckpt_dir), progress=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", sorted(DAMAGE))
-def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(trainer, uninterrupted, tmp_path, capfd,
-                                                                damage):
+def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(trainer, uninterrupted, tmp_path, capfd, damage):
     _train(trainer, tmp_path)
     newest, previous = (os.path.join(tmp_path, f"update_{u:08d}") for u in (UPDATES, CHUNK))
     assert checkpoint.latest(str(tmp_path)) == newest and os.path.isdir(previous)
@@ -185,8 +196,7 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(trainer, uninter
     assert [r["update"] for r in records] == [UPDATES]  # the chunk after update 2, again
     for a, b in zip(_leaves(uninterrupted[0]), _leaves(resumed)):
         np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(records[-1]["evaluation"]["eval_return"],
-                                  uninterrupted[1][-1]["evaluation"]["eval_return"])
+    np.testing.assert_array_equal(records[-1]["evaluation"]["eval_return"], uninterrupted[1][-1]["evaluation"]["eval_return"])
     err = capfd.readouterr().err
     lines = [line for line in err.splitlines() if "checkpoint" in line]
     assert len(lines) == 1 and lines[0].startswith(f"could not read checkpoint {newest} ("), err
@@ -196,6 +206,7 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous(trainer, uninter
     assert checkpoint.restore_latest(str(tmp_path), resumed)[1] == UPDATES
 
 
+@pytest.mark.slow
 def test_no_readable_checkpoint_is_one_line_naming_the_folder(trainer, uninterrupted, tmp_path, capfd):
     _train(trainer, tmp_path)
     for path in glob.glob(os.path.join(tmp_path, "update_*")):
@@ -206,8 +217,10 @@ def test_no_readable_checkpoint_is_one_line_naming_the_folder(trainer, uninterru
     message = str(err.value)
     assert "\n" not in message and f"no checkpoint in {str(tmp_path)!r} could be read" in message
     assert f"update_{CHUNK:08d}" in message and f"update_{UPDATES:08d}" in message
-    assert message.endswith(f"To start this run over, delete those damaged folders (update_{UPDATES:08d}, "
-                            f"update_{CHUNK:08d}) or the whole folder {str(tmp_path)!r}")
+    assert message.endswith(
+        f"To start this run over, delete those damaged folders (update_{UPDATES:08d}, "
+        f"update_{CHUNK:08d}) or the whole folder {str(tmp_path)!r}"
+    )
     assert err.value.__cause__ is None and err.value.__suppress_context__  # no orbax traceback below it
     assert "Event loop is closed" not in capfd.readouterr().err
 
@@ -221,8 +234,9 @@ def _unraisable(err: BaseException, filename: str = __file__):
     try:
         exec(compile("raise err", filename, "exec"), {"err": err})
     except BaseException as raised:  # noqa: BLE001
-        return SimpleNamespace(exc_type=type(raised), exc_value=raised, exc_traceback=raised.__traceback__,
-                               err_msg=None, object=None)
+        return SimpleNamespace(
+            exc_type=type(raised), exc_value=raised, exc_traceback=raised.__traceback__, err_msg=None, object=None
+        )
 
 
 def test_only_a_failed_reads_aftermath_is_dropped(monkeypatch):
@@ -234,8 +248,10 @@ def test_only_a_failed_reads_aftermath_is_dropped(monkeypatch):
     checkpoint._drop_restore_aftermath()  # once: not a second wrapper
     assert sys.unraisablehook is not seen.append
     closed = _unraisable(RuntimeError("Event loop is closed"))
-    in_orbax = _unraisable(Exception("Encountered error while reading array index"),
-                           os.path.join(checkpoint.ORBAX_DIR, "_src", "serialization", "serialization.py"))
+    in_orbax = _unraisable(
+        Exception("Encountered error while reading array index"),
+        os.path.join(checkpoint.ORBAX_DIR, "_src", "serialization", "serialization.py"),
+    )
     others = [_unraisable(RuntimeError("something else")), _unraisable(ValueError("Event loop is closed"))]
     for unraisable in [closed, in_orbax, *others]:
         sys.unraisablehook(unraisable)
@@ -247,12 +263,13 @@ def test_only_a_failed_reads_aftermath_is_dropped(monkeypatch):
 
 def test_a_total_that_is_not_whole_updates_names_both_and_the_nearest():
     cfg = ppo.PPOConfig(total_env_steps=50_000_000)  # 1000 x 15 = 15,000 steps per update
-    expected = (r"total_env_steps=50_000_000 is not a whole number of updates of "
-                r"env_steps_per_update=15_000 \(rollout_length=1000 x num_worlds=15\); nearest valid "
-                r"total_env_steps: 49_995_000 \(3333 updates\) or 50_010_000 \(3334 updates\)")
+    expected = (
+        r"total_env_steps=50_000_000 is not a whole number of updates of "
+        r"env_steps_per_update=15_000 \(rollout_length=1000 x num_worlds=15\); nearest valid "
+        r"total_env_steps: 49_995_000 \(3333 updates\) or 50_010_000 \(3334 updates\)"
+    )
     with pytest.raises(ValueError, match=expected):
-        ppo.make_train(probe_env.make(RACERS), TINY.replace(total_env_steps=50_000_000, rollout_length=1000,
-                                                       num_worlds=15))
+        ppo.make_train(probe_env.make(RACERS), TINY.replace(total_env_steps=50_000_000, rollout_length=1000, num_worlds=15))
     with pytest.raises(ValueError, match=expected):
         cfg.num_updates  # noqa: B018 - no silent floor either
     one = r"total_env_steps=100 .* nearest valid total_env_steps: 15_000 \(1 update\)$"

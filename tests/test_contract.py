@@ -35,6 +35,7 @@ def test_bare_env_never_resets():
     np.testing.assert_array_equal(states[-1].episode.length, 0)  # nobody keeps statistics
 
 
+@pytest.mark.slow
 @pytest.mark.cross_program
 def test_wrappers_reset_the_world_and_keep_the_outcome():
     bare, wrapped = probe_env.PointRace(RACERS), probe_env.make(RACERS)
@@ -52,9 +53,9 @@ def test_wrappers_reset_the_world_and_keep_the_outcome():
     close(after.obs, fresh.obs)  # then a new world
     close(after.x_start, fresh.x_start)
     assert int(after.step_count) == 0
-    rewards = sum(np.asarray(s.reward) for s in states[1:done_at + 1])
+    rewards = sum(np.asarray(s.reward) for s in states[1 : done_at + 1])
     np.testing.assert_allclose(after.episode.episode_return, rewards, rtol=1e-6)
-    lengths = sum(np.asarray(s.raced, int) for s in states[1:done_at + 1])
+    lengths = sum(np.asarray(s.raced, int) for s in states[1 : done_at + 1])
     np.testing.assert_array_equal(after.episode.length, lengths)
     # the step after a reset starts the statistics anew
     nxt = jax.jit(wrapped.step)(after, jnp.zeros((RACERS, 1)))

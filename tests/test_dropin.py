@@ -44,6 +44,7 @@ def test_spaces_and_seeded_start_are_gymnasium_v5s(robot):
         np.testing.assert_allclose(obs, ref, rtol=F32_RTOL, atol=F32_ATOL)
 
 
+@pytest.mark.slow
 @DROPIN
 def test_hopper_passes_check_env_and_names_the_allowed_robots():
     made = gymnasium.make("mjx_race/Hopper-v0", backend="c", render_mode="rgb_array", size=(96, 128))
@@ -54,6 +55,7 @@ def test_hopper_passes_check_env_and_names_the_allowed_robots():
         SingleRobotEnv("Hopper", backend="c", obs_slots=3)
 
 
+@pytest.mark.slow
 @DROPIN
 def test_an_episode_is_gymnasiums_under_its_physics_options():
     ours, theirs = _made("Hopper", **mjx_race.gymnasium_options("MultiHopper"))
@@ -94,6 +96,7 @@ def _ppo(env, steps: int):
     return model.learn(total_timesteps=steps)
 
 
+@pytest.mark.slow
 @DROPIN
 def test_an_sb3_policy_moves_between_hopper_v5_and_the_dropin_env_unchanged():
     ours, theirs = _made("Hopper")

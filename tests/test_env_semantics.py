@@ -30,6 +30,7 @@ def test_competitive_obs_formula():
         np.testing.assert_array_equal(obs[i, 2 * i : 2 * i + 2], [0.0, 0.0])
 
 
+@pytest.mark.slow
 def test_competition_none_and_noise():
     x, v = jnp.arange(3.0), jnp.ones(3)
     none = mjx_race.make("MultiHopper", 3, "none")
@@ -40,6 +41,7 @@ def test_competition_none_and_noise():
     assert not np.allclose(draws[0], draws[1])
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("MultiHopper")  # shares the compiled env of test_env_tasks' Hopper-N3
 def test_noise_changes_every_step(get_compiled):
     c = get_compiled("MultiHopper", 3, "noise")
@@ -60,6 +62,7 @@ def _one_step_in(c):
     return at(c.rollout(jax.random.PRNGKey(0))[1], 0)
 
 
+@pytest.mark.slow
 @WALKER
 def test_relative_obs_in_a_world(get_compiled):
     c = get_compiled(TASK, 3)
@@ -70,6 +73,7 @@ def test_relative_obs_in_a_world(get_compiled):
     np.testing.assert_allclose(state.x, c.env.physics.view(state.data).qpos[:, 0], atol=1e-6)
 
 
+@pytest.mark.slow
 @WALKER
 def test_fallen_racer_is_out_and_rivals_race_on(get_compiled):
     c = get_compiled(TASK, 3)
@@ -93,6 +97,7 @@ def test_fallen_racer_is_out_and_rivals_race_on(get_compiled):
     assert int(state.episode.length[1]) == 2 and int(state.episode.length[0]) == 5
 
 
+@pytest.mark.slow
 @WALKER
 def test_world_resets_when_all_are_out(get_compiled):
     c = get_compiled(TASK, 3)
@@ -126,6 +131,7 @@ def test_time_limit_truncates_not_terminates(get_compiled):
     assert int(state.step_count) == 0
 
 
+@pytest.mark.slow
 @WALKER
 def test_same_key_same_rollout(get_compiled):
     c = get_compiled(TASK, 3)
@@ -138,6 +144,7 @@ def test_same_key_same_rollout(get_compiled):
     assert not np.array_equal(rollout(5), rollout(6))
 
 
+@pytest.mark.slow
 @WALKER
 def test_eval_env_pads_competitive_part(get_compiled):
     env = get_compiled(TASK, 3).env
@@ -151,12 +158,12 @@ def test_eval_env_pads_competitive_part(get_compiled):
     np.testing.assert_array_equal(competitive, np.zeros((1, 6)))
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("MultiHalfCheetah")
 def test_layouts_give_the_same_trajectories():
     """`shared` (one model, N robots in lanes) against `vmap` (N models), converged solver."""
     converged = dict(iterations=30, ls_iterations=30)
-    envs = [mjx_race.make("MultiHalfCheetah", 2, layout=lay, backend="mjx", **converged)
-            for lay in ("vmap", "shared")]
+    envs = [mjx_race.make("MultiHalfCheetah", 2, layout=lay, backend="mjx", **converged) for lay in ("vmap", "shared")]
     assert envs[1].physics.mj_model.nbody == 1 + 2 * (envs[0].physics.mj_model.nbody - 1)
     # each HalfCheetah weighs Gymnasium's 14 kg, not 14 / N (the authors' settotalmass slip)
     np.testing.assert_allclose(envs[1].physics.mj_model.body_mass.sum(), 28.0, rtol=1e-6)

@@ -36,11 +36,10 @@ def _cases():
 
 def random_actions(env, key, steps):
     """[steps, N, action_size] uniform actions over 1.2x the control range (so clipping acts)."""
-    return 1.2 * jax.random.uniform(
-        key, (steps, env.num_racers, env.action_size), minval=env.action_low, maxval=env.action_high
-    )
+    return 1.2 * jax.random.uniform(key, (steps, env.num_racers, env.action_size), minval=env.action_low, maxval=env.action_high)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task,n", list(_cases()))
 def test_reset_and_step_shapes_dtypes_finite(get_compiled, task, n):
     c = compiled_world(get_compiled, task)
@@ -49,10 +48,16 @@ def test_reset_and_step_shapes_dtypes_finite(get_compiled, task, n):
     start, states = c.rollout(jax.random.PRNGKey(0), random_actions(env, jax.random.PRNGKey(1), STEPS))
     assert start.obs.shape == (n, env.obs_size)
     for name, shape, dtype in [
-        ("obs", (n, env.obs_size), jnp.float32), ("final_obs", (n, env.obs_size), jnp.float32),
-        ("reward", (n,), jnp.float32), ("x", (n,), jnp.float32), ("v", (n,), jnp.float32),
-        ("terminated", (n,), jnp.bool_), ("truncated", (n,), jnp.bool_),
-        ("raced", (n,), jnp.bool_), ("racing", (n,), jnp.bool_), ("done", (), jnp.bool_),
+        ("obs", (n, env.obs_size), jnp.float32),
+        ("final_obs", (n, env.obs_size), jnp.float32),
+        ("reward", (n,), jnp.float32),
+        ("x", (n,), jnp.float32),
+        ("v", (n,), jnp.float32),
+        ("terminated", (n,), jnp.bool_),
+        ("truncated", (n,), jnp.bool_),
+        ("raced", (n,), jnp.bool_),
+        ("racing", (n,), jnp.bool_),
+        ("done", (), jnp.bool_),
     ]:
         value = getattr(states, name)
         assert value.shape == (STEPS,) + shape and value.dtype == dtype, name
@@ -68,6 +73,7 @@ def _groups():
     return [pytest.param(t, marks=pytest.mark.xdist_group(t)) for t in mjx_race.TASKS]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", _groups())
 def test_parity_with_gymnasium_from_reset(get_compiled, task):
     """Same qpos/qvel: same obs as `_get_obs()`; one step of the same action: same reward terms
@@ -86,6 +92,7 @@ def test_parity_with_gymnasium_from_reset(get_compiled, task):
         _assert_step_matches(env, at(states, 0), obs_ref, reward_ref, terminated_ref, info, forward=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", _groups())
 def test_parity_with_gymnasium_in_contact(get_compiled, task):
     """From a state reached after 30 random steps (feet on the ground, contact forces at work)."""
@@ -109,8 +116,7 @@ def test_parity_with_gymnasium_in_contact(get_compiled, task):
 def _assert_step_matches(env, state, obs_ref, reward_ref, terminated_ref, info, forward):
     scale = max(1.0, float(np.abs(obs_ref).max()))
     np.testing.assert_allclose(state.final_obs[0, : env.proprio_size], obs_ref, atol=2e-4 * scale)
-    terms = {"reward_ctrl": state.terms.ctrl, "reward_contact": state.terms.contact,
-             "reward_survive": state.terms.survive}
+    terms = {"reward_ctrl": state.terms.ctrl, "reward_contact": state.terms.contact, "reward_survive": state.terms.survive}
     if forward:
         terms["reward_forward"] = state.terms.forward
         np.testing.assert_allclose(state.reward[0], reward_ref, atol=1e-4, rtol=1e-4)

@@ -17,16 +17,36 @@ def _cell(root, task, variant, racers, finals, slope=1.0):
     """A finished cell whose seed s evaluates to finals[s] * (update / UPDATES) ** slope."""
     folder = root / f"{task}__{variant}"
     folder.mkdir()
-    lines = [json.dumps(dict(update=u, seed=s, env_steps=u * STEPS_PER_UPDATE,
-                             robot_samples=u * STEPS_PER_UPDATE * racers, eval_return=final * (u / UPDATES) ** slope))
-             for u in range(1, UPDATES + 1) for s, final in enumerate(finals)]
+    lines = [
+        json.dumps(
+            dict(
+                update=u,
+                seed=s,
+                env_steps=u * STEPS_PER_UPDATE,
+                robot_samples=u * STEPS_PER_UPDATE * racers,
+                eval_return=final * (u / UPDATES) ** slope,
+            )
+        )
+        for u in range(1, UPDATES + 1)
+        for s, final in enumerate(finals)
+    ]
     (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
-    final = dict(task=task, variant=variant, num_racers=racers, seeds=len(finals),
-                 eval_return_mean=float(np.mean(finals)), eval_return_std=float(np.std(finals)),
-                 env_steps=UPDATES * STEPS_PER_UPDATE, robot_samples=UPDATES * STEPS_PER_UPDATE * racers,
-                 config=CPU_1M.to_record(), env={"backend": "c"},
-                 physics=dict(integrator="euler", solver="newton", iterations=100, ls_iterations=50),
-                 platform=dict(code_version="abc123", devices=2), finite=True, nonfinite=0)
+    final = dict(
+        task=task,
+        variant=variant,
+        num_racers=racers,
+        seeds=len(finals),
+        eval_return_mean=float(np.mean(finals)),
+        eval_return_std=float(np.std(finals)),
+        env_steps=UPDATES * STEPS_PER_UPDATE,
+        robot_samples=UPDATES * STEPS_PER_UPDATE * racers,
+        config=CPU_1M.to_record(),
+        env={"backend": "c"},
+        physics=dict(integrator="euler", solver="newton", iterations=100, ls_iterations=50),
+        platform=dict(code_version="abc123", devices=2),
+        finite=True,
+        nonfinite=0,
+    )
     return (task, variant), (final, str(folder))
 
 
@@ -40,14 +60,20 @@ def cells(tmp_path):
     z = np.random.default_rng(0).normal(size=SEEDS)
     z = (z - z.mean()) / z.std()  # the seeds' spread, exactly mean 0 and std 1
     draw = lambda mean, sd=20.0: mean + sd * z  # noqa: E731  (equal means: a difference of 0)
-    specs = [("MultiAnt", "3A-Sh-Decent-Comp", 3, draw(1500)), ("MultiAnt", "3A-Sh-Decent", 3, draw(1000)),
-             ("MultiWalker2d", "3A-Sh-Decent-Comp", 3, draw(900)), ("MultiWalker2d", "3A-Sh-Decent", 3, draw(1000)),
-             ("MultiHopper", "3A-Sh-Decent-Comp", 3, draw(1000)), ("MultiHopper", "3A-Sh-Decent", 3, draw(1000)),
-             ("MultiHalfCheetah", "3A-Sh-Decent-Comp", 3, draw(1000, 400)),
-             ("MultiHalfCheetah", "3A-Sh-Decent", 3, draw(1000, 400))]
+    specs = [
+        ("MultiAnt", "3A-Sh-Decent-Comp", 3, draw(1500)),
+        ("MultiAnt", "3A-Sh-Decent", 3, draw(1000)),
+        ("MultiWalker2d", "3A-Sh-Decent-Comp", 3, draw(900)),
+        ("MultiWalker2d", "3A-Sh-Decent", 3, draw(1000)),
+        ("MultiHopper", "3A-Sh-Decent-Comp", 3, draw(1000)),
+        ("MultiHopper", "3A-Sh-Decent", 3, draw(1000)),
+        ("MultiHalfCheetah", "3A-Sh-Decent-Comp", 3, draw(1000, 400)),
+        ("MultiHalfCheetah", "3A-Sh-Decent", 3, draw(1000, 400)),
+    ]
     return dict(_cell(tmp_path, *spec) for spec in specs)
 
 
+@pytest.mark.slow
 def test_each_claim_gets_the_verdict_its_numbers_give(cells):
     found = {(t.claim.text[:20], t.env_steps.task): t for t in findings.tests(cells)}
     first, hopper = findings.CLAIMS[0].text[:20], findings.CLAIMS[1].text[:20]
@@ -70,26 +96,40 @@ def test_the_papers_effect_comes_from_its_table():
     assert findings.paper_effect(ablation, "MultiAnt") is None  # a figure only, no number
 
 
+@pytest.mark.slow
 def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tmp_path):
     table = [final for final, _ in cells.values()]
-    cells["MultiAnt", "3A-Sh-Decent-Comp"][0].update(race_return_mean=1400.0, race_return_std=30.0,
-                                                    race_ratio=1400 / 1500)  # `sweeps.race_eval`'s
+    cells["MultiAnt", "3A-Sh-Decent-Comp"][0].update(
+        race_return_mean=1400.0, race_return_std=30.0, race_ratio=1400 / 1500
+    )  # `sweeps.race_eval`'s
     path = findings.write_findings(str(tmp_path), cells, {"table": (8, 40), "ablation": (0, 20)}, table)
     text = open(path).read()
     assert "`table` 8 of 40, `ablation` 0 of 20" in text
     assert "2 supported, 1 not supported, 1 inconclusive, of 4 tests" in text
     short = text.split("## In short")[1].split("## What ran")[0]
-    assert (f"- {findings.CLAIMS[0].text}: Ant **supported** (robust, +50.0 %), Walker2d **not supported** (robust, "
-            "-10.0 %), HalfCheetah **inconclusive** (robust, +0.0 %).") in short  # the same racers: no robot-sample part
+    assert (
+        f"- {findings.CLAIMS[0].text}: Ant **supported** (robust, +50.0 %), Walker2d **not supported** (robust, "
+        "-10.0 %), HalfCheetah **inconclusive** (robust, +0.0 %)."
+    ) in short  # the same racers: no robot-sample part
     # Hopper's margin is ruled out against the margin as a fixed number, not with the paper's spread (d)
     assert "Hopper **supported** (fragile, +0.0 %)" in short
-    assert short.lstrip().startswith("- **What holds under every alternative** (3 of 4 verdicts are robust, 1 fragile")
-    assert "supported (3A-Sh-Decent-Comp vs 3A-Sh-Decent on Ant)" in short.splitlines()[2]  # not Hopper's: fragile
+    conclusion, holds = short.strip().splitlines()[:2]
+    assert conclusion == (
+        "- **What this concludes, at 4,000 env steps per run** (the `cpu` preset; the paper compares after 30M-50M, "
+        "converged): the tests do not settle whether competition improves a shared policy here. The 3 tests of Comp "
+        "against Decent with 2 to 5 racers on Ant, Walker2d, HalfCheetah: 1 supported (1 robust), 1 not supported "
+        "(1 robust), 1 inconclusive. No mechanism cell has run yet (0 of 20). Whether the gap closes with a 5x "
+        "longer run is open until the `long` grid has run (0 of its 12 cells)."
+    )
+    assert holds.startswith("- **What holds under every alternative** (3 of 4 verdicts are robust, 1 fragile")
+    assert "supported (3A-Sh-Decent-Comp vs 3A-Sh-Decent on Ant)" in holds  # not Hopper's: fragile
     assert "| Hopper      | 3A-Sh-Decent-Comp vs 3A-Sh-Decent | supported (1; 9.6e-07)" in text  # the sensitivity table
     # 1.32 x 21 of 1000 (Ant, Walker2d, Hopper) to x 422 of 1000 (HalfCheetah); the paper's gains (+7.3 %,
     # +20.2 %, +7.3 %; Hopper's is a margin, not its own) are below what the seeds detect on HalfCheetah only
-    assert ("a difference of 2.8 to 55.9 % of the control; the paper's own gain is smaller than that on 1 of the "
-            "3 tests where its table gives a gain the claim states") in short
+    assert (
+        "a difference of 2.8 to 55.9 % of the control; the paper's own gain is smaller than that on 1 of the "
+        "3 tests where its table gives a gain the claim states"
+    ) in short
     assert "euler newton 100/50" in text and "abc123" in text and "1,024,000 env steps" in text
     assert "2A-Sh-Decent-Comp vs 2A-Sh-Decent on Ant, Walker2d, HalfCheetah" in text  # still to run
     assert "| Ant " in text and "paper (30M env steps, Walker2d 50M)" in text  # the table beside the paper's
@@ -106,10 +146,12 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     assert "{" not in text  # every note's fields filled in
 
 
+@pytest.mark.slow
 def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     (tmp_path / "flat").mkdir()
-    cells.update([_cell(tmp_path / "flat", "MultiHopper", "3A-Sh-Decent", 3, 1000.0 + np.arange(SEEDS),
-                        slope=0.0)])  # a cell that had levelled off: every seed flat
+    cells.update(
+        [_cell(tmp_path / "flat", "MultiHopper", "3A-Sh-Decent", 3, 1000.0 + np.arange(SEEDS), slope=0.0)]
+    )  # a cell that had levelled off: every seed flat
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
     budget = text.split("## What the paper's budget would add")[1]
     assert "7 of 8 finished cells (each task and variant once over both grids) were still rising" in budget
@@ -117,12 +159,16 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     assert "by task: Ant 2 of 2, Walker2d 2 of 2, HalfCheetah 2 of 2, Hopper 1 of 2; not shown" in budget
     assert "not shown to rise: Hopper 3A-Sh-Decent (+0.0 %). So the verdicts on the cells still rising" in budget
     # Ant's supported, Walker2d's not supported (both cells rising), Hopper's supported (its Comp rising)
-    assert ("Verdicts other than inconclusive with a cell still rising: Ant 3A-Sh-Decent-Comp vs 3A-Sh-Decent "
-            "(supported); Walker2d 3A-Sh-Decent-Comp vs 3A-Sh-Decent (not supported); Hopper") in budget
+    assert (
+        "Verdicts other than inconclusive with a cell still rising: Ant 3A-Sh-Decent-Comp vs 3A-Sh-Decent "
+        "(supported); Walker2d 3A-Sh-Decent-Comp vs 3A-Sh-Decent (not supported); Hopper"
+    ) in budget
     assert "most cells were not shown" not in budget  # Hopper's 1 of 2 is not most
     short = text.split("## In short")[1].split("## What ran")[0]
-    assert ("- 7 of 8 finished cells were still rising when they ended (by task: Ant 2 of 2, Walker2d 2 of 2, "
-            "HalfCheetah 2 of 2, Hopper 1 of 2): the verdicts on them are about early learning") in short
+    assert (
+        "- 7 of 8 finished cells were still rising when they ended (by task: Ant 2 of 2, Walker2d 2 of 2, "
+        "HalfCheetah 2 of 2, Hopper 1 of 2): the verdicts on them are about early learning"
+    ) in short
     flat = dict(cells)
     flat.update([_cell(tmp_path / "flat", "MultiHopper", "3A-Sh-Decent-Comp", 3, 1000.0 + np.arange(SEEDS), slope=0.0)])
     levelled = findings.findings_markdown(flat, {"table": (8, 40)}, [final for final, _ in flat.values()], str(tmp_path))
@@ -139,13 +185,26 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
         assert [c.strip() for c in rows[key].split("|")][-2] == f"{running:.3g}"  # 0.0499 is not 0.05
 
 
+@pytest.mark.slow
 def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
     from sweeps import reproduce
 
-    for key, record in ((("MultiAnt", "3A-Sh-Decent"), dict(identical=True, differs={})),
-                        (("MultiHopper", "3A-Sh-Decent"), dict(identical=False, differs={"value_loss": {"update": 3, "relative": 2e-7}}))):
+    for key, record in (
+        (("MultiAnt", "3A-Sh-Decent"), dict(identical=True, differs={})),
+        (("MultiHopper", "3A-Sh-Decent"), dict(identical=False, differs={"value_loss": {"update": 3, "relative": 2e-7}})),
+    ):
         with open(f"{cells[key][1]}/{reproduce.RESULT_FILE}", "w") as f:
-            json.dump(dict(code_version="f00d" * 10 + "+dirty", trained_by="abc123", finished_by="abc123", updates=20, seeds=SEEDS, **record), f)
+            json.dump(
+                dict(
+                    code_version="f00d" * 10 + "+dirty",
+                    trained_by="abc123",
+                    finished_by="abc123",
+                    updates=20,
+                    seeds=SEEDS,
+                    **record,
+                ),
+                f,
+            )
     with open(f"{cells['MultiAnt', '3A-Sh-Decent'][1]}/settings.json", "w") as f:
         json.dump(dict(code_version="beef" * 10), f)  # started by another version, resumed by two more
     evals = f"{cells['MultiAnt', '3A-Sh-Decent'][1]}/evals.jsonl"
@@ -157,14 +216,17 @@ def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
     assert "Code versions: abc123, beefbeefbeef, cafecafecafe+dirty, d00dd00dd00d; resumed under another" in text
     assert "version than started them: Ant 3A-Sh-Decent (beefbeefbeef to d00dd00dd00d to abc123); started or" in text
     assert "uncommitted changes (`+dirty`): Walker2d 3A-Sh-Decent." in text
-    assert ("Retrained by code version f00df00df00d+dirty for their first 20 updates (`python -m "
-            "sweeps.reproduce`; it retrains from update 0, so it checks the code that started each cell, and a "
-            "resumed cell's later updates are checked by its settings only), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
-            "trained by abc123 (from update 3, in its learning only, its rollout equal: relative differences from "
-            "2e-07 (value_loss) to 2e-07 (value_loss)); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,") in text
+    assert (
+        "Retrained by code version f00df00df00d+dirty for their first 20 updates (`python -m "
+        "sweeps.reproduce`; it retrains from update 0, so it checks the code that started each cell, and a "
+        "resumed cell's later updates are checked by its settings only), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
+        "trained by abc123 (from update 3, in its learning only, its rollout equal: relative differences from "
+        "2e-07 (value_loss) to 2e-07 (value_loss)); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,"
+    ) in text
     assert findings.ROUNDING_NOTE in text
 
 
+@pytest.mark.slow
 def test_in_short_gives_the_difference_at_equal_robot_samples_where_the_racers_differ(cells, tmp_path):
     (tmp_path / "sa").mkdir()
     cells.update([_cell(tmp_path / "sa", "MultiAnt", "SA", 1, 1000.0 + 20 * np.linspace(-1.5, 1.5, SEEDS))])
@@ -176,6 +238,7 @@ def test_in_short_gives_the_difference_at_equal_robot_samples_where_the_racers_d
     assert len(robot) == 1 and robot[0].p_holm == pytest.approx(robot[0].p_value)  # a family of one: 3 racers vs 1
 
 
+@pytest.mark.slow
 def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path):
     from scipy.stats import trim_mean
 
@@ -188,8 +251,11 @@ def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path
     root = tmp_path.parent
     text = findings.findings_markdown(cells, {"table": (10, 40)}, [final for final, _ in cells.values()], str(root))
     across, more = text.split("## Across tasks")[1].split("##")[0].split("The IQM trims")
-    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
-            for line in across.splitlines() if line.startswith("| ") and "variant" not in line}
+    rows = {
+        line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+        for line in across.splitlines()
+        if line.startswith("| ") and "variant" not in line
+    }
     # Ant's ten near 1.5, Walker2d's near 0.9: the middle 50 % of the 20 is the top five of one, the bottom of the other
     assert rows["3A-Sh-Decent-Comp"][3] == "Ant 5 of 10, Walker2d 5 of 10"
     tables = [t for t in more.split("\n\n") if t.startswith("|")]
@@ -199,8 +265,9 @@ def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path
     # Comp 1.5 and 0.9 of SA against Decent's 1.0: +0.2 on average; every seed better on Ant, none on Walker2d
     assert contrast[:2] == ["3A-Sh-Decent-Comp vs 3A-Sh-Decent", "Ant, Walker2d"]
     assert contrast[2].startswith("0.200 [") and contrast[4].startswith("0.500 [")
-    comp = np.concatenate([stats.seed_returns(cells[t, "3A-Sh-Decent-Comp"][1]) / np.mean(sa)
-                           for t in ("MultiAnt", "MultiWalker2d")])
+    comp = np.concatenate(
+        [stats.seed_returns(cells[t, "3A-Sh-Decent-Comp"][1]) / np.mean(sa) for t in ("MultiAnt", "MultiWalker2d")]
+    )
     assert rows["3A-Sh-Decent-Comp"][0] == f"{trim_mean(comp, 0.25):.3f}"  # about (1.5 + 0.9) / 2
     assert rows["3A-Sh-Decent-Comp"][2] == "Ant, Walker2d" and rows["SA"][2] == "Ant, Walker2d"
     low, high = map(float, rows["3A-Sh-Decent-Comp"][1].strip("[]").split(","))
@@ -212,24 +279,35 @@ def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path
     assert f"({grid}/curves_MultiAnt_env_steps.png)" in curves and f"({grid}/curves_MultiAnt_robot_samples.png)" in curves
 
 
-
+@pytest.mark.slow
 def test_the_page_plots_each_tasks_return_against_the_racer_count_beside_the_papers(cells, tmp_path):
     from PIL import Image
 
     from sweeps import report
 
     spread = 20.0 * np.linspace(-1.5, 1.5, SEEDS)
-    cells.update([_cell(tmp_path, "MultiAnt", "SA", 1, 800.0 + spread),
-                  _cell(tmp_path, "MultiAnt", "3A-Sh-Decent-Noi", 3, 1200.0 + spread)])
+    cells.update(
+        [
+            _cell(tmp_path, "MultiAnt", "SA", 1, 800.0 + spread),
+            _cell(tmp_path, "MultiAnt", "3A-Sh-Decent-Noi", 3, 1200.0 + spread),
+        ]
+    )
     by_task = findings.racers_by_task(cells)
     assert list(by_task) == ["MultiAnt", "MultiWalker2d", "MultiHalfCheetah", "MultiHopper"]  # the table's order
     ant = by_task["MultiAnt"]
-    assert report.racer_points(ant, "Sh-Decent") == [(1, pytest.approx(800.0), pytest.approx(np.std(spread))),
-                                                      (3, pytest.approx(1000.0), pytest.approx(20.0))]
+    assert report.racer_points(ant, "Sh-Decent") == [
+        (1, pytest.approx(800.0), pytest.approx(np.std(spread))),
+        (3, pytest.approx(1000.0), pytest.approx(20.0)),
+    ]
     assert [n for n, _, _ in report.racer_points(ant, "Sh-Decent-Comp")] == [1, 3]  # Noi is neither line
     # the paper's table (sweeps/paper_table.csv): SA, then Sh-Decent-Comp at N = 2 to 5
     assert report.paper_racer_points("MultiAnt", "Sh-Decent-Comp") == [
-        (1, 4993, 326), (2, 5926, 456), (3, 5960, 207), (4, 6056, 382), (5, 6140, 302)]
+        (1, 4993, 326),
+        (2, 5926, 456),
+        (3, 5960, 207),
+        (4, 6056, 382),
+        (5, 6140, 302),
+    ]
     root = tmp_path / "results"
     root.mkdir()
     findings.write_findings(str(root), cells, {"table": (10, 40)}, [final for final, _ in cells.values()])
@@ -243,6 +321,7 @@ def test_the_page_plots_each_tasks_return_against_the_racer_count_beside_the_pap
     assert "below Decent's on 1 of 2 (task, N) pairs" in text and "p = 1." in text
 
 
+@pytest.mark.slow
 def test_the_papers_effect_ruled_out_makes_a_claim_not_supported_though_not_significantly_worse(cells, tmp_path):
     z = np.linspace(-1.5, 1.5, SEEDS)
     (tmp_path / "hc").mkdir()
@@ -254,6 +333,7 @@ def test_the_papers_effect_ruled_out_makes_a_claim_not_supported_though_not_sign
     assert claims.ruled_out_p(np.ones(3), -np.ones(3), 0.1) is None  # no relative effect below 0
 
 
+@pytest.mark.slow
 def test_the_papers_effect_is_ruled_out_by_a_one_sided_welch_test_corrected_over_the_file(cells):
     from scipy.stats import t as student
 
@@ -261,14 +341,18 @@ def test_the_papers_effect_is_ruled_out_by_a_one_sided_welch_test_corrected_over
     treat, ctrl, effect = rng.normal(1000, 30, SEEDS), rng.normal(1000, 50, SEEDS), 0.073
     vt, vc = treat.var(ddof=1) / SEEDS, (1 + effect) ** 2 * ctrl.var(ddof=1) / SEEDS
     t = (treat.mean() - (1 + effect) * ctrl.mean()) / np.sqrt(vt + vc)
-    df = (vt + vc) ** 2 / (vt ** 2 / (SEEDS - 1) + vc ** 2 / (SEEDS - 1))  # Welch-Satterthwaite
+    df = (vt + vc) ** 2 / (vt**2 / (SEEDS - 1) + vc**2 / (SEEDS - 1))  # Welch-Satterthwaite
     assert claims.ruled_out_p(treat, ctrl, effect) == pytest.approx(student.cdf(t, df))
     found = findings.tests(cells)
     ruled = [t for t in found if t.p_ruled_out is not None]
     assert len(ruled) == 4  # every claim here has the paper's number for its task
-    raw = {t.env_steps.task: claims.ruled_out_p(*(stats.seed_returns(cells[t.env_steps.task, v][1])
-                                                    for v in (t.claim.treatment, t.claim.control)),
-                                                  findings.paper_effect(t.claim, t.env_steps.task)) for t in ruled}
+    raw = {
+        t.env_steps.task: claims.ruled_out_p(
+            *(stats.seed_returns(cells[t.env_steps.task, v][1]) for v in (t.claim.treatment, t.claim.control)),
+            findings.paper_effect(t.claim, t.env_steps.task),
+        )
+        for t in ruled
+    }
     order, m, running = sorted(raw, key=raw.get), len(raw), 0.0
     for k, task in enumerate(order):  # Holm by hand: the k-th smallest times m - k, kept monotone
         running = min(1.0, max(running, (m - k) * raw[task]))
@@ -283,8 +367,8 @@ def test_welch_power_is_the_noncentral_t_of_welchs_test():
     for size, n in ((0.35, 130), (1.3, 10), (3.0, 4), (6.0, 2)):
         assert findings.welch_power(size * 7.0, (7.0, 7.0), (n, n)) == pytest.approx(reference.power(size, n, 0.05), abs=1e-9)
     stds, seeds, difference = (133.0, 22.0), (10, 10), 100.0  # Hopper's spreads: Welch's df near 9.5
-    v = [s ** 2 / n for s, n in zip(stds, seeds)]
-    df, nc = sum(v) ** 2 / sum(x ** 2 / (n - 1) for x, n in zip(v, seeds)), difference / np.sqrt(sum(v))
+    v = [s**2 / n for s, n in zip(stds, seeds)]
+    df, nc = sum(v) ** 2 / sum(x**2 / (n - 1) for x, n in zip(v, seeds)), difference / np.sqrt(sum(v))
     critical = student.isf(0.025, df)
     assert findings.welch_power(difference, stds, seeds) == pytest.approx(nct.sf(critical, df, nc) + nct.cdf(-critical, df, nc))
     rng = np.random.default_rng(0)  # Welch's own test, simulated: 20,000 pairs of 10 seeds
@@ -295,20 +379,24 @@ def test_welch_power_is_the_noncentral_t_of_welchs_test():
     assert findings.welch_power(30.0 * np.sqrt(sum(v)), stds, seeds) == 1.0  # large noncentrality: no NaN
     d = findings.detectable_difference(stds, seeds)
     assert findings.welch_power(d, stds, seeds) == pytest.approx(0.8)
-    assert d > findings.detectable_difference((np.sqrt((133.0 ** 2 + 22.0 ** 2) / 2),) * 2, seeds)  # fewer df
+    assert d > findings.detectable_difference((np.sqrt((133.0**2 + 22.0**2) / 2),) * 2, seeds)  # fewer df
     assert findings._seeds_needed(10.0, (1.0, 1.0)) == 2 and findings._seeds_needed(1e-4, (1.0, 1.0)) == np.inf
     least = int(np.ceil(reference.solve_power(effect_size=0.05, alpha=0.05, power=0.8)))  # a large answer
     assert findings._seeds_needed(0.05, (1.0, 1.0)) == least
 
 
+@pytest.mark.slow
 def test_the_page_says_what_difference_the_seeds_can_detect(cells, tmp_path):
     from statsmodels.stats.power import TTestIndPower
 
     reference = TTestIndPower()
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
     power = text.split("### What the seeds can tell apart")[1].split("##")[0]
-    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
-            for line in power.splitlines() if line.startswith("| ") and "treatment" not in line}
+    rows = {
+        line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+        for line in power.splitlines()
+        if line.startswith("| ") and "treatment" not in line
+    }
     spread = 20 * np.sqrt(SEEDS / (SEEDS - 1))  # both cells: std 20 exactly, ddof 1
     d = reference.solve_power(nobs1=SEEDS, alpha=0.05, power=0.8)  # about 1.32 sds
     ant, hopper, walker = rows["Ant"], rows["Hopper"], rows["Walker2d"]
@@ -324,6 +412,7 @@ def test_the_page_says_what_difference_the_seeds_can_detect(cells, tmp_path):
     assert set(rows) == {"Ant", "Walker2d", "HalfCheetah", "Hopper"}
 
 
+@pytest.mark.slow
 def test_an_effect_of_the_papers_table_against_its_claim_is_not_ruled_out_or_powered(cells, tmp_path):
     two = findings.CLAIMS[4]  # competition helps with 2 racers: the paper's table has -3.8 % on Walker2d
     (tmp_path / "two").mkdir()
@@ -342,8 +431,9 @@ def test_an_effect_of_the_papers_table_against_its_claim_is_not_ruled_out_or_pow
 def test_each_racers_policy_alone_is_shown_for_one_policy_per_racer(tmp_path):
     key, (final, folder) = _cell(tmp_path, "MultiHopper", "3A-Sp-Decent-Comp", 3, 900.0 + np.arange(SEEDS))
     assert findings._racers_alone_table({key: (final, folder)}).startswith("No cell of one policy per racer")
-    final.update(racers_alone_return=[904.5, 1200.0, 800.0], racers_alone_mean=968.2,
-                 racers_alone_std=12.3)  # `sweeps.racer_eval`'s, through `cli.with_policy_evals`
+    final.update(
+        racers_alone_return=[904.5, 1200.0, 800.0], racers_alone_mean=968.2, racers_alone_std=12.3
+    )  # `sweeps.racer_eval`'s, through `cli.with_policy_evals`
     table = findings._racers_alone_table({key: (final, folder)})
     row = [c.strip() for c in table.splitlines()[-1].split("|")[1:-1]]
     assert row == ["Hopper", "3A-Sp-Decent-Comp", "904 ± 3", "904, 1200, 800", "968 ± 12", "-"]  # not in its race yet
@@ -384,10 +474,17 @@ def test_the_rising_line_claims_early_learning_only_where_a_cell_rose(cells):
 
 
 def test_the_race_note_gives_the_spread_of_the_decent_cells_ratios(cells):
-    for (task, variant), ratio in ((("MultiAnt", "3A-Sh-Decent"), 0.95), (("MultiHopper", "3A-Sh-Decent"), 1.07),
-                                   (("MultiAnt", "3A-Sh-Decent-Comp"), 0.5)):  # a Comp cell: not in the spread
+    for (task, variant), ratio in (
+        (("MultiAnt", "3A-Sh-Decent"), 0.95),
+        (("MultiHopper", "3A-Sh-Decent"), 1.07),
+        (("MultiAnt", "3A-Sh-Decent-Comp"), 0.5),
+    ):  # a Comp cell: not in the spread
         cells[task, variant][0].update(race_return_mean=1.0, race_return_std=0.0, race_ratio=ratio)
-    assert findings._ratio_spread(cells) == ("Over the 2 cells without competition (input zero alone and in the race) "
-                                             "race / alone runs from 0.95 to 1.07: ratios within that say nothing of the input.")
+    assert findings._ratio_spread(cells) == (
+        "Over the 2 cells without competition (input zero alone and in the race) "
+        "race / alone runs from 0.95 to 1.07: ratios within that say nothing of the input."
+    )
     del cells["MultiHopper", "3A-Sh-Decent"][0]["race_ratio"]
-    assert findings._ratio_spread(cells).startswith("The one cell without competition") and "0.95." in findings._ratio_spread(cells)
+    assert findings._ratio_spread(cells).startswith("The one cell without competition") and "0.95." in findings._ratio_spread(
+        cells
+    )

@@ -42,6 +42,7 @@ def test_fixed_scale_rival_slots_are_raw_over_scale_and_the_rest_standardised():
     np.testing.assert_array_equal(plain.normalize(nz, obs), nz(obs))  # today's default
 
 
+@pytest.mark.slow
 def test_fixed_scale_leaves_decent_bit_for_bit_and_changes_comp():
     """Decent's slots are zero either way; Comp's reach the policy at another scale."""
     key = jax.random.PRNGKey(1)
@@ -71,6 +72,7 @@ def _steps(env, key, n):
     return states
 
 
+@pytest.mark.slow
 def test_own_x_is_first_tracks_qpos_and_keeps_the_rest():
     plain = mjx_race.make(HOPPER, 2, backend="c")
     own = mjx_race.make(HOPPER, 2, backend="c", observe_own_x=True)
@@ -97,6 +99,7 @@ def test_gymnasium_eval_of_own_x_feeds_x_first(task):
     env.close()
 
 
+@pytest.mark.slow
 def test_a_fallen_rival_reads_zero_when_hidden():
     key = jax.random.PRNGKey(3)
     seen = {}
@@ -107,7 +110,7 @@ def test_a_fallen_rival_reads_zero_when_hidden():
         fell = start.replace(data=env.physics.set_state(start.data, view.qpos.at[1, ROOTZ].set(FALLEN_Z), view.qvel))
         states = _steps_from(env, fell, 3)
         assert not bool(states[0].racing[1]) and bool(states[0].racing[0])
-        seen[hidden] = [np.asarray(s.obs[0, env.proprio_size:]).reshape(3, 2) for s in states]
+        seen[hidden] = [np.asarray(s.obs[0, env.proprio_size :]).reshape(3, 2) for s in states]
     for plain, hidden in zip(seen[False], seen[True]):
         assert np.all(np.abs(plain[1]) > 0) and np.all(hidden[1] == 0)  # rival 1's slot
         np.testing.assert_array_equal(plain[2], hidden[2])  # a racing rival's stays
@@ -124,6 +127,7 @@ def _steps_from(env, state, n):
 # ---------------------------------------------------------------- layernorm
 
 
+@pytest.mark.slow
 def test_layernorm_actor_ignores_the_inputs_scale_and_default_has_none():
     obs = jax.random.normal(jax.random.PRNGKey(4), (7, 11))
     actor = networks.Actor((16, 16), 3, "gaussian", 0.0, "layernorm")
@@ -139,6 +143,7 @@ def test_layernorm_actor_ignores_the_inputs_scale_and_default_has_none():
 # ---------------------------------------------------------------- the endpoint's evaluation
 
 
+@pytest.mark.slow
 def test_the_last_evaluation_has_final_eval_episodes():
     cfg = SMALL.replace(final_eval_episodes=3)
     trainer = ppo.make_train(probe_env.make(2), cfg)
@@ -171,8 +176,11 @@ def test_mechanism_names_round_trip_and_errors_list_the_allowed():
 
 def test_mechanism_grid_cells_set_their_options_and_keep_folders_apart():
     cells = cli.cells_of("mechanism", "cpu", None, None)
-    assert [c.name for c in cells[:3]] == ["MultiAnt__3A-Sh-Decent-Comp+rival-fixed-scale",
-                                           "MultiAnt__3A-Sh-Decent-Comp+own-x", "MultiAnt__3A-Sh-Decent+own-x"]
+    assert [c.name for c in cells[:3]] == [
+        "MultiAnt__3A-Sh-Decent-Comp+rival-fixed-scale",
+        "MultiAnt__3A-Sh-Decent-Comp+own-x",
+        "MultiAnt__3A-Sh-Decent+own-x",
+    ]
     assert len({c.name for c in cells}) == len(cells) and all("+" in c.name for c in cells)
     (one,) = cli.cells_of("mechanism", "cpu", None, "MultiAnt__3A*rival*")
     assert one.cfg.rival_obs == "fixed_scale" and one.cfg.final_eval_episodes == 10 and one.seeds == 10
@@ -194,8 +202,9 @@ def test_long_grid_anneals_over_its_run_task_by_task():
     cfg = cells[0].cfg
     assert cfg.total_env_steps == 5_120_000 and cfg.num_updates == 2500 and cfg.anneal_lr
     assert cfg.num_updates // cells[0].chunk == 125 and cfg.final_eval_episodes == 10
-    assert cfg == grids.GRIDS["table"].budgets["cpu"].config_for(
-        "MultiHopper", distribution="gaussian").replace(total_env_steps=5_120_000, final_eval_episodes=10)
+    assert cfg == grids.GRIDS["table"].budgets["cpu"].config_for("MultiHopper", distribution="gaussian").replace(
+        total_env_steps=5_120_000, final_eval_episodes=10
+    )
 
 
 def test_an_old_record_without_the_new_fields_still_reads_back():

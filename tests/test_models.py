@@ -17,8 +17,7 @@ TOTAL_MASS_TASKS = ("MultiHalfCheetah",)  # Gymnasium's assets that set a total 
 
 
 def _arrays(model: mujoco.MjModel) -> dict[str, np.ndarray]:
-    return {f: getattr(model, f) for f in dir(model)
-            if not f.startswith("_") and isinstance(getattr(model, f), np.ndarray)}
+    return {f: getattr(model, f) for f in dir(model) if not f.startswith("_") and isinstance(getattr(model, f), np.ndarray)}
 
 
 def _as_the_asset_compiles(task: tasks.TaskConfig) -> mujoco.MjModel:

@@ -32,9 +32,16 @@ def _launch(ckpt_dir, out, *extra) -> None:
     """Both processes of one two-process run; fails with their output if either fails."""
     port = str(_free_port())
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    procs = [subprocess.Popen([sys.executable, WORKER, str(i), "2", port, str(ckpt_dir), str(out), *extra],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-             for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, WORKER, str(i), "2", port, str(ckpt_dir), str(out), *extra],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+        )
+        for i in range(2)
+    ]
     outputs = [p.communicate(timeout=PROCESS_TIMEOUT_S)[0] for p in procs]
     for i, (p, text) in enumerate(zip(procs, outputs)):
         assert p.returncode == 0, f"process {i} exited {p.returncode}:\n{text[-3000:]}"
@@ -46,8 +53,7 @@ def one_process():
     import jax
 
     trainer = ppo.make_train(probe_env.make(worker.RACERS), worker.CFG)
-    state, _ = ppo.fit_seeds(trainer, ppo.seed_keys(0, worker.SEEDS), worker.CHUNK, progress=False,
-                             devices=tuple(jax.devices()))
+    state, _ = ppo.fit_seeds(trainer, ppo.seed_keys(0, worker.SEEDS), worker.CHUNK, progress=False, devices=tuple(jax.devices()))
     return [np.asarray(x) for x in jax.tree.leaves(state.actor)]
 
 
@@ -64,6 +70,7 @@ def two_processes(tmp_path_factory):
     return folder, _actor(folder / "actor.npz")
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("multihost")
 def test_two_processes_train_what_one_process_does_to_float32_rounding(one_process, two_processes):
     folder, actor = two_processes
@@ -72,6 +79,7 @@ def test_two_processes_train_what_one_process_does_to_float32_rounding(one_proce
     assert sorted(os.listdir(folder / "ckpt")) == ["update_00000002", "update_00000004"]
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("multihost")
 def test_two_processes_killed_after_a_checkpoint_resume_to_the_same_numbers(two_processes, tmp_path):
     _launch(tmp_path / "ckpt", tmp_path / "actor.npz", "--stop-after", "2")

@@ -36,13 +36,14 @@ def _assert_out_at(states, env, t, racer, x_before):
     for name in ("obs", "final_obs", "reward", "x", "v"):
         assert np.all(np.isfinite(np.asarray(getattr(states, name)))), name
     rival = 1 - racer if racer == 0 else 0
-    comp = np.asarray(s.obs[rival, env.proprio_size:]).reshape(env.num_racers, 2)
+    comp = np.asarray(s.obs[rival, env.proprio_size :]).reshape(env.num_racers, 2)
     np.testing.assert_allclose(comp[racer], [x_before - s.x[rival], -s.v[rival]], atol=1e-5)
     later = at(states, t + 1)
     assert not bool(later.raced[racer]) and not bool(later.nonfinite[racer]) and not bool(later.done)
     np.testing.assert_array_equal(later.obs[racer], s.obs[racer])  # its last finite row, held
 
 
+@pytest.mark.slow
 @CHEETAH
 @pytest.mark.cross_program
 @pytest.mark.parametrize("backend", ["mjx", "c"])
@@ -63,10 +64,12 @@ def test_a_nonfinite_racer_is_out_and_its_rivals_unharmed(get_compiled, fault, b
         assert np.all(np.asarray(at(states, 0).data.qacc_warmstart[racer]) == 0.0)
     others = [r for r in range(3) if r != racer]  # vmap layout: the others' physics is untouched
     # step_from and rollout are two compiled programs (MJX's physics is XLA's): float32 rounding
-    np.testing.assert_allclose(states.obs[:, others, : env.proprio_size],
-                               clean.obs[3:, others, : env.proprio_size], rtol=F32_RTOL, atol=F32_ATOL)
+    np.testing.assert_allclose(
+        states.obs[:, others, : env.proprio_size], clean.obs[3:, others, : env.proprio_size], rtol=F32_RTOL, atol=F32_ATOL
+    )
 
 
+@pytest.mark.slow
 def test_beta_log_prob_is_finite_at_the_box_bounds():
     low, high = -jnp.ones(3), jnp.ones(3)
     head = (jnp.full((4, 3), 3.0), jnp.full((4, 3), 2.0))  # alpha, beta > 1: density 0 at the bounds
@@ -90,8 +93,7 @@ def test_rows_of_weight_zero_never_inject_nan():
 
 # ---------------------------------------------------------------- in a seed-batched training run
 
-CFG = ppo.PPOConfig(rollout_length=12, num_worlds=4, total_env_steps=12 * 4, num_epochs=2,
-                    distribution="beta", eval_episodes=1)
+CFG = ppo.PPOConfig(rollout_length=12, num_worlds=4, total_env_steps=12 * 4, num_epochs=2, distribution="beta", eval_episodes=1)
 NAN_WORLD, NAN_RACER, NAN_STEP = 1, 0, 3
 QVEL_WORLD, QVEL_RACER = 2, 1
 SEEDS = 2
@@ -99,6 +101,7 @@ SEEDS = 2
 
 def _diverged(env, data, world, racer):
     """Seed-batched world data [S, W, ...] with racer `racer` of world `world` at HUGE_QVEL."""
+
     def one(d):
         view = env.physics.view(d)
         return env.physics.set_state(d, view.qpos, view.qvel.at[racer].set(HUGE_QVEL))
@@ -108,6 +111,7 @@ def _diverged(env, data, world, racer):
     return jax.tree.map(pick, hit, data)
 
 
+@pytest.mark.slow
 @pytest.mark.cross_program
 @pytest.mark.xdist_group("nonfinite")
 def test_faults_in_a_training_run_never_reach_the_learner():
@@ -135,8 +139,13 @@ def test_faults_in_a_training_run_never_reach_the_learner():
     assert {(int(w), int(r)) for _, _, w, r in hits} == {(NAN_WORLD, NAN_RACER), (QVEL_WORLD, QVEL_RACER)}
     _, _, clean = jax.jit(jax.vmap(clean_t._rollout))(start)
     for name in ("terminated", "raced"):
-        np.testing.assert_array_equal(np.asarray(getattr(out, name))[:, :, [0, 3]],
-                                      np.asarray(getattr(clean, name))[:, :, [0, 3]])
+        np.testing.assert_array_equal(
+            np.asarray(getattr(out, name))[:, :, [0, 3]], np.asarray(getattr(clean, name))[:, :, [0, 3]]
+        )
     for name in ("raw_obs", "action", "reward"):  # the faulty and clean trainers: two programs
-        np.testing.assert_allclose(np.asarray(getattr(out, name))[:, :, [0, 3]],
-                                   np.asarray(getattr(clean, name))[:, :, [0, 3]], rtol=F32_RTOL, atol=F32_ATOL)
+        np.testing.assert_allclose(
+            np.asarray(getattr(out, name))[:, :, [0, 3]],
+            np.asarray(getattr(clean, name))[:, :, [0, 3]],
+            rtol=F32_RTOL,
+            atol=F32_ATOL,
+        )

@@ -46,6 +46,7 @@ def _observations(obs_size: int, shape=(OBSERVATIONS,)) -> np.ndarray:
     return np.asarray(jax.random.normal(jax.random.PRNGKey(1), shape + (obs_size,)) * 2.0, np.float32)
 
 
+@pytest.mark.slow
 def test_a_finished_cell_writes_its_policies_with_their_metadata(cell):
     spec, folder = cell
     path = folder / policy_file.POLICY_FILE
@@ -65,6 +66,7 @@ def test_a_finished_cell_writes_its_policies_with_their_metadata(cell):
     assert all(np.shape(x)[0] == spec.seeds for x in jax.tree.leaves(arrays))
 
 
+@pytest.mark.slow
 def test_each_seeds_policy_acts_as_the_trained_state_bit_for_bit(cell):
     """The file's parameters are the checkpoint's, bit for bit; one program run on either gives the
     same bits; the loaded policy (its own jitted program) agrees to float32 tolerance."""
@@ -86,6 +88,7 @@ def test_each_seeds_policy_acts_as_the_trained_state_bit_for_bit(cell):
         np.testing.assert_allclose(policy(race_obs[:, 0]), ours[seed][:, 0], rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_a_gymnasium_observation_gets_a_zero_competitive_part(cell):
     _, folder = cell
     policy = ppo.load_policy(str(folder), seed=1)
@@ -108,6 +111,7 @@ def test_bad_arguments_name_the_allowed_values(cell, tmp_path):
         ppo.load_policy(str(tmp_path))
 
 
+@pytest.mark.slow
 def test_a_clone_evaluates_from_the_policy_file_alone(clone):
     """No checkpoint: `gym_eval` (any episode count) and `race_eval` run from the file (which acts
     as the checkpoint does: the test above)."""
@@ -119,6 +123,7 @@ def test_a_clone_evaluates_from_the_policy_file_alone(clone):
     assert len(race["race_return"]) == 2 and np.isfinite(race["race_return_mean"])
 
 
+@pytest.mark.slow
 def test_export_writes_the_file_from_the_checkpoint(cell, tmp_path):
     _, folder = cell
     copy = tmp_path / CELL
@@ -131,6 +136,7 @@ def test_export_writes_the_file_from_the_checkpoint(cell, tmp_path):
         cli.main(["export", str(copy)])
 
 
+@pytest.mark.slow
 def test_separate_policies_store_every_racer_and_run_each_one(tmp_path):
     """One policy per racer (`Sp`): every racer's is stored; `racer` picks who acts alone, and a
     race observation is acted on by each racer's own (fresh parameters: no training needed)."""
@@ -145,7 +151,7 @@ def test_separate_policies_store_every_racer_and_run_each_one(tmp_path):
     both = np.asarray(policy_action(trainer, seed_state, race_obs))
     for racer in (0, 1):
         policy = ppo.load_policy(path, seed=1, racer=racer)
-        alone = policy_action(trainer, seed_state, race_obs[:, racer:racer + 1], first_only=True, racer=racer)
+        alone = policy_action(trainer, seed_state, race_obs[:, racer : racer + 1], first_only=True, racer=racer)
         np.testing.assert_allclose(policy(race_obs[:, racer]), np.asarray(alone)[:, 0], rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(policy.race(race_obs), both, rtol=1e-6, atol=1e-6)
     assert ppo.load_policy(path).racer == meta.default_racer == 0 and meta.racers == 2
@@ -207,6 +213,7 @@ def test_onnx_models_act_as_the_jax_policy(cell, tmp_path):
     _onnx_matches(str(folder), tmp_path)
 
 
+@pytest.mark.slow
 def test_onnx_models_of_beta_and_separate_policies_act_as_the_jax_policy(tmp_path):
     """HalfCheetah's Beta (its mean in the box) and one policy per racer, from fresh parameters."""
     (spec,) = cli.cells_of("smoke", "cpu", None, CELL)
@@ -234,10 +241,13 @@ def test_an_onnx_model_runs_a_gymnasium_episode_without_jax(cell, tmp_path):
 
     pytest.importorskip("onnxruntime")
     _, folder = cell
-    assert cli.main(["export", str(folder), "--onnx", str(tmp_path)])[1:] == [str(tmp_path / "seed_0.onnx"),
-                                                                              str(tmp_path / "seed_1.onnx")]
-    done = subprocess.run([sys.executable, "-c", JAX_FREE_EPISODE, str(tmp_path / "seed_0.onnx")],
-                          capture_output=True, text=True, timeout=120)
+    assert cli.main(["export", str(folder), "--onnx", str(tmp_path)])[1:] == [
+        str(tmp_path / "seed_0.onnx"),
+        str(tmp_path / "seed_1.onnx"),
+    ]
+    done = subprocess.run(
+        [sys.executable, "-c", JAX_FREE_EPISODE, str(tmp_path / "seed_0.onnx")], capture_output=True, text=True, timeout=120
+    )
     assert done.returncode == 0, done.stderr
     episode = json.loads(done.stdout.strip().splitlines()[-1])
     assert episode["steps"] > 1 and np.isfinite(episode["return"])
@@ -257,22 +267,23 @@ def _events(run) -> dict[str, list[tuple[int, float]]]:
     for path in sorted(run.glob("events.out.tfevents.*")):
         data, at = path.read_bytes(), 0
         while at < len(data):
-            (length,) = struct.unpack("<Q", data[at:at + 8])
-            event = event_pb2.Event.FromString(data[at + 12:at + 12 + length])
+            (length,) = struct.unpack("<Q", data[at : at + 8])
+            event = event_pb2.Event.FromString(data[at + 12 : at + 12 + length])
             at += 12 + length + 4
             for value in event.summary.value:
                 out.setdefault(value.tag, []).append((event.step, value.simple_value))
     return out
 
 
+@pytest.mark.slow
 def test_tensorboard_writes_every_cell_and_seeds_curves(cell, tmp_path):
     pytest.importorskip("tensorboardX")
-    from sweeps.records import read_jsonl
+    from sweeps.records import read_jsonl, read_metrics
 
     spec, folder = cell
     runs = cli.main(["tensorboard", str(folder.parent), "--logdir", str(tmp_path)])
     assert runs == [str(tmp_path / CELL / f"seed_{s}") for s in range(spec.seeds)]
-    metrics = [r for r in read_jsonl(folder / "metrics.jsonl") if r["seed"] == 1]
+    metrics = [r for r in read_metrics(folder) if r["seed"] == 1]
     evals = [r for r in read_jsonl(folder / "evals.jsonl") if r["seed"] == 1]
     events = _events(tmp_path / CELL / "seed_1")
     for name in ("episode_return", "policy_loss", "value_loss", "approx_kl", "entropy"):

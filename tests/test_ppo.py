@@ -16,8 +16,7 @@ from ppo import checkpoint, losses, networks, reward_scale
 import probe_env
 
 pytestmark = pytest.mark.xdist_group("ppo")
-SMALL = ppo.PPOConfig(rollout_length=20, num_worlds=4, total_env_steps=20 * 4 * 6, num_epochs=3,
-                      eval_episodes=2)
+SMALL = ppo.PPOConfig(rollout_length=20, num_worlds=4, total_env_steps=20 * 4 * 6, num_epochs=3, eval_episodes=2)
 
 
 def python_gae(r, v, nv, term, end, active, gamma, lam):
@@ -96,7 +95,8 @@ def test_reward_scaling_matches_a_python_loop():
     seen, ret = [], np.zeros((w, n))
     for half in (slice(0, 12), slice(12, t)):  # two rollouts: the returns carry across
         scaler, scaled = reward_scale.scale_rewards(
-            scaler, jnp.asarray(reward[half]), jnp.asarray(end[half]), jnp.asarray(active[half]), gamma)
+            scaler, jnp.asarray(reward[half]), jnp.asarray(end[half]), jnp.asarray(active[half]), gamma
+        )
         g = ret
         ret_rows = []
         for r, e, a in zip(reward[half], end[half], active[half]):
@@ -123,20 +123,26 @@ def runs(shared_trainer):
     devices = tuple(jax.devices())
     assert len(devices) == 2, "conftest asks for 2 host devices"
     fit = lambda keys, devs, chunk=3: ppo.fit_seeds(shared_trainer, keys, chunk, progress=False, devices=devs)  # noqa: E731
-    return dict(two=fit(ppo.seed_keys(0, 2), devices), one=fit(ppo.seed_keys(0, 2), devices[:1]),
-                single=fit(ppo.seed_keys(0, 1), devices), devices=devices, fit=fit)
+    return dict(
+        two=fit(ppo.seed_keys(0, 2), devices),
+        one=fit(ppo.seed_keys(0, 2), devices[:1]),
+        single=fit(ppo.seed_keys(0, 1), devices),
+        devices=devices,
+        fit=fit,
+    )
 
 
+@pytest.mark.slow
 def test_an_unknown_competition_mode_is_named_before_anything_runs(runs, shared_trainer):
     with pytest.raises(ValueError, match="unknown competition 'rival'; allowed: .*'noise'"):
-        ppo.fit_seeds(shared_trainer, ppo.seed_keys(0, 2), 3, progress=False, devices=runs["devices"],
-                      competition="rival")
+        ppo.fit_seeds(shared_trainer, ppo.seed_keys(0, 2), 3, progress=False, devices=runs["devices"], competition="rival")
 
 
 def _seed(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
 
+@pytest.mark.slow
 def test_same_key_same_numbers_bitwise_and_seeds_differ(runs):
     again, _ = runs["fit"](ppo.seed_keys(0, 2), runs["devices"])
     for a, b in zip(_leaves(runs["two"][0]), _leaves(again)):
@@ -146,6 +152,7 @@ def test_same_key_same_numbers_bitwise_and_seeds_differ(runs):
     assert runs["two"][1][-1]["metrics"]["policy_loss"].shape == (2, 3)  # [S, updates of the chunk]
 
 
+@pytest.mark.slow
 def test_a_vmapped_seed_matches_its_single_run_to_float32_rounding(runs):
     """Seed 0 of 2 (vmapped, seed-sharded) against seed 0 alone (world-sharded); the key of seed s
     does not depend on the number of seeds."""
@@ -165,6 +172,7 @@ def test_two_devices_match_one_to_float32_rounding(runs):
         np.testing.assert_allclose(r1["evaluation"]["eval_return"], r2["evaluation"]["eval_return"], rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_chunking_and_train_match_to_float32_rounding(runs, shared_trainer):
     by_two, records = runs["fit"](ppo.seed_keys(0, 2), runs["devices"], chunk=2)
     assert [r["update"] for r in records] == [2, 4, 6]
@@ -173,8 +181,7 @@ def test_chunking_and_train_match_to_float32_rounding(runs, shared_trainer):
     for a, b, c in zip(_leaves(runs["two"][0]), _leaves(by_two), _leaves(whole)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(a, c, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(metrics["policy_loss"][:, -3:], runs["two"][1][-1]["metrics"]["policy_loss"],
-                               rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(metrics["policy_loss"][:, -3:], runs["two"][1][-1]["metrics"]["policy_loss"], rtol=1e-4, atol=1e-6)
 
 
 class Crash(Exception):
@@ -212,6 +219,7 @@ def _leaves(tree):
     return [np.asarray(x) for x in jax.tree.leaves(tree)]
 
 
+@pytest.mark.slow
 def test_separate_policies_do_not_leak():
     cfg = SMALL.replace(policy_sharing="separate", critic_input="global", total_env_steps=20 * 4 * 2)
     t = ppo.make_train(probe_env.make(2), cfg)
@@ -226,8 +234,7 @@ def test_separate_policies_do_not_leak():
     batch = batch.replace(weight=batch.weight.at[:, :, 1].set(0.0))
     flat = jax.tree.map(t.agent_major, batch)
     assert flat.weight.shape == (2, cfg.rollout_length * cfg.num_worlds)
-    actor, _, _, _ = jax.vmap(t._sgd, in_axes=(0, 0, 0, 0, None))(
-        start.actor, start.critic, start.opt_state, flat, key)
+    actor, _, _, _ = jax.vmap(t._sgd, in_axes=(0, 0, 0, 0, None))(start.actor, start.critic, start.opt_state, flat, key)
     before, after = _leaves(start.actor), _leaves(actor)
     assert all(np.array_equal(a[1], b[1]) for a, b in zip(before, after))
     assert any(not np.array_equal(a[0], b[0]) for a, b in zip(before, after))
@@ -238,6 +245,7 @@ def test_separate_policies_do_not_leak():
     assert np.isfinite(float(metrics["policy_loss"][0]))
 
 
+@pytest.mark.slow
 def test_each_racers_policy_is_evaluated_alone_by_its_own_parameters():
     """`evaluate(..., racer=i)` of separate policies runs racer i's parameters: the same as racer
     0's of a state with racers 0 and i swapped; `sweeps.racer_eval` runs each seed's N of them."""
@@ -246,8 +254,7 @@ def test_each_racers_policy_is_evaluated_alone_by_its_own_parameters():
     t = ppo.make_train(probe_env.make(2), SMALL.replace(policy_sharing="separate"))
     states = jax.vmap(t.init)(jax.random.split(jax.random.PRNGKey(0), 2))  # [S=2, ...]
     # the normaliser differs per racer too (init keeps it at zero mean and unit scale)
-    states = states.replace(normalizer=states.normalizer.replace(
-        mean=states.normalizer.mean.at[:, 1].add(0.5)))
+    states = states.replace(normalizer=states.normalizer.replace(mean=states.normalizer.mean.at[:, 1].add(0.5)))
     key = jax.random.PRNGKey(1)
     one = jax.tree.map(lambda x: x[0], states)
     swapped = one.replace(**{f: jax.tree.map(lambda x: x[::-1], getattr(one, f)) for f in ("actor", "normalizer")})
@@ -265,6 +272,7 @@ def test_each_racers_policy_is_evaluated_alone_by_its_own_parameters():
             np.testing.assert_allclose(returns[s, i], float(want), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_full_batch_epochs_are_plain_gradient_steps_and_minibatches_are_shuffled(shared_trainer):
     """num_minibatches=1 (the paper's update) is num_epochs Adam steps on the whole batch, in any
     order, so no key enters it; with minibatches the key reorders them."""
@@ -275,6 +283,7 @@ def test_full_batch_epochs_are_plain_gradient_steps_and_minibatches_are_shuffled
     flat = jax.tree.map(t.agent_major, t._batch(start, out, out.reward))
     sgd = jax.jit(t._sgd)
     actor, critic, _, _ = sgd(start.actor, start.critic, start.opt_state, flat, key)
+
     @jax.jit
     def adam_step(params, opt):
         grads = jax.grad(lambda p: t._loss(p, flat)[0])(params)
@@ -290,8 +299,7 @@ def test_full_batch_epochs_are_plain_gradient_steps_and_minibatches_are_shuffled
     assert all(np.array_equal(a, b) for a, b in zip(_leaves(actor), _leaves(other)))
     mini = ppo.make_train(t.env, t.cfg.replace(num_minibatches=4))
     mini_sgd = jax.jit(mini._sgd)
-    first, second = (mini_sgd(start.actor, start.critic, start.opt_state, flat, k)[0]
-                     for k in (key, jax.random.PRNGKey(9)))
+    first, second = (mini_sgd(start.actor, start.critic, start.opt_state, flat, k)[0] for k in (key, jax.random.PRNGKey(9)))
     assert any(not np.array_equal(a, b) for a, b in zip(_leaves(first), _leaves(second)))
 
 
@@ -308,12 +316,21 @@ def test_bad_configs_name_the_field():
         ppo.make_train(unbounded, SMALL.replace(distribution="beta"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("distribution,scale", [("gaussian", False), ("beta", False), ("gaussian", True)])
 def test_a_short_run_learns(distribution, scale):
     """The probe race pays velocity: pushing forward gives ~+1 per step after spin-up; a random
     policy's mean push is zero. Evaluation is alone, with the competitive part zero."""
-    cfg = ppo.PPOConfig(rollout_length=40, num_worlds=8, total_env_steps=40 * 8 * 40, num_epochs=5,
-                        learning_rate=3e-3, distribution=distribution, eval_episodes=4, normalize_rewards=scale)
+    cfg = ppo.PPOConfig(
+        rollout_length=40,
+        num_worlds=8,
+        total_env_steps=40 * 8 * 40,
+        num_epochs=5,
+        learning_rate=3e-3,
+        distribution=distribution,
+        eval_episodes=4,
+        normalize_rewards=scale,
+    )
     t = ppo.make_train(probe_env.make(2), cfg)
     start = t.init(jax.random.PRNGKey(0))
     before = ppo.evaluate(t, start, jax.random.PRNGKey(1))

@@ -25,6 +25,7 @@ ray = pytest.importorskip("ray", reason="Ray is the optional extra [ray] (CI ins
 
 from ppo import checkpoint  # noqa: E402
 from sweeps import claim, cli, plan, ray_executor  # noqa: E402
+from sweeps.records import read_metrics  # noqa: E402
 
 pytestmark = pytest.mark.xdist_group("ray")  # one Ray cluster at a time on 2 cores
 
@@ -64,9 +65,10 @@ def _jsonl(path) -> list[dict]:
 def _assert_same_grid(ours, theirs, cells) -> None:
     """Every record of every cell, its evaluations and the summary equal, timings aside."""
     for cell in cells:
-        for name in ("metrics.jsonl", "evals.jsonl"):
-            a, b = (_jsonl(os.path.join(d, cell, name)) for d in (ours, theirs))
-            assert len(a) == len(b) and _stable(a) == _stable(b), (cell, name)
+        a, b = (read_metrics(os.path.join(d, cell)) for d in (ours, theirs))
+        assert len(a) == len(b) and _stable(a) == _stable(b), (cell, "metrics")
+        a, b = (_jsonl(os.path.join(d, cell, "evals.jsonl")) for d in (ours, theirs))
+        assert len(a) == len(b) and _stable(a) == _stable(b), (cell, "evals.jsonl")
         for name in ("final.json", "settings.json", "gym_eval.json", "race_eval.json"):
             if os.path.exists(os.path.join(theirs, cell, name)):
                 a, b = (_json(os.path.join(d, cell, name)) for d in (ours, theirs))
@@ -104,6 +106,7 @@ def one_node():
     ray.shutdown()
 
 
+@pytest.mark.slow
 def test_the_smoke_grid_through_ray_equals_a_local_run(one_node, local_smoke, tmp_path):
     """Each cell a task of 2 CPUs (the default: the largest divisor of 2 seeds a node has), so
     its worker shows 2 host devices, as the local run did: the same programs, the same bits."""
@@ -116,6 +119,7 @@ def test_the_smoke_grid_through_ray_equals_a_local_run(one_node, local_smoke, tm
     assert not os.path.exists(tmp_path / "smoke" / ray_executor.TOKEN_FILE)
 
 
+@pytest.mark.slow
 def test_plan_prices_the_grid_for_the_clusters_cpus(one_node, local_smoke, capsys):
     text = cli.main(["smoke", "--out", str(local_smoke.parent), "--plan", "--executor", "ray"])["plan"]
     assert "on the Ray cluster (1 node, 2 CPUs: 1 cell at once, 2 CPUs each): about 0.0 h left" in text
@@ -124,6 +128,7 @@ def test_plan_prices_the_grid_for_the_clusters_cpus(one_node, local_smoke, capsy
     assert plan.parallel_hours([1.0, None], 2) is None
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_cell_is_retried_and_resumes_to_the_same_numbers(one_node, tmp_path):
     """SIGKILL to the worker process training a cell (the pid its claim names) once it has a
     checkpoint: Ray runs the task again, which resumes from the newest checkpoint (the records
@@ -154,10 +159,11 @@ def test_a_worker_killed_mid_cell_is_retried_and_resumes_to_the_same_numbers(one
     driver.join(KILL_TIMEOUT_S)
     assert not driver.is_alive() and not failed, failed
     _assert_same_grid(str(tmp_path / "ray" / "smoke"), str(tmp_path / "local" / "smoke"), [KILLED])
-    assert kept and _jsonl(folder / "evals.jsonl")[:len(kept)] == kept, "the retry did not resume"
+    assert kept and _jsonl(folder / "evals.jsonl")[: len(kept)] == kept, "the retry did not resume"
     assert 0 < len(kept) < len(_jsonl(folder / "evals.jsonl"))
 
 
+@pytest.mark.slow
 def test_a_cell_another_live_process_writes_stops_the_grid_with_one_line(one_node, tmp_path):
     """The worker's claim of its cell meets a live holder (a process of this host): the task is not
     retried, and the driver exits with the claim's one line naming the folder and the holder."""
@@ -188,15 +194,22 @@ def two_nodes():
     env = dict(os.environ, RAY_AUTH_MODE="disabled")  # this test's cluster only: no token file needed
     binary = os.path.join(os.path.dirname(sys.executable), "ray")
     common = ["--num-cpus=1", "--disable-usage-stats", "--dashboard-agent-listen-port=0"]
-    nodes = [["--head", f"--port={port}", "--include-dashboard=false", f"--ray-client-server-port={_free_port()}"],
-             [f"--address=127.0.0.1:{port}"]]
+    nodes = [
+        ["--head", f"--port={port}", "--include-dashboard=false", f"--ray-client-server-port={_free_port()}"],
+        [f"--address=127.0.0.1:{port}"],
+    ]
     try:
         for i, args in enumerate(nodes):
             temp = os.path.join(short, f"node{i}")
             os.mkdir(temp)
-            start = subprocess.Popen([binary, "start", *args, *common, f"--temp-dir={temp}"], env=env,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                     start_new_session=True)
+            start = subprocess.Popen(
+                [binary, "start", *args, *common, f"--temp-dir={temp}"],
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                start_new_session=True,
+            )
             groups.append(start.pid)
             text = start.communicate(timeout=PROCESS_TIMEOUT_S)[0]
             assert start.returncode == 0, text[-3000:]
@@ -223,6 +236,7 @@ def _kill_group(group: int) -> None:
             time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_the_smoke_grid_on_two_nodes_equals_a_local_run_of_one_device(two_nodes, tmp_path):
     """`python -m sweep smoke --executor ray --ray-address HEAD`: one cell on each 1-CPU node,
     each worker with one host device (and one MuJoCo thread), equal to a local run with
@@ -231,9 +245,26 @@ def test_the_smoke_grid_on_two_nodes_equals_a_local_run_of_one_device(two_nodes,
     address, env = two_nodes
     cli.main([*SMOKE, "--out", str(tmp_path / "local"), "--devices", "1"])
     started = time.perf_counter()
-    run = subprocess.run([sys.executable, "-m", "sweep", "smoke", "--no-video", "--out", str(tmp_path / "ray"),
-                          "--executor", "ray", "--ray-address", address], cwd=ROOT, env=env,
-                         capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sweep",
+            "smoke",
+            "--no-video",
+            "--out",
+            str(tmp_path / "ray"),
+            "--executor",
+            "ray",
+            "--ray-address",
+            address,
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=PROCESS_TIMEOUT_S,
+    )
     print(f"smoke grid on two nodes: {time.perf_counter() - started:.1f} s")
     assert run.returncode == 0, (run.stdout + run.stderr)[-4000:]
     nodes = re.findall(r"trained on node \S+ \((\w+)\)", run.stdout + run.stderr)
@@ -265,6 +296,7 @@ cli.main(["smoke", "--no-progress", "--out", sys.argv[1], "--executor", "ray", "
 """
 
 
+@pytest.mark.slow
 def test_an_address_that_answers_but_is_no_ray_head_is_one_line_in_bounded_time(tmp_path):
     """A port that accepts connections and says nothing: ray.init would wait on (in C++, beyond
     Python's reach); the watchdog exits after INIT_TIMEOUT_S (5 s here) with one line naming it."""
@@ -273,15 +305,23 @@ def test_an_address_that_answers_but_is_no_ray_head_is_one_line_in_bounded_time(
         server.listen(64)
         address = f"127.0.0.1:{server.getsockname()[1]}"
         env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
-        run = subprocess.run([sys.executable, "-c", HANG, str(tmp_path), address], cwd=ROOT, env=env,
-                             capture_output=True, text=True, timeout=PROCESS_TIMEOUT_S)
+        run = subprocess.run(
+            [sys.executable, "-c", HANG, str(tmp_path), address],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=PROCESS_TIMEOUT_S,
+        )
     assert run.returncode == ray_executor.EXIT_CODE, run.stderr[-3000:]
     ours = [line for line in run.stderr.splitlines() if line.startswith("--ray-address")]
-    assert ours == [f"--ray-address {address}: ray.init did not connect within 5 s; check that a Ray head "
-                    f"of this Ray version runs there"], run.stderr[-3000:]
+    assert ours == [
+        f"--ray-address {address}: ray.init did not connect within 5 s; check that a Ray head of this Ray version runs there"
+    ], run.stderr[-3000:]
 
 
 # ---------------------------------------------------------------- the cell's claim (no cluster)
+
 
 def test_a_cells_claim_keeps_a_second_writer_out_and_an_earlier_attempt_is_taken_over(tmp_path, capsys):
     folder = str(tmp_path / "cell")

@@ -15,6 +15,7 @@ pytestmark = pytest.mark.xdist_group("MultiHopper")  # the Hopper 3-racer world 
 WIDTH, HEIGHT, STEPS = 160, 120, 20
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # reading the MP4 starts ffmpeg
 def test_a_random_race_renders_to_mp4_and_gif(get_compiled, tmp_path):
     env = get_compiled("MultiHopper", 3).env

@@ -26,12 +26,23 @@ def _cell(root, task, variant, finals, racers=3):
     """A finished cell whose seed s evaluates to finals[s] at every update."""
     folder = root / f"{task}__{variant}"
     folder.mkdir()
-    lines = [json.dumps(dict(update=u, seed=s, env_steps=u * 1000, robot_samples=u * 1000 * racers, eval_return=f))
-             for u in range(1, UPDATES + 1) for s, f in enumerate(finals)]
+    lines = [
+        json.dumps(dict(update=u, seed=s, env_steps=u * 1000, robot_samples=u * 1000 * racers, eval_return=f))
+        for u in range(1, UPDATES + 1)
+        for s, f in enumerate(finals)
+    ]
     (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
-    final = dict(task=task, variant=variant, num_racers=racers, seeds=len(finals),
-                 eval_return_mean=float(np.mean(finals)), eval_return_std=float(np.std(finals)),
-                 env_steps=UPDATES * 1000, robot_samples=UPDATES * 1000 * racers, config=CPU_1M.to_record())
+    final = dict(
+        task=task,
+        variant=variant,
+        num_racers=racers,
+        seeds=len(finals),
+        eval_return_mean=float(np.mean(finals)),
+        eval_return_std=float(np.std(finals)),
+        env_steps=UPDATES * 1000,
+        robot_samples=UPDATES * 1000 * racers,
+        config=CPU_1M.to_record(),
+    )
     return (task, variant), (final, str(folder))
 
 
@@ -45,11 +56,16 @@ def _racers(cells, key, returns):
 @pytest.fixture()
 def sp_cells(tmp_path):
     """Shared against separate policies on Hopper and Ant: equal means by racer 0 on both."""
-    specs = [("MultiHopper", "3A-Sh-Decent-Comp", 1000 + 20 * Z), ("MultiHopper", "3A-Sp-Decent-Comp", 1000 + 20 * Z),
-             ("MultiAnt", "3A-Sh-Decent-Comp", 1000 + 20 * Z), ("MultiAnt", "3A-Sp-Decent-Comp", 1000 + 20 * Z)]
+    specs = [
+        ("MultiHopper", "3A-Sh-Decent-Comp", 1000 + 20 * Z),
+        ("MultiHopper", "3A-Sp-Decent-Comp", 1000 + 20 * Z),
+        ("MultiAnt", "3A-Sh-Decent-Comp", 1000 + 20 * Z),
+        ("MultiAnt", "3A-Sp-Decent-Comp", 1000 + 20 * Z),
+    ]
     return dict(_cell(tmp_path, *spec) for spec in specs)
 
 
+@pytest.mark.slow
 def test_a_verdict_one_alternative_flips_is_fragile_and_the_others_robust(sp_cells):
     # Hopper's racers 1 and 2 fell: the mean over racers is far below racer 0's; Ant's racers agree
     _racers(sp_cells, ("MultiHopper", "3A-Sp-Decent-Comp"), np.stack([1000 + 20 * Z, 200 + 20 * Z, 300 + 20 * Z], 1))
@@ -67,6 +83,7 @@ def test_a_verdict_one_alternative_flips_is_fragile_and_the_others_robust(sp_cel
     assert "1 of 2 verdicts are robust, 1 fragile" in short and "no verdict other than inconclusive" in short
 
 
+@pytest.mark.slow
 def test_an_alternative_that_does_not_apply_keeps_the_tests_own_numbers_in_its_holm_family(sp_cells):
     # one Sp cell without its racers' record: (e) applies to Ant's test alone, Holm over both tests
     _racers(sp_cells, ("MultiAnt", "3A-Sp-Decent-Comp"), np.stack([1000 + 20 * Z, 10 + 20 * Z, 10 + 20 * Z], 1))
@@ -82,8 +99,10 @@ def test_the_primary_endpoint_alternative_reads_the_last_tenth_of_evaluations(tm
     folder = cells["MultiAnt", "3A-Sh-Decent-Comp"][1]
     lines = open(f"{folder}/evals.jsonl").read().splitlines()
     # the last evaluation of Comp 1.5x: the page's test sees it, the primary endpoint too (1 of 4 evaluations)
-    last = [json.dumps(r | dict(eval_return=1.5 * r["eval_return"])) if r["update"] == UPDATES else json.dumps(r)
-            for r in map(json.loads, lines)]
+    last = [
+        json.dumps(r | dict(eval_return=1.5 * r["eval_return"])) if r["update"] == UPDATES else json.dumps(r)
+        for r in map(json.loads, lines)
+    ]
     open(f"{folder}/evals.jsonl", "w").write("\n".join(last) + "\n")
     claim = findings.CLAIMS[0]
     a, b = sensitivity.last_evaluation(cells, claim, "MultiAnt"), sensitivity.primary_endpoint(cells, claim, "MultiAnt")
@@ -106,18 +125,30 @@ def test_the_papers_spread_widens_the_ruled_out_test():
 
 
 def test_paired_cells_correlation_is_pearsons_r_over_seeds(tmp_path):
-    specs = [("MultiAnt", "3A-Sh-Decent-Comp", 900 + 30 * Z), ("MultiAnt", "3A-Sh-Decent", 1000 + 20 * Z),
-             ("MultiHopper", "2A-Sh-Decent-Comp", 900 + 30 * Z), ("MultiHopper", "2A-Sh-Decent", 1000 - 20 * Z)]
+    specs = [
+        ("MultiAnt", "3A-Sh-Decent-Comp", 900 + 30 * Z),
+        ("MultiAnt", "3A-Sh-Decent", 1000 + 20 * Z),
+        ("MultiHopper", "2A-Sh-Decent-Comp", 900 + 30 * Z),
+        ("MultiHopper", "2A-Sh-Decent", 1000 - 20 * Z),
+    ]
     cells = dict(_cell(tmp_path, *spec) for spec in specs)
     got = {(p.task, p.racers): p.r for p in sensitivity.pairings(cells)}
     assert got == pytest.approx({("MultiAnt", 3): 1.0, ("MultiHopper", 2): -1.0})
     assert "runs from -1.00 to +1.00" in sensitivity.pairing_sentence(sensitivity.pairings(cells))
 
 
+@pytest.mark.slow
 def test_across_tasks_per_task_means_and_the_contrasts_of_a_claim(tmp_path):
-    specs = [(t, v, scale * base) for t, scale in (("MultiAnt", 1.0), ("MultiWalker2d", 2.0))
-             for v, base in (("SA", 1000 + 20 * Z), ("3A-Sh-Decent", 1100 + 20 * Z), ("3A-Sh-Decent-Comp", 1200 + 20 * Z),
-                             ("3A-Sh-Decent-Noi", 1200 + 20 * Z[::-1]))]
+    specs = [
+        (t, v, scale * base)
+        for t, scale in (("MultiAnt", 1.0), ("MultiWalker2d", 2.0))
+        for v, base in (
+            ("SA", 1000 + 20 * Z),
+            ("3A-Sh-Decent", 1100 + 20 * Z),
+            ("3A-Sh-Decent-Comp", 1200 + 20 * Z),
+            ("3A-Sh-Decent-Noi", 1200 + 20 * Z[::-1]),
+        )
+    ]
     cells = dict(_cell(tmp_path, *spec) for spec in specs)
     means = across.task_means(across.normalised(cells, "3A-Sh-Decent", ("MultiAnt", "MultiWalker2d")))
     assert [m.point for m in means] == pytest.approx([1.1, 1.1])

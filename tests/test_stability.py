@@ -34,10 +34,12 @@ WORLDS_OF = {"mjx": WORLDS, "c": WORLDS // 8, "gymnasium": WORLDS // 8}
 
 # Gymnasium's exact options are checked where they differ from the `c` default (RK4 on Hopper
 # and Walker2d); elsewhere they are that default.
-PROFILES = [(t, p) for t in mjx_race.TASKS for p in PROFILE_NAMES
-            if p != "gymnasium" or TASKS[t].gymnasium_physics != TASKS[t].c_physics]
+PROFILES = [
+    (t, p) for t in mjx_race.TASKS for p in PROFILE_NAMES if p != "gymnasium" or TASKS[t].gymnasium_physics != TASKS[t].c_physics
+]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", stability.LAWS)
 @pytest.mark.parametrize(("task", "profile"), PROFILES)
 def test_default_profile_is_stable_in_c(task, profile, law):
@@ -48,6 +50,7 @@ def test_default_profile_is_stable_in_c(task, profile, law):
     assert result.diverged == 0 and result.max_abs_qvel < MAX_STABLE_QVEL, result
 
 
+@pytest.mark.slow
 def test_the_check_catches_a_diverging_profile():
     """HalfCheetah at Newton 1 / 4, the profile that made its training go NaN."""
     cheap = dataclasses.replace(TASKS["MultiHalfCheetah"], physics=PhysicsProfile("euler", "newton", 1, 4))
@@ -68,6 +71,7 @@ def _groups():
     return [pytest.param(t, marks=pytest.mark.xdist_group(t)) for t in mjx_race.TASKS]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", _groups())
 def test_race_world_stays_finite_under_bang_bang(get_compiled, task):
     c = get_compiled(task, 3)

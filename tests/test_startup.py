@@ -30,19 +30,21 @@ os.write(2, sys.argv[1].encode() + b"\n")
 print("cache hits", len(hits))
 """
 # A real mismatch (a cache from a CPU without AVX-512), which must still print.
-REAL_MISMATCH = ("E0000 00:00:00.000000 1 cpu_aot_loader.cc:220] Loading XLA:CPU AOT result. Target "
-                 "machine feature +avx512f is not  supported on the host machine. This could lead to "
-                 "execution errors such as SIGILL.")
+REAL_MISMATCH = (
+    "E0000 00:00:00.000000 1 cpu_aot_loader.cc:220] Loading XLA:CPU AOT result. Target "
+    "machine feature +avx512f is not  supported on the host machine. This could lead to "
+    "execution errors such as SIGILL."
+)
 
 
 def run_python(args: list[str], **env) -> subprocess.CompletedProcess:
     """`python ARGS` from the repository root, with `env` over this environment (None unsets)."""
     environ = {**os.environ, **env}
     environ = {k: v for k, v in environ.items() if v is not None}
-    return subprocess.run([sys.executable, *args], cwd=ROOT, env=environ, capture_output=True,
-                          text=True, timeout=TIMEOUT_S)
+    return subprocess.run([sys.executable, *args], cwd=ROOT, env=environ, capture_output=True, text=True, timeout=TIMEOUT_S)
 
 
+@pytest.mark.slow
 def test_import_prints_no_warp_notice():
     result = run_python(["-c", "import mjx_race"])
     assert result.returncode == 0, result.stderr
@@ -53,7 +55,8 @@ def test_a_quiet_import_passes_on_all_else_it_prints(tmp_path, monkeypatch, caps
     other_failure = "Failed to import warp: CUDA driver version is insufficient"
     (tmp_path / "noisy_backend.py").write_text(
         "".join(f"print({line!r})\n" for line in sorted(_startup.WARP_ABSENT_LINES))
-        + f"print({other_failure!r})\nprint('a different notice')\n")
+        + f"print({other_failure!r})\nprint('a different notice')\n"
+    )
     (tmp_path / "broken_backend.py").write_text("print('before the error')\nraise ImportError('boom')\n")
     monkeypatch.syspath_prepend(str(tmp_path))
 
@@ -64,6 +67,7 @@ def test_a_quiet_import_passes_on_all_else_it_prints(tmp_path, monkeypatch, caps
     assert capsys.readouterr().out == "before the error\n"
 
 
+@pytest.mark.slow
 def test_a_cached_program_loads_without_a_false_sigill_alarm(tmp_path):
     (tmp_path / "gather.py").write_text(CACHED_GATHER)
     cache = tmp_path / "xla"
@@ -82,13 +86,16 @@ def cache_hits(result: subprocess.CompletedProcess) -> int:
     return int(result.stdout.split()[-1])  # CACHED_GATHER's last word
 
 
+@pytest.mark.slow
 def test_osmesa_without_its_library_fails_with_the_package_to_install(tmp_path, monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "osmesa")
     missing = _startup._osmesa_missing()
     out = tmp_path / "race.mp4"
-    result = run_python(["-m", "mjx_race.render", "--task", "MultiHopper", "--racers", "1",
-                         "--steps", "2", "--no-gif", "--out", str(out)],
-                        MUJOCO_GL="osmesa", PYOPENGL_PLATFORM=None)  # this process's EGL set it
+    result = run_python(
+        ["-m", "mjx_race.render", "--task", "MultiHopper", "--racers", "1", "--steps", "2", "--no-gif", "--out", str(out)],
+        MUJOCO_GL="osmesa",
+        PYOPENGL_PLATFORM=None,
+    )  # this process's EGL set it
     if missing:
         last = (result.stdout + result.stderr).strip().splitlines()[-1]
         assert result.returncode != 0

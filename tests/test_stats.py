@@ -20,19 +20,35 @@ def _cell(root, task, variant, racers, finals, slope=1.0):
     lines = []
     for u in range(1, UPDATES + 1):
         for s, final in enumerate(finals):
-            lines.append(json.dumps(dict(update=u, seed=s, env_steps=u * STEPS_PER_UPDATE,
-                                         robot_samples=u * STEPS_PER_UPDATE * racers,
-                                         eval_return=final * (u / UPDATES) ** slope)))
+            lines.append(
+                json.dumps(
+                    dict(
+                        update=u,
+                        seed=s,
+                        env_steps=u * STEPS_PER_UPDATE,
+                        robot_samples=u * STEPS_PER_UPDATE * racers,
+                        eval_return=final * (u / UPDATES) ** slope,
+                    )
+                )
+            )
     (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
-    return dict(task=task, variant=variant, num_racers=racers, eval_return_mean=float(np.mean(finals)),
-                env_steps=UPDATES * STEPS_PER_UPDATE, robot_samples=UPDATES * STEPS_PER_UPDATE * racers)
+    return dict(
+        task=task,
+        variant=variant,
+        num_racers=racers,
+        eval_return_mean=float(np.mean(finals)),
+        env_steps=UPDATES * STEPS_PER_UPDATE,
+        robot_samples=UPDATES * STEPS_PER_UPDATE * racers,
+    )
 
 
 @pytest.fixture()
 def grid(tmp_path):
     rng = np.random.default_rng(0)
-    draws = {name: rng.normal(mean, 50, SEEDS) for name, mean in
-             [("SA", 1000), ("2A-Sh-Decent", 1000), ("2A-Sh-Decent-Comp", 1500), ("2A-Sh-Decent-Noi", 1010)]}
+    draws = {
+        name: rng.normal(mean, 50, SEEDS)
+        for name, mean in [("SA", 1000), ("2A-Sh-Decent", 1000), ("2A-Sh-Decent-Comp", 1500), ("2A-Sh-Decent-Noi", 1010)]
+    }
     racers = {"SA": 1}
     finals = [_cell(tmp_path, "MultiHopper", v, racers.get(v, 2), d) for v, d in draws.items()]
     return tmp_path, finals, draws
@@ -49,14 +65,17 @@ def test_curves_are_read_at_equal_robot_samples(grid):
         stats.seed_returns(str(root / "MultiHopper__SA"), robot_samples=9000)
 
 
+@pytest.mark.slow
 def test_comparisons_match_scipy_and_holm_orders_the_family(grid):
     root, finals, draws = grid
     found = {(c.treatment, c.control, c.basis): c for c in stats.comparisons(str(root), finals)}
-    assert set(found) == {("2A-Sh-Decent-Comp", "2A-Sh-Decent", "env steps"),
-                          ("2A-Sh-Decent-Comp", "2A-Sh-Decent-Noi", "env steps"),
-                          ("2A-Sh-Decent-Comp", "2A-Sh-Decent", "robot samples"),
-                          ("2A-Sh-Decent-Comp", "2A-Sh-Decent-Noi", "robot samples"),
-                          ("2A-Sh-Decent-Comp", "SA", "robot samples")}
+    assert set(found) == {
+        ("2A-Sh-Decent-Comp", "2A-Sh-Decent", "env steps"),
+        ("2A-Sh-Decent-Comp", "2A-Sh-Decent-Noi", "env steps"),
+        ("2A-Sh-Decent-Comp", "2A-Sh-Decent", "robot samples"),
+        ("2A-Sh-Decent-Comp", "2A-Sh-Decent-Noi", "robot samples"),
+        ("2A-Sh-Decent-Comp", "SA", "robot samples"),
+    }
     comp, decent = draws["2A-Sh-Decent-Comp"], draws["2A-Sh-Decent"]
     c = found[("2A-Sh-Decent-Comp", "2A-Sh-Decent", "env steps")]
     assert c.difference == pytest.approx(comp.mean() - decent.mean())
@@ -80,6 +99,7 @@ def test_holm_p_corrects_over_the_tests_that_ran_and_leaves_nan_out():
     assert list(family) == ["a", "b", "c", "d"] and stats.holm_p({}) == {}
 
 
+@pytest.mark.slow
 def test_holm_leaves_a_comparison_without_a_test_out_of_its_basiss_family():
     means = dict.fromkeys(("treatment_mean", "control_mean", "difference", "relative", "ci_low", "ci_high"), 0.0)
     make = lambda p, basis="env steps": stats.Comparison("MultiAnt", "a", "b", basis, 1, **means, p_value=p)  # noqa: E731
@@ -91,6 +111,7 @@ def test_holm_leaves_a_comparison_without_a_test_out_of_its_basiss_family():
     assert "the 2 rows at equal env steps and the 1 row at equal robot samples" in stats._families(corrected)
 
 
+@pytest.mark.slow
 def test_normalized_iqm_is_one_for_sa_and_above_for_a_better_variant(grid):
     root, finals, _ = grid
     iqm = stats.normalized_iqm(str(root), finals)
@@ -112,13 +133,18 @@ def test_tuning_table_reads_each_candidates_cells(tmp_path):
     from ppo.config import CPU_1M
     from sweeps import tuning
 
-    for candidate, finals, config in (("cpu", [3000, 3100], CPU_1M),
-                                      ("gamma", [2000, 2100], CPU_1M.replace(gamma=0.99))):
+    for candidate, finals, config in (("cpu", [3000, 3100], CPU_1M), ("gamma", [2000, 2100], CPU_1M.replace(gamma=0.99))):
         grid = tmp_path / candidate / "table"
         grid.mkdir(parents=True)
         final = _cell(grid, "MultiHopper", "SA", 1, finals)
-        final.update(seeds=2, eval_return_std=50.0, wall_s=1.0, finite=True, eval_return_mean=float(np.mean(finals)),
-                     config=json.loads(json.dumps(dataclasses.asdict(config))))
+        final.update(
+            seeds=2,
+            eval_return_std=50.0,
+            wall_s=1.0,
+            finite=True,
+            eval_return_mean=float(np.mean(finals)),
+            config=json.loads(json.dumps(dataclasses.asdict(config))),
+        )
         (grid / "MultiHopper__SA" / "final.json").write_text(json.dumps(final))
     table = tuning.main([str(tmp_path)])
     rows = [line for line in table.splitlines() if "Hopper" in line]
@@ -130,8 +156,11 @@ def test_tuning_table_reads_each_candidates_cells(tmp_path):
 def _curves(folder, returns):
     """A cell whose seed s evaluates to returns[s][u - 1] after update u."""
     folder.mkdir()
-    lines = [json.dumps(dict(update=u + 1, seed=s, eval_return=float(r))) for s, curve in enumerate(returns)
-             for u, r in enumerate(curve)]
+    lines = [
+        json.dumps(dict(update=u + 1, seed=s, eval_return=float(r)))
+        for s, curve in enumerate(returns)
+        for u, r in enumerate(curve)
+    ]
     (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
     return str(folder)
 
@@ -159,8 +188,12 @@ def test_the_papers_method_is_compared_with_its_ablations_and_each_comp_cell_wit
     names = ["3A-Sh-Decent-Comp", "3A-Sh-Decent", "3A-Sh-Cent-Comp", "3A-Sh-Cent", "3A-Sp-Decent-Comp", "SA"]
     finals = [{"task": "MultiAnt", "variant": v} for v in names]
     pairs = {(t["variant"], c["variant"]) for t, c in stats._pairs(finals)}
-    assert pairs == {("3A-Sh-Decent-Comp", "3A-Sh-Decent"), ("3A-Sh-Decent-Comp", "3A-Sh-Cent-Comp"),
-                     ("3A-Sh-Decent-Comp", "3A-Sp-Decent-Comp"), ("3A-Sh-Cent-Comp", "3A-Sh-Cent")}
+    assert pairs == {
+        ("3A-Sh-Decent-Comp", "3A-Sh-Decent"),
+        ("3A-Sh-Decent-Comp", "3A-Sh-Cent-Comp"),
+        ("3A-Sh-Decent-Comp", "3A-Sp-Decent-Comp"),
+        ("3A-Sh-Cent-Comp", "3A-Sh-Cent"),
+    }
 
 
 def test_the_primary_endpoint_is_each_seeds_mean_over_its_last_tenth_of_evaluations(tmp_path):
@@ -174,6 +207,7 @@ def test_the_primary_endpoint_is_each_seeds_mean_over_its_last_tenth_of_evaluati
     np.testing.assert_allclose(stats.seed_returns(str(folder)), [25.0, 125.0])  # the last one alone
 
 
+@pytest.mark.slow
 def test_a_permutation_p_counts_the_partitions_of_the_seeds_as_extreme_as_theirs():
     # {3, 4} against {1, 2}: of the 6 ways to split the four, differences of means +2, +1, 0, 0, -1, -2
     high, low = np.array([3.0, 4.0]), np.array([1.0, 2.0])

@@ -15,6 +15,7 @@ import mjx_race
 from mjx_race.render import gif_comment
 from ppo.config import CPU_1M, PAPER
 from sweeps import cli, grids, race_eval, report
+from sweeps.records import read_metrics, write_metrics
 from sweeps.variants import Variant, parse
 
 PAPER_NAMES = {
@@ -34,8 +35,10 @@ def test_paper_names_parse_to_their_axes_and_back(name):
     assert parse(name).name == name
 
 
-@pytest.mark.parametrize("name,part", [("3A-Xx-Decent", "'Xx'"), ("3A-Sh-Central", "'Central'"),
-                                       ("3A-Sh-Decent-Race", "'Race'"), ("0A-Sh-Decent", "racer count")])
+@pytest.mark.parametrize(
+    "name,part",
+    [("3A-Xx-Decent", "'Xx'"), ("3A-Sh-Central", "'Central'"), ("3A-Sh-Decent-Race", "'Race'"), ("0A-Sh-Decent", "racer count")],
+)
 def test_bad_names_say_which_part_is_wrong(name, part):
     with pytest.raises(ValueError, match=part):
         parse(name)
@@ -68,8 +71,9 @@ def test_cli_errors_name_the_allowed_values():
 
 def test_set_overrides_parse_as_their_fields_types():
     pairs = ["gamma=0.99", "distribution=gaussian", "hidden_sizes=32,32", "anneal_lr=false", "num_epochs=4"]
-    assert cli.parse_overrides(pairs) == dict(gamma=0.99, distribution="gaussian", hidden_sizes=(32, 32),
-                                              anneal_lr=False, num_epochs=4)
+    assert cli.parse_overrides(pairs) == dict(
+        gamma=0.99, distribution="gaussian", hidden_sizes=(32, 32), anneal_lr=False, num_epochs=4
+    )
     gaussian = cli.parse_overrides(["distribution=gaussian"])
     (cell,) = cli.cells_of("sa", "cpu", 1, "MultiHalfCheetah__SA", overrides=gaussian)
     assert cell.cfg == CPU_1M.replace(distribution="gaussian")  # the override beats the task's Beta
@@ -85,8 +89,11 @@ def test_set_overrides_parse_as_their_fields_types():
 def test_cpu_budgets_train_the_frozen_preset_and_paper_budgets_the_papers(grid):
     for budget, preset in (("cpu", CPU_1M), ("paper", PAPER)):
         for cell in cli.cells_of(grid, budget, 1, None):
-            own = dict(policy_sharing=cell.variant.policy_sharing, critic_input=cell.variant.critic_input,
-                       distribution="beta" if cell.task == "MultiHalfCheetah" else "gaussian")
+            own = dict(
+                policy_sharing=cell.variant.policy_sharing,
+                critic_input=cell.variant.critic_input,
+                distribution="beta" if cell.task == "MultiHalfCheetah" else "gaussian",
+            )
             if budget == "cpu" and cell.task == "MultiAnt":
                 own.update(init_log_std=-0.5)  # the one task-specific field (CPU_1M_TASK_FIELDS)
             total = cell.cfg.total_env_steps if budget == "paper" else preset.total_env_steps
@@ -120,6 +127,7 @@ def _stable(records):
     return [{k: v for k, v in r.items() if k not in VOLATILE} for r in records]
 
 
+@pytest.mark.slow
 @SWEEP
 def test_smoke_grid_writes_every_output(smoke):
     from PIL import Image
@@ -139,7 +147,8 @@ def test_smoke_grid_writes_every_output(smoke):
         assert final["env"]["competition"] == cell.variant.competition  # the cell's, not the trainer env's default
         assert float(row["eval_return_mean"]) == pytest.approx(final["eval_return_mean"])
         assert float(row["steps_per_second"]) > 0
-        metrics, evals = _jsonl(d / "metrics.jsonl"), _jsonl(d / "evals.jsonl")
+        assert not (d / "metrics.jsonl").exists()  # a finished cell's metrics are compacted
+        metrics, evals = read_metrics(d), _jsonl(d / "evals.jsonl")
         assert len(metrics) == cell.cfg.num_updates * cell.seeds  # every update, every seed
         assert len(evals) == cell.cfg.num_updates // cell.chunk * cell.seeds
         assert all(np.isfinite(r["policy_loss"]) for r in metrics)
@@ -161,14 +170,17 @@ def test_smoke_grid_writes_every_output(smoke):
     assert gif_comment(paths["videos"][0]) == report.run_stamp(folder / "MultiHopper__2A-Sh-Decent-Comp")
 
 
+@pytest.mark.slow
 @SWEEP
 def test_finished_cells_are_not_recomputed(smoke):
     folder, _ = smoke
-    before = {p: p.stat().st_mtime_ns for p in folder.rglob("*.json*")}
+    records = [*folder.rglob("*.json*"), *folder.rglob("*.parquet")]
+    before = {p: p.stat().st_mtime_ns for p in records}
     cli.main(["smoke", "--out", str(folder.parent), "--no-progress"])
-    assert {p: p.stat().st_mtime_ns for p in folder.rglob("*.json*")} == before
+    assert {p: p.stat().st_mtime_ns for p in [*folder.rglob("*.json*"), *folder.rglob("*.parquet")]} == before
 
 
+@pytest.mark.slow
 @SWEEP
 def test_a_clone_without_checkpoints_reports_its_committed_cells(smoke, tmp_path, capsys):
     """A clone has the records, evaluations and GIF, not the checkpoints (and a cell trained before
@@ -205,6 +217,7 @@ def test_a_clone_leaves_out_a_gif_of_another_run(smoke, tmp_path):
     assert "![race]" not in report_md
 
 
+@pytest.mark.slow
 @SWEEP
 def test_a_cell_killed_mid_run_resumes_to_the_same_numbers(smoke, tmp_path):
     """Crash state after the first chunk: records of the second chunk written, its checkpoint not
@@ -217,13 +230,18 @@ def test_a_cell_killed_mid_run_resumes_to_the_same_numbers(smoke, tmp_path):
     ckpts = sorted((crashed / "ckpt").iterdir())
     assert len(ckpts) == 2, "the cell must keep a checkpoint from before its last chunk"
     shutil.rmtree(ckpts[-1])
+    # a cell that stops while it trains has its metrics as JSONL; compacted once it is done
+    (crashed / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in read_metrics(crashed)))
+    (crashed / "metrics.parquet").unlink()
     cli.main(["smoke", "--out", str(tmp_path), "--only", cell.name, "--no-progress"])
-    for name in ("metrics.jsonl", "evals.jsonl"):
-        assert _stable(_jsonl(crashed / name)) == _stable(_jsonl(folder / cell.name / name))
+    assert not (crashed / "metrics.jsonl").exists()
+    assert _stable(read_metrics(crashed)) == _stable(read_metrics(folder / cell.name))
+    assert _stable(_jsonl(crashed / "evals.jsonl")) == _stable(_jsonl(folder / cell.name / "evals.jsonl"))
     ours, whole = (json.loads((d / "final.json").read_text()) for d in (crashed, folder / cell.name))
     assert _stable([ours]) == _stable([whole])
 
 
+@pytest.mark.slow
 @SWEEP
 def test_a_cell_whose_newest_checkpoint_is_cut_short_resumes_to_the_same_numbers(smoke, tmp_path, capfd):
     """A disk that filled, or a copy cut short: every file of the newest checkpoint (its config
@@ -236,10 +254,14 @@ def test_a_cell_whose_newest_checkpoint_is_cut_short_resumes_to_the_same_numbers
     newest = sorted((cut / "ckpt").iterdir())[-1]
     for name in (p for p in newest.rglob("*") if p.is_file()):
         os.truncate(name, name.stat().st_size // 2)
+    metrics = read_metrics(cut)  # a finished cell's, compacted: the resume must train its last chunk's again
+    last = max(r["update"] for r in metrics)
+    write_metrics(cut, [dict(r, value_loss=-1.0) if r["update"] > last - cell.chunk else r for r in metrics])
     capfd.readouterr()
     cli.main(["smoke", "--out", str(tmp_path), "--only", cell.name, "--no-progress"])
-    for name in ("metrics.jsonl", "evals.jsonl"):
-        assert _stable(_jsonl(cut / name)) == _stable(_jsonl(folder / cell.name / name))
+    assert not (cut / "metrics.jsonl").exists()
+    assert _stable(read_metrics(cut)) == _stable(read_metrics(folder / cell.name))
+    assert _stable(_jsonl(cut / "evals.jsonl")) == _stable(_jsonl(folder / cell.name / "evals.jsonl"))
     lines = [line for line in capfd.readouterr().err.splitlines() if "checkpoint" in line]
     assert len(lines) == 1 and lines[0].startswith(f"could not read checkpoint {newest} ("), lines
 
@@ -388,6 +410,7 @@ def test_plan_lists_cells_in_run_order_with_what_is_done(smoke, tmp_path):
     assert "## Statistics" in report_md and "2A-Sh-Decent-Comp | 2A-Sh-Decent | env steps" in report_md
 
 
+@pytest.mark.slow
 @SWEEP
 def test_race_eval_runs_each_policy_in_its_own_race(smoke):
     """`sweeps.race_eval`, which the smoke grid's report ran: deterministic, its record what the
@@ -408,12 +431,12 @@ def test_race_eval_runs_each_policy_in_its_own_race(smoke):
     race, nonfinite = race_eval.race_returns(trainer, state)
     assert race.tolist() == result["race_return"] and not nonfinite.any()  # the same key, the same bits
     none = mjx_race.env.COMPETITION_MODES.index("none")
-    blind = state.replace(env_state=state.env_state.replace(
-        competition=jnp.full_like(state.env_state.competition, none)))
+    blind = state.replace(env_state=state.env_state.replace(competition=jnp.full_like(state.env_state.competition, none)))
     assert not np.allclose(race_eval.race_returns(trainer, blind)[0], race)  # the gaps reach the policy
     assert race_eval.main([str(comp)]) == [result]  # read back, not rerun
 
 
+@pytest.mark.slow
 @SWEEP
 def test_reproduce_on_another_cpu_says_so_and_judges_in_distribution(smoke, tmp_path, monkeypatch, capsys):
     """A cell rerun where XLA compiles other CPU code (here: its record made to name another CPU):
@@ -444,6 +467,7 @@ def test_reproduce_on_another_cpu_says_so_and_judges_in_distribution(smoke, tmp_
     assert moved["elsewhere"]["verdict"] == "inconsistent" and moved["elsewhere"]["welch_p"] < 0.05
 
 
+@pytest.mark.slow
 @SWEEP
 def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_path):
     """`sweeps.reproduce`: this code retrains a smoke cell's first evaluation interval from its
@@ -459,10 +483,10 @@ def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_pa
     assert result["trained_by"] == result["code_version"] == result["finished_by"]  # the records name it
     assert json.loads((cell / reproduce.RESULT_FILE).read_text()) == result
     assert reproduce.main(["--missing", str(cell)]) == []  # checked already: a campaign's rerun skips it
-    metrics = _jsonl(cell / "metrics.jsonl")
+    metrics = read_metrics(cell)
     target = next(r for r in metrics if r["update"] == every and r["seed"] == 1)
     target["value_loss"] = float(np.nextafter(target["value_loss"], np.inf))
-    (cell / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in metrics))
+    write_metrics(cell, metrics)  # its column now float64: one value is no float32
     evals = [r for r in _jsonl(cell / "evals.jsonl") if r["update"] != every or r["seed"] != 0]
     (cell / "evals.jsonl").write_text("".join(json.dumps(r) + "\n" for r in evals))  # seed 0's went missing
     [changed] = reproduce.main([str(cell)])
@@ -470,8 +494,9 @@ def test_reproduce_reruns_a_cells_beginning_and_finds_what_differs(smoke, tmp_pa
     ulp = changed["differs"]["value_loss"]
     assert ulp["update"] == every and 0 < ulp["relative"] < 1e-15  # one float64 ulp
     assert changed["differs"]["eval_return"] == {"update": every, "relative": None}  # missing
-    assert set(changed["differs"]) == {"value_loss"} | {k for k in _jsonl(folder / cell.name / "evals.jsonl")[0]
-                                                        if k.startswith("eval_")}
+    assert set(changed["differs"]) == {"value_loss"} | {
+        k for k in _jsonl(folder / cell.name / "evals.jsonl")[0] if k.startswith("eval_")
+    }
     last = max(r["update"] for r in _jsonl(folder / cell.name / "evals.jsonl"))
     assert reproduce.main([str(folder / cell.name), "--updates", str(last)])[0]["identical"]  # every chunk
     with pytest.raises(SystemExit, match=f"--updates {last + 1}: the cell has {last} updates"):
@@ -513,8 +538,9 @@ def test_a_table_report_rewrites_the_claims_page_from_every_finished_cell(smoke,
     with pytest.raises(ValueError, match="other PPO settings: gamma"):
         cli.finished_final(other, str(tmp_path / "smoke" / other.name))
     with pytest.raises(SystemExit, match=r"python -m sweep smoke: .* other PPO settings: gamma=0.995 \(asked 0.9\)"):
-        cli.main(["smoke", "--out", str(tmp_path), "--set", "gamma=0.9", "--report-only", "--no-video",
-                  "--no-progress"])  # one line naming what differs, not a traceback
+        cli.main(
+            ["smoke", "--out", str(tmp_path), "--set", "gamma=0.9", "--report-only", "--no-video", "--no-progress"]
+        )  # one line naming what differs, not a traceback
 
 
 def test_code_version_is_dirty_for_code_changes_not_for_results(tmp_path):
@@ -548,8 +574,11 @@ def test_plan_fits_each_tasks_cost_as_a_fixed_part_and_one_per_racer(tmp_path):
         in the interval ending at update `pause_at`, and compiled 60 s before its first."""
         folder.mkdir(parents=True)
         wall = np.cumsum([60.0] + [10 * 1000 * seconds_per_step + 3600.0 * (u == pause_at) for u in range(2, evals + 1)])
-        lines = [json.dumps(dict(update=u, seed=s, env_steps=1000 * u, wall_s=w))
-                 for u, w in zip(range(1, evals + 1), wall) for s in range(10)]
+        lines = [
+            json.dumps(dict(update=u, seed=s, env_steps=1000 * u, wall_s=w))
+            for u, w in zip(range(1, evals + 1), wall)
+            for s in range(10)
+        ]
         (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
         final = dict(task=task, num_racers=racers, seeds=10, **final)
         (folder / "final.json").write_text(json.dumps(final))
@@ -558,8 +587,10 @@ def test_plan_fits_each_tasks_cost_as_a_fixed_part_and_one_per_racer(tmp_path):
     finished = [cell(tmp_path / "a" / f"{n}", "MultiAnt", n, 2e-4 + 3e-4 * n, pause_at=n + 1) for n in (1, 2, 3)]
     finished += [cell(tmp_path / "h" / f"{i}", "MultiHopper", 1, c) for i, c in enumerate((4e-5, 6e-5))]
     finished += [cell(tmp_path / "w" / f"{n}", "MultiWalker2d", n, c) for n, c in ((1, 2e-4), (3, 1e-4))]
-    short = [cell(tmp_path / "short", "MultiSwimmer", 1, 1e-4, evals=3, steps_per_second=2e4),
-             cell(tmp_path / "shorter", "MultiHumanoid", 1, 1e-4, evals=2)]  # no training speed either
+    short = [
+        cell(tmp_path / "short", "MultiSwimmer", 1, 1e-4, evals=3, steps_per_second=2e4),
+        cell(tmp_path / "shorter", "MultiHumanoid", 1, 1e-4, evals=2),
+    ]  # no training speed either
     costs = plan.step_costs(finished + short)  # Walker2d: slowed at N = 1
     assert costs["MultiAnt"] == pytest.approx((2e-4, 3e-4))  # neither the pause nor the compile
     assert costs["MultiHopper"] == pytest.approx((0.0, 5e-5))  # one N: all of it per racer
@@ -607,8 +638,15 @@ def test_a_cells_final_record_takes_each_evaluation_that_applies_to_it(monkeypat
     monkeypatch.setattr(race_eval, "evaluate_cell", lambda folder: None)
     monkeypatch.setattr(racer_eval, "evaluate_cell", lambda folder: each)
     final = cli.with_policy_evals({"eval_return_mean": 20.0}, "cell")
-    assert final == {"eval_return_mean": 20.0, "gym_return_mean": 10.0, "gym_return_std": 1.0, "gym_ratio": 0.5,
-                     "racers_alone_return": [3.0, 5.0], "racers_alone_mean": 4.0, "racers_alone_std": 0.5}
+    assert final == {
+        "eval_return_mean": 20.0,
+        "gym_return_mean": 10.0,
+        "gym_return_std": 1.0,
+        "gym_ratio": 0.5,
+        "racers_alone_return": [3.0, 5.0],
+        "racers_alone_mean": 4.0,
+        "racers_alone_std": 0.5,
+    }
     monkeypatch.setattr(racer_eval, "evaluate_cell", lambda folder: None)
     assert "racers_alone_mean" not in cli.with_policy_evals({"eval_return_mean": 20.0}, "cell")
 
@@ -617,8 +655,9 @@ def test_each_cells_policies_are_evaluated_right_after_it_trains(tmp_path, monke
     """While its checkpoint is surely there: a later session's fresh machine has none to read."""
     log = []
     monkeypatch.setattr(cli, "run_cell", lambda cell, folder, *a: log.append(("train", cell.name)) or {})
-    monkeypatch.setattr(cli, "with_policy_evals",
-                        lambda final, folder: log.append(("evaluate", os.path.basename(folder))) or final)
+    monkeypatch.setattr(
+        cli, "with_policy_evals", lambda final, folder: log.append(("evaluate", os.path.basename(folder))) or final
+    )
     monkeypatch.setattr(cli, "_report", lambda args, out, finals: {"finals": finals})
     cli.main(["smoke", "--out", str(tmp_path), "--no-progress"])
     names = [c.name for c in cli.cells_of("smoke", "cpu", None, None)]

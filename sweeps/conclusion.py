@@ -1,0 +1,88 @@
+"""The first line of results/README.md's "In short": what the records conclude about the paper's
+main claim (competition improves a shared policy), at which budget, and what is still open: the
+mechanism cells (`results/mechanism/gap.md`) and the 5x longer run (`results/long`)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+from sweeps import claims, gap, sensitivity
+from sweeps.grids import GRIDS
+from sweeps.variants import parse
+
+MECHANISM_GRID, LONG_GRID = "mechanism", "long"
+
+
+def competition_tests(found: list[sensitivity.Sensitivity]) -> list[sensitivity.Sensitivity]:
+    """The tests of N-racer Comp against N-racer Decent (shared policy) on the tasks the paper sees
+    a gain on: the main claim at every N."""
+    return [
+        s
+        for s in found
+        if s.test.env_steps.task in claims.IMPROVED_TASKS
+        and s.test.claim.treatment.endswith("A-Sh-Decent-Comp")
+        and s.test.claim.control == s.test.claim.treatment.removesuffix("-Comp")
+    ]
+
+
+def _finished(root: str, grid: str) -> list[dict]:
+    """The final records of `grid`'s finished cells under `root`, in the grid's run order."""
+    out = []
+    for task, variant in GRIDS[grid].run_order():
+        path = os.path.join(root, grid, f"{task}__{variant}", "final.json")
+        if os.path.exists(path):
+            with open(path) as f:
+                out.append(json.load(f))
+    return out
+
+
+def _verdict(supported: int, not_supported: int) -> str:
+    if supported == 0 and not_supported > 0:
+        return "competition does not improve a shared policy here"
+    if supported > not_supported:
+        return "competition improves a shared policy on most of the tests here"
+    return "the tests do not settle whether competition improves a shared policy here"
+
+
+def _mechanisms(root: str) -> str:
+    """What the mechanism cells that have run say, as a sentence."""
+    finals = _finished(root, MECHANISM_GRID)
+    gaps = [
+        g
+        for f in finals
+        if parse(f["variant"]).competition != "none"
+        if (g := gap.gap_of(f["task"], f["variant"], os.path.join(root, MECHANISM_GRID), os.path.join(root, "table")))
+    ]
+    total = len(GRIDS[MECHANISM_GRID].run_order())
+    if not gaps:
+        return f"No mechanism cell has run yet ({len(finals)} of {total})."
+    shares = "; ".join(
+        f"{g.task.removeprefix('Multi')} {g.variant} {g.closed:+.2f} [{g.ci[0]:+.2f}, {g.ci[1]:+.2f}]"
+        + (" (read against the table's Decent: its Decent twin has not run)" if "not run yet" in g.control else "")
+        for g in gaps
+    )
+    return (
+        f"The share of the Comp-Decent gap each mechanism closes (1: all of it; 95 % CI; "
+        f"`results/mechanism/gap.md`, {len(finals)} of its {total} cells run): {shares}."
+    )
+
+
+def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, root: str) -> str:
+    """ "In short"'s first line; `found`: the page's tests under every alternative."""
+    mine = competition_tests(found)
+    if not mine:
+        return ""
+    count = {v: sum(s.test.verdict == v for s in mine) for v in ("supported", "not supported", "inconclusive")}
+    robust = {v: sum(s.test.verdict == v and s.robust for s in mine) for v in count}
+    steps = ", ".join(f"{s:,}" for s in sorted({cells[k][0]["env_steps"] for k in cells}))
+    long_done, long_total = len(_finished(root, LONG_GRID)), len(GRIDS[LONG_GRID].run_order())
+    return (
+        f"- **What this concludes, at {steps} env steps per run** (the `cpu` preset; the paper compares "
+        f"after 30M-50M, converged): {_verdict(count['supported'], count['not supported'])}. The "
+        f"{len(mine)} tests of Comp against Decent with 2 to 5 racers on "
+        f"{', '.join(t.removeprefix('Multi') for t in claims.IMPROVED_TASKS)}: {count['supported']} supported "
+        f"({robust['supported']} robust), {count['not supported']} not supported ({robust['not supported']} robust), "
+        f"{count['inconclusive']} inconclusive. {_mechanisms(root)} Whether the gap closes with a 5x longer "
+        f"run is open until the `long` grid has run ({long_done} of its {long_total} cells)."
+    )
