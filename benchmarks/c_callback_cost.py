@@ -7,7 +7,7 @@ the FFI handlers cannot be built), beside raw `mujoco.batch` in the same run.
 For each task: B simulations from rest under the same random controls (the same trajectories),
 stepped `--steps` times by raw `mujoco.batch` (controls in, `step`) and by the backend's physics
 step in a jitted `lax.scan`. The jitted run's wall time is split by timers wrapped around the
-host function (`cphysics._host_step`) and around `Batch.step` inside it: outside the host
+host function (`c_host.host_step`) and around `Batch.step` inside it: outside the host
 function (XLA, the callback's way into Python and back), in it around the step (state rows in
 and out, faults, packing), and the step itself. Medians of `--repeats` rounds, ms per step.
 `--spin` instead: the CPUs a batch's threads keep busy while the caller sleeps right after a
@@ -28,7 +28,7 @@ from mujoco import batch as mj_batch
 from tabulate import tabulate
 
 import mjx_race
-from mjx_race import cphysics, ffi
+from mjx_race import c_host, ffi
 
 SPENT = {"host": 0.0, "step": 0.0}  # seconds in the host function and in Batch.step, this round
 
@@ -50,13 +50,13 @@ def _timed_host_step(*args):
         SPENT["host"] += time.perf_counter() - start
 
 
-_HOST_STEP = cphysics._host_step
+_HOST_STEP = c_host.host_step
 
 
 def _instrument() -> None:
     """Timers around the backend's host function and its batch's step (its own module's names)."""
-    cphysics._host_step = _timed_host_step
-    cphysics.mj_batch = type("TimedBatchModule", (), {"Batch": _TimedBatch, "SimulationError": mj_batch.SimulationError})
+    c_host.host_step = _timed_host_step
+    c_host.mj_batch = type("TimedBatchModule", (), {"Batch": _TimedBatch, "SimulationError": mj_batch.SimulationError})
 
 
 def measure(task: str, robots: int, steps: int, repeats: int) -> list[float]:

@@ -24,7 +24,7 @@ from mjx_race.env import (  # noqa: E402
     gymnasium_options,
     make,
 )
-from mjx_race.cphysics import cpu_count, threads  # noqa: E402
+from mjx_race.c_host import cpu_count, threads  # noqa: E402
 from mjx_race.tasks import TASKS as _TASK_CONFIGS  # noqa: E402
 from mjx_race.tasks import PhysicsProfile, TaskConfig  # noqa: E402
 

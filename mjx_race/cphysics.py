@@ -12,18 +12,17 @@ floating-point environment, not XLA's flushed denormals). It returns the next st
 float32, the derived fields that observations and rewards read. A simulation that raises, or that
 MuJoCo warns about during the step (a blow-up, after which MuJoCo resets it), is reported in
 `fault`: the race puts that racer out.
+
+This module is the JAX side: the state as the race carries it (`CData`) and `CPhysics`, which
+traces the call. The callback's host function and what both ways share (the state layout, the
+thread count) are `mjx_race.c_host`; the floating-point environment is `mjx_race.fenv`. Split
+that way so that what runs in a trace and what runs on the host in numpy sit in separate files.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
-import contextlib
-import ctypes
-import ctypes.util
 import dataclasses
 import functools
-import os
-import threading
 import weakref
 from collections.abc import Collection
 
@@ -32,16 +31,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import batch as mj_batch
 
-from mjx_race import ffi
+from mjx_race import c_host, ffi
+from mjx_race.c_host import DERIVED, STATE_SPEC
 from mjx_race.physics import RacerView, apply_profile, compile_spec, load_spec, single_model
 from mjx_race.tasks import TaskConfig
 
-STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 WORDS = 2  # uint32 words per float64
-WARNING_COUNT = 1  # mjWarningStat's second entry: how many times the warning fired
-DERIVED = ("xpos", "xipos", "cinert", "cvel", "cfrc_ext", "qfrc_actuator")
 KINEMATIC = DERIVED[:4]  # the derived fields a reset computes (mj_forward to the velocity stage)
 # Gymnasium calls mj_rnePostConstraint after its steps for cfrc_ext; mujoco.batch has no such
 # call, so a sensor that needs it makes MuJoCo compute cfrc_ext within the last substep: the same
@@ -93,225 +89,6 @@ def c_model(task: TaskConfig, needs_cfrc: bool) -> mujoco.MjModel:
     return apply_profile(compile_spec(spec, total_mass), task.physics)
 
 
-def state_offsets(model: mujoco.MjModel) -> dict:
-    """{component: offset} in an integration-state row of qpos, qvel and the warm start (the row
-    holds the components of STATE_SPEC in the order of their bits)."""
-    return {
-        c: mujoco.mj_stateSize(model, int(STATE_SPEC) & (int(c) - 1))
-        for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL, mujoco.mjtState.mjSTATE_WARMSTART)
-    }
-
-
-CPUS_ENV = "MJX_RACE_CPUS"  # a cap on cpu_count: a scheduler's share of a node (a Ray task's CPUs)
-
-
-def cpu_count() -> int:
-    """CPUs this process may run on: its CPU affinity, capped at $MJX_RACE_CPUS where that is set
-    (a scheduler such as Ray leaves the affinity at every CPU of the node)."""
-    cap = os.environ.get(CPUS_ENV)
-    return min(len(os.sched_getaffinity(0)), int(cap)) if cap else len(os.sched_getaffinity(0))
-
-
-_OVERRIDES: list[list[int]] = []  # the thread counts of the open `threads` blocks, newest last
-_OVERRIDES_LOCK = threading.Lock()
-
-
-@contextlib.contextmanager
-def threads(n: int):
-    """Within the block, every `c` physics call of this process runs on n MuJoCo threads (a
-    Batch's count, the caller's included; the exact-contact-forces loop's workers; default: one
-    per CPU). For K programs stepping physics side by side (`ppo.DeviceGroups`), n = CPUs / K:
-    a batch's threads spin for about a millisecond after each call, so K batches of one thread
-    per CPU spent the CPUs on spinning that the other programs' physics needed (2 programs on 2
-    CPUs, one thread each, trained 1.06x faster than two each: docs/physics.md, "MuJoCo's threads per
-    device"). Blocks may overlap; the newest open one counts."""
-    if n < 1:
-        raise ValueError(f"threads({n}): a physics call needs at least 1 thread")
-    token = [n]  # its own object, so that its exit removes this block's entry, whatever the order
-    with _OVERRIDES_LOCK:
-        _OVERRIDES.append(token)
-        ffi.set_threads(n)
-    try:
-        yield
-    finally:
-        with _OVERRIDES_LOCK:
-            _OVERRIDES.remove(token)
-            ffi.set_threads(_OVERRIDES[-1][0] if _OVERRIDES else 0)
-
-
-def _thread_count(default: int) -> int:
-    with _OVERRIDES_LOCK:
-        return _OVERRIDES[-1][0] if _OVERRIDES else default
-
-
-class _Batches:
-    """Steppers per (simulation count, thread count, kind), made on first use: a `mujoco.batch.Batch`
-    and its bound derived `fields`, or with `post_constraint` a `_Loop` (see RNE_SITE). A stepper
-    serves one call at a time and XLA may run several callbacks at once, so a call takes a free
-    one or makes one. Only the fields read are bound: a Batch copies out every bound field after
-    each call, and Hopper's batch stepped 6 % slower with all six bound."""
-
-    def __init__(self, model: mujoco.MjModel, nthread: int, post_constraint: bool, fields: tuple[str, ...] = DERIVED):
-        self.model, self.nthread, self.post_constraint = model, nthread, post_constraint
-        self.fields, self.offsets = fields, state_offsets(model)
-        self._free: dict[tuple[int, int, bool], list] = {}  # (nsim, nthread, loop) -> free steppers
-        self._lock = threading.Lock()
-
-    def _make(self, nsim: int, nthread: int, loop: bool):
-        if loop:
-            return _Loop(self.model, nthread, self.fields)
-        batch = mj_batch.Batch(self.model, nsim, nthread)
-        return batch, {f: batch.bind(f) for f in self.fields}
-
-    @contextlib.contextmanager
-    def use(self, nsim: int, loop: bool | None = None):
-        """A stepper of nsim simulations on `threads`' count (default `nthread`), for this call
-        alone: a `_Loop` if `loop` (default: post_constraint), else a Batch and its bound fields."""
-        loop = self.post_constraint if loop is None else loop
-        key = (nsim, _thread_count(self.nthread), loop)
-        with self._lock:
-            free = self._free.setdefault(key, [])
-            entry = free.pop() if free else None
-        entry = entry or self._make(*key)
-        try:
-            yield entry
-        finally:
-            with self._lock:
-                self._free[key].append(entry)
-
-
-class _Loop:
-    """Steps simulations as Gymnasium does (mj_step, then mj_rnePostConstraint), one MjData per
-    thread; a MuJoCo warning during a simulation's step is its fault."""
-
-    def __init__(self, model: mujoco.MjModel, nthread: int, fields: tuple[str, ...] = DERIVED):
-        self.model, self.nthread, self.fields = model, nthread, fields  # the derived fields copied out
-        self._pool = concurrent.futures.ThreadPoolExecutor(nthread)
-        self._datas = [mujoco.MjData(model) for _ in range(nthread)]
-
-    def _run(self, data, rows, ctrl, frame_skip, lo, hi, out):
-        m = self.model
-        for i in range(lo, hi):
-            mujoco.mj_setState(m, data, rows[i], STATE_SPEC)
-            data.ctrl[:] = ctrl[i]
-            data.warning.number[:] = 0  # the MjData serves many simulations: count this step's only
-            raised = False
-            try:
-                mujoco.mj_step(m, data, frame_skip)
-                mujoco.mj_rnePostConstraint(m, data)
-            except mujoco.FatalError:  # as mujoco.batch does: the simulation keeps its state
-                mujoco.mj_setState(m, data, rows[i], STATE_SPEC)
-                raised = True
-            mujoco.mj_getState(m, data, out["state"][i], STATE_SPEC)
-            for f in self.fields:
-                out[f][i] = getattr(data, f)
-            out["fault"][i] = raised or data.warning.number.sum() > 0
-
-    def step(self, rows: np.ndarray, ctrl: np.ndarray, frame_skip: int) -> dict:
-        n, d0 = rows.shape[0], self._datas[0]
-        out = {
-            "state": np.empty_like(rows),
-            "fault": np.zeros(n, bool),
-            **{f: np.empty((n,) + getattr(d0, f).shape) for f in self.fields},
-        }
-        size = -(-n // self.nthread)
-        jobs = [
-            self._pool.submit(self._run, self._datas[k], rows, ctrl, frame_skip, k * size, min(n, (k + 1) * size), out)
-            for k in range(self.nthread)
-        ]
-        for job in jobs:
-            job.result()
-        return out
-
-
-_LIBM = ctypes.CDLL(ctypes.util.find_library("m"))
-_FENV_BYTES = 64  # >= sizeof(fenv_t): 32 on x86-64, 8 on aarch64
-_FE_DFL_ENV = ctypes.c_void_p(-1)  # glibc's FE_DFL_ENV
-
-
-@contextlib.contextmanager
-def default_float_mode():
-    """Within the block, this thread computes under the default floating-point environment. XLA
-    runs a program, its callbacks included, with denormals flushed to zero (FTZ and DAZ on x86;
-    seen in a callback), which MuJoCo and Gymnasium do not; threads started within the block (a
-    Batch's, the exact loop's) keep the default for their lives. The FFI handlers do the same."""
-    saved = ctypes.create_string_buffer(_FENV_BYTES)
-    _LIBM.fegetenv(saved)
-    _LIBM.fesetenv(_FE_DFL_ENV)
-    try:
-        yield
-    finally:
-        _LIBM.fesetenv(saved)
-
-
-def _host_step(batches: _Batches, frame_skip: int, state: np.ndarray, ctrl: np.ndarray):
-    with default_float_mode():
-        return _host_step_default(batches, frame_skip, state, ctrl)
-
-
-def _host_step_default(batches: _Batches, frame_skip: int, state: np.ndarray, ctrl: np.ndarray):
-    """numpy [..., 2 * nstate] uint32 and [..., nu] float32 -> the next state [..., 2 * nstate]
-    uint32, the packed float32 fields [..., nq + nv + ...] (qpos, qvel, then `batches.fields`) and
-    the fault [...] (three outputs: each output of a callback cost ~15 us here)."""
-    lead, fields = state.shape[:-1], batches.fields
-    n = int(np.prod(lead))
-    rows_in = np.ascontiguousarray(state.reshape(n, -1)).view(np.float64)
-    if batches.post_constraint:
-        with batches.use(n) as loop:
-            out = loop.step(rows_in, ctrl.reshape(n, -1), frame_skip)
-        rows, fault, floats = out["state"], out["fault"], _pack(batches, out["state"], out, fields)
-    else:
-        rows, fault, floats = _batch_step(batches, rows_in, ctrl.reshape(n, -1), frame_skip, fields)
-    return tuple(x.reshape(lead + x.shape[1:]) for x in (rows.view(np.uint32), floats, fault))
-
-
-def _pack(batches: _Batches, rows: np.ndarray | None, derived: dict, fields: tuple[str, ...]) -> np.ndarray:
-    """[n, nq + nv + sizes of fields] float32: qpos and qvel of the state rows [n, nstate] (none
-    without rows), then the derived fields [n, ...]."""
-    m, parts = batches.model, []
-    if rows is not None:
-        qpos, qvel = (batches.offsets[c] for c in (mujoco.mjtState.mjSTATE_QPOS, mujoco.mjtState.mjSTATE_QVEL))
-        parts = [rows[:, qpos : qpos + m.nq], rows[:, qvel : qvel + m.nv]]
-    parts += [derived[f].reshape(derived[f].shape[0], -1) for f in fields]
-    out = np.empty((parts[0].shape[0], sum(p.shape[1] for p in parts)), np.float32)
-    start = 0
-    for p in parts:
-        out[:, start : start + p.shape[1]] = p
-        start += p.shape[1]
-    return out
-
-
-def _batch_step(batches: _Batches, rows: np.ndarray, ctrl: np.ndarray, frame_skip: int, fields: tuple[str, ...]):
-    """(next rows [n, nstate], fault [n], packed floats) of one `mujoco.batch` call."""
-    with batches.use(rows.shape[0], loop=False) as (batch, derived):
-        batch.state[:] = rows
-        batch.ctrl[:] = ctrl
-        # the counters persist per simulation slot and MuJoCo's auto-reset sets them to 1, so a
-        # before/after comparison would miss a slot's second fault: count this call's only
-        batch.warning[...] = 0
-        raised = np.zeros(rows.shape[0], bool)
-        try:
-            batch.step(nstep=frame_skip)
-        except mj_batch.SimulationError as err:  # those simulations kept their state
-            raised[err.ids] = True
-        fault = raised | (batch.warning[..., WARNING_COUNT].sum(-1) > 0)
-        fault |= batch.state[:, 0] <= rows[:, 0]  # time ran back: MuJoCo reset the simulation
-        rows_out = batch.state.copy()
-        return rows_out, fault, _pack(batches, rows_out, derived, fields)
-
-
-def _host_kinematics(batches: _Batches, fields: tuple[str, ...], state: np.ndarray):
-    """The packed float32 fields [..., sizes] (body poses, com inertias and velocities) at the
-    given states: a reset's observation."""
-    lead = state.shape[:-1]
-    n = int(np.prod(lead))
-    with default_float_mode(), batches.use(n, loop=False) as (batch, derived):
-        batch.state[:] = np.ascontiguousarray(state.reshape(n, -1)).view(np.float64)
-        batch.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
-        floats = _pack(batches, None, derived, fields)
-    return floats.reshape(lead + floats.shape[1:])
-
-
 class CPhysics:
     """N single-robot C simulations, one per racer (the `vmap` layout's semantics)."""
 
@@ -352,7 +129,7 @@ class CPhysics:
         }
         post = exact_contact_forces and needs_cfrc and m.opt.integrator == RK4
         self.exact = post  # whether steps end in mj_rnePostConstraint (it changes only RK4's cfrc_ext)
-        self._batches = _Batches(m, nthread or cpu_count(), post, self.fields)
+        self._batches = c_host.Batches(m, nthread or c_host.cpu_count(), post, self.fields)
         self._offset = self._batches.offsets
         self.call = ffi.resolve_call(call)
         self._step_target = ffi.EXACT_STEP_TARGET if post else ffi.STEP_TARGET
@@ -367,7 +144,7 @@ class CPhysics:
         self._template = jnp.asarray(template.view(np.uint32))
 
     def _packed(self, names: tuple[str, ...], lead: tuple = ()) -> jax.ShapeDtypeStruct:
-        """The float32 [*lead, K] that packs the fields `names` (the host's `_pack`)."""
+        """The float32 [*lead, K] that packs the fields `names` (the host's `c_host._pack`)."""
         return jax.ShapeDtypeStruct(lead + (sum(int(np.prod(self._shape[f])) for f in names),), jnp.float32)
 
     def _unpack(self, floats: jax.Array, names: tuple[str, ...]) -> dict:
@@ -408,7 +185,7 @@ class CPhysics:
                 state, ctrl, fields=self._mask(self.fields), frame_skip=np.int64(self.task.frame_skip), **self._attrs
             )
         else:
-            host = functools.partial(_host_step, self._batches, self.task.frame_skip)
+            host = functools.partial(c_host.host_step, self._batches, self.task.frame_skip)
             state, floats, fault = jax.pure_callback(host, shapes, state, ctrl, vmap_method="broadcast_all")
         return CData(state=state, fault=fault, **self._unpack(floats, names))
 
@@ -420,7 +197,7 @@ class CPhysics:
             floats = call(state, fields=self._mask(names), **self._attrs)
         else:
             floats = jax.pure_callback(
-                functools.partial(_host_kinematics, self._batches, names), shape, state, vmap_method="broadcast_all"
+                functools.partial(c_host.host_kinematics, self._batches, names), shape, state, vmap_method="broadcast_all"
             )
         return self._unpack(floats, names)
 

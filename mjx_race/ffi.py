@@ -228,7 +228,7 @@ def unregister(key: int) -> None:
 
 
 def set_threads(n: int) -> None:
-    """MuJoCo threads of every FFI call from now on (0: each call's own; `cphysics.threads`)."""
+    """MuJoCo threads of every FFI call from now on (0: each call's own; `c_host.threads`)."""
     global _threads
     with _lock:  # not between library()'s load and its applying _threads
         _threads = n

@@ -1,13 +1,13 @@
 // The `c` backend's physics calls as XLA FFI handlers straight into MuJoCo's C batch API
 // (mujoco/mjbatch.h, shipped in the mujoco wheel), so no Python runs per step. mjx_race/ffi.py
 // builds this file once per machine and registers the handlers; mjx_race/cphysics.py calls them.
-// Each call does what the pure_callback path (cphysics._batch_step, _host_kinematics) does with
+// Each call does what the pure_callback path (c_host._batch_step, host_kinematics) does with
 // mujoco.batch, bit for bit (tests/test_cbackend.py checks it):
 //   mjx_race_step:    state rows [.., 2 * nstate] uint32 (float64 bits), ctrl [.., nu] float32
 //                     -> next state rows, float32 [.., nq + nv + fields] (qpos, qvel, then the
 //                     derived fields), fault [..] (raised, warned, or reset by MuJoCo)
 //   mjx_race_step_exact: the same, each simulation stepped as Gymnasium does (mj_step, then
-//                     mj_rnePostConstraint: cfrc_ext after the step; cphysics._Loop in Python)
+//                     mj_rnePostConstraint: cfrc_ext after the step; c_host._Loop in Python)
 //   mjx_race_forward: state rows -> float32 [.., fields] at the velocity stage (a reset's fields)
 // Attributes: `model` (a key of the model, registered by mjx_race_register: the hash of its
 // contents, so that a program from XLA's persistent cache names the same model in a new process),
@@ -34,7 +34,7 @@ namespace ffi = xla::ffi;
 
 namespace {
 
-// cphysics.DERIVED, in its order: bit k of `fields` selects kFields[k]
+// c_host.DERIVED, in its order: bit k of `fields` selects kFields[k]
 constexpr const char* kFields[] = {"xpos", "xipos", "cinert", "cvel", "cfrc_ext", "qfrc_actuator"};
 constexpr int kNumFields = 6;
 constexpr int kMaxThreads = 256;
@@ -54,7 +54,7 @@ std::atomic<int64_t> calls_by_threads[kMaxThreads + 1];
 
 // XLA runs a program with denormals flushed to zero (FTZ and DAZ on x86); MuJoCo (and Gymnasium)
 // compute with them, so each call runs under the default floating-point environment and restores
-// the caller's (cphysics.default_float_mode does the same for the pure_callback path).
+// the caller's (fenv.default_float_mode does the same for the pure_callback path).
 class DefaultFloatMode {
  public:
   DefaultFloatMode() { std::fegetenv(&saved_); std::fesetenv(FE_DFL_ENV); }

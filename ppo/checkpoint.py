@@ -2,41 +2,33 @@
 count) with orbax, plus the run's config as JSON beside it.
 
 Leaves are stored under their tree path (`actor.params.MLP_0.Dense_0.kernel`), so a restore into a
-state of another structure names the leaves that differ instead of misassigning them. A resume
-(`restore_latest`) falls back on the previous checkpoint where the newest does not read back.
+state of another structure names the leaves that differ instead of misassigning them; a checkpoint
+from code whose leaves had other names is such a mismatch too (none is renamed on the way in). A
+resume (`restore_latest`) falls back on the previous checkpoint where the newest does not read
+back. Orbax's noise around all this is quieted in `ppo._orbax_quiet`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import os
 import re
 import shutil
 import sys
-import traceback
-from collections.abc import Callable
 
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
 from mjx_race.atomic import write_atomic
+from ppo import _orbax_quiet
 from ppo.config import PPOConfig
 from ppo.train import TrainState
 
 CONFIG_FILE = "ppo_config.json"
 KEEP = 2  # newest checkpoints kept per directory: the latest, and one to fall back on
 NAMES_SHOWN = 6  # leaf names an error lists before "... (n in all)"
-REASON_CHARS = 240  # of a damaged checkpoint's error, in the one line that reports it
-# where orbax's and tensorstore's read errors go on with a (many-line) TensorStore spec
-TENSORSTORE_TAILS = (" [tensorstore_spec=", " See full TensorStore details")
-TENSORSTORE_LEAF = r"""['"]path['"]: ?['"]([^'"/]+)/['"]"""  # a spec's leaf key ('path': 'update/')
-CLOSED_LOOP_MESSAGE = "Event loop is closed"  # asyncio's, see `_drop_restore_aftermath`
-ORBAX_DIR = os.path.dirname(ocp.__file__) + os.sep
-ABSL_LOGGER = "absl"  # orbax logs through absl, whose Python logger this is
-ORBAX_NO_METADATA = "Failed to get item metadata"  # orbax's warning where it cannot read them
 ROOT_KEY = "root"  # the key of a state that is a single leaf (an empty tree path)
 ORBAX_JSON_FILES = ("_CHECKPOINT_METADATA", "_METADATA")  # orbax's metadata beside the arrays
 
@@ -124,33 +116,12 @@ def restore(path: str, like: TrainState) -> TrainState:
         return jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=getattr(x, "sharding", here))
 
     payload, where = _payload(like), os.path.abspath(path)
-    _drop_restore_aftermath()  # before reading: a failed read's aftermath can come before its error
+    _orbax_quiet.drop_restore_aftermath()  # before reading: a failed read's aftermath can come before its error
     with ocp.StandardCheckpointer() as ckpt:
-        shapes = _saved_shapes(ckpt, where)
-        names = {k: _saved_name(k, shapes) for k in payload}
-        stored = {names[k]: x for k, x in payload.items()}
-        _check_leaves(path, shapes, stored)
-        dropped = {
-            k: jax.ShapeDtypeStruct(shapes[k], np.float32, sharding=here)  # read, then left
-            for k in DROPPED_LEAVES & set(shapes) - set(stored)
-        }
-        saved = ckpt.restore(where, {**jax.tree.map(target, stored), **dropped})
-    saved = {k: saved[names[k]] for k in payload}
+        _check_leaves(path, _orbax_quiet.saved_shapes(ckpt, where), payload)
+        saved = ckpt.restore(where, jax.tree.map(target, payload))
     flat, treedef = jax.tree_util.tree_flatten_with_path(like)
     return jax.tree.unflatten(treedef, [saved.get(_key(p), x) for p, x in flat])
-
-
-def _saved_name(key: str, shapes: dict[str, tuple]) -> str:
-    """The key a leaf was saved under: its own, or the name it had before a rename."""
-    old = RENAMED_LEAVES.get(key)
-    return old if key not in shapes and old in shapes else key
-
-
-# {leaf key: its key in checkpoints written before the leaf was renamed}: they still resume
-RENAMED_LEAVES = {"env_state.raced": "env_state.active"}
-# leaves that older checkpoints hold and states no longer carry, ignored on restore: the `c`
-# backend's derived fields that its task does not read (computed every step until 0e0b9ae)
-DROPPED_LEAVES = frozenset(f"env_state.data.{f}" for f in ("xpos", "xipos", "cinert", "cvel", "cfrc_ext", "qfrc_actuator"))
 
 
 class CheckpointMismatch(ValueError):
@@ -166,36 +137,10 @@ class CheckpointUnreadable(RuntimeError):
     """No complete checkpoint of a folder could be read back (damaged files)."""
 
 
-def _saved_shapes(ckpt: ocp.StandardCheckpointer, path: str) -> dict[str, tuple]:
-    """{key: shape} of the arrays saved at `path`. Where orbax cannot read them it logs a warning
-    and returns None: here that is an OSError instead (the caller reports it), not a log line."""
-    logger = logging.getLogger(ABSL_LOGGER)
-    quiet = _DropLog(ORBAX_NO_METADATA)
-    logger.addFilter(quiet)
-    try:
-        saved = ckpt.metadata(path).item_metadata
-    finally:
-        logger.removeFilter(quiet)
-    if saved is None:
-        raise OSError("orbax could not read the checkpoint's array metadata (damaged or missing files)")
-    return {k: tuple(m.shape) for k, m in saved.items()}
-
-
-class _DropLog(logging.Filter):
-    """Drops the log records whose message starts with `prefix`."""
-
-    def __init__(self, prefix: str):
-        super().__init__()
-        self.prefix = prefix
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        return not str(record.msg).startswith(self.prefix)
-
-
 def _check_leaves(path: str, shapes: dict[str, tuple], payload: dict) -> None:
     """Raises CheckpointMismatch unless the saved {key: shape} are exactly the keys and shapes of
     `payload` (the state restored into, as `_payload` keys it)."""
-    missing, extra = sorted(set(payload) - set(shapes)), sorted(set(shapes) - set(payload) - DROPPED_LEAVES)
+    missing, extra = sorted(set(payload) - set(shapes)), sorted(set(shapes) - set(payload))
     wrong = [
         f"{k} {shapes[k]} saved, {np.shape(x)} expected"
         for k, x in sorted(payload.items())
@@ -206,13 +151,8 @@ def _check_leaves(path: str, shapes: dict[str, tuple], payload: dict) -> None:
         for what, names in (("missing from the checkpoint", missing), ("in the checkpoint only", extra), ("shape differs", wrong))
         if names
     ]
-    if not problems:
-        return
-    by_index = bool(extra) and all(k.isdigit() for k in extra)
-    legacy = " (its leaves are keyed by index: saved before checkpoints keyed them by tree path)"
-    raise CheckpointMismatch(
-        f"checkpoint {path!r} does not match the state to restore into{legacy if by_index else ''}; " + "; ".join(problems)
-    )
+    if problems:
+        raise CheckpointMismatch(f"checkpoint {path!r} does not match the state to restore into; " + "; ".join(problems))
 
 
 def _listed(names: list[str]) -> str:
@@ -239,7 +179,7 @@ def restore_latest(directory: str, like: TrainState) -> tuple[TrainState, int] |
         except CheckpointMismatch:
             raise
         except Exception as err:  # noqa: BLE001 - any failure to read it back means damage
-            failed.append(f"{path} ({_reason(err)})")
+            failed.append(f"{path} ({_orbax_quiet.short_reason(err)})")
             continue
         if failed:
             print(
@@ -255,55 +195,6 @@ def restore_latest(directory: str, like: TrainState) -> tuple[TrainState, int] |
             f"over, delete those damaged folders ({names}) or the whole folder {directory!r}"
         ) from None
     return None
-
-
-def _reason(err: Exception) -> str:
-    """`err` in one short line: tensorstore's messages run on with their spec (dropped here, less
-    the leaf it names) and nest the cause last, so a long one keeps its head and tail."""
-    full = text = str(err)
-    for tail in TENSORSTORE_TAILS:
-        text = text.split(tail)[0]
-    text = " ".join(text.split()) or "no message"
-    if len(text) > REASON_CHARS:
-        text = f"{text[: REASON_CHARS // 2]} ... {text[-REASON_CHARS // 2 :]}"
-    leaves = re.findall(TENSORSTORE_LEAF, full)
-    return f"{type(err).__name__}: {text}" + (f" (leaf {leaves[-1]})" if leaves else "")
-
-
-def _drop_restore_aftermath() -> None:
-    """Silences what a failed orbax read leaves behind. Orbax closes its event loop on the first
-    error; each tensorstore read still in flight then fails to call back into it (an unraisable
-    RuntimeError 'Event loop is closed') and each read coroutine dies with its own copy of the
-    error, each with a traceback: hundreds of lines, from other threads, some before the error
-    reaches `restore` and some after. Installs (once per process) a `sys.unraisablehook` that
-    drops exactly those; any other unraisable exception goes to the hook there was before. The
-    read's own error is raised as usual (and `restore_latest` reports it in one line)."""
-    previous = sys.unraisablehook
-    if getattr(previous, "drops_restore_aftermath", False):
-        return
-    sys.unraisablehook = _AftermathHook(previous)
-
-
-class _AftermathHook:
-    """A `sys.unraisablehook`: drops what `_restore_aftermath` recognises, hands anything else to
-    the hook installed before it."""
-
-    drops_restore_aftermath = True  # marks the hook as installed (once per process)
-
-    def __init__(self, previous: Callable[[sys.UnraisableHookArgs], object]):
-        self.previous = previous
-
-    def __call__(self, unraisable: sys.UnraisableHookArgs) -> None:
-        if not _restore_aftermath(unraisable):
-            self.previous(unraisable)
-
-
-def _restore_aftermath(unraisable) -> bool:
-    """An unraisable exception asyncio's closed loop raised, or one raised in orbax's own code."""
-    err = unraisable.exc_value
-    if isinstance(err, RuntimeError) and str(err) == CLOSED_LOOP_MESSAGE:
-        return True
-    return any(f.filename.startswith(ORBAX_DIR) for f in traceback.extract_tb(unraisable.exc_traceback))
 
 
 def _payload(state: TrainState) -> dict:

@@ -35,7 +35,9 @@ the paper shows only in figures, have no effect to rule out.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import io
 import json
 import os
 
@@ -61,7 +63,7 @@ from sweeps.claims import (
     task_key,
     tests,
 )
-from sweeps.records import evaluations, short_version
+from sweeps.records import evaluations
 from sweeps.report import PAPER_MAX_RACERS, RACERS_FILE, X_AXES, curve_path, plot_racers, table_markdown
 from sweeps.variants import parse
 
@@ -365,37 +367,124 @@ def _started_by(folder: str) -> str | None:
         return json.load(f).get("code_version")
 
 
-def _provenance(cells: Cells) -> str:
-    """The code versions that trained the cells: each one's first (`_started_by`), those its
-    evaluation records name (newer records only, so an older cell resumed twice may hide the one
-    in between) and its last (its final record), by name where a cell was resumed under another
-    version or ran with uncommitted changes."""
-    versions, resumed, dirty = set(), [], []
-    for (task, variant), (f, folder) in sorted(cells.items(), key=_task_order):
-        name, last = f"{task.removeprefix('Multi')} {variant}", f.get("platform", {}).get("code_version")
-        named = [r.get("code_version") for r in evaluations(folder)]  # in newer records only
-        ends = list(dict.fromkeys(short_version(v) for v in (_started_by(folder), *named, last) if v))
-        versions |= set(ends)
-        if len(ends) > 1:
-            resumed.append(f"{name} ({' to '.join(ends)})")
-        if any(v.endswith("+dirty") for v in ends):
-            dirty.append(name)
-    return (
-        f"Code versions: {', '.join(sorted(versions))}"
-        + (f"; resumed under another version than started them: {', '.join(resumed)}" if resumed else "")
-        + (f"; started or finished with uncommitted changes (`+dirty`): {', '.join(dirty)}" if dirty else "")
-        + "."
+PROVENANCE_FILE = "provenance.csv"  # beside FINDINGS_FILE: a row per cell of the page
+PROVENANCE_FIELDS = (
+    "grid",
+    "task",
+    "variant",
+    "code_version",
+    "code_versions",
+    "dirty",
+    "cpu",
+    "reproduced_by",
+    "reproduce_updates",
+    "reproduce",
+    "reproduced_elsewhere_by",
+    "reproduce_elsewhere",
+)
+"""PROVENANCE_FILE's columns: the cell (grid folder, task, variant); the code version that started
+it and the versions that trained it (`a to b`, full hashes), `dirty` where one has `+dirty`; its final
+record's CPU model; its `reproduce.json` rerun's code version, updates and verdict (`matched`, or
+`differ from update U, ...`); its `reproduce_elsewhere.json` rerun's code version and verdict
+(`consistent` or `inconsistent`). Empty where the record has none."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Provenance:
+    """Which code trained one cell of the page, on what CPU, and what a rerun of it found."""
+
+    grid: str
+    """The grid folder the cell lies in (`table`, `ablation`)."""
+    task: str
+    """As its records name it (`MultiAnt`)."""
+    variant: str
+    """As its records name it (`3A-Sh-Decent-Comp`)."""
+    versions: tuple[str, ...]
+    """The code versions that trained it, in order (`_versions`): one unless it was resumed under another."""
+    cpu: str
+    """The CPU model of its final record's platform ("" where the record predates the field)."""
+    rerun: dict | None
+    """Its `reproduce.json` (`sweeps.reproduce`: a rerun on the same CPU code, compared bit for bit), or None."""
+    elsewhere: dict | None
+    """Its `reproduce_elsewhere.json` (a rerun on other CPU code, compared in distribution), or None."""
+
+    @property
+    def name(self) -> str:
+        return f"{self.task.removeprefix('Multi')} {self.variant}"
+
+    @property
+    def dirty(self) -> bool:
+        """Whether it started, resumed or finished with uncommitted changes."""
+        return any(v.endswith("+dirty") for v in self.versions)
+
+
+def _versions(final: dict, folder: str) -> tuple[str, ...]:
+    """The code versions that trained a cell: its first (`_started_by`), those its evaluation
+    records name (newer records only, so an older cell resumed twice may hide the one in between)
+    and its last (its final record)."""
+    named = [r.get("code_version") for r in evaluations(folder)]  # in newer records only
+    last = final.get("platform", {}).get("code_version")
+    return tuple(dict.fromkeys(v for v in (_started_by(folder), *named, last) if v))
+
+
+def _json_or_none(path: str) -> dict | None:
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def provenance(cells: Cells) -> list[Provenance]:
+    """Each cell's `Provenance`, in the page's order."""
+    return [
+        Provenance(
+            grid=os.path.basename(os.path.dirname(folder)),
+            task=task,
+            variant=variant,
+            versions=_versions(final, folder),
+            cpu=final.get("platform", {}).get("cpu", ""),
+            rerun=_json_or_none(os.path.join(folder, reproduce.RESULT_FILE)),
+            elsewhere=_json_or_none(os.path.join(folder, reproduce.ELSEWHERE_FILE)),
+        )
+        for (task, variant), (final, folder) in sorted(cells.items(), key=_task_order)
+    ]
+
+
+def provenance_row(p: Provenance) -> dict:
+    """One row of `PROVENANCE_FILE`: code versions in full, a rerun's fields empty where none ran."""
+    rerun, elsewhere = p.rerun or {}, p.elsewhere or {}
+    return dict(
+        grid=p.grid,
+        task=p.task,
+        variant=p.variant,
+        code_version=p.versions[0] if p.versions else "",
+        code_versions=" to ".join(p.versions),
+        dirty=p.dirty,
+        cpu=p.cpu,
+        reproduced_by=rerun.get("code_version", ""),
+        reproduce_updates=rerun.get("updates", ""),
+        reproduce=_verdict(p.rerun) if p.rerun else "",
+        reproduced_elsewhere_by=elsewhere.get("code_version", ""),
+        reproduce_elsewhere=elsewhere.get("elsewhere", {}).get("verdict", ""),
     )
 
 
+def write_provenance(root: str, cells: Cells) -> str:
+    """Writes root/PROVENANCE_FILE, a row per cell (`provenance_row`); returns its path."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, PROVENANCE_FIELDS)
+    writer.writeheader()
+    writer.writerows(provenance_row(p) for p in provenance(cells))
+    path = os.path.join(root, PROVENANCE_FILE)
+    write_atomic(path, buf.getvalue())
+    return path
+
+
 ROUNDING_NOTE = (
-    "Records that first differ in an update's learning, its rollout equal, and there by about "
-    "float32's rounding (1e-7) in smooth metrics (value loss, entropy) but more in those of "
-    "thresholds and cancellations (clip fraction, KL, policy loss), come from a learner program "
-    "that rounds otherwise, not from another computation: the settings are the same "
-    "(`check_settings`), and from there the runs part, as two runs a rounding apart do. On "
-    'HalfCheetah SA this was bisected to `ppo.DeviceGroups` (docs/reproducibility.md, "Does the code here '
-    'still compute what trained a cell?").'
+    "A cell that differs in its learning only, its rollout equal, by about float32's rounding (1e-7) in "
+    "smooth metrics (value loss, entropy) and more in thresholded ones (clip fraction, KL), was trained, with "
+    "the same settings (`check_settings`), by a learner program that rounds otherwise, not by another "
+    "computation (on HalfCheetah SA bisected to `ppo.DeviceGroups`; docs/reproducibility.md)."
 )
 
 
@@ -411,9 +500,11 @@ def _learning_only(record: dict) -> bool:
     return set(_first_difference(record)[1]) <= set(reproduce.LEARNING)
 
 
-def _difference(name: str, record: dict) -> str:
-    """A cell that did not reproduce: which code trained it, and where and by how much its records
-    first differ from the rerun's."""
+def _verdict(record: dict) -> str:
+    """A `reproduce.json` record's verdict: `matched`, or where and by how much its records first
+    differ from the rerun's."""
+    if record["identical"]:
+        return "matched"
     first, there = _first_difference(record)
     if None in there.values():
         size = "a record missing"
@@ -421,38 +512,54 @@ def _difference(name: str, record: dict) -> str:
         low, high = min(there, key=there.__getitem__), max(there, key=there.__getitem__)
         size = f"relative differences from {there[low]:.1g} ({low}) to {there[high]:.1g} ({high})"
     where = "in its learning only, its rollout equal" if _learning_only(record) else "in its rollout"
-    return f"{name}, trained by {short_version(record['trained_by'])} (from update {first}, {where}: {size})"
+    return f"differ from update {first}, {where}: {size}"
 
 
-def _reproduced(cells: Cells) -> str:
-    """What `python -m sweeps.reproduce` found: which cells the code of a later version retrained
-    the beginning of and matched, bit for bit (their `reproduce.json`)."""
-    found, missing = {}, []
-    for (task, variant), (_, folder) in sorted(cells.items(), key=_task_order):
-        name, path = f"{task.removeprefix('Multi')} {variant}", os.path.join(folder, reproduce.RESULT_FILE)
-        if os.path.exists(path):
-            with open(path) as f:
-                found[name] = json.load(f)
-        else:
-            missing.append(name)
-    if not found:
-        return "No cell has been retrained to check it (`python -m sweeps.reproduce CELL`)."
-    versions = sorted({short_version(r["code_version"]) for r in found.values()})
-    updates = sorted({r["updates"] for r in found.values()})
-    same = [name for name, r in found.items() if r["identical"]]
-    differing = {name: r for name, r in found.items() if not r["identical"]}
-    differ = [_difference(name, r) for name, r in differing.items()]
+def _provenance_line(found: list[Provenance]) -> str:
+    """The page's one line on `PROVENANCE_FILE`: how many code versions, resumed and dirty cells,
+    and what the reruns found (`_reran`)."""
+    versions = {v for p in found for v in p.versions}
+    resumed = sum(len(p.versions) > 1 for p in found)
     return (
-        f"Retrained by code version {', '.join(versions)} for their first {'/'.join(map(str, updates))} updates "
-        f"(`python -m sweeps.reproduce`; it retrains from update 0, so it checks the code that started each "
-        f"cell, and a resumed cell's later updates are checked by its settings only), "
-        f"{len(same)} of {len(found)} cells matched their "
-        f"records bit for bit"
-        + (f"; differ: {'; '.join(differ)}" if differ else "")
-        + (f"; not retrained: {', '.join(missing)}" if missing else "")
-        + "."
-        + (" " + ROUNDING_NOTE if any(map(_learning_only, differing.values())) else "")
+        f"Provenance of every cell (code versions, resumes, reruns): [`results/{PROVENANCE_FILE}`]({PROVENANCE_FILE}); "
+        f"{_count(len(versions), 'code version')}, {_count(resumed, 'cell')} resumed under another version than "
+        f"started them, {sum(p.dirty for p in found)} started or finished with uncommitted changes (`+dirty`); {_reran(found)}"
     )
+
+
+def _count(n: int, thing: str) -> str:
+    """ "1 cell", "2 cells"."""
+    return f"{n} {thing}{'' if n == 1 else 's'}"
+
+
+def _reran(found: list[Provenance]) -> str:
+    """What `python -m sweep reproduce` found, as the end of `_provenance_line`, with ROUNDING_NOTE
+    where a cell differs in its learning only."""
+    reran = {p.name: p.rerun for p in found if p.rerun}
+    elsewhere = [p.elsewhere["elsewhere"]["verdict"] for p in found if p.elsewhere]
+    other = f"; {_count(len(elsewhere), 'cell')} rerun on other CPU code, compared in distribution: " + _counted(elsewhere)
+    other = other if elsewhere else ""
+    if not reran:
+        return f"no cell has been retrained to check it (`python -m sweep reproduce CELL`){other}."
+    differ = {name: r for name, r in reran.items() if not r["identical"]}
+    learning = [name for name, r in differ.items() if _learning_only(r)]
+    rollout = [name for name in differ if name not in learning]
+    parts = [
+        f"{', '.join(names)}: in their {where}" for names, where in ((learning, "learning only"), (rollout, "rollout")) if names
+    ]
+    updates = "/".join(map(str, sorted({r["updates"] for r in reran.values()})))
+    return (
+        f"{len(reran) - len(differ)} of {len(reran)} cells retrained for their first {updates} updates "
+        f"(`python -m sweep reproduce`: the code that started each) matched their records bit for bit"
+        + (f" (differ: {'; '.join(parts)})" if parts else "")
+        + f"{other}."
+        + (f" {ROUNDING_NOTE}" if learning else "")
+    )
+
+
+def _counted(verdicts: list[str]) -> str:
+    """ "2 consistent, 1 inconsistent": each verdict with how many have it."""
+    return ", ".join(f"{verdicts.count(v)} {v}" for v in dict.fromkeys(sorted(verdicts)))
 
 
 RACE_NOTE = (
@@ -948,7 +1055,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
         ),
         "## What ran",
         _settings(cells) if cells else "No cell has finished yet.",
-        *([_provenance(cells), _reproduced(cells)] if cells else []),
+        *([_provenance_line(provenance(cells))] if cells else []),
         "## The claims, tested",
         (__doc__.split("\n\n", 1)[1].strip()),
         f"Verdicts so far: {counts['supported']} supported, {counts['not supported']} not supported, "
@@ -1000,8 +1107,11 @@ def _beside_the_paper(
 
 
 def write_findings(root: str, cells: Cells, done: dict, table_finals: list[dict]) -> str:
+    """Writes root/FINDINGS_FILE and, beside it, PROVENANCE_FILE (and RACERS_FILE where a table task
+    has a cell); returns the page's path."""
     path = os.path.join(root, FINDINGS_FILE)
     if by_task := racers_by_task(cells):
         plot_racers(os.path.join(root, RACERS_FILE), by_task)
+    write_provenance(root, cells)
     write_atomic(path, findings_markdown(cells, done, table_finals, root, racers=bool(by_task)))
     return path

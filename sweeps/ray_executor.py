@@ -231,9 +231,9 @@ def _hold_cpus(cpus: int) -> None:
     """MuJoCo's threads (`c` physics) per CPU of the task, not of the node: `mjx_race.cpu_count()`
     is the process's CPU affinity, which Ray leaves at every CPU of the node, so K cells side by side
     would each start a thread per node CPU. The thread count changes the speed, not the numbers."""
-    from mjx_race import cphysics
+    from mjx_race import c_host
 
-    os.environ[cphysics.CPUS_ENV] = str(cpus)
+    os.environ[c_host.CPUS_ENV] = str(cpus)
 
 
 def _read_json(path: str) -> dict | None:

@@ -168,7 +168,7 @@ def test_threads_set_each_physics_calls_mujoco_threads_and_keep_its_results(monk
     assert _new_calls(before) == {1: 1}
     for a, b in zip(_leaves(default), _leaves(one)):  # MuJoCo: bit-identical at any thread count
         np.testing.assert_array_equal(a, b)
-    assert mjx_race.cphysics._OVERRIDES == [] and ffi._threads == 0  # each call's own count again
+    assert mjx_race.c_host._OVERRIDES == [] and ffi._threads == 0  # each call's own count again
     with pytest.raises(ValueError, match=r"threads\(0\)"):
         with mjx_race.threads(0):
             pass
@@ -420,16 +420,16 @@ def test_concurrent_callbacks_each_get_their_own_batch():
     give what the same calls give one after another."""
     import concurrent.futures
 
-    from mjx_race import cphysics
+    from mjx_race import c_host
 
     physics = mjx_race.make("MultiHopper", 4, backend="c").physics
     qpos = jnp.broadcast_to(jnp.asarray(physics.mj_model.qpos0, jnp.float32), (4, physics.nq))
     rows = np.asarray(physics.init(qpos, jnp.zeros((4, physics.nv))).state).view(np.float64)
     ctrls = [np.random.default_rng(k).uniform(-1, 1, (4, physics.nu)) for k in range(6)]
-    batches = cphysics._Batches(physics.mj_model, 1, False)
-    one_by_one = [cphysics._batch_step(batches, rows, c, 4, ())[0] for c in ctrls]
+    batches = c_host.Batches(physics.mj_model, 1, False)
+    one_by_one = [c_host._batch_step(batches, rows, c, 4, ())[0] for c in ctrls]
     with concurrent.futures.ThreadPoolExecutor(3) as pool:
-        together = list(pool.map(lambda c: cphysics._batch_step(batches, rows, c, 4, ())[0], ctrls))
+        together = list(pool.map(lambda c: c_host._batch_step(batches, rows, c, 4, ())[0], ctrls))
     for a, b in zip(one_by_one, together):
         np.testing.assert_array_equal(a, b)
     assert 1 <= len(batches._free[4, 1, False]) <= 3  # made on demand, at most one per concurrent caller

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import ppo
-from ppo import checkpoint
+from ppo import _orbax_quiet, checkpoint
 import probe_env
 from sweeps import cli, grids
 
@@ -98,41 +98,28 @@ def test_a_renamed_leaf_is_named_not_misassigned(saved):
     assert path in str(err.value)
 
 
-@pytest.mark.slow
-def test_a_checkpoint_from_before_a_rename_still_restores(trainer, tmp_path, monkeypatch):
-    """RENAMED_LEAVES: a leaf saved under its old name (env_state.active, now .raced) reads back."""
+def test_a_checkpoint_with_leaves_of_older_code_is_a_mismatch_naming_them(trainer, tmp_path, monkeypatch):
+    """Leaves renamed (env_state.raced was env_state.active) or no longer kept (the c backend's
+    unread derived fields, until 0e0b9ae) are not migrated: the restore names them, at once."""
     state = _host_state(trainer)
-    state = state.replace(env_state=state.env_state.replace(raced=~state.env_state.raced))  # not zeros
     keyed = checkpoint._payload
 
-    def old_names(s):
-        return {checkpoint.RENAMED_LEAVES.get(k, k): x for k, x in keyed(s).items()}
+    def older(s):
+        out = {("env_state.active" if k == "env_state.raced" else k): x for k, x in keyed(s).items()}
+        return {**out, "env_state.data.cinert": np.ones((RACERS, 3, 10), np.float32)}
 
-    monkeypatch.setattr(checkpoint, "_payload", old_names)
+    monkeypatch.setattr(checkpoint, "_payload", older)
     path = checkpoint.save(str(tmp_path), state, TINY, step=1)
     monkeypatch.setattr(checkpoint, "_payload", keyed)
-    restored = checkpoint.restore(path, _zeros_like(state))
-    np.testing.assert_array_equal(restored.env_state.raced, state.env_state.raced)
-    for a, b in zip(_leaves(state), _leaves(restored)):
-        np.testing.assert_array_equal(a, b)
-
-
-def test_a_checkpoint_with_leaves_no_longer_kept_still_restores(trainer, tmp_path, monkeypatch):
-    """DROPPED_LEAVES: a checkpoint holding the c backend's unread derived fields (kept until
-    0e0b9ae) restores into a state without them; any other extra leaf is still a mismatch."""
-    state = _host_state(trainer)
-    keyed = checkpoint._payload
-    extra = {"env_state.data.cinert": np.ones((2, 3, 10), np.float32)}
-    monkeypatch.setattr(checkpoint, "_payload", lambda s: {**keyed(s), **extra})
-    path = checkpoint.save(str(tmp_path / "old"), state, TINY, step=1)
-    extra["env_state.velocity"] = np.ones(2, np.float32)
-    other = checkpoint.save(str(tmp_path / "other"), state, TINY, step=1)
-    monkeypatch.setattr(checkpoint, "_payload", keyed)
-    restored = checkpoint.restore(path, _zeros_like(state))
-    for a, b in zip(_leaves(state), _leaves(restored)):
-        np.testing.assert_array_equal(a, b)
-    with pytest.raises(checkpoint.CheckpointMismatch, match=r"in the checkpoint only: env_state\.velocity$"):
-        checkpoint.restore(other, _zeros_like(state))
+    expected = (
+        f"checkpoint {path!r} does not match the state to restore into; missing from the checkpoint: "
+        "env_state.raced; in the checkpoint only: env_state.active, env_state.data.cinert"
+    )
+    with pytest.raises(checkpoint.CheckpointMismatch) as err:
+        checkpoint.restore(path, _zeros_like(state))
+    assert str(err.value) == expected
+    with pytest.raises(checkpoint.CheckpointMismatch):  # not taken for damage: no fallback
+        checkpoint.restore_latest(str(tmp_path), _zeros_like(state))
 
 
 # ---------------------------------------------------------------- 2. host leaves on a local device
@@ -244,13 +231,13 @@ def test_only_a_failed_reads_aftermath_is_dropped(monkeypatch):
     the hook there was before."""
     seen = []
     monkeypatch.setattr(sys, "unraisablehook", seen.append)
-    checkpoint._drop_restore_aftermath()
-    checkpoint._drop_restore_aftermath()  # once: not a second wrapper
+    _orbax_quiet.drop_restore_aftermath()
+    _orbax_quiet.drop_restore_aftermath()  # once: not a second wrapper
     assert sys.unraisablehook is not seen.append
     closed = _unraisable(RuntimeError("Event loop is closed"))
     in_orbax = _unraisable(
         Exception("Encountered error while reading array index"),
-        os.path.join(checkpoint.ORBAX_DIR, "_src", "serialization", "serialization.py"),
+        os.path.join(_orbax_quiet.ORBAX_DIR, "_src", "serialization", "serialization.py"),
     )
     others = [_unraisable(RuntimeError("something else")), _unraisable(ValueError("Event loop is closed"))]
     for unraisable in [closed, in_orbax, *others]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 
 import numpy as np
@@ -130,20 +131,25 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
         "a difference of 2.8 to 55.9 % of the control; the paper's own gain is smaller than that on 1 of the "
         "3 tests where its table gives a gain the claim states"
     ) in short
-    assert "euler newton 100/50" in text and "abc123" in text and "1,024,000 env steps" in text
+    assert "euler newton 100/50" in text and "1,024,000 env steps" in text and "; 1 code version, 0 cells resumed" in text
+    assert [(r["code_versions"], r["dirty"], r["reproduce"]) for r in _read_provenance(tmp_path)] == [("abc123", "False", "")] * 8
     assert "2A-Sh-Decent-Comp vs 2A-Sh-Decent on Ant, Walker2d, HalfCheetah" in text  # still to run
     assert "| Ant " in text and "paper (30M env steps, Walker2d 50M)" in text  # the table beside the paper's
     # the fixture's cells all run CPU_1M itself: no task's departure from it; the preset's from the paper's
     assert "Adam 0.0003 annealed; 10 seeds per cell" in text
     assert "departs from the paper's (`ppo.config.PAPER`" in text and "num_minibatches 1 to 32" in text
     assert "learning_rate 0.0005 to 0.0003" in text and "total_env_steps 30,000,000 to 1,024,000" in text
-    race = text.split("## Alone and in the race")[1].split("##")[0]
+    _assert_one_cell_ran_in_its_race(text.split("## Alone and in the race")[1].split("##")[0])
+    assert "{" not in text  # every note's fields filled in
+
+
+def _assert_one_cell_ran_in_its_race(race: str) -> None:
+    """The page's race section when only Ant 3A-Sh-Decent-Comp ran in its race (1400 ± 30, alone 1500 ± 20)."""
     rows = [line for line in race.splitlines() if line.startswith("| ") and "variant" not in line]
     assert len(rows) == 1 and "3A-Sh-Decent-Comp" in rows[0] and "1500 ± 20" in rows[0]
     assert "1400 ± 30" in rows[0] and rows[0].endswith(" 0.93 |")  # only the cell that ran in its race
     assert findings.EACH_POLICY_NOTE in race and "No cell of one policy per racer has finished yet." in race
     assert "No cell without competition has run in its race yet." in race  # no Decent cell ran in its race
-    assert "{" not in text  # every note's fields filled in
 
 
 @pytest.mark.slow
@@ -185,45 +191,84 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
         assert [c.strip() for c in rows[key].split("|")][-2] == f"{running:.3g}"  # 0.0499 is not 0.05
 
 
+def _write_rerun(folder: str, name: str, identical: bool, differs: dict, **more) -> None:
+    """A `sweeps.reproduce` record of the cell's first 20 updates, rerun by version f00d...+dirty."""
+    with open(f"{folder}/{name}", "w") as f:
+        json.dump(
+            dict(
+                code_version="f00d" * 10 + "+dirty",
+                trained_by="abc123",
+                finished_by="abc123",
+                updates=20,
+                seeds=SEEDS,
+                identical=identical,
+                differs=differs,
+                **more,
+            ),
+            f,
+        )
+
+
 @pytest.mark.slow
 def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
     from sweeps import reproduce
 
-    for key, record in (
-        (("MultiAnt", "3A-Sh-Decent"), dict(identical=True, differs={})),
-        (("MultiHopper", "3A-Sh-Decent"), dict(identical=False, differs={"value_loss": {"update": 3, "relative": 2e-7}})),
-    ):
-        with open(f"{cells[key][1]}/{reproduce.RESULT_FILE}", "w") as f:
-            json.dump(
-                dict(
-                    code_version="f00d" * 10 + "+dirty",
-                    trained_by="abc123",
-                    finished_by="abc123",
-                    updates=20,
-                    seeds=SEEDS,
-                    **record,
-                ),
-                f,
-            )
+    _write_rerun(cells["MultiAnt", "3A-Sh-Decent"][1], reproduce.RESULT_FILE, True, {})
+    learning = {"value_loss": {"update": 3, "relative": 2e-7}}
+    _write_rerun(cells["MultiHopper", "3A-Sh-Decent"][1], reproduce.RESULT_FILE, False, learning)
+    elsewhere = dict(elsewhere=dict(first_update=1, first_update_relative=1e-5, verdict="consistent"))
+    _write_rerun(cells["MultiHopper", "3A-Sh-Decent"][1], reproduce.ELSEWHERE_FILE, False, learning, **elsewhere)
     with open(f"{cells['MultiAnt', '3A-Sh-Decent'][1]}/settings.json", "w") as f:
         json.dump(dict(code_version="beef" * 10), f)  # started by another version, resumed by two more
     evals = f"{cells['MultiAnt', '3A-Sh-Decent'][1]}/evals.jsonl"
     lines = [json.loads(line) for line in open(evals)]
     with open(evals, "w") as f:
         f.writelines(json.dumps(dict(r, code_version=("beef" if r["update"] <= 2 else "d00d") * 10)) + "\n" for r in lines)
-    cells["MultiWalker2d", "3A-Sh-Decent"][0]["platform"] = dict(code_version="cafe" * 10 + "+dirty", devices=2)
+    cells["MultiWalker2d", "3A-Sh-Decent"][0]["platform"] = dict(code_version="cafe" * 10 + "+dirty", devices=2, cpu="AMD EPYC")
     text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
-    assert "Code versions: abc123, beefbeefbeef, cafecafecafe+dirty, d00dd00dd00d; resumed under another" in text
-    assert "version than started them: Ant 3A-Sh-Decent (beefbeefbeef to d00dd00dd00d to abc123); started or" in text
-    assert "uncommitted changes (`+dirty`): Walker2d 3A-Sh-Decent." in text
     assert (
-        "Retrained by code version f00df00df00d+dirty for their first 20 updates (`python -m "
-        "sweeps.reproduce`; it retrains from update 0, so it checks the code that started each cell, and a "
-        "resumed cell's later updates are checked by its settings only), 1 of 2 cells matched their records bit for bit; differ: Hopper 3A-Sh-Decent, "
-        "trained by abc123 (from update 3, in its learning only, its rollout equal: relative differences from "
-        "2e-07 (value_loss) to 2e-07 (value_loss)); not retrained: Ant 3A-Sh-Decent-Comp, Walker2d 3A-Sh-Decent-Comp,"
+        "Provenance of every cell (code versions, resumes, reruns): [`results/provenance.csv`](provenance.csv); "
+        "4 code versions, 1 cell resumed under another version than started them, 1 started or finished with "
+        "uncommitted changes (`+dirty`); 1 of 2 cells retrained for their first 20 updates (`python -m sweep "
+        "reproduce`: the code that started each) matched their records bit for bit (differ: Hopper 3A-Sh-Decent: "
+        "in their learning only); 1 cell rerun on other CPU code, compared in distribution: 1 consistent. "
+        + findings.ROUNDING_NOTE
+        + "\n"
     ) in text
-    assert findings.ROUNDING_NOTE in text
+    assert "Code versions" not in text and "beef" not in text and "Retrained by" not in text  # in the CSV only
+    rows = {(r["task"], r["variant"]): r for r in _provenance_csv(cells, tmp_path)}
+    ant = rows["MultiAnt", "3A-Sh-Decent"]
+    assert ant["code_version"] == "beef" * 10 and ant["code_versions"] == f"{'beef' * 10} to {'d00d' * 10} to abc123"
+    assert ant["dirty"] == "False" and ant["reproduced_by"] == "f00d" * 10 + "+dirty" and ant["reproduce"] == "matched"
+    assert ant["reproduce_updates"] == "20" and ant["reproduce_elsewhere"] == ant["cpu"] == ""
+    walker = rows["MultiWalker2d", "3A-Sh-Decent"]
+    assert walker["code_versions"] == "cafe" * 10 + "+dirty" and walker["dirty"] == "True" and walker["cpu"] == "AMD EPYC"
+    assert walker["reproduced_by"] == walker["reproduce"] == walker["reproduce_updates"] == ""  # not retrained
+    hopper = rows["MultiHopper", "3A-Sh-Decent"]
+    assert hopper["reproduce"] == (
+        "differ from update 3, in its learning only, its rollout equal: relative differences from 2e-07 (value_loss) "
+        "to 2e-07 (value_loss)"
+    )
+    assert hopper["reproduced_elsewhere_by"] == "f00d" * 10 + "+dirty" and hopper["reproduce_elsewhere"] == "consistent"
+    others = [r for key, r in rows.items() if key not in {("MultiAnt", "3A-Sh-Decent"), ("MultiWalker2d", "3A-Sh-Decent")}]
+    assert len(others) == 6 and all(r["code_version"] == r["code_versions"] == "abc123" for r in others)
+    assert not any(r["dirty"] == "True" or r["reproduce"] for r in others if r is not hopper)
+    assert findings._reran([]) == "no cell has been retrained to check it (`python -m sweep reproduce CELL`)."
+
+
+def _provenance_csv(cells, root) -> list[dict]:
+    """The rows `write_findings` writes to root/PROVENANCE_FILE, a row per cell in the page's order."""
+    findings.write_findings(str(root), cells, {"table": (8, 40)}, [final for final, _ in cells.values()])
+    rows = _read_provenance(root)
+    assert [(r["task"], r["variant"]) for r in rows] == sorted(cells, key=lambda key: findings._task_order((key, None)))
+    assert list(rows[0]) == list(findings.PROVENANCE_FIELDS) and {r["grid"] for r in rows} == {root.name}
+    return rows
+
+
+def _read_provenance(root) -> list[dict]:
+    """root/PROVENANCE_FILE's rows, beside the page."""
+    with open(root / findings.PROVENANCE_FILE, newline="") as f:
+        return list(csv.DictReader(f))
 
 
 @pytest.mark.slow
