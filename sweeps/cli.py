@@ -26,6 +26,7 @@ from ppo import checkpoint
 from ppo.compile_cache import use_compile_cache
 from sweeps import claim, gap, gym_eval, plan, race_eval, racer_eval, report, watchdog
 from sweeps.grids import FINDINGS_GRIDS, GRIDS
+from sweeps.records import CellResult
 from sweeps.runner import SettingsDiffer, finished_final, make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
 
@@ -119,27 +120,15 @@ def cells_of(
     return cells
 
 
-def with_policy_evals(final: dict, folder: str) -> dict:
-    """`final` with its policies' return in Gymnasium's own env (`sweeps.gym_eval`), for N > 1 in
-    their own race (`sweeps.race_eval`) and, with one policy per racer, each racer's alone
-    (`sweeps.racer_eval`); all cached in the cell's folder. A cell read back without its
-    checkpoints (a clone: they are not committed) and without a cached result is reported
-    without that result, and says so, rather than failing the grid's report."""
+def with_policy_evals(final: dict, folder: str) -> CellResult:
+    """The cell in `folder`, of final record `final`, with its policies' return in Gymnasium's own
+    env (`sweeps.gym_eval`), for N > 1 in their own race (`sweeps.race_eval`) and, with one policy
+    per racer, each racer's alone (`sweeps.racer_eval`); all cached in the cell's folder. A cell
+    read back without its checkpoints (a clone: they are not committed) and without a cached
+    result is reported without that result (its fields None), and says so, rather than failing
+    the grid's report."""
     gym, race, each = (_evaluation(module, folder) for module in (gym_eval, race_eval, racer_eval))
-    if gym is not None:
-        final = dict(final, gym_return_mean=gym["gym_return_mean"], gym_return_std=gym["gym_return_std"], gym_ratio=gym["ratio"])
-    if race is not None:
-        final = dict(
-            final, race_return_mean=race["race_return_mean"], race_return_std=race["race_return_std"], race_ratio=race["ratio"]
-        )
-    if each is not None:
-        final = dict(
-            final,
-            racers_alone_return=each["racer_return_mean"],
-            racers_alone_mean=each["mean_over_racers"],
-            racers_alone_std=each["mean_over_racers_std"],
-        )
-    return final
+    return CellResult.from_final(final, folder).with_evaluations(gym, race, each)
 
 
 def _evaluation(module, folder: str) -> dict | None:
@@ -424,7 +413,8 @@ def _findings(args) -> str:
     from sweeps import findings  # scipy, statsmodels: imported where a report is written
 
     cells: dict[tuple[str, str], tuple[dict, str]] = {}  # (task, variant) -> (final record, folder)
-    done, table_finals = {}, []
+    done: dict[str, tuple[int, int]] = {}
+    table_finals: list[CellResult] = []
     for name in FINDINGS_GRIDS:
         grid_cells = _cells(args, None, name)
         folders = [(c, os.path.join(args.out, name, c.name)) for c in grid_cells]
@@ -432,8 +422,8 @@ def _findings(args) -> str:
         done[name] = (len(finished), len(grid_cells))
         table_finals += [f for _, _, f in finished if name == "table"]
         for cell, folder, final in finished:
-            if final.get("finite", True):  # a run that produced NaN failed: it tests nothing
-                cells.setdefault((cell.task, cell.variant.name), (final, folder))
+            if final.finite:  # a run that produced NaN failed: it tests nothing
+                cells.setdefault((cell.task, cell.variant.name), (final.as_record(), folder))
     return findings.write_findings(args.out, cells, done, table_finals)
 
 
@@ -510,21 +500,21 @@ def _train_and_report(args, cells: list, out: str, devices) -> dict:
     return _report(args, out, finals) if jax.process_index() == 0 else {}
 
 
-def _report(args, out: str, finals: list[dict]) -> dict:
+def _report(args, out: str, finals: list[CellResult]) -> dict:
     """Writes and prints the grid's report (and, for `table` and `ablation`, OUT/README.md)."""
     # a race video reads its checkpoint on process 0 alone: render it afterwards on one host
     videos = not args.no_video and jax.process_count() == 1
     whole = _cells(args, None)
     done = sum(plan.cell_status(os.path.join(out, c.name))[0] == "done" for c in whole)
     grid = GRIDS[args.grid]  # the report reads task by task, as the paper's table
-    finals = sorted(finals, key=lambda f: (grid.tasks.index(f["task"]), grid.variants.index(f["variant"])))
+    finals = sorted(finals, key=lambda f: (grid.tasks.index(f.task), grid.variants.index(f.variant)))
     paths = report.write_report(out, args.grid, finals, videos=videos, cells_done=(done, len(whole)))
     print(report.table_markdown(finals))
     print(f"\nreport: {paths['report']}\nplots: {', '.join(paths['plots'])}")
     if args.grid in FINDINGS_GRIDS:
         print(f"claims: {_findings(args)}")
-    if any(parse(f["variant"]).mechanism for f in finals):  # against the plain cells of `table`
-        paths["gap"] = gap.write_gap(out, os.path.join(args.out, "table"), finals)
+    if any(parse(f.variant).mechanism for f in finals):  # against the plain cells of `table`
+        paths["gap"] = gap.write_gap(out, os.path.join(args.out, "table"), [f.as_record() for f in finals])
         print(f"gap closed: {paths['gap']}")
     if paths["videos"]:
         print(f"races: {', '.join(paths['videos'])}")

@@ -38,7 +38,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import json
 import os
 
 import numpy as np
@@ -63,7 +62,7 @@ from sweeps.claims import (
     task_key,
     tests,
 )
-from sweeps.records import evaluations
+from sweeps.records import CellResult, cached, evaluations
 from sweeps.report import PAPER_MAX_RACERS, RACERS_FILE, X_AXES, curve_path, plot_racers, table_markdown
 from sweeps.variants import parse
 
@@ -360,11 +359,7 @@ def _paper_departures(finals: list[dict]) -> str:
 
 def _started_by(folder: str) -> str | None:
     """The code version that started a cell: its settings.json's, written at update 0."""
-    path = os.path.join(folder, "settings.json")
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        return json.load(f).get("code_version")
+    return (cached(folder, "settings.json") or {}).get("code_version")
 
 
 PROVENANCE_FILE = "provenance.csv"  # beside FINDINGS_FILE: a row per cell of the page
@@ -427,13 +422,6 @@ def _versions(final: dict, folder: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(v for v in (_started_by(folder), *named, last) if v))
 
 
-def _json_or_none(path: str) -> dict | None:
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        return json.load(f)
-
-
 def provenance(cells: Cells) -> list[Provenance]:
     """Each cell's `Provenance`, in the page's order."""
     return [
@@ -443,8 +431,8 @@ def provenance(cells: Cells) -> list[Provenance]:
             variant=variant,
             versions=_versions(final, folder),
             cpu=final.get("platform", {}).get("cpu", ""),
-            rerun=_json_or_none(os.path.join(folder, reproduce.RESULT_FILE)),
-            elsewhere=_json_or_none(os.path.join(folder, reproduce.ELSEWHERE_FILE)),
+            rerun=cached(folder, reproduce.RESULT_FILE),
+            elsewhere=cached(folder, reproduce.ELSEWHERE_FILE),
         )
         for (task, variant), (final, folder) in sorted(cells.items(), key=_task_order)
     ]
@@ -1027,7 +1015,7 @@ def _conclusion(robust: list, cells: Cells, root: str) -> str:
     return f"{line}\n" if line else ""
 
 
-def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: str, racers: bool = False) -> str:
+def findings_markdown(cells: Cells, done: dict, table_finals: list[CellResult], root: str, racers: bool = False) -> str:
     """The whole of results/README.md, which lies in `root`; `done`: {grid: (cells done, cells in all)};
     `racers`: whether `RACERS_FILE` was drawn from `cells` beside it."""
     found = tests(cells)
@@ -1076,7 +1064,7 @@ def findings_markdown(cells: Cells, done: dict, table_finals: list[dict], root: 
 
 
 def _beside_the_paper(
-    cells: Cells, table_finals: list[dict], root: str, racers: bool, pooled: str | None, found: list[Test], trends: list
+    cells: Cells, table_finals: list[CellResult], root: str, racers: bool, pooled: str | None, found: list[Test], trends: list
 ) -> list[str]:
     """The page's sections after the claims: the table, across tasks, racers, curves, races, budget."""
     return [
@@ -1106,7 +1094,7 @@ def _beside_the_paper(
     ]
 
 
-def write_findings(root: str, cells: Cells, done: dict, table_finals: list[dict]) -> str:
+def write_findings(root: str, cells: Cells, done: dict, table_finals: list[CellResult]) -> str:
     """Writes root/FINDINGS_FILE and, beside it, PROVENANCE_FILE (and RACERS_FILE where a table task
     has a cell); returns the page's path."""
     path = os.path.join(root, FINDINGS_FILE)

@@ -24,11 +24,9 @@ import numpy as np
 
 from ppo.evaluate import policy_action
 from sweeps.export import cell_policies
-from sweeps.records import cached, final_evaluations, store
+from sweeps.records import EVALUATION_FILES, GYM_EPISODES, cached, final_evaluations, store
 
-GYM_EPISODES = 10
-"""Episodes per seed: the Gymnasium env's own reset noise, reset seeds 0..E-1 for every policy."""
-RESULT_FILE = "gym_eval.json"
+RESULT_FILE = EVALUATION_FILES["gym"]
 
 
 def seed_policy(trainer, state):

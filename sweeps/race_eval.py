@@ -20,9 +20,9 @@ import numpy as np
 
 from ppo.evaluate import evaluate
 from sweeps.export import cell_policies
-from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_record, store
+from sweeps.records import EVALUATION_FILES, cached, evaluate_cells_main, final_evaluations, final_record, store
 
-RESULT_FILE = "race_eval.json"
+RESULT_FILE = EVALUATION_FILES["race"]
 RACE_EVAL_KEY = 0
 """Seed s's race starts from split(key(RACE_EVAL_KEY), S)[s]: the same starts for every cell."""
 

@@ -19,9 +19,9 @@ import numpy as np
 
 from ppo.evaluate import evaluate
 from sweeps.export import cell_policies
-from sweeps.records import cached, evaluate_cells_main, final_evaluations, final_record, store
+from sweeps.records import EVALUATION_FILES, cached, evaluate_cells_main, final_evaluations, final_record, store
 
-RESULT_FILE = "racer_eval.json"
+RESULT_FILE = EVALUATION_FILES["racers"]
 RACER_EVAL_KEY = 0
 """Seed s's episodes start from split(key(RACER_EVAL_KEY), S)[s], for each of its racers' policies."""
 

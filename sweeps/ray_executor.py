@@ -37,6 +37,8 @@ from sweeps import watchdog  # plain Python: a worker imports JAX only after its
 if TYPE_CHECKING:
     from tqdm.auto import tqdm
 
+    from sweeps.records import CellResult
+
 CONNECT_TIMEOUT_S = 15  # for the head of --ray-address to accept a TCP connection
 INIT_TIMEOUT_S = 120  # for ray.init to connect (or start a local instance) once the head answers
 CHECK_TIMEOUT_S = 180  # for every node to start a worker and read the driver's token file
@@ -380,7 +382,7 @@ def run_cells(
     cpus_per_cell: int | None = None,
     show: bool = True,
     desc: str = "grid",
-) -> list[dict]:
+) -> list[CellResult]:
     """`runner.run_cell` of each cell of `cells` into OUT/CELL as a Ray task, then on the driver
     `evaluate(final, folder)` (`cli.with_policy_evals`) of each as it ends; returns those finals in
     the order of `cells`. Finished cells are read back without a task."""

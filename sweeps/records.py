@@ -5,18 +5,29 @@ A cell's per-update training metrics are `metrics.jsonl` while it trains (rewrit
 each chunk) and `metrics.parquet` once it has finished (`compact_metrics`: zstd Parquet, the
 same numbers, checked); `read_metrics` reads either. `python -m sweep compact RESULTS_DIR`
 compacts every finished cell under RESULTS_DIR.
+
+A finished cell's results read back typed: `CellResult.from_final` (its `final.json`, with its
+policies' evaluations through `CellResult.with_evaluations`), each number under one name; `load`
+gives every seed of every finished cell under a folder as one pandas DataFrame.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import dataclasses
 import json
+import math
 import os
 import struct
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mjx_race.atomic import atomic_path, write_atomic
+
+if TYPE_CHECKING:
+    import pandas
 
 METRICS_JSONL = "metrics.jsonl"  # a training cell's metrics: rewritten whole after each chunk
 METRICS_PARQUET = "metrics.parquet"  # a finished cell's: the same records, compact
@@ -198,6 +209,29 @@ def final_evaluations(folder: str) -> tuple[int, list[dict]]:
     return last, sorted((r for r in records if r["update"] == last), key=lambda r: r["seed"])
 
 
+PRIMARY_SHARE = 0.1  # the primary endpoint: each seed's mean over its last tenth of evaluations (docs/methods.md)
+
+
+def primary_count(evaluated: int) -> int:
+    """How many of a seed's `evaluated` evaluations the primary endpoint averages: the last
+    PRIMARY_SHARE of them, rounded up (so never none)."""
+    return max(1, int(np.ceil(round(evaluated * PRIMARY_SHARE, 9))))  # round: 0.1 x 30 is 3.0000000000000004
+
+
+def primary_returns(folder: str) -> np.ndarray:
+    """[S] the primary endpoint of each seed, in seed order: its mean evaluation return over its
+    last `primary_count` evaluations (each evaluation's return is already the mean over the
+    episodes it ran, so a final evaluation of more episodes counts with its own lower noise)."""
+    records = evaluations(folder)
+    updates = sorted({r["update"] for r in records})
+    last = set(updates[-primary_count(len(updates)) :])
+    returns = collections.defaultdict(list)
+    for r in records:
+        if r["update"] in last:
+            returns[r["seed"]].append(r["eval_return"])
+    return np.array([np.mean(returns[s]) for s in sorted(returns)])
+
+
 def cached(folder: str, name: str, **expected) -> dict | None:
     """The cell's JSON result `name` (as `gym_eval.json`), if its fields hold `expected` (the
     update and settings it was computed for), else None: absent or stale."""
@@ -217,6 +251,34 @@ def store(folder: str, name: str, result: dict) -> dict:
     if jax.process_index() == 0:
         write_atomic(os.path.join(folder, name), json.dumps(result, indent=1))
     return result
+
+
+GYM_EPISODES = 10
+"""Episodes per seed: the Gymnasium env's own reset noise, reset seeds 0..E-1 for every policy."""
+# a cell's policy evaluations (sweeps.gym_eval, race_eval, racer_eval): the file each caches its result in
+EVALUATION_FILES = {"gym": "gym_eval.json", "race": "race_eval.json", "racers": "racer_eval.json"}
+# CellResult's name of each number an evaluation's file holds: {field: its key in the file}
+EVALUATION_FIELDS = {
+    "gym": {"gym_return_mean": "gym_return_mean", "gym_return_std": "gym_return_std", "gym_ratio": "ratio"},
+    "race": {"race_return_mean": "race_return_mean", "race_return_std": "race_return_std", "race_ratio": "ratio"},
+    "racers": {
+        "racers_alone_return": "racer_return_mean",
+        "racers_alone_mean": "mean_over_racers",
+        "racers_alone_std": "mean_over_racers_std",
+    },
+}
+# each file's per-seed returns, in seed order (racer_eval.json's: a list per seed, one per racer)
+EVALUATION_SEEDS = {"gym": "gym_return", "race": "race_return", "racers": "racer_return"}
+
+
+def cached_evaluations(folder: str, update: int) -> dict[str, dict | None]:
+    """{kind: result} of the cell's cached policy evaluations (EVALUATION_FILES) at `update`, the
+    cell's final one (Gymnasium's also of GYM_EPISODES episodes, as `gym_eval.evaluate_cell`
+    reads it back); None for one absent or stale. Reads only: nothing is computed."""
+    return {
+        kind: cached(folder, name, update=update, **({"episodes": GYM_EPISODES} if kind == "gym" else {}))
+        for kind, name in EVALUATION_FILES.items()
+    }
 
 
 def final_policies(folder: str, update: int):
@@ -254,6 +316,183 @@ def finished_cells(results: str) -> list[str]:
         for root, _, files in os.walk(results)
         if "final.json" in files and (METRICS_JSONL in files or METRICS_PARQUET in files)
     )
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class CellResult:
+    """A finished cell's results, each number under one name: its final record (`final.json`, as
+    `runner._final_record` writes it: `from_final`) and its policies' evaluations where they are
+    cached (`with_evaluations`). `as_record` gives the dict the reports that still read dicts read."""
+
+    folder: str
+    """The cell's folder (GRID_FOLDER/TASK__VARIANT)."""
+    task: str
+    """The task, as `MultiHopper`."""
+    variant: str
+    """The variant's name, as `3A-Sh-Decent-Comp` (`sweeps.variants.parse` reads it)."""
+    num_racers: int
+    """Racers in the cell's race: 1 for SA."""
+    seeds: int
+    """Seeds trained."""
+    eval_return_mean: float
+    """The final evaluation's return alone (rivals' part zero), mean over seeds."""
+    eval_return_std: float
+    """The final evaluation's return alone, std over seeds (ddof 0)."""
+    env_steps: int
+    """Env steps of each seed at the final update (`PPOConfig.samples_after`)."""
+    robot_samples: int
+    """Robot samples of each seed at the final update: env steps times racers."""
+    wall_s: float
+    """Seconds from the run's start to its last evaluation, summed over resumed sessions."""
+    compile_s: float
+    """Seconds the last training chunk took to compile."""
+    steps_per_second: float
+    """Env steps per second, the median over seed 0's evaluation records."""
+    finite: bool
+    """Whether every float of the training and evaluation records is finite (False: the run failed)."""
+    nonfinite: int
+    """Training racers put out by a non-finite action or physics state, over all updates and seeds."""
+    eval_nonfinite: int
+    """Evaluation racers put out by a non-finite action or physics state, over all evaluations and seeds."""
+    config: dict
+    """The PPOConfig the cell ran, as a dict."""
+    env: dict
+    """What `mjx_race.make` needs to build the cell's race again (`RaceEnv.spec`)."""
+    physics: dict | None = None
+    """The task's physics options; None in a record that predates them."""
+    platform: dict
+    """Where and with what it ran (`runner.platform_record`): code version, libraries, backend, devices, CPU."""
+    gym_return_mean: float | None = None
+    """The final policies' return in Gymnasium's own v5 env (`sweeps.gym_eval`), mean over seeds
+    and episodes; None where not cached."""
+    gym_return_std: float | None = None
+    """The std over seeds of each seed's mean Gymnasium return; None where not cached."""
+    gym_ratio: float | None = None
+    """gym_return_mean / the final evaluation's mean return: the share of its return a policy keeps
+    in Gymnasium; None where not cached."""
+    race_return_mean: float | None = None
+    """The final policies' return in their own training race (`sweeps.race_eval`), mean over seeds;
+    None where not cached or of one racer."""
+    race_return_std: float | None = None
+    """The race return's std over seeds; None where not cached or of one racer."""
+    race_ratio: float | None = None
+    """race_return_mean / the final evaluation's mean return alone; None where not cached or of one racer."""
+    racers_alone_return: list[float] | None = None
+    """With one policy per racer, each racer's policy alone (`sweeps.racer_eval`), mean over seeds,
+    one per racer; None where not cached or of one shared policy."""
+    racers_alone_mean: float | None = None
+    """The mean over seeds of each seed's mean over its racers' returns alone; None as racers_alone_return."""
+    racers_alone_std: float | None = None
+    """The std over seeds of each seed's mean over its racers' returns alone; None as racers_alone_return."""
+
+    @property
+    def grid(self) -> str:
+        """The name of the grid folder the cell lies in, as `table`."""
+        return os.path.basename(os.path.dirname(os.path.normpath(self.folder)))
+
+    @classmethod
+    def from_final(cls, final: dict, folder: str) -> CellResult:
+        """The cell in `folder` from its final record `final`: `final.json`'s keys, and those
+        `as_record` adds for the evaluations. A key it lacks or has no field for is a ValueError
+        naming the folder: reading it back must lose nothing."""
+        fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "folder"}
+        missing = [n for n, f in fields.items() if n not in final and f.default is dataclasses.MISSING]
+        unknown = [k for k in final if k not in fields]
+        if missing or unknown:
+            raise ValueError(f"{folder}: final record lacks {missing} and has no field for {unknown}")
+        return cls(folder=folder, **final)
+
+    def with_evaluations(self, gym: dict | None, race: dict | None, racers: dict | None) -> CellResult:
+        """This cell with its policies' evaluations: the results of `sweeps.gym_eval`, `race_eval`
+        and `racer_eval` (as their files hold them; EVALUATION_FIELDS names each number here), each
+        None where absent or not of this cell, which leaves its fields as they are."""
+        results: dict[str, dict | None] = {"gym": gym, "race": race, "racers": racers}
+        found = {
+            name: result[key]
+            for kind, result in results.items()
+            if result is not None
+            for name, key in EVALUATION_FIELDS[kind].items()
+        }
+        return dataclasses.replace(self, **found)
+
+    def as_record(self) -> dict:
+        """The final record with its evaluations, as the reports that read dicts read it: the keys
+        of `final.json` and then the evaluations' in field order, less the optional ones that are
+        None (an evaluation not cached, a field an older record lacks); not the folder."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name != "folder" and not (f.default is None and getattr(self, f.name) is None)
+        }
+
+
+# `load`'s columns: {name: what it holds}
+SEED_COLUMNS = {
+    "grid": "the name of the grid folder the cell lies in (CellResult.grid)",
+    "folder": "the cell's folder",
+    "task": "the task",
+    "variant": "the variant's name",
+    "num_racers": "racers in the cell's race",
+    "seed": "the seed",
+    "eval_return": "the seed's final evaluation return alone (its last update in evals.jsonl)",
+    "primary_return": "the seed's primary endpoint (`primary_returns`)",
+    "gym_return": "the seed's mean return in Gymnasium (gym_eval.json); NaN where not cached",
+    "race_return": "the seed's return in its own race (race_eval.json); NaN where not cached",
+    "racers_alone_mean": "the seed's mean over its racers' policies alone (racer_eval.json); NaN where not cached",
+    "code_version": "the code version of its final record's platform",
+    "cpu": "the CPU it ran on (platform); None where the record predates the field",
+    "backend": "the physics backend it ran (platform's physics_backend)",
+}
+
+
+def load(root: str) -> pandas.DataFrame:
+    """Every seed of every finished cell under `root` (`finished_cells`: `results`, a grid's
+    folder or one cell's) as one DataFrame: a row per cell and seed, in folder and seed order,
+    columns SEED_COLUMNS."""
+    import pandas as pd  # only where records are tabulated: reading one stays light
+
+    rows = [row for folder in finished_cells(root) for row in _seed_rows(folder)]
+    return pd.DataFrame(rows, columns=list(SEED_COLUMNS))
+
+
+def _seed_rows(folder: str) -> list[dict[str, Any]]:
+    """`load`'s rows of the finished cell in `folder`, one per seed of its final evaluation."""
+    cell = CellResult.from_final(final_record(folder), folder)
+    update, finals = final_evaluations(folder)
+    primary = primary_returns(folder)
+    cached_seeds = {
+        kind: _per_seed(folder, kind, result, len(finals)) for kind, result in cached_evaluations(folder, update).items()
+    }
+    return [
+        {
+            "grid": cell.grid,
+            "folder": folder,
+            "task": cell.task,
+            "variant": cell.variant,
+            "num_racers": cell.num_racers,
+            "seed": r["seed"],
+            "eval_return": r["eval_return"],
+            "primary_return": float(primary[i]),
+            "gym_return": cached_seeds["gym"][i],
+            "race_return": cached_seeds["race"][i],
+            "racers_alone_mean": cached_seeds["racers"][i],
+            "code_version": cell.platform.get("code_version"),
+            "cpu": cell.platform.get("cpu"),
+            "backend": cell.platform.get("physics_backend"),
+        }
+        for i, r in enumerate(finals)
+    ]
+
+
+def _per_seed(folder: str, kind: str, result: dict | None, seeds: int) -> list[float]:
+    """A cached evaluation's return of each seed, in seed order (racer_eval.json's: the mean over
+    the seed's racers); NaN for each where it is not cached. Another seed count is a ValueError."""
+    if result is None:
+        return [math.nan] * seeds
+    values = [float(np.mean(v)) for v in result[EVALUATION_SEEDS[kind]]]
+    if len(values) != seeds:
+        raise ValueError(f"{folder}: {EVALUATION_FILES[kind]} has {len(values)} seeds, its final evaluation {seeds}")
+    return values
 
 
 def compact_results(results: str) -> dict[str, int]:

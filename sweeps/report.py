@@ -17,7 +17,7 @@ from tabulate import tabulate  # noqa: E402
 
 from mjx_race.atomic import atomic_path, write_atomic  # noqa: E402
 from sweeps.gym_eval import GYM_EPISODES  # noqa: E402
-from sweeps.records import evaluations  # noqa: E402
+from sweeps.records import CellResult, evaluations  # noqa: E402
 from sweeps.variants import parse  # noqa: E402
 
 PAPER_TABLE = os.path.join(os.path.dirname(__file__), "paper_table.csv")
@@ -74,37 +74,39 @@ def paper_setting(variant: str) -> str:
     return variant if variant == "SA" else variant.split("-", 1)[1]
 
 
-def write_summary(out: str, finals: list[dict]) -> str:
+def write_summary(out: str, finals: list[CellResult]) -> str:
+    """Writes out/summary.csv, SUMMARY_FIELDS of each cell (empty where it is None); its text."""
     buf = io.StringIO()
     writer = csv.DictWriter(buf, SUMMARY_FIELDS, extrasaction="ignore")
     writer.writeheader()
-    writer.writerows(finals)
+    writer.writerows(f.as_record() for f in finals)
     write_atomic(os.path.join(out, "summary.csv"), buf.getvalue())
     return buf.getvalue()
 
 
-def table_markdown(finals: list[dict]) -> str:
+def table_markdown(finals: list[CellResult]) -> str:
+    """The cells `finals` beside the paper's table and published PPO, as markdown."""
     paper, published = paper_numbers(), published_ppo()
     rows = []
     for f in finals:
-        task = f["task"].removeprefix("Multi")
-        mean, std = paper.get((task, paper_setting(f["variant"]), f["num_racers"]), ("", ""))
-        ours, gym = f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}", _gym_cell(f)
-        if not f.get("finite", True):  # a run that produced NaN failed: no number for it
+        task = f.task.removeprefix("Multi")
+        mean, std = paper.get((task, paper_setting(f.variant), f.num_racers), ("", ""))
+        ours, gym = f"{f.eval_return_mean:.0f} ± {f.eval_return_std:.0f}", _gym_cell(f)
+        if not f.finite:  # a run that produced NaN failed: no number for it
             ours, gym = "failed (non-finite records)", "-"
         theirs = f"{mean} ± {std}" if std else (mean or "-")
         rows.append(
             [
                 task,
-                f["variant"],
-                f["seeds"],
+                f.variant,
+                f.seeds,
                 ours,
                 gym,
                 theirs,
                 published.get(task, "-"),
-                f"{f['env_steps']:,}",
-                f"{f['robot_samples']:,}",
-                f.get("nonfinite", "-"),
+                f"{f.env_steps:,}",
+                f"{f.robot_samples:,}",
+                f.nonfinite,
             ]
         )
     headers = [
@@ -122,10 +124,10 @@ def table_markdown(finals: list[dict]) -> str:
     return tabulate(rows, headers, tablefmt="github")
 
 
-def _gym_cell(final: dict) -> str:
-    if "gym_return_mean" not in final:
+def _gym_cell(final: CellResult) -> str:
+    if final.gym_return_mean is None:
         return "-"
-    return f"{final['gym_return_mean']:.0f} ± {final['gym_return_std']:.0f} ({final['gym_ratio']:.2f})"
+    return f"{final.gym_return_mean:.0f} ± {final.gym_return_std:.0f} ({final.gym_ratio:.2f})"
 
 
 def curve_path(out: str, task: str, x_key: str) -> str:
@@ -235,9 +237,9 @@ STATS_NO_SA_PARTS = dict(
 )
 
 
-def stats_note(finals: list[dict]) -> str:
+def stats_note(finals: list[CellResult]) -> str:
     """STATS_NOTE for a grid's finished cells: what it compares depends on whether it has SA cells."""
-    return STATS_NOTE.format(**(STATS_SA_PARTS if any(f["variant"] == "SA" for f in finals) else STATS_NO_SA_PARTS))
+    return STATS_NOTE.format(**(STATS_SA_PARTS if any(f.variant == "SA" for f in finals) else STATS_NO_SA_PARTS))
 
 
 VIDEO_STEPS = 300  # a short race per task in the report
@@ -245,13 +247,11 @@ VIDEO_SIZE = (320, 180)
 RUN_DIGEST_CHARS = 16  # of a run's sha256 in its GIF: enough to tell runs apart
 
 
-def proposed_cell(finals: list[dict], task: str) -> dict | None:
+def proposed_cell(finals: list[CellResult], task: str) -> CellResult | None:
     """The task's cell of the paper's method (shared policy, local critic, relative competition)
     with the best final evaluation, or None if the grid has none."""
-    from sweeps.variants import parse
-
-    cells = [f for f in finals if f["task"] == task and parse(f["variant"]).is_method]
-    return max(cells, key=lambda f: f["eval_return_mean"]) if cells else None
+    cells = [f for f in finals if f.task == task and parse(f.variant).is_method]
+    return max(cells, key=lambda f: f.eval_return_mean) if cells else None
 
 
 def run_stamp(cell: str) -> str:
@@ -261,14 +261,14 @@ def run_stamp(cell: str) -> str:
         return f"race of run sha256:{hashlib.sha256(f.read()).hexdigest()[:RUN_DIGEST_CHARS]}"
 
 
-def race_gif(out: str, final: dict) -> str:
-    """A GIF of the best seed of `final`'s cell racing its rivals: its path, or why there is none."""
+def race_gif(out: str, final: CellResult) -> str:
+    """A GIF (in `out`) of the best seed of `final`'s cell racing its rivals: its path, or why there is none."""
     from mjx_race.render import gif_comment
     from ppo.checkpoint import NoCheckpoint
     from sweeps.render import render_cell  # MuJoCo's renderer: imported where a video is made
 
-    path = os.path.join(out, f"race_{final['task']}__{final['variant']}.gif")
-    cell = os.path.join(out, f"{final['task']}__{final['variant']}")
+    path = os.path.join(out, f"race_{final.task}__{final.variant}.gif")
+    cell = final.folder
     stamp = run_stamp(cell)
     if gif_comment(path) == stamp:
         return path  # made from this very run of the cell
@@ -282,10 +282,10 @@ def race_gif(out: str, final: dict) -> str:
     return path
 
 
-def _races(out: str, finals: list[dict]) -> tuple[list[str], list[str]]:
+def _races(out: str, finals: list[CellResult]) -> tuple[list[str], list[str]]:
     """(GIF paths, markdown paragraphs): a race of each task's best cell of the paper's method."""
     gifs, races = [], []
-    for task in dict.fromkeys(f["task"] for f in finals):
+    for task in dict.fromkeys(f.task for f in finals):
         cell = proposed_cell(finals, task)
         if cell:
             gif = race_gif(out, cell)
@@ -293,13 +293,13 @@ def _races(out: str, finals: list[dict]) -> tuple[list[str], list[str]]:
             gifs += [gif] if ok else []
             shown = f"![race]({os.path.basename(gif)})" if ok else gif
             races.append(
-                f"**{task}, {cell['variant']}** (best seed; until every racer is out, at most {VIDEO_STEPS} steps):\n\n{shown}\n"
+                f"**{task}, {cell.variant}** (best seed; until every racer is out, at most {VIDEO_STEPS} steps):\n\n{shown}\n"
             )
     return gifs, races
 
 
 def write_report(
-    out: str, grid_name: str, finals: list[dict], videos: bool = True, cells_done: tuple[int, int] | None = None
+    out: str, grid_name: str, finals: list[CellResult], videos: bool = True, cells_done: tuple[int, int] | None = None
 ) -> dict:
     """Writes every output of the grid (`cells_done`: (done, total) of the whole grid, shown);
     returns their paths."""
@@ -307,15 +307,15 @@ def write_report(
     table = table_markdown(finals)
     write_atomic(os.path.join(out, "table.md"), table + "\n")
     plots = []
-    for task in dict.fromkeys(f["task"] for f in finals):
-        curves = {f["variant"]: evaluations(os.path.join(out, f"{task}__{f['variant']}")) for f in finals if f["task"] == task}
+    for task in dict.fromkeys(f.task for f in finals):
+        curves = {f.variant: evaluations(f.folder) for f in finals if f.task == task}
         plots += plot_curves(out, task, curves)
     links = "\n".join(f"![{os.path.basename(p)}]({os.path.basename(p)})" for p in plots)
     gifs, races = _races(out, finals) if videos else ([], [])
     race_md = "\n## Races\n\n" + "\n".join(races) if races else ""
     from sweeps import stats  # scipy, statsmodels, rliable: imported where a report is written
 
-    numbers = stats.stats_markdown(out, finals)
+    numbers = stats.stats_markdown(finals)
     write_atomic(os.path.join(out, "stats.md"), numbers + "\n")
     stats_md = f"\n## Statistics\n\n{stats_note(finals)}\n\n{numbers}\n" if numbers else ""
     progress = f"Cells done: {cells_done[0]} of the grid's {cells_done[1]}. " if cells_done else ""

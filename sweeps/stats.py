@@ -18,7 +18,6 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
-import os
 from typing import Any, Literal
 
 import numpy as np
@@ -26,7 +25,8 @@ from scipy import stats as sps
 from statsmodels.stats.multitest import multipletests
 from tabulate import tabulate
 
-from sweeps.records import evaluations, final_evaluations
+from sweeps.records import CellResult, evaluations, final_evaluations
+from sweeps.records import PRIMARY_SHARE, primary_count, primary_returns  # noqa: F401  (the names docs and pages cite)
 from sweeps.variants import Variant, parse
 
 CONFIDENCE = 0.95
@@ -34,7 +34,6 @@ BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 0  # the CIs are reproducible from the records
 ALPHA = 0.05
 TREND_SHARE = 0.2  # a cell's trend: the last fifth of its evaluations against the fifth before
-PRIMARY_SHARE = 0.1  # the primary endpoint: each seed's mean over its last tenth of evaluations (docs/methods.md)
 PERMUTATION_RESAMPLES = 200_000  # above C(20, 10) = 184,756: two cells of 10 seeds are permuted exactly
 PERMUTATION_SEED = 0  # where a test has more partitions than that, its Monte-Carlo p is reproducible
 CONTROLS = {"none": "no competition", "noise": "noise"}
@@ -74,26 +73,6 @@ def seed_returns(folder: str, robot_samples: int | None = None) -> np.ndarray:
             raise ValueError(f"{folder} ends at {x[-1]:,} robot samples, before {robot_samples:,}")
         out.append(np.interp(robot_samples, x, y))
     return np.array(out)
-
-
-def primary_count(evaluated: int) -> int:
-    """How many of a seed's `evaluated` evaluations the primary endpoint averages: the last
-    PRIMARY_SHARE of them, rounded up (so never none)."""
-    return max(1, int(np.ceil(round(evaluated * PRIMARY_SHARE, 9))))  # round: 0.1 x 30 is 3.0000000000000004
-
-
-def primary_returns(folder: str) -> np.ndarray:
-    """[S] the primary endpoint of each seed, in seed order: its mean evaluation return over its
-    last `primary_count` evaluations (each evaluation's return is already the mean over the
-    episodes it ran, so a final evaluation of more episodes counts with its own lower noise)."""
-    records = evaluations(folder)
-    updates = sorted({r["update"] for r in records})
-    last = set(updates[-primary_count(len(updates)) :])
-    returns = collections.defaultdict(list)
-    for r in records:
-        if r["update"] in last:
-            returns[r["seed"]].append(r["eval_return"])
-    return np.array([np.mean(returns[s]) for s in sorted(returns)])
 
 
 def permutation_p(
@@ -209,57 +188,56 @@ def _controls(v: Variant) -> list[Variant]:
     return controls
 
 
-def _pairs(finals: list[dict]) -> list[tuple[dict, dict]]:
+def _pairs(finals: list[CellResult]) -> list[tuple[CellResult, CellResult]]:
     """(Comp cell, control cell) of every finished Comp cell and each finished control."""
-    by_name = {(f["task"], f["variant"]): f for f in finals}
+    by_name = {(f.task, f.variant): f for f in finals}
     pairs = []
     for f in finals:
-        v = parse(f["variant"])
+        v = parse(f.variant)
         if v.competition != "relative":
             continue
         for control in _controls(v):
-            if (found := by_name.get((f["task"], control.name))) is not None:
+            if (found := by_name.get((f.task, control.name))) is not None:
                 pairs.append((f, found))
     return pairs
 
 
-def comparisons(out: str, finals: list[dict]) -> list[Comparison]:
-    """Every comparison of the grid in `out` (its finished cells `finals`), Holm-corrected."""
-    folder = lambda f: os.path.join(out, f"{f['task']}__{f['variant']}")  # noqa: E731
-    sa = {f["task"]: f for f in finals if f["variant"] == "SA"}
+def comparisons(finals: list[CellResult]) -> list[Comparison]:
+    """Every comparison of one grid's finished cells `finals`, Holm-corrected."""
+    sa = {f.task: f for f in finals if f.variant == "SA"}
     found = []
     for treat, ctrl in _pairs(finals):
         found.append(
             Comparison(
-                treat["task"],
-                treat["variant"],
-                ctrl["variant"],
+                treat.task,
+                treat.variant,
+                ctrl.variant,
                 "env steps",
-                treat["env_steps"],
-                **compare(seed_returns(folder(treat)), seed_returns(folder(ctrl))),
+                treat.env_steps,
+                **compare(seed_returns(treat.folder), seed_returns(ctrl.folder)),
             )
         )
-        if treat["task"] not in sa:
+        if treat.task not in sa:
             continue
-        at = sa[treat["task"]]["robot_samples"]
-        for other in (ctrl, sa[treat["task"]]):  # Comp vs SA comes twice (per control): kept once
+        at = sa[treat.task].robot_samples
+        for other in (ctrl, sa[treat.task]):  # Comp vs SA comes twice (per control): kept once
             found.append(
                 Comparison(
-                    treat["task"],
-                    treat["variant"],
-                    other["variant"],
+                    treat.task,
+                    treat.variant,
+                    other.variant,
                     "robot samples",
                     at,
-                    **compare(seed_returns(folder(treat), at), seed_returns(folder(other), at)),
+                    **compare(seed_returns(treat.folder, at), seed_returns(other.folder, at)),
                 )
             )
     unique = list({(c.task, c.treatment, c.control, c.basis): c for c in found}.values())
     return holm(unique)
 
 
-def normalized_iqm(out: str, finals: list[dict]) -> dict[str, tuple[float, float, float]]:
-    """`iqm_over_tasks` of one grid's finished cells (`finals`, each under out/TASK__VARIANT)."""
-    return iqm_over_tasks({(f["task"], f["variant"]): (f, os.path.join(out, f"{f['task']}__{f['variant']}")) for f in finals})
+def normalized_iqm(finals: list[CellResult]) -> dict[str, tuple[float, float, float]]:
+    """`iqm_over_tasks` of one grid's finished cells `finals`."""
+    return iqm_over_tasks({(f.task, f.variant): (f.as_record(), f.folder) for f in finals})
 
 
 def iqm_tasks(keys, variant: str) -> str:
@@ -368,15 +346,15 @@ def _comparison_row(c: Comparison) -> list[str]:
     ]
 
 
-def stats_markdown(out: str, finals: list[dict]) -> str:
-    """The grid's statistics as markdown (empty when it has nothing to compare)."""
-    found, iqm = comparisons(out, finals), normalized_iqm(out, finals)
+def stats_markdown(finals: list[CellResult]) -> str:
+    """The statistics of one grid's finished cells `finals` as markdown (empty when it has nothing to compare)."""
+    found, iqm = comparisons(finals), normalized_iqm(finals)
     parts = []
     if found:
         parts.append(_families(found))
         parts.append(tabulate([_comparison_row(c) for c in found], COMPARISON_HEADERS, tablefmt="github"))
     if iqm:
-        keys = [(f["task"], f["variant"]) for f in finals]
+        keys = [(f.task, f.variant) for f in finals]
         rows = [[v, f"{m:.3f}", f"[{lo:.3f}, {hi:.3f}]", iqm_tasks(keys, v)] for v, (m, lo, hi) in iqm.items()]
         parts.append(
             "IQM over tasks and seeds of the final return / the task's SA mean (rows comparable where "

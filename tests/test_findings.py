@@ -10,6 +10,7 @@ import pytest
 
 from ppo.config import CPU_1M
 from sweeps import claims, findings, stats
+from sweeps.records import CellResult
 
 SEEDS, UPDATES, STEPS_PER_UPDATE = 10, 4, 1000
 
@@ -41,14 +42,23 @@ def _cell(root, task, variant, racers, finals, slope=1.0):
         eval_return_std=float(np.std(finals)),
         env_steps=UPDATES * STEPS_PER_UPDATE,
         robot_samples=UPDATES * STEPS_PER_UPDATE * racers,
+        wall_s=0.0,
+        compile_s=0.0,
+        steps_per_second=0.0,
         config=CPU_1M.to_record(),
         env={"backend": "c"},
         physics=dict(integrator="euler", solver="newton", iterations=100, ls_iterations=50),
         platform=dict(code_version="abc123", devices=2),
         finite=True,
         nonfinite=0,
+        eval_nonfinite=0,
     )
     return (task, variant), (final, str(folder))
+
+
+def _table(cells) -> list[CellResult]:
+    """The cells as the page's table reads them (`cli._findings`: the `table` grid's)."""
+    return [CellResult.from_final(final, folder) for final, folder in cells.values()]
 
 
 @pytest.fixture(autouse=True)
@@ -99,7 +109,7 @@ def test_the_papers_effect_comes_from_its_table():
 
 @pytest.mark.slow
 def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tmp_path):
-    table = [final for final, _ in cells.values()]
+    table = _table(cells)
     cells["MultiAnt", "3A-Sh-Decent-Comp"][0].update(
         race_return_mean=1400.0, race_return_std=30.0, race_ratio=1400 / 1500
     )  # `sweeps.race_eval`'s
@@ -158,7 +168,7 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     cells.update(
         [_cell(tmp_path / "flat", "MultiHopper", "3A-Sh-Decent", 3, 1000.0 + np.arange(SEEDS), slope=0.0)]
     )  # a cell that had levelled off: every seed flat
-    text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
+    text = findings.findings_markdown(cells, {"table": (8, 40)}, _table(cells), str(tmp_path))
     budget = text.split("## What the paper's budget would add")[1]
     assert "7 of 8 finished cells (each task and variant once over both grids) were still rising" in budget
     assert "Holm-corrected over the cells" in budget
@@ -177,7 +187,7 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     ) in short
     flat = dict(cells)
     flat.update([_cell(tmp_path / "flat", "MultiHopper", "3A-Sh-Decent-Comp", 3, 1000.0 + np.arange(SEEDS), slope=0.0)])
-    levelled = findings.findings_markdown(flat, {"table": (8, 40)}, [final for final, _ in flat.values()], str(tmp_path))
+    levelled = findings.findings_markdown(flat, {"table": (8, 40)}, _table(flat), str(tmp_path))
     assert "On Hopper most cells were not shown to be still rising" in levelled
     rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in budget.splitlines() if line.startswith("| ")}
     assert [c.strip() for c in rows["Hopper", "3A-Sh-Decent"].split("|")][-4:-1] == ["0 of 10", "-", "-"]
@@ -225,7 +235,7 @@ def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
     with open(evals, "w") as f:
         f.writelines(json.dumps(dict(r, code_version=("beef" if r["update"] <= 2 else "d00d") * 10)) + "\n" for r in lines)
     cells["MultiWalker2d", "3A-Sh-Decent"][0]["platform"] = dict(code_version="cafe" * 10 + "+dirty", devices=2, cpu="AMD EPYC")
-    text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
+    text = findings.findings_markdown(cells, {"table": (8, 40)}, _table(cells), str(tmp_path))
     assert (
         "Provenance of every cell (code versions, resumes, reruns): [`results/provenance.csv`](provenance.csv); "
         "4 code versions, 1 cell resumed under another version than started them, 1 started or finished with "
@@ -258,7 +268,7 @@ def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
 
 def _provenance_csv(cells, root) -> list[dict]:
     """The rows `write_findings` writes to root/PROVENANCE_FILE, a row per cell in the page's order."""
-    findings.write_findings(str(root), cells, {"table": (8, 40)}, [final for final, _ in cells.values()])
+    findings.write_findings(str(root), cells, {"table": (8, 40)}, _table(cells))
     rows = _read_provenance(root)
     assert [(r["task"], r["variant"]) for r in rows] == sorted(cells, key=lambda key: findings._task_order((key, None)))
     assert list(rows[0]) == list(findings.PROVENANCE_FIELDS) and {r["grid"] for r in rows} == {root.name}
@@ -275,7 +285,7 @@ def _read_provenance(root) -> list[dict]:
 def test_in_short_gives_the_difference_at_equal_robot_samples_where_the_racers_differ(cells, tmp_path):
     (tmp_path / "sa").mkdir()
     cells.update([_cell(tmp_path / "sa", "MultiAnt", "SA", 1, 1000.0 + 20 * np.linspace(-1.5, 1.5, SEEDS))])
-    text = findings.findings_markdown(cells, {"table": (9, 40)}, [final for final, _ in cells.values()], str(tmp_path))
+    text = findings.findings_markdown(cells, {"table": (9, 40)}, _table(cells), str(tmp_path))
     line = next(line for line in text.split("## In short")[1].splitlines() if line.startswith("- 3 racers"))
     # equal means, the paper's +11.2 % ruled out; at SA's robot samples the 3-racer curve is a third of the way
     assert line.endswith("Ant **not supported** (robust, -0.0 %; at equal robot samples -66.7 %).")
@@ -294,7 +304,7 @@ def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path
     for x_key in X_AXES:  # only Ant's report drew its curves
         open(curve_path(str(tmp_path), "MultiAnt", x_key), "wb").close()
     root = tmp_path.parent
-    text = findings.findings_markdown(cells, {"table": (10, 40)}, [final for final, _ in cells.values()], str(root))
+    text = findings.findings_markdown(cells, {"table": (10, 40)}, _table(cells), str(root))
     across, more = text.split("## Across tasks")[1].split("##")[0].split("The IQM trims")
     rows = {
         line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
@@ -355,7 +365,7 @@ def test_the_page_plots_each_tasks_return_against_the_racer_count_beside_the_pap
     ]
     root = tmp_path / "results"
     root.mkdir()
-    findings.write_findings(str(root), cells, {"table": (10, 40)}, [final for final, _ in cells.values()])
+    findings.write_findings(str(root), cells, {"table": (10, 40)}, _table(cells))
     with Image.open(root / report.RACERS_FILE) as image:
         width, height = report.PANEL_SIZE  # inches, at the 100 dpi it is saved at: four panels
         assert image.size == (round(4 * width * 100), round(height * 100)) and np.asarray(image.convert("L")).std() > 1.0
@@ -435,7 +445,7 @@ def test_the_page_says_what_difference_the_seeds_can_detect(cells, tmp_path):
     from statsmodels.stats.power import TTestIndPower
 
     reference = TTestIndPower()
-    text = findings.findings_markdown(cells, {"table": (8, 40)}, [final for final, _ in cells.values()], str(tmp_path))
+    text = findings.findings_markdown(cells, {"table": (8, 40)}, _table(cells), str(tmp_path))
     power = text.split("### What the seeds can tell apart")[1].split("##")[0]
     rows = {
         line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]

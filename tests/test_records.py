@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import struct
 
 import numpy as np
@@ -175,3 +176,120 @@ def test_the_committed_cell_has_every_update_of_every_seed():
     assert all(r["env_steps"] == r["update"] * per_update for r in rows)
     assert all(math.isfinite(v) for r in rows for v in r.values())
     assert len({tuple(r) for r in rows}) == 1 and "policy_loss" in rows[0]
+
+
+# --- a finished cell's results, typed (CellResult) and tabulated (load) ---
+
+RESULTS = os.path.join(os.path.dirname(__file__), "..", "results")
+COMMITTED_FINALS = sorted(os.path.relpath(root, RESULTS) for root, _, files in os.walk(RESULTS) if "final.json" in files)
+# cells of each kind of evaluation: Gymnasium's and the race's; each racer's alone too; Gymnasium's alone (SA)
+EVALUATED_CELLS = ("table/MultiHopper__3A-Sh-Decent-Comp", "ablation/MultiHalfCheetah__3A-Sp-Decent-Comp", "sa/MultiHopper__SA")
+
+
+def _merged_as_before(final: dict, gym: dict | None, race: dict | None, each: dict | None) -> dict:
+    """`final` with the evaluations merged in as `cli.with_policy_evals` merged them into a dict
+    before there was a CellResult (its code, as it was)."""
+    if gym is not None:
+        final = dict(final, gym_return_mean=gym["gym_return_mean"], gym_return_std=gym["gym_return_std"], gym_ratio=gym["ratio"])
+    if race is not None:
+        final = dict(
+            final, race_return_mean=race["race_return_mean"], race_return_std=race["race_return_std"], race_ratio=race["ratio"]
+        )
+    if each is not None:
+        final = dict(
+            final,
+            racers_alone_return=each["racer_return_mean"],
+            racers_alone_mean=each["mean_over_racers"],
+            racers_alone_std=each["mean_over_racers_std"],
+        )
+    return final
+
+
+@pytest.fixture(scope="module")
+def table():
+    """`records.load` of every committed cell."""
+    return records.load(RESULTS)
+
+
+@pytest.mark.parametrize("cell", COMMITTED_FINALS)
+def test_every_committed_final_record_reads_back_unchanged(cell):
+    folder = os.path.join(RESULTS, cell)
+    final = records.final_record(folder)
+    result = records.CellResult.from_final(final, folder)
+    assert result.as_record() == final and list(result.as_record()) == list(final)  # the same keys in the same order
+    assert records.CellResult.from_final(result.as_record(), folder) == result
+    assert result.grid == os.path.basename(os.path.dirname(cell))
+
+
+@pytest.mark.parametrize("cell", EVALUATED_CELLS)
+def test_a_cells_evaluations_read_back_as_with_policy_evals_merged_them(cell):
+    from sweeps import cli  # its evaluations read the committed results back: nothing is computed
+
+    folder = os.path.join(RESULTS, cell)
+    final = records.final_record(folder)
+    cached = records.cached_evaluations(folder, records.final_evaluations(folder)[0])
+    before = _merged_as_before(final, cached["gym"], cached["race"], cached["racers"])
+    assert cli.with_policy_evals(final, folder).as_record() == before
+    result = records.CellResult.from_final(final, folder).with_evaluations(**cached)
+    assert result.as_record() == before and records.CellResult.from_final(before, folder) == result
+    assert result.gym_ratio == cached["gym"]["ratio"]  # one name for gym_eval.json's `ratio`
+
+
+def test_a_final_record_of_a_key_it_lacks_or_has_no_field_for_is_refused():
+    folder = os.path.join(RESULTS, EVALUATED_CELLS[0])
+    final = records.final_record(folder)
+    with pytest.raises(ValueError, match=r"lacks \[\] and has no field for \['gym_return'\]"):
+        records.CellResult.from_final(dict(final, gym_return=[1.0]), folder)
+    with pytest.raises(ValueError, match=r"lacks \['seeds'\]"):
+        records.CellResult.from_final({k: v for k, v in final.items() if k != "seeds"}, folder)
+
+
+def test_load_has_a_row_per_committed_cell_and_seed(table):
+    folders = records.finished_cells(RESULTS)
+    assert list(table.columns) == list(records.SEED_COLUMNS)
+    assert len(table) == sum(records.final_record(f)["seeds"] for f in folders)
+    assert sorted(set(table["folder"])) == folders and not table.duplicated(["folder", "seed"]).any()
+    grid = records.load(os.path.join(RESULTS, "table"))  # one grid folder: its rows of the whole
+    assert (
+        set(grid["grid"]) == {"table"}
+        and len(grid) == (table["folder"].str.startswith(os.path.join(RESULTS, "table") + os.sep)).sum()
+    )
+
+
+def test_loads_row_of_a_committed_seed_is_its_records(table):
+    for cell in EVALUATED_CELLS:
+        folder = os.path.join(RESULTS, cell)
+        rows = table[table["folder"] == folder].sort_values("seed")
+        update, finals = records.final_evaluations(folder)
+        assert list(rows["seed"]) == [r["seed"] for r in finals]
+        assert list(rows["eval_return"]) == [r["eval_return"] for r in finals]  # the last update's
+        assert update == max(r["update"] for r in records.evaluations(folder))
+        np.testing.assert_array_equal(rows["primary_return"], records.primary_returns(folder))
+        cached = records.cached_evaluations(folder, update)
+        assert list(rows["gym_return"]) == cached["gym"]["gym_return"]
+        per_racer = [np.mean(r) for r in cached["racers"]["racer_return"]] if cached["racers"] else [math.nan] * len(finals)
+        np.testing.assert_array_equal(rows["racers_alone_mean"], per_racer)
+        final = records.final_record(folder)
+        assert set(rows["code_version"]) == {final["platform"]["code_version"]}
+        assert set(rows["backend"]) == {final["platform"]["physics_backend"]} and set(rows["cpu"]) == {final["platform"]["cpu"]}
+    folder = os.path.join(RESULTS, EVALUATED_CELLS[0])  # of N > 1: raced too
+    race = records.cached_evaluations(folder, records.final_evaluations(folder)[0])["race"]
+    assert list(table[table["folder"] == folder].sort_values("seed")["race_return"]) == race["race_return"]
+
+
+def test_a_cell_without_cached_evaluations_reads_as_none_and_nan(tmp_path):
+    source = os.path.join(RESULTS, EVALUATED_CELLS[0])
+    cell = tmp_path / "table" / os.path.basename(source)
+    shutil.copytree(source, cell, ignore=shutil.ignore_patterns("*_eval.json", "reproduce*.json"))
+    final = records.final_record(str(cell))
+    result = records.CellResult.from_final(final, str(cell)).with_evaluations(None, None, None)
+    assert (result.gym_return_mean, result.race_ratio, result.racers_alone_return) == (None, None, None)
+    assert result.as_record() == final  # nothing of them in the record the reports read
+    assert records.cached_evaluations(str(cell), records.final_evaluations(str(cell))[0]) == dict.fromkeys(
+        records.EVALUATION_FILES
+    )
+    stale = dict(json.loads(open(os.path.join(source, "gym_eval.json")).read()), update=1)  # of another update
+    (cell / "gym_eval.json").write_text(json.dumps(stale))
+    rows = records.load(str(tmp_path))
+    assert len(rows) == final["seeds"] and rows[["gym_return", "race_return", "racers_alone_mean"]].isna().all().all()
+    assert list(rows["eval_return"]) == [r["eval_return"] for r in records.final_evaluations(str(cell))[1]]

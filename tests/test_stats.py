@@ -9,8 +9,16 @@ import pytest
 from scipy import stats as sps
 
 from sweeps import stats
+from sweeps.records import CellResult
 
 SEEDS, UPDATES, STEPS_PER_UPDATE = 6, 4, 1000
+
+
+def _result(folder, **record) -> CellResult:
+    """The CellResult of a final record of `record`'s fields, the others zero or empty."""
+    zero = dict(seeds=SEEDS, eval_return_std=0.0, wall_s=0.0, compile_s=0.0, steps_per_second=0.0)
+    zero.update(finite=True, nonfinite=0, eval_nonfinite=0, config={}, env={}, platform={})
+    return CellResult.from_final({**zero, **record}, str(folder))
 
 
 def _cell(root, task, variant, racers, finals, slope=1.0):
@@ -32,7 +40,8 @@ def _cell(root, task, variant, racers, finals, slope=1.0):
                 )
             )
     (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
-    return dict(
+    return _result(
+        folder,
         task=task,
         variant=variant,
         num_racers=racers,
@@ -67,8 +76,8 @@ def test_curves_are_read_at_equal_robot_samples(grid):
 
 @pytest.mark.slow
 def test_comparisons_match_scipy_and_holm_orders_the_family(grid):
-    root, finals, draws = grid
-    found = {(c.treatment, c.control, c.basis): c for c in stats.comparisons(str(root), finals)}
+    _, finals, draws = grid
+    found = {(c.treatment, c.control, c.basis): c for c in stats.comparisons(finals)}
     assert set(found) == {
         ("2A-Sh-Decent-Comp", "2A-Sh-Decent", "env steps"),
         ("2A-Sh-Decent-Comp", "2A-Sh-Decent-Noi", "env steps"),
@@ -113,17 +122,17 @@ def test_holm_leaves_a_comparison_without_a_test_out_of_its_basiss_family():
 
 @pytest.mark.slow
 def test_normalized_iqm_is_one_for_sa_and_above_for_a_better_variant(grid):
-    root, finals, _ = grid
-    iqm = stats.normalized_iqm(str(root), finals)
+    _, finals, _ = grid
+    iqm = stats.normalized_iqm(finals)
     m, lo, hi = iqm["SA"]
     assert lo <= m <= hi and m == pytest.approx(1.0, abs=0.05)
     assert iqm["2A-Sh-Decent-Comp"][1] > iqm["SA"][2]  # CIs apart
-    text = stats.stats_markdown(str(root), finals)
+    text = stats.stats_markdown(finals)
     assert "p (Holm)" in text and "IQM" in text and "2A-Sh-Decent-Comp" in text
     np.random.seed(1)  # the global state must not matter: the report is regenerated from the records
     expected = np.random.random()
     np.random.seed(1)
-    assert stats.normalized_iqm(str(root), finals) == iqm and stats.stats_markdown(str(root), finals) == text
+    assert stats.normalized_iqm(finals) == iqm and stats.stats_markdown(finals) == text
     assert np.random.random() == expected  # and is left as it was
 
 
@@ -136,7 +145,7 @@ def test_tuning_table_reads_each_candidates_cells(tmp_path):
     for candidate, finals, config in (("cpu", [3000, 3100], CPU_1M), ("gamma", [2000, 2100], CPU_1M.replace(gamma=0.99))):
         grid = tmp_path / candidate / "table"
         grid.mkdir(parents=True)
-        final = _cell(grid, "MultiHopper", "SA", 1, finals)
+        final = _cell(grid, "MultiHopper", "SA", 1, finals).as_record()
         final.update(
             seeds=2,
             eval_return_std=50.0,
@@ -186,8 +195,11 @@ def test_a_cells_trend_is_its_last_fifth_against_the_fifth_before(tmp_path):
 
 def test_the_papers_method_is_compared_with_its_ablations_and_each_comp_cell_with_its_controls():
     names = ["3A-Sh-Decent-Comp", "3A-Sh-Decent", "3A-Sh-Cent-Comp", "3A-Sh-Cent", "3A-Sp-Decent-Comp", "SA"]
-    finals = [{"task": "MultiAnt", "variant": v} for v in names]
-    pairs = {(t["variant"], c["variant"]) for t, c in stats._pairs(finals)}
+    finals = [
+        _result(f"MultiAnt__{v}", task="MultiAnt", variant=v, num_racers=1, eval_return_mean=0.0, env_steps=0, robot_samples=0)
+        for v in names
+    ]
+    pairs = {(t.variant, c.variant) for t, c in stats._pairs(finals)}
     assert pairs == {
         ("3A-Sh-Decent-Comp", "3A-Sh-Decent"),
         ("3A-Sh-Decent-Comp", "3A-Sh-Cent-Comp"),
