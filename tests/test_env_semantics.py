@@ -115,9 +115,9 @@ def test_world_resets_when_all_are_out(get_compiled):
     np.testing.assert_array_equal(after.episode.length, [1, 1, 1])  # a new episode's statistics
 
 
-@WALKER
 def test_time_limit_truncates_not_terminates(get_compiled):
-    c = get_compiled(TASK, 3)
+    # the time limit is RaceEnv's, the same over every engine; the C engine's world compiles in seconds
+    c = get_compiled(TASK, 3, backend="c")
     env = c.env
     state = _with_qpos(env, _one_step_in(c), 2, ROOTZ, FALLEN_Z)
     state = state.replace(step_count=jnp.array(env.task.episode_length - 2, jnp.int32))
