@@ -282,12 +282,22 @@ def race_gif(out: str, final: CellResult) -> str:
     return path
 
 
+def _drop_other_races(out: str, cell: CellResult) -> None:
+    """Deletes the task's race GIFs in `out` of cells other than `cell`, its best one now: the
+    report shows one race per task, and a GIF it no longer shows would stay in results/ for good."""
+    keep = f"race_{cell.task}__{cell.variant}.gif"
+    for name in os.listdir(out):
+        if name.startswith(f"race_{cell.task}__") and name.endswith(".gif") and name != keep:
+            os.remove(os.path.join(out, name))
+
+
 def _races(out: str, finals: list[CellResult]) -> tuple[list[str], list[str]]:
     """(GIF paths, markdown paragraphs): a race of each task's best cell of the paper's method."""
     gifs, races = [], []
     for task in dict.fromkeys(f.task for f in finals):
         cell = proposed_cell(finals, task)
         if cell:
+            _drop_other_races(out, cell)
             gif = race_gif(out, cell)
             ok = gif.endswith(".gif")
             gifs += [gif] if ok else []

@@ -210,8 +210,12 @@ def test_a_clone_leaves_out_a_gif_of_another_run(smoke, tmp_path):
     shutil.copytree(folder, clone, ignore=shutil.ignore_patterns("ckpt", "policies.msgpack"))
     final = clone / "MultiHopper__2A-Sh-Decent-Comp" / "final.json"
     final.write_text(json.dumps(dict(json.loads(final.read_text()), wall_s=1.0)))  # another run's record
+    superseded, other_task = clone / "race_MultiHopper__2A-Sh-Decent.gif", clone / "race_MultiAnt__3A-Sh-Decent-Comp.gif"
+    for gif in (superseded, other_task):  # once the best cell of Hopper, and another grid's task
+        gif.write_bytes(b"GIF89a")
     paths = cli.main(["smoke", "--out", str(tmp_path), "--no-progress"])
     assert paths["videos"] == []
+    assert not superseded.exists() and other_task.exists()
     report_md = (clone / "report.md").read_text()
     assert "race_MultiHopper__2A-Sh-Decent-Comp.gif is of another run of the cell" in report_md
     assert "![race]" not in report_md
