@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ppo.config import CPU_1M
-from sweeps import claims, findings, stats
+from sweeps import across, claims, findings, stats
 from sweeps.records import CellResult
 
 SEEDS, UPDATES, STEPS_PER_UPDATE = 10, 4, 1000
@@ -62,8 +62,12 @@ def _table(cells) -> list[CellResult]:
 
 
 @pytest.fixture(autouse=True)
-def _few_permutations(monkeypatch):
-    monkeypatch.setattr(stats, "PERMUTATION_RESAMPLES", 2_000)  # the page's alternative (c), Monte Carlo: fast
+def _few_resamples(monkeypatch):
+    """Fewer resamples than the page's, each from its fixed seed: the page's alternative (c), Monte
+    Carlo; its bootstrap CIs, which rliable draws one resample at a time."""
+    monkeypatch.setattr(stats, "PERMUTATION_RESAMPLES", 2_000)
+    monkeypatch.setattr(stats, "BOOTSTRAP_RESAMPLES", 1_000)
+    monkeypatch.setattr(across, "CONTRAST_RESAMPLES", 500)
 
 
 @pytest.fixture()

@@ -18,8 +18,12 @@ Z = (_DRAWN - _DRAWN.mean()) / _DRAWN.std()  # the seeds' spread, exactly mean 0
 
 
 @pytest.fixture(autouse=True)
-def _few_permutations(monkeypatch):
-    monkeypatch.setattr(stats, "PERMUTATION_RESAMPLES", 2_000)  # Monte Carlo, from its fixed seed: fast
+def _few_resamples(monkeypatch):
+    """Fewer resamples than the page's, each from its fixed seed: permutations, Monte Carlo; the
+    bootstrap CIs, which rliable draws one resample at a time."""
+    monkeypatch.setattr(stats, "PERMUTATION_RESAMPLES", 2_000)
+    monkeypatch.setattr(stats, "BOOTSTRAP_RESAMPLES", 1_000)
+    monkeypatch.setattr(across, "CONTRAST_RESAMPLES", 500)
 
 
 def _cell(root, task, variant, finals, racers=3):

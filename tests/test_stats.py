@@ -51,6 +51,12 @@ def _cell(root, task, variant, racers, finals, slope=1.0):
     )
 
 
+@pytest.fixture(autouse=True)
+def _few_resamples(monkeypatch):
+    """Fewer bootstrap resamples than the report's, from its fixed seed: rliable draws them one at a time."""
+    monkeypatch.setattr(stats, "BOOTSTRAP_RESAMPLES", 1_000)
+
+
 @pytest.fixture()
 def grid(tmp_path):
     rng = np.random.default_rng(0)
