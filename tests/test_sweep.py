@@ -641,9 +641,10 @@ def test_a_cells_final_record_takes_each_evaluation_that_applies_to_it(monkeypat
     monkeypatch.setattr(gym_eval, "evaluate_cell", lambda folder: gym)
     monkeypatch.setattr(race_eval, "evaluate_cell", lambda folder: None)
     monkeypatch.setattr(racer_eval, "evaluate_cell", lambda folder: each)
-    final = cli.with_policy_evals({"eval_return_mean": 20.0}, "cell")
-    assert final == {
-        "eval_return_mean": 20.0,
+    committed = os.path.join(os.path.dirname(__file__), "..", "results", "quick", "MultiHopper__2A-Sh-Decent-Comp")
+    with open(os.path.join(committed, "final.json")) as f:
+        final = json.load(f)
+    assert cli.with_policy_evals(final, "cell").as_record() == final | {
         "gym_return_mean": 10.0,
         "gym_return_std": 1.0,
         "gym_ratio": 0.5,
@@ -652,7 +653,7 @@ def test_a_cells_final_record_takes_each_evaluation_that_applies_to_it(monkeypat
         "racers_alone_std": 0.5,
     }
     monkeypatch.setattr(racer_eval, "evaluate_cell", lambda folder: None)
-    assert "racers_alone_mean" not in cli.with_policy_evals({"eval_return_mean": 20.0}, "cell")
+    assert "racers_alone_mean" not in cli.with_policy_evals(final, "cell").as_record()
 
 
 def test_each_cells_policies_are_evaluated_right_after_it_trains(tmp_path, monkeypatch):
