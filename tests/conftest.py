@@ -89,3 +89,22 @@ def at(states, t):
 def pytest_collection_finish(session):
     """A test module that set XLA_FLAGS at import would change every later test's devices."""
     assert TWO_DEVICES in os.environ.get("XLA_FLAGS", ""), f"XLA_FLAGS changed at collection: {os.environ.get('XLA_FLAGS')!r}"
+
+
+@pytest.fixture()
+def few_resamples(monkeypatch):
+    """Fewer resamples than the results pages draw, each from its fixed seed: the bootstrap CIs
+    (rliable draws them one at a time) and the contrasts across tasks."""
+    from sweeps import across, stats
+
+    monkeypatch.setattr(stats, "BOOTSTRAP_RESAMPLES", 1_000)
+    monkeypatch.setattr(across, "CONTRAST_RESAMPLES", 500)
+
+
+@pytest.fixture()
+def few_permutations(monkeypatch):
+    """Permutation tests of two cells of 10 seeds by Monte Carlo (2,000 relabellings from the fixed
+    seed) instead of exactly."""
+    from sweeps import stats
+
+    monkeypatch.setattr(stats, "PERMUTATION_RESAMPLES", 2_000)

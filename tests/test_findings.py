@@ -9,65 +9,23 @@ import numpy as np
 import pytest
 
 from ppo.config import CPU_1M
-from sweeps import across, claims, findings, stats
+from sweeps import claims, findings, stats
 from sweeps.records import CellResult
 
-SEEDS, UPDATES, STEPS_PER_UPDATE = 10, 4, 1000
+import synthetic
+
+SEEDS, UPDATES = 10, 4
+pytestmark = pytest.mark.usefixtures("few_resamples", "few_permutations")
 
 
 def _cell(root, task, variant, racers, finals, slope=1.0):
     """A finished cell whose seed s evaluates to finals[s] * (update / UPDATES) ** slope."""
-    folder = root / f"{task}__{variant}"
-    folder.mkdir()
-    lines = [
-        json.dumps(
-            dict(
-                update=u,
-                seed=s,
-                env_steps=u * STEPS_PER_UPDATE,
-                robot_samples=u * STEPS_PER_UPDATE * racers,
-                eval_return=final * (u / UPDATES) ** slope,
-            )
-        )
-        for u in range(1, UPDATES + 1)
-        for s, final in enumerate(finals)
-    ]
-    (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
-    final = dict(
-        task=task,
-        variant=variant,
-        num_racers=racers,
-        seeds=len(finals),
-        eval_return_mean=float(np.mean(finals)),
-        eval_return_std=float(np.std(finals)),
-        env_steps=UPDATES * STEPS_PER_UPDATE,
-        robot_samples=UPDATES * STEPS_PER_UPDATE * racers,
-        wall_s=0.0,
-        compile_s=0.0,
-        steps_per_second=0.0,
-        config=CPU_1M.to_record(),
-        env={"backend": "c"},
-        physics=dict(integrator="euler", solver="newton", iterations=100, ls_iterations=50),
-        platform=dict(code_version="abc123", devices=2),
-        finite=True,
-        nonfinite=0,
-        eval_nonfinite=0,
-    )
-    return (task, variant), (final, str(folder))
+    return synthetic.write_cell(root, task, variant, racers, finals, updates=UPDATES, slope=slope)
 
 
 def _table(cells) -> list[CellResult]:
     """The cells as the page's table reads them (`cli._findings`: the `table` grid's)."""
     return [CellResult.from_final(final, folder) for final, folder in cells.values()]
-
-
-@pytest.fixture(autouse=True)
-def _few_resamples(monkeypatch):
-    """Fewer resamples than the page's, each from its fixed seed: the page's alternative (c), Monte
-    Carlo; its bootstrap CIs, which rliable draws one resample at a time."""
-    monkeypatch.setattr(stats, "PERMUTATION_RESAMPLES", 2_000)
-    monkeypatch.setattr(stats, "BOOTSTRAP_RESAMPLES", 1_000)
-    monkeypatch.setattr(across, "CONTRAST_RESAMPLES", 500)
 
 
 @pytest.fixture()

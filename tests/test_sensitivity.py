@@ -9,45 +9,19 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from ppo.config import CPU_1M
-from sweeps import across, findings, sensitivity, stats
+from sweeps import across, findings, sensitivity
+
+import synthetic
 
 SEEDS, UPDATES = 10, 4
+pytestmark = pytest.mark.usefixtures("few_resamples", "few_permutations")
 _DRAWN = np.random.default_rng(0).normal(size=SEEDS)
 Z = (_DRAWN - _DRAWN.mean()) / _DRAWN.std()  # the seeds' spread, exactly mean 0 and std 1
 
 
-@pytest.fixture(autouse=True)
-def _few_resamples(monkeypatch):
-    """Fewer resamples than the page's, each from its fixed seed: permutations, Monte Carlo; the
-    bootstrap CIs, which rliable draws one resample at a time."""
-    monkeypatch.setattr(stats, "PERMUTATION_RESAMPLES", 2_000)
-    monkeypatch.setattr(stats, "BOOTSTRAP_RESAMPLES", 1_000)
-    monkeypatch.setattr(across, "CONTRAST_RESAMPLES", 500)
-
-
 def _cell(root, task, variant, finals, racers=3):
     """A finished cell whose seed s evaluates to finals[s] at every update."""
-    folder = root / f"{task}__{variant}"
-    folder.mkdir()
-    lines = [
-        json.dumps(dict(update=u, seed=s, env_steps=u * 1000, robot_samples=u * 1000 * racers, eval_return=f))
-        for u in range(1, UPDATES + 1)
-        for s, f in enumerate(finals)
-    ]
-    (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
-    final = dict(
-        task=task,
-        variant=variant,
-        num_racers=racers,
-        seeds=len(finals),
-        eval_return_mean=float(np.mean(finals)),
-        eval_return_std=float(np.std(finals)),
-        env_steps=UPDATES * 1000,
-        robot_samples=UPDATES * 1000 * racers,
-        config=CPU_1M.to_record(),
-    )
-    return (task, variant), (final, str(folder))
+    return synthetic.write_cell(root, task, variant, racers, finals, updates=UPDATES, slope=0.0)
 
 
 def _racers(cells, key, returns):

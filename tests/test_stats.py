@@ -11,7 +11,10 @@ from scipy import stats as sps
 from sweeps import stats
 from sweeps.records import CellResult
 
-SEEDS, UPDATES, STEPS_PER_UPDATE = 6, 4, 1000
+import synthetic
+
+SEEDS, UPDATES = 6, 4
+pytestmark = pytest.mark.usefixtures("few_resamples")
 
 
 def _result(folder, **record) -> CellResult:
@@ -21,40 +24,10 @@ def _result(folder, **record) -> CellResult:
     return CellResult.from_final({**zero, **record}, str(folder))
 
 
-def _cell(root, task, variant, racers, finals, slope=1.0):
+def _cell(root, task, variant, racers, finals, slope=1.0) -> CellResult:
     """A cell whose seed s evaluates to finals[s] * (update / UPDATES) ** slope after each update."""
-    folder = root / f"{task}__{variant}"
-    folder.mkdir()
-    lines = []
-    for u in range(1, UPDATES + 1):
-        for s, final in enumerate(finals):
-            lines.append(
-                json.dumps(
-                    dict(
-                        update=u,
-                        seed=s,
-                        env_steps=u * STEPS_PER_UPDATE,
-                        robot_samples=u * STEPS_PER_UPDATE * racers,
-                        eval_return=final * (u / UPDATES) ** slope,
-                    )
-                )
-            )
-    (folder / "evals.jsonl").write_text("\n".join(lines) + "\n")
-    return _result(
-        folder,
-        task=task,
-        variant=variant,
-        num_racers=racers,
-        eval_return_mean=float(np.mean(finals)),
-        env_steps=UPDATES * STEPS_PER_UPDATE,
-        robot_samples=UPDATES * STEPS_PER_UPDATE * racers,
-    )
-
-
-@pytest.fixture(autouse=True)
-def _few_resamples(monkeypatch):
-    """Fewer bootstrap resamples than the report's, from its fixed seed: rliable draws them one at a time."""
-    monkeypatch.setattr(stats, "BOOTSTRAP_RESAMPLES", 1_000)
+    _, (final, folder) = synthetic.write_cell(root, task, variant, racers, finals, updates=UPDATES, slope=slope)
+    return CellResult.from_final(final, folder)
 
 
 @pytest.fixture()
