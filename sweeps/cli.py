@@ -24,7 +24,7 @@ import ppo
 
 from ppo import checkpoint
 from ppo.compile_cache import use_compile_cache
-from sweeps import claim, gap, gym_eval, plan, race_eval, racer_eval, report, watchdog
+from sweeps import claim, gap, gym_eval, longrun, plan, race_eval, racer_eval, report, watchdog
 from sweeps.grids import FINDINGS_GRIDS, GRIDS
 from sweeps.records import CellResult
 from sweeps.runner import SettingsDiffer, finished_final, make_cell, reuse_cell, run_cell
@@ -516,6 +516,9 @@ def _report(args, out: str, finals: list[CellResult]) -> dict:
     if any(parse(f.variant).mechanism for f in finals):  # against the plain cells of `table`
         paths["gap"] = gap.write_gap(out, os.path.join(args.out, "table"), [f.as_record() for f in finals])
         print(f"gap closed: {paths['gap']}")
+    if args.grid == "long":  # against the plain cells of `table`, at their budget and at its end
+        paths["long"] = longrun.write_long(out, os.path.join(args.out, "table"), finals)
+        print(f"long run: {paths['long']}")
     if paths["videos"]:
         print(f"races: {', '.join(paths['videos'])}")
     return paths

@@ -218,11 +218,17 @@ def primary_count(evaluated: int) -> int:
     return max(1, int(np.ceil(round(evaluated * PRIMARY_SHARE, 9))))  # round: 0.1 x 30 is 3.0000000000000004
 
 
-def primary_returns(folder: str) -> np.ndarray:
+def primary_returns(folder: str, until: int | None = None) -> np.ndarray:
     """[S] the primary endpoint of each seed, in seed order: its mean evaluation return over its
     last `primary_count` evaluations (each evaluation's return is already the mean over the
-    episodes it ran, so a final evaluation of more episodes counts with its own lower noise)."""
+    episodes it ran, so a final evaluation of more episodes counts with its own lower noise).
+    `until`: of the run cut at that many env steps, its evaluations up to there (ValueError where
+    it has none there)."""
     records = evaluations(folder)
+    if until is not None:
+        records = [r for r in records if r["env_steps"] <= until]
+        if not records:
+            raise ValueError(f"{folder}: no evaluation at or before {until:,} env steps")
     updates = sorted({r["update"] for r in records})
     last = set(updates[-primary_count(len(updates)) :])
     returns = collections.defaultdict(list)

@@ -175,6 +175,14 @@ def line_style(variant: str, others: dict[str, str]) -> dict:
     return dict(color=colour, linestyle=LINE_STYLES[v.competition])
 
 
+def curve_of(records: list[dict], x_key: str) -> tuple[list, np.ndarray]:
+    """A cell's learning curve from its evaluation records: ([U] `x_key` at each evaluated update,
+    [U, S] each seed's evaluation return there)."""
+    updates = sorted({r["update"] for r in records})
+    x = [next(r[x_key] for r in records if r["update"] == u) for u in updates]
+    return x, np.array([[r["eval_return"] for r in records if r["update"] == u] for u in updates])
+
+
 def plot_curves(out: str, task: str, curves: dict) -> list[str]:
     """One PNG per x axis: a line per variant (mean over seeds), shaded +- std."""
     paths = []
@@ -182,9 +190,7 @@ def plot_curves(out: str, task: str, curves: dict) -> list[str]:
         fig, ax = plt.subplots(figsize=(7, 4))
         others: dict[str, str] = {}  # base variant -> its colour of OTHER_COLOURS in this plot
         for variant, records in curves.items():
-            updates = sorted({r["update"] for r in records})
-            x = [next(r[x_key] for r in records if r["update"] == u) for u in updates]
-            y = np.array([[r["eval_return"] for r in records if r["update"] == u] for u in updates])
+            x, y = curve_of(records, x_key)
             style = line_style(variant, others)
             ax.plot(x, y.mean(1), label=variant, **style)
             ax.fill_between(x, y.mean(1) - y.std(1), y.mean(1) + y.std(1), alpha=BAND_ALPHA, color=style["color"])

@@ -1,0 +1,78 @@
+"""The `long` grid's page (`sweeps.longrun`) on synthetic cells whose answers are known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sweeps import longrun, stats
+from sweeps.records import CellResult
+
+import synthetic
+
+UPDATES, CUT = 20, 10  # the cut at update 10 of 20 (10,000 env steps of synthetic cells)
+Z = np.linspace(-1.5, 1.5, 10)
+pytestmark = pytest.mark.usefixtures("few_resamples")
+
+
+@pytest.fixture()
+def grids(tmp_path, monkeypatch):
+    """Walker2d's Comp rises as (u / 20)^2 to twice Decent's flat return, so that it trails Decent
+    at the cut and beats it at the end; Noi and Decent flat and equal; the table's Comp 10 % below
+    its Decent."""
+    monkeypatch.setattr(longrun, "CUT_STEPS", CUT * synthetic.STEPS_PER_UPDATE)
+    long_root, table_root = tmp_path / "long", tmp_path / "table"
+    specs = [
+        ("3A-Sh-Decent", 1000 + 20 * Z, 0.0),
+        ("3A-Sh-Decent-Comp", 2000 + 20 * Z, 2.0),
+        ("3A-Sh-Decent-Noi", 1000 + 20 * Z, 0.0),
+    ]
+    finals = [
+        CellResult.from_final(*synthetic.write_cell(long_root, "MultiWalker2d", v, 3, f, updates=UPDATES, slope=s)[1])
+        for v, f, s in specs
+    ]
+    for variant, mean in (("3A-Sh-Decent", 1000), ("3A-Sh-Decent-Comp", 900)):
+        synthetic.write_cell(table_root, "MultiWalker2d", variant, 3, mean + 20 * Z, updates=CUT, slope=0.0)
+        (table_root / f"MultiWalker2d__{variant}" / "final.json").write_text("{}")  # finished
+    return long_root, table_root, finals
+
+
+def test_the_primary_endpoint_of_a_run_cut_short_reads_its_evaluations_up_to_the_cut(grids):
+    long_root, _, _ = grids
+    comp = str(long_root / "MultiWalker2d__3A-Sh-Decent-Comp")
+    # 10 evaluations up to the cut: the last tenth is the one at update 10, a quarter of the end's
+    np.testing.assert_allclose(stats.primary_returns(comp, until=10_000), (2000 + 20 * Z) * 0.25)
+    np.testing.assert_allclose(stats.primary_returns(comp), (2000 + 20 * Z) * (0.95**2 + 1) / 2)  # updates 19, 20
+    with pytest.raises(ValueError, match="no evaluation at or before 999 env steps"):
+        stats.primary_returns(comp, until=999)
+
+
+def test_a_claim_is_tested_at_the_cut_and_at_the_end_beside_the_tables_effect(grids):
+    long_root, table_root, finals = grids
+    folders = {(f.task, f.variant): f.folder for f in finals}
+    found = {(t.claim.treatment, t.claim.control, t.env_steps): t for t in longrun.long_tests(folders, str(table_root), 20_000)}
+    # Comp vs Decent, Comp vs Noi, Noi vs Decent on Walker2d; Hopper's claim has no Hopper cells
+    assert len(found) == 6
+    cut, end = found["3A-Sh-Decent-Comp", "3A-Sh-Decent", 10_000], found["3A-Sh-Decent-Comp", "3A-Sh-Decent", 20_000]
+    assert cut.comparison["relative"] == pytest.approx(-0.5) and cut.verdict == "not supported"
+    assert end.comparison["relative"] == pytest.approx((0.95**2 + 1) - 1) and end.verdict == "supported"
+    assert cut.table_relative == pytest.approx(-0.1) and end.table_relative is None
+    assert found["3A-Sh-Decent-Comp", "3A-Sh-Decent-Noi", 10_000].table_relative is None  # the table's Noi never ran
+    # Holm over each budget's three two-sided tests: the smallest p times three
+    ps = {k: t.comparison["p_value"] for k, t in found.items() if k[2] == 20_000}
+    assert min(t.p_holm for k, t in found.items() if k[2] == 20_000) == pytest.approx(3 * min(ps.values()))
+
+
+def test_the_page_has_both_budgets_the_trends_and_a_plot_per_task(grids):
+    long_root, table_root, finals = grids
+    path = longrun.write_long(str(long_root), str(table_root), finals)
+    text = open(path).read()
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "Walker2d" in line]
+    tests, trends = rows[:6], rows[6:]
+    assert [r.split("|")[4].strip() for r in tests] == ["10,000"] * 3 + ["20,000"] * 3
+    assert "-10.0 %" in tests[0] and "**not supported**" in tests[0] and "**supported**" in tests[3]
+    rising = {r.split("|")[2].strip(): r.split("|")[-2].strip() for r in trends}
+    assert rising == {"3A-Sh-Decent": "no", "3A-Sh-Decent-Comp": "yes", "3A-Sh-Decent-Noi": "no"}
+    assert (
+        "![long_MultiWalker2d.png](long_MultiWalker2d.png)" in text and (long_root / "long_MultiWalker2d.png").stat().st_size > 0
+    )
