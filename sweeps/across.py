@@ -68,7 +68,7 @@ class Contrast:
 def normalised(cells: claims.Cells, variant: str, tasks: tuple[str, ...]) -> np.ndarray | None:
     """[seeds, tasks] each seed's final return / its task's SA mean, columns in `tasks`' order;
     None where the tasks' seed counts differ (rliable's bootstraps need a matrix)."""
-    runs = [stats.seed_returns(cells[t, variant][1]) / cells[t, "SA"][0]["eval_return_mean"] for t in tasks]
+    runs = [stats.seed_returns(cells[t, variant].folder) / cells[t, "SA"].eval_return_mean for t in tasks]
     return np.stack(runs, axis=1) if len({len(r) for r in runs}) == 1 else None
 
 

@@ -12,6 +12,7 @@ from scipy import stats as sps
 
 from sweeps import stats
 from sweeps.grids import PAPER_TABLE_TASKS
+from sweeps.records import CellResult
 from sweeps.report import paper_numbers, paper_setting
 from sweeps.variants import parse
 
@@ -159,17 +160,17 @@ class Test:
         return verdict(self.claim, self.env_steps, self.p_ruled_out)
 
 
-Cells = dict  # {(task, variant): (final record, folder)} of finished, finite cells
+Cells = dict[tuple[str, str], CellResult]
+"""The finished, finite cells a results page reads: {(task, variant name): the cell}."""
 
 
-def _compare(task: str, treat: tuple, ctrl: tuple, basis: str) -> stats.Comparison:
-    (f_t, dir_t), (f_c, dir_c) = treat, ctrl
+def _compare(task: str, treat: CellResult, ctrl: CellResult, basis: str) -> stats.Comparison:
     if basis == "env steps":
-        at, returns = f_t["env_steps"], [stats.seed_returns(d) for d in (dir_t, dir_c)]
+        at, returns = treat.env_steps, [stats.seed_returns(c.folder) for c in (treat, ctrl)]
     else:  # the fewer robot samples of the two: where both curves are known
-        at = min(f_t["robot_samples"], f_c["robot_samples"])
-        returns = [stats.seed_returns(d, at) for d in (dir_t, dir_c)]
-    return stats.Comparison(task, f_t["variant"], f_c["variant"], basis, at, **stats.compare(*returns))
+        at = min(treat.robot_samples, ctrl.robot_samples)
+        returns = [stats.seed_returns(c.folder, at) for c in (treat, ctrl)]
+    return stats.Comparison(task, treat.variant, ctrl.variant, basis, at, **stats.compare(*returns))
 
 
 def _holm_ruled_out(cells: Cells, pairs: list) -> dict[int, float]:
@@ -178,7 +179,7 @@ def _holm_ruled_out(cells: Cells, pairs: list) -> dict[int, float]:
     for i, (claim, task) in enumerate(pairs):
         effect = paper_effect(claim, task)
         if effect is not None and effect > 0:
-            treatment, control = (stats.seed_returns(cells[task, v][1]) for v in (claim.treatment, claim.control))
+            treatment, control = (stats.seed_returns(cells[task, v].folder) for v in (claim.treatment, claim.control))
             if (p := ruled_out_p(treatment, control, effect)) is not None:
                 ruled[i] = p
     return stats.holm_p(ruled)

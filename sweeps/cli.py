@@ -412,7 +412,7 @@ def _findings(args) -> str:
     grids finished under this command's settings (a cell of other settings is an error)."""
     from sweeps import findings  # scipy, statsmodels: imported where a report is written
 
-    cells: dict[tuple[str, str], tuple[dict, str]] = {}  # (task, variant) -> (final record, folder)
+    cells: findings.Cells = {}
     done: dict[str, tuple[int, int]] = {}
     table_finals: list[CellResult] = []
     for name in FINDINGS_GRIDS:
@@ -421,9 +421,9 @@ def _findings(args) -> str:
         finished = [(c, d, with_policy_evals(f, d)) for c, d in folders if (f := finished_final(c, d))]
         done[name] = (len(finished), len(grid_cells))
         table_finals += [f for _, _, f in finished if name == "table"]
-        for cell, folder, final in finished:
+        for cell, _, final in finished:
             if final.finite:  # a run that produced NaN failed: it tests nothing
-                cells.setdefault((cell.task, cell.variant.name), (final.as_record(), folder))
+                cells.setdefault((cell.task, cell.variant.name), final)
     return findings.write_findings(args.out, cells, done, table_finals)
 
 
@@ -514,7 +514,7 @@ def _report(args, out: str, finals: list[CellResult]) -> dict:
     if args.grid in FINDINGS_GRIDS:
         print(f"claims: {_findings(args)}")
     if any(parse(f.variant).mechanism for f in finals):  # against the plain cells of `table`
-        paths["gap"] = gap.write_gap(out, os.path.join(args.out, "table"), [f.as_record() for f in finals])
+        paths["gap"] = gap.write_gap(out, os.path.join(args.out, "table"), finals)
         print(f"gap closed: {paths['gap']}")
     if args.grid == "long":  # against the plain cells of `table`, at their budget and at its end
         paths["long"] = longrun.write_long(out, os.path.join(args.out, "table"), finals)

@@ -75,7 +75,7 @@ def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, r
         return ""
     count = {v: sum(s.test.verdict == v for s in mine) for v in ("supported", "not supported", "inconclusive")}
     robust = {v: sum(s.test.verdict == v and s.robust for s in mine) for v in count}
-    steps = ", ".join(f"{s:,}" for s in sorted({cells[k][0]["env_steps"] for k in cells}))
+    steps = ", ".join(f"{s:,}" for s in sorted({c.env_steps for c in cells.values()}))
     long_done, long_total = len(_finished(root, LONG_GRID)), len(GRIDS[LONG_GRID].run_order())
     return (
         f"- **What this concludes, at {steps} env steps per run** (the `cpu` preset; the paper compares "

@@ -178,7 +178,7 @@ class Power:
 
 def power_of(t: Test, cells: Cells) -> Power:
     e = t.env_steps
-    treat, ctrl = (stats.seed_returns(cells[e.task, v][1]) for v in (e.treatment, e.control))
+    treat, ctrl = (stats.seed_returns(cells[e.task, v].folder) for v in (e.treatment, e.control))
     seeds, stds = (len(treat), len(ctrl)), (float(treat.std(ddof=1)), float(ctrl.std(ddof=1)))
     detectable = detectable_difference(stds, seeds)
     effect = paper_effect(t.claim, e.task)
@@ -283,20 +283,20 @@ VARIANT_FIELDS = ("policy_sharing", "critic_input")  # PPOConfig fields a cell's
 def _settings(cells: Cells) -> str:
     """What every cell ran with: the PPO preset's shape, where a task's cells depart from it and
     where it departs from the paper's, the physics per task, the devices."""
-    finals = [f for f, _ in cells.values()]
-    cfg = finals[0]["config"]
+    finals = list(cells.values())
+    cfg = finals[0].config
     physics = {
-        f["task"].removeprefix("Multi"): "{integrator} {solver} {iterations}/{ls_iterations}".format(**f["physics"])
+        f.task.removeprefix("Multi"): "{integrator} {solver} {iterations}/{ls_iterations}".format(**f.physics)
         for f in finals
-        if "physics" in f
+        if f.physics is not None
     }
-    devices = sorted({f.get("platform", {}).get("devices", "?") for f in finals}, key=str)
+    devices = sorted({f.platform.get("devices", "?") for f in finals}, key=str)
     return (
         f"Every cell: the `cpu` preset (`ppo.config.CPU_1M`): {cfg['total_env_steps']:,} env steps, "
         f"{cfg['num_worlds']} worlds x {cfg['rollout_length']} steps per update, {cfg['num_minibatches']} "
         f"minibatches x {cfg['num_epochs']} epochs, Adam {cfg['learning_rate']:g} annealed"
-        f"{_task_departures(finals)}; {finals[0]['seeds']} seeds per cell; backend "
-        f"`{finals[0]['env']['backend']}`, JAX devices {', '.join(map(str, devices))}; physics (integrator, "
+        f"{_task_departures(finals)}; {finals[0].seeds} seeds per cell; backend "
+        f"`{finals[0].env['backend']}`, JAX devices {', '.join(map(str, devices))}; physics (integrator, "
         "solver, iterations / line search): "
         + ", ".join(f"{t} {p}" for t, p in physics.items())
         + ". The runs read back refuse other settings (`sweeps/runner.check_settings`), so none of "
@@ -304,7 +304,7 @@ def _settings(cells: Cells) -> str:
     )
 
 
-def _task_departures(finals: list[dict]) -> str:
+def _task_departures(finals: list[CellResult]) -> str:
     """ ", and where cells differ from it: every cell gamma 0.9; Ant init_log_std -0.5", or "": the
     PPOConfig fields off the cpu preset that all cells share, then those a task's cells share and
     others lack (fields of the variant left out: the cell's name says them)."""
@@ -314,17 +314,17 @@ def _task_departures(finals: list[dict]) -> str:
         return {k: v for k, v in _shared_config(group).items() if k in preset and k not in VARIANT_FIELDS and preset[k] != v}
 
     every, by_task = off(finals), {}
-    for task in dict.fromkeys(f["task"] for f in finals):
-        mine = off([f for f in finals if f["task"] == task])
+    for task in dict.fromkeys(f.task for f in finals):
+        mine = off([f for f in finals if f.task == task])
         by_task[task.removeprefix("Multi")] = {k: v for k, v in mine.items() if k not in every}
     named = ([f"every cell {_fields(every)}"] if every else []) + [f"{t} {_fields(d)}" for t, d in by_task.items() if d]
     return f", and where cells differ from it: {'; '.join(named)}" if named else ""
 
 
-def _shared_config(finals: list[dict]) -> dict:
+def _shared_config(finals: list[CellResult]) -> dict:
     """The config fields and values every one of `finals` has alike."""
-    first = finals[0]["config"]
-    return {k: v for k, v in first.items() if all(f["config"].get(k, object()) == v for f in finals)}
+    first = finals[0].config
+    return {k: v for k, v in first.items() if all(f.config.get(k, object()) == v for f in finals)}
 
 
 def _fields(values: dict) -> str:
@@ -339,7 +339,7 @@ def _value(v) -> str:
     return f"{int(v):,}" if float(v).is_integer() and abs(v) >= 1 else f"{v:g}"
 
 
-def _paper_departures(finals: list[dict]) -> str:
+def _paper_departures(finals: list[CellResult]) -> str:
     """Where the PPO of every cell differs from the paper's (`ppo.config.PAPER`), as a sentence;
     fields that differ between the cells (a task's own) are in `_task_departures`."""
     paper = PAPER.to_record()
@@ -413,28 +413,28 @@ class Provenance:
         return any(v.endswith("+dirty") for v in self.versions)
 
 
-def _versions(final: dict, folder: str) -> tuple[str, ...]:
+def _versions(cell: CellResult) -> tuple[str, ...]:
     """The code versions that trained a cell: its first (`_started_by`), those its evaluation
     records name (newer records only, so an older cell resumed twice may hide the one in between)
     and its last (its final record)."""
-    named = [r.get("code_version") for r in evaluations(folder)]  # in newer records only
-    last = final.get("platform", {}).get("code_version")
-    return tuple(dict.fromkeys(v for v in (_started_by(folder), *named, last) if v))
+    named = [r.get("code_version") for r in evaluations(cell.folder)]  # in newer records only
+    last = cell.platform.get("code_version")
+    return tuple(dict.fromkeys(v for v in (_started_by(cell.folder), *named, last) if v))
 
 
 def provenance(cells: Cells) -> list[Provenance]:
     """Each cell's `Provenance`, in the page's order."""
     return [
         Provenance(
-            grid=os.path.basename(os.path.dirname(folder)),
+            grid=cell.grid,
             task=task,
             variant=variant,
-            versions=_versions(final, folder),
-            cpu=final.get("platform", {}).get("cpu", ""),
-            rerun=cached(folder, reproduce.RESULT_FILE),
-            elsewhere=cached(folder, reproduce.ELSEWHERE_FILE),
+            versions=_versions(cell),
+            cpu=cell.platform.get("cpu", ""),
+            rerun=cached(cell.folder, reproduce.RESULT_FILE),
+            elsewhere=cached(cell.folder, reproduce.ELSEWHERE_FILE),
         )
-        for (task, variant), (final, folder) in sorted(cells.items(), key=_task_order)
+        for (task, variant), cell in sorted(cells.items(), key=_task_order)
     ]
 
 
@@ -569,10 +569,10 @@ def _ratio_spread(cells: Cells) -> str:
     """The range of race / alone over the finished cells of a shared policy without competition, as a
     sentence ("" without one): an `Sp` cell's ratio is of N policies to one, not of the starts alone."""
     ratios = [
-        f["race_ratio"]
-        for (_, v), (f, _) in cells.items()
-        if "race_ratio" in f
-        and np.isfinite(f["race_ratio"])
+        c.race_ratio
+        for (_, v), c in cells.items()
+        if c.race_ratio is not None
+        and np.isfinite(c.race_ratio)
         and (parse(v).competition, parse(v).policy_sharing) == ("none", "shared")
     ]
     if not ratios:
@@ -597,14 +597,14 @@ EACH_POLICY_NOTE = (
 
 
 def _racers_alone_table(cells: Cells) -> str:
-    def row(f: dict) -> list[str]:
+    def row(f: CellResult) -> list[str]:
         return [
-            f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
-            ", ".join(f"{m:.0f}" for m in f["racers_alone_return"]),
-            f"{f['racers_alone_mean']:.0f} ± {f['racers_alone_std']:.0f}",
+            f"{f.eval_return_mean:.0f} ± {f.eval_return_std:.0f}",
+            ", ".join(f"{m:.0f}" for m in f.racers_alone_return or ()),
+            f"{f.racers_alone_mean:.0f} ± {f.racers_alone_std:.0f}",
             # a mean at or below 0 has no ratio that reads as a share
-            f"{f['race_return_mean'] / f['racers_alone_mean']:.2f}"
-            if "race_return_mean" in f and f["racers_alone_mean"] > 0
+            f"{f.race_return_mean / f.racers_alone_mean:.2f}"
+            if f.race_return_mean is not None and f.racers_alone_mean is not None and f.racers_alone_mean > 0
             else "-",
         ]
 
@@ -623,12 +623,12 @@ def _racers_alone_table(cells: Cells) -> str:
 
 
 def _per_cell_table(cells: Cells, field: str, row, headers: list[str], empty: str) -> str:
-    """A table of task, variant and `row(final)` (right-aligned) for each cell whose final record
-    has `field`, tasks in the paper's order; `empty` where none has."""
+    """A table of task, variant and `row(cell)` (right-aligned) for each cell whose CellResult
+    field `field` is set (not None), tasks in the paper's order; `empty` where none is."""
     rows = [
-        [task.removeprefix("Multi"), variant, *row(f)]
-        for (task, variant), (f, _) in sorted(cells.items(), key=_task_order)
-        if field in f
+        [task.removeprefix("Multi"), variant, *row(c)]
+        for (task, variant), c in sorted(cells.items(), key=_task_order)
+        if getattr(c, field) is not None
     ]
     if not rows:
         return empty
@@ -647,11 +647,11 @@ def _task_order(item) -> int:
 
 
 def _race_table(cells: Cells) -> str:
-    def row(f: dict) -> list[str]:
+    def row(f: CellResult) -> list[str]:
         return [
-            f"{f['eval_return_mean']:.0f} ± {f['eval_return_std']:.0f}",
-            f"{f['race_return_mean']:.0f} ± {f['race_return_std']:.0f}",
-            f"{f['race_ratio']:.2f}",
+            f"{f.eval_return_mean:.0f} ± {f.eval_return_std:.0f}",
+            f"{f.race_return_mean:.0f} ± {f.race_return_std:.0f}",
+            f"{f.race_ratio:.2f}",
         ]
 
     return _per_cell_table(
@@ -774,9 +774,9 @@ CURVES_NOTE = (
 def _curves_table(cells: Cells, root: str) -> str:
     """Each grid's curve PNGs under `root`, a row per task: links relative to results/README.md."""
     rows = []
-    for grid_dir in dict.fromkeys(os.path.dirname(d) for _, d in cells.values()):
+    for grid_dir in dict.fromkeys(os.path.dirname(c.folder) for c in cells.values()):
         for task in dict.fromkeys(
-            t for (t, _), (_, d) in sorted(cells.items(), key=_task_order) if os.path.dirname(d) == grid_dir
+            t for (t, _), c in sorted(cells.items(), key=_task_order) if os.path.dirname(c.folder) == grid_dir
         ):
             paths = [curve_path(grid_dir, task, x) for x in X_AXES]
             if all(map(os.path.exists, paths)):
@@ -809,7 +809,7 @@ def _trend_rows(cells: Cells) -> list[tuple[tuple[str, str], stats.Trend, float]
     """((task, variant), `sweeps.stats.trend`, its p Holm-corrected over the cells) per finished
     cell, tasks in the paper's order."""
     ordered = sorted(cells.items(), key=_task_order)
-    trends = [stats.trend(folder) for _, (_, folder) in ordered]
+    trends = [stats.trend(c.folder) for _, c in ordered]
     corrected = stats.holm_p({i: t.p_value for i, t in enumerate(trends)}).values()
     return [(key, t, p) for (key, _), t, p in zip(ordered, trends, corrected)]
 
@@ -959,12 +959,12 @@ RACERS_NOTE = (
 )
 
 
-def racers_by_task(cells: Cells) -> dict:
-    """{task: {variant: final}} of the table tasks with a cell finished, for `plot_racers`."""
-    by_task: dict = {}
-    for (task, variant), (final, _) in sorted(cells.items(), key=_task_order):
+def racers_by_task(cells: Cells) -> dict[str, dict[str, CellResult]]:
+    """{task: {variant: its cell}} of the table tasks with a cell finished, for `plot_racers`."""
+    by_task: dict[str, dict[str, CellResult]] = {}
+    for (task, variant), cell in sorted(cells.items(), key=_task_order):
         if task in TABLE_TASKS:
-            by_task.setdefault(task, {})[variant] = final
+            by_task.setdefault(task, {})[variant] = cell
     return by_task
 
 
@@ -973,7 +973,7 @@ def _racers_section(cells: Cells, drawn: bool, pooled: str | None) -> str:
     sentence `pooled`."""
     if not drawn:
         return "No table task's cell has finished yet."
-    steps = ", ".join(f"{s:,}" for s in sorted({f["env_steps"] for f, _ in cells.values()}))
+    steps = ", ".join(f"{s:,}" for s in sorted({c.env_steps for c in cells.values()}))
     pooled = f"{pooled}." if pooled else "No racer count has both its Comp and Decent cells yet."
     return f"{RACERS_NOTE.format(steps=steps)}\n\n![{RACERS_FILE}]({RACERS_FILE})\n\n{pooled}"
 
@@ -987,7 +987,7 @@ def competition_signs(cells: Cells) -> list[float]:
     (IMPROVED_TASKS) where both cells finished, in task then N order."""
     pairs = [(task, n) for task in IMPROVED_TASKS for n in range(2, PAPER_MAX_RACERS + 1)]
     return [
-        cells[t, f"{n}A-Sh-Decent-Comp"][0]["eval_return_mean"] - cells[t, f"{n}A-Sh-Decent"][0]["eval_return_mean"]
+        cells[t, f"{n}A-Sh-Decent-Comp"].eval_return_mean - cells[t, f"{n}A-Sh-Decent"].eval_return_mean
         for t, n in pairs
         if (t, f"{n}A-Sh-Decent-Comp") in cells and (t, f"{n}A-Sh-Decent") in cells
     ]

@@ -21,6 +21,7 @@ from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
 from sweeps import stats
+from sweeps.records import CellResult
 from sweeps.variants import MECHANISMS, Variant, parse
 
 GAP_FILE = "gap.md"
@@ -127,13 +128,13 @@ def gap_markdown(gaps: list[Gap]) -> str:
     return tabulate(rows, headers, tablefmt="github") if rows else "No mechanism cell with its plain cells yet."
 
 
-def write_gap(mechanism_root: str, table_root: str, finals: list[dict]) -> str:
+def write_gap(mechanism_root: str, table_root: str, finals: list[CellResult]) -> str:
     """Writes mechanism_root/GAP_FILE from the finished mechanism cells `finals`; returns its path."""
     found = [
         g
         for f in finals
-        if parse(f["variant"]).mechanism and parse(f["variant"]).competition != "none"
-        if (g := gap_of(f["task"], f["variant"], mechanism_root, table_root)) is not None
+        if parse(f.variant).mechanism and parse(f.variant).competition != "none"
+        if (g := gap_of(f.task, f.variant, mechanism_root, table_root)) is not None
     ]
     text = (
         "\n\n".join(["# How much of the Comp-Decent gap each mechanism closes", " ".join(__doc__.split()), gap_markdown(found)])

@@ -328,7 +328,8 @@ def finished_cells(results: str) -> list[str]:
 class CellResult:
     """A finished cell's results, each number under one name: its final record (`final.json`, as
     `runner._final_record` writes it: `from_final`) and its policies' evaluations where they are
-    cached (`with_evaluations`). `as_record` gives the dict the reports that still read dicts read."""
+    cached (`with_evaluations`). The results pages read its fields; `as_record` gives it as the
+    dict a grid's summary.csv writes."""
 
     folder: str
     """The cell's folder (GRID_FOLDER/TASK__VARIANT)."""
@@ -422,9 +423,10 @@ class CellResult:
         return dataclasses.replace(self, **found)
 
     def as_record(self) -> dict:
-        """The final record with its evaluations, as the reports that read dicts read it: the keys
-        of `final.json` and then the evaluations' in field order, less the optional ones that are
-        None (an evaluation not cached, a field an older record lacks); not the folder."""
+        """The final record with its evaluations, as a grid's summary.csv writes it
+        (`report.write_summary`): the keys of `final.json` and then the evaluations' in field
+        order, less the optional ones that are None (an evaluation not cached, a field an older
+        record lacks); not the folder."""
         return {
             f.name: getattr(self, f.name)
             for f in dataclasses.fields(self)

@@ -353,11 +353,11 @@ OURS_STYLE = dict(linestyle="-", marker="o")
 PAPER_STYLE = dict(linestyle=":", marker="o", markerfacecolor="none")
 
 
-def racer_points(finals: dict, setting: str) -> list[tuple[int, float, float]]:
+def racer_points(finals: dict[str, CellResult], setting: str) -> list[tuple[int, float, float]]:
     """(N, mean, std) of a task's cells of `setting` (the paper's CSV's, as "Sh-Decent"), SA as
-    N = 1, in N's order; `finals`: {variant: final record} of one task."""
+    N = 1, in N's order; `finals`: {variant: its cell} of one task."""
     return sorted(
-        (f["num_racers"], f["eval_return_mean"], f["eval_return_std"])
+        (f.num_racers, f.eval_return_mean, f.eval_return_std)
         for v, f in finals.items()
         if v == "SA" or paper_setting(v) == setting
     )
@@ -374,8 +374,8 @@ def paper_racer_points(task: str, setting: str) -> list[tuple[int, float, float]
     return points
 
 
-def plot_racers(path: str, by_task: dict) -> str:
-    """One panel per task of `by_task` ({task: {variant: final}}): final return alone against the
+def plot_racers(path: str, by_task: dict[str, dict[str, CellResult]]) -> str:
+    """One panel per task of `by_task` ({task: {variant: its cell}}): final return alone against the
     racer count N, ours (solid, ± std over seeds) and the paper's table (dotted, hollow), per setting."""
     fig, axes = plt.subplots(1, len(by_task), figsize=(PANEL_SIZE[0] * len(by_task), PANEL_SIZE[1]), squeeze=False)
     for ax, (task, finals) in zip(axes[0], by_task.items()):

@@ -72,7 +72,7 @@ def _scores(
     cells: claims.Cells, claim: claims.Claim, task: str, read: Scores = stats.seed_returns
 ) -> tuple[np.ndarray, np.ndarray]:
     """([S] treatment, [S] control): the two cells' seeds as `read` scores them."""
-    return read(cells[task, claim.treatment][1]), read(cells[task, claim.control][1])
+    return read(cells[task, claim.treatment].folder), read(cells[task, claim.control].folder)
 
 
 def _gain(claim: claims.Claim, task: str) -> float | None:
@@ -183,10 +183,10 @@ def mean_over_racers(cells: claims.Cells, claim: claims.Claim, task: str) -> Evi
     separate = [v for v in (claim.treatment, claim.control) if parse(v).policy_sharing == "separate"]
     means: dict[str, np.ndarray] = {}  # folder of an Sp cell -> its racers' mean
     for v in separate:
-        scores = racers_mean(cells[task, v][1])
+        scores = racers_mean(cells[task, v].folder)
         if scores is None:
             return None
-        means[cells[task, v][1]] = scores
+        means[cells[task, v].folder] = scores
     if not means:
         return None
 
@@ -267,11 +267,11 @@ def sensitivity_table(found: list[Sensitivity]) -> str:
 
 def primary_sentence(cells: claims.Cells) -> str:
     """What the primary endpoint averages in these cells: "the last 3 of its 25 evaluations"."""
-    counts = sorted({len({r["update"] for r in evaluations(folder)}) for _, folder in cells.values()})
+    counts = sorted({len({r["update"] for r in evaluations(c.folder)}) for c in cells.values()})
     named = ", ".join(f"the last {stats.primary_count(n)} of {n}" for n in counts)
-    configs = [final["config"] for final, _ in cells.values()]
-    each = sorted({c.get("eval_episodes") for c in configs} - {None})
-    last = sorted({c.get("final_eval_episodes") or c.get("eval_episodes") for c in configs} - {None})
+    configs = [c.config for c in cells.values()]
+    each = sorted({n for c in configs if (n := c.get("eval_episodes")) is not None})
+    last = sorted({n for c in configs if (n := c.get("final_eval_episodes") or c.get("eval_episodes")) is not None})
     return (
         f"The primary endpoint ([methods]({METHODS_LINK})): each seed's mean evaluation return over the last "
         f"{100 * stats.PRIMARY_SHARE:.0f} % of its evaluations ({named} here; `sweeps.stats.primary_returns`). "
@@ -323,7 +323,7 @@ def pairings(cells: claims.Cells) -> list[Pairing]:
         for n in range(2, PAPER_MAX_RACERS + 1):
             keys = [(task, f"{n}A-Sh-Decent-Comp"), (task, f"{n}A-Sh-Decent")]
             if all(k in cells for k in keys):
-                comp, decent = (stats.seed_returns(cells[k][1]) for k in keys)
+                comp, decent = (stats.seed_returns(cells[k].folder) for k in keys)
                 if len(comp) == len(decent) >= 3:
                     result = sps.pearsonr(comp, decent)
                     out.append(Pairing(task, n, float(result.statistic), float(result.pvalue)))

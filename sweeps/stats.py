@@ -237,7 +237,7 @@ def comparisons(finals: list[CellResult]) -> list[Comparison]:
 
 def normalized_iqm(finals: list[CellResult]) -> dict[str, tuple[float, float, float]]:
     """`iqm_over_tasks` of one grid's finished cells `finals`."""
-    return iqm_over_tasks({(f.task, f.variant): (f.as_record(), f.folder) for f in finals})
+    return iqm_over_tasks({(f.task, f.variant): f for f in finals})
 
 
 def iqm_tasks(keys, variant: str) -> str:
@@ -248,10 +248,10 @@ def iqm_tasks(keys, variant: str) -> str:
     return ", ".join(t.removeprefix("Multi") for t, v in keys if v == variant and t in sa)
 
 
-def iqm_over_tasks(cells: dict) -> dict[str, tuple[float, float, float]]:
+def iqm_over_tasks(cells: dict[tuple[str, str], CellResult]) -> dict[str, tuple[float, float, float]]:
     """{variant: (IQM, CI low, CI high)} of final returns / the task's SA mean, over every task
     that has both the variant and SA, seeds stratified by task (rliable); variants whose tasks
-    have unequal seed counts are left out. `cells`: {(task, variant): (final record, folder)}."""
+    have unequal seed counts are left out. `cells`: {(task, variant): its cell} (`claims.Cells`)."""
     from rliable import library as rly
     from rliable import metrics
 
@@ -268,14 +268,14 @@ def iqm_over_tasks(cells: dict) -> dict[str, tuple[float, float, float]]:
     return iqm
 
 
-def normalised_scores(cells: dict) -> dict[str, np.ndarray]:
+def normalised_scores(cells: dict[tuple[str, str], CellResult]) -> dict[str, np.ndarray]:
     """{variant: [seeds, tasks] final returns / the task's SA mean}, tasks those of `cells` (in
     its order) that have both the variant and SA; variants whose tasks have unequal seed counts
-    are left out. `cells`: {(task, variant): (final record, folder)}."""
-    sa = {task: f["eval_return_mean"] for (task, variant), (f, _) in cells.items() if variant == "SA"}
+    are left out. `cells`: {(task, variant): its cell} (`claims.Cells`)."""
+    sa = {task: c.eval_return_mean for (task, variant), c in cells.items() if variant == "SA"}
     scores = {}
     for variant in dict.fromkeys(v for _, v in cells):
-        runs = [seed_returns(d) / sa[task] for (task, v), (_, d) in cells.items() if v == variant and task in sa]
+        runs = [seed_returns(c.folder) / sa[task] for (task, v), c in cells.items() if v == variant and task in sa]
         if runs and len({len(r) for r in runs}) == 1:
             scores[variant] = np.stack(runs, axis=1)  # [seeds, tasks]
     return scores

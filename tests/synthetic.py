@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ppo.config import CPU_1M
+from sweeps.records import CellResult
 
 STEPS_PER_UPDATE = 1000
 """Env steps per update of a synthetic cell."""
@@ -17,8 +18,8 @@ def write_cell(root: Path, task: str, variant: str, racers: int, finals, *, upda
     """Writes `root/task__variant/evals.jsonl`, in which seed s evaluates to
     `finals[s] * (update / updates) ** slope` after each update (slope 0: flat curves).
 
-    Returns `((task, variant), (final, folder))`: the key and the final record the grids keep,
-    every field set (c physics, code version "abc123", finite) so that every page can read it.
+    Returns `((task, variant), cell)`: the key and the CellResult of the final record the grids
+    keep, every field set (c physics, code version "abc123", finite) so that every page can read it.
     """
     folder = root / f"{task}__{variant}"
     folder.mkdir(parents=True)
@@ -56,4 +57,4 @@ def write_cell(root: Path, task: str, variant: str, racers: int, finals, *, upda
         nonfinite=0,
         eval_nonfinite=0,
     )
-    return (task, variant), (final, str(folder))
+    return (task, variant), CellResult.from_final(final, str(folder))

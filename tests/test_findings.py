@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -25,7 +26,7 @@ def _cell(root, task, variant, racers, finals, slope=1.0):
 
 def _table(cells) -> list[CellResult]:
     """The cells as the page's table reads them (`cli._findings`: the `table` grid's)."""
-    return [CellResult.from_final(final, folder) for final, folder in cells.values()]
+    return list(cells.values())
 
 
 @pytest.fixture()
@@ -72,8 +73,9 @@ def test_the_papers_effect_comes_from_its_table():
 @pytest.mark.slow
 def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tmp_path):
     table = _table(cells)
-    cells["MultiAnt", "3A-Sh-Decent-Comp"][0].update(
-        race_return_mean=1400.0, race_return_std=30.0, race_ratio=1400 / 1500
+    key = "MultiAnt", "3A-Sh-Decent-Comp"
+    cells[key] = dataclasses.replace(
+        cells[key], race_return_mean=1400.0, race_return_std=30.0, race_ratio=1400 / 1500
     )  # `sweeps.race_eval`'s
     path = findings.write_findings(str(tmp_path), cells, {"table": (8, 40), "ablation": (0, 20)}, table)
     text = open(path).read()
@@ -155,7 +157,7 @@ def test_the_budget_section_says_which_cells_still_rose(cells, tmp_path):
     assert [c.strip() for c in rows["Hopper", "3A-Sh-Decent"].split("|")][-4:-1] == ["0 of 10", "-", "-"]
     ant = [c.strip() for c in rows["Ant", "3A-Sh-Decent-Comp"].split("|")]
     assert ant[3:8] == ["4-4", "1125", "1500", "+33.3 %", "10 of 10"]  # linear: 3/4 of the final, then all
-    raw = {(t.removeprefix("Multi"), v): stats.trend(d).p_value for (t, v), (_, d) in cells.items()}
+    raw = {(t.removeprefix("Multi"), v): stats.trend(c.folder).p_value for (t, v), c in cells.items()}
     moved = sorted((p, key) for key, p in raw.items() if not np.isnan(p))
     running = 0.0
     for k, (p, key) in enumerate(moved):  # Holm by hand over the 7 cells that moved
@@ -185,18 +187,19 @@ def _write_rerun(folder: str, name: str, identical: bool, differs: dict, **more)
 def test_the_settings_say_which_cells_a_rerun_reproduced(cells, tmp_path):
     from sweeps import reproduce
 
-    _write_rerun(cells["MultiAnt", "3A-Sh-Decent"][1], reproduce.RESULT_FILE, True, {})
+    _write_rerun(cells["MultiAnt", "3A-Sh-Decent"].folder, reproduce.RESULT_FILE, True, {})
     learning = {"value_loss": {"update": 3, "relative": 2e-7}}
-    _write_rerun(cells["MultiHopper", "3A-Sh-Decent"][1], reproduce.RESULT_FILE, False, learning)
+    _write_rerun(cells["MultiHopper", "3A-Sh-Decent"].folder, reproduce.RESULT_FILE, False, learning)
     elsewhere = dict(elsewhere=dict(first_update=1, first_update_relative=1e-5, verdict="consistent"))
-    _write_rerun(cells["MultiHopper", "3A-Sh-Decent"][1], reproduce.ELSEWHERE_FILE, False, learning, **elsewhere)
-    with open(f"{cells['MultiAnt', '3A-Sh-Decent'][1]}/settings.json", "w") as f:
+    _write_rerun(cells["MultiHopper", "3A-Sh-Decent"].folder, reproduce.ELSEWHERE_FILE, False, learning, **elsewhere)
+    with open(f"{cells['MultiAnt', '3A-Sh-Decent'].folder}/settings.json", "w") as f:
         json.dump(dict(code_version="beef" * 10), f)  # started by another version, resumed by two more
-    evals = f"{cells['MultiAnt', '3A-Sh-Decent'][1]}/evals.jsonl"
+    evals = f"{cells['MultiAnt', '3A-Sh-Decent'].folder}/evals.jsonl"
     lines = [json.loads(line) for line in open(evals)]
     with open(evals, "w") as f:
         f.writelines(json.dumps(dict(r, code_version=("beef" if r["update"] <= 2 else "d00d") * 10)) + "\n" for r in lines)
-    cells["MultiWalker2d", "3A-Sh-Decent"][0]["platform"] = dict(code_version="cafe" * 10 + "+dirty", devices=2, cpu="AMD EPYC")
+    platform = dict(code_version="cafe" * 10 + "+dirty", devices=2, cpu="AMD EPYC")
+    cells["MultiWalker2d", "3A-Sh-Decent"] = dataclasses.replace(cells["MultiWalker2d", "3A-Sh-Decent"], platform=platform)
     text = findings.findings_markdown(cells, {"table": (8, 40)}, _table(cells), str(tmp_path))
     assert (
         "Provenance of every cell (code versions, resumes, reruns): [`results/provenance.csv`](provenance.csv); "
@@ -283,7 +286,7 @@ def test_the_page_shows_the_iqm_over_tasks_and_each_grids_curves(cells, tmp_path
     assert contrast[:2] == ["3A-Sh-Decent-Comp vs 3A-Sh-Decent", "Ant, Walker2d"]
     assert contrast[2].startswith("0.200 [") and contrast[4].startswith("0.500 [")
     comp = np.concatenate(
-        [stats.seed_returns(cells[t, "3A-Sh-Decent-Comp"][1]) / np.mean(sa) for t in ("MultiAnt", "MultiWalker2d")]
+        [stats.seed_returns(cells[t, "3A-Sh-Decent-Comp"].folder) / np.mean(sa) for t in ("MultiAnt", "MultiWalker2d")]
     )
     assert rows["3A-Sh-Decent-Comp"][0] == f"{trim_mean(comp, 0.25):.3f}"  # about (1.5 + 0.9) / 2
     assert rows["3A-Sh-Decent-Comp"][2] == "Ant, Walker2d" and rows["SA"][2] == "Ant, Walker2d"
@@ -365,7 +368,7 @@ def test_the_papers_effect_is_ruled_out_by_a_one_sided_welch_test_corrected_over
     assert len(ruled) == 4  # every claim here has the paper's number for its task
     raw = {
         t.env_steps.task: claims.ruled_out_p(
-            *(stats.seed_returns(cells[t.env_steps.task, v][1]) for v in (t.claim.treatment, t.claim.control)),
+            *(stats.seed_returns(cells[t.env_steps.task, v].folder) for v in (t.claim.treatment, t.claim.control)),
             findings.paper_effect(t.claim, t.env_steps.task),
         )
         for t in ruled
@@ -446,19 +449,19 @@ def test_an_effect_of_the_papers_table_against_its_claim_is_not_ruled_out_or_pow
 
 
 def test_each_racers_policy_alone_is_shown_for_one_policy_per_racer(tmp_path):
-    key, (final, folder) = _cell(tmp_path, "MultiHopper", "3A-Sp-Decent-Comp", 3, 900.0 + np.arange(SEEDS))
-    assert findings._racers_alone_table({key: (final, folder)}).startswith("No cell of one policy per racer")
-    final.update(
-        racers_alone_return=[904.5, 1200.0, 800.0], racers_alone_mean=968.2, racers_alone_std=12.3
+    key, cell = _cell(tmp_path, "MultiHopper", "3A-Sp-Decent-Comp", 3, 900.0 + np.arange(SEEDS))
+    assert findings._racers_alone_table({key: cell}).startswith("No cell of one policy per racer")
+    cell = dataclasses.replace(
+        cell, racers_alone_return=[904.5, 1200.0, 800.0], racers_alone_mean=968.2, racers_alone_std=12.3
     )  # `sweeps.racer_eval`'s, through `cli.with_policy_evals`
-    table = findings._racers_alone_table({key: (final, folder)})
+    table = findings._racers_alone_table({key: cell})
     row = [c.strip() for c in table.splitlines()[-1].split("|")[1:-1]]
     assert row == ["Hopper", "3A-Sp-Decent-Comp", "904 ± 3", "904, 1200, 800", "968 ± 12", "-"]  # not in its race yet
-    final.update(race_return_mean=1065.0, race_return_std=9.0, race_ratio=1065.0 / 904.5)
-    row = [c.strip() for c in findings._racers_alone_table({key: (final, folder)}).splitlines()[-1].split("|")[1:-1]]
+    cell = dataclasses.replace(cell, race_return_mean=1065.0, race_return_std=9.0, race_ratio=1065.0 / 904.5)
+    row = [c.strip() for c in findings._racers_alone_table({key: cell}).splitlines()[-1].split("|")[1:-1]]
     assert row[-1] == "1.10"  # the race's N policies against the same N alone, not against racer 0's 904
-    final.update(racers_alone_mean=-5.0)
-    assert findings._racers_alone_table({key: (final, folder)}).splitlines()[-1].endswith(" - |")  # no share of <= 0
+    cell = dataclasses.replace(cell, racers_alone_mean=-5.0)
+    assert findings._racers_alone_table({key: cell}).splitlines()[-1].endswith(" - |")  # no share of <= 0
     sp = findings.Test(findings.CLAIMS[8], None, None)
     assert findings._robot_cell(sp) == "as at env steps (same racers, 1/3 of them per policy of 3A-Sp-Decent-Comp)"
 
@@ -466,17 +469,22 @@ def test_each_racers_policy_alone_is_shown_for_one_policy_per_racer(tmp_path):
 def test_what_ran_names_the_fields_off_the_preset_per_task_and_against_the_papers(cells):
     from ppo.config import PAPER
 
-    cells["MultiAnt", "3A-Sh-Decent"][0]["config"] = dict(CPU_1M.to_record(), init_log_std=-0.5)
-    cells["MultiAnt", "3A-Sh-Decent-Comp"][0]["config"] = dict(CPU_1M.to_record(), init_log_std=-0.5)
-    cells["MultiHopper", "3A-Sh-Decent"][0]["config"] = dict(CPU_1M.to_record(), normalize_obs=False)  # one cell only
-    for final, _ in cells.values():  # a field every cell ran off both presets: named once, for every cell
-        final["config"] = dict(final["config"], gamma=0.99, policy_sharing="shared")
-    finals = [f for f, _ in cells.values()]
+    configs = {
+        ("MultiAnt", "3A-Sh-Decent"): dict(CPU_1M.to_record(), init_log_std=-0.5),
+        ("MultiAnt", "3A-Sh-Decent-Comp"): dict(CPU_1M.to_record(), init_log_std=-0.5),
+        ("MultiHopper", "3A-Sh-Decent"): dict(CPU_1M.to_record(), normalize_obs=False),  # one cell only
+    }
+    # a field every cell ran off both presets: named once, for every cell
+    finals = [
+        dataclasses.replace(c, config=dict(configs.get(key, c.config), gamma=0.99, policy_sharing="shared"))
+        for key, c in cells.items()
+    ]
     assert findings._task_departures(finals) == ", and where cells differ from it: every cell gamma 0.99; Ant init_log_std -0.5"
     paper = findings._paper_departures(finals)
     assert f"gamma {PAPER.gamma:g} to 0.99" in paper and "total_env_steps 30,000,000 to 1,024,000" in paper
     assert "init_log_std" not in paper and "normalize_obs" not in paper  # not shared by every cell
-    assert findings._paper_departures([dict(f, config=PAPER.to_record()) for f in finals]).startswith("Every field")
+    papers = [dataclasses.replace(f, config=PAPER.to_record()) for f in finals]
+    assert findings._paper_departures(papers).startswith("Every field")
     assert findings._value(True) == "True" and findings._value(3e-4) == "0.0003" and findings._value(2e6) == "2,000,000"
 
 
@@ -491,17 +499,17 @@ def test_the_rising_line_claims_early_learning_only_where_a_cell_rose(cells):
 
 
 def test_the_race_note_gives_the_spread_of_the_decent_cells_ratios(cells):
-    for (task, variant), ratio in (
+    for key, ratio in (
         (("MultiAnt", "3A-Sh-Decent"), 0.95),
         (("MultiHopper", "3A-Sh-Decent"), 1.07),
         (("MultiAnt", "3A-Sh-Decent-Comp"), 0.5),
     ):  # a Comp cell: not in the spread
-        cells[task, variant][0].update(race_return_mean=1.0, race_return_std=0.0, race_ratio=ratio)
+        cells[key] = dataclasses.replace(cells[key], race_return_mean=1.0, race_return_std=0.0, race_ratio=ratio)
     assert findings._ratio_spread(cells) == (
         "Over the 2 cells without competition (input zero alone and in the race) "
         "race / alone runs from 0.95 to 1.07: ratios within that say nothing of the input."
     )
-    del cells["MultiHopper", "3A-Sh-Decent"][0]["race_ratio"]
+    cells["MultiHopper", "3A-Sh-Decent"] = dataclasses.replace(cells["MultiHopper", "3A-Sh-Decent"], race_ratio=None)
     assert findings._ratio_spread(cells).startswith("The one cell without competition") and "0.95." in findings._ratio_spread(
         cells
     )

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from sweeps import conclusion, gap
+from sweeps.records import CellResult
 
 TASK = "MultiAnt"
 UPDATES = (20, 40, 60)  # a tenth of 3 evaluations: the primary endpoint is the last one
@@ -23,6 +24,13 @@ def _cell(root, variant: str, scores) -> None:
     ]
     (folder / "evals.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     (folder / "final.json").write_text(json.dumps({"task": TASK, "variant": variant}))
+
+
+def _finished(task: str, variant: str) -> CellResult:
+    """A finished cell as `gap.write_gap` reads it: by its task and variant alone (its scores are on disk)."""
+    zero = dict(num_racers=3, seeds=3, eval_return_mean=0.0, eval_return_std=0.0, env_steps=0, robot_samples=0)
+    zero.update(wall_s=0.0, compile_s=0.0, steps_per_second=0.0, finite=True, nonfinite=0, eval_nonfinite=0)
+    return CellResult.from_final(dict(zero, task=task, variant=variant, config={}, env={}, platform={}), f"{task}__{variant}")
 
 
 @pytest.fixture
@@ -60,9 +68,9 @@ def test_the_page_lists_only_cells_with_their_plain_cells(roots):
     mechanism, table = roots
     _cell(mechanism, "3A-Sh-Decent-Comp+rival-fixed-scale", [1900, 2000, 2100])  # closes nothing
     finals = [
-        {"task": TASK, "variant": "3A-Sh-Decent-Comp+rival-fixed-scale"},
-        {"task": "MultiHopper", "variant": "3A-Sh-Decent-Comp+rival-fixed-scale"},
-    ]  # no plain cells
+        _finished(TASK, "3A-Sh-Decent-Comp+rival-fixed-scale"),
+        _finished("MultiHopper", "3A-Sh-Decent-Comp+rival-fixed-scale"),
+    ]  # Hopper's: no plain cells
     text = open(gap.write_gap(str(mechanism), str(table), finals)).read()
     rows = [line for line in text.splitlines() if line.startswith("| Ant")]
     assert len(rows) == 1 and "+0.00" in rows[0] and "Hopper" not in text

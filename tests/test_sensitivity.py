@@ -26,7 +26,7 @@ def _cell(root, task, variant, finals, racers=3):
 
 def _racers(cells, key, returns):
     """`sweeps.racer_eval`'s record of the cell at its last update: returns [seeds, racers]."""
-    root = cells[key][1]
+    root = cells[key].folder
     with open(f"{root}/{sensitivity.RACERS_FILE}", "w") as f:
         json.dump(dict(update=UPDATES, racer_return=np.asarray(returns).tolist()), f)
 
@@ -74,7 +74,7 @@ def test_an_alternative_that_does_not_apply_keeps_the_tests_own_numbers_in_its_h
 
 def test_the_primary_endpoint_alternative_reads_the_last_tenth_of_evaluations(tmp_path):
     cells = dict(_cell(tmp_path, "MultiAnt", v, 1000 + 20 * Z) for v in ("3A-Sh-Decent-Comp", "3A-Sh-Decent"))
-    folder = cells["MultiAnt", "3A-Sh-Decent-Comp"][1]
+    folder = cells["MultiAnt", "3A-Sh-Decent-Comp"].folder
     lines = open(f"{folder}/evals.jsonl").read().splitlines()
     # the last evaluation of Comp 1.5x: the page's test sees it, the primary endpoint too (1 of 4 evaluations)
     last = [

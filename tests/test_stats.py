@@ -26,8 +26,8 @@ def _result(folder, **record) -> CellResult:
 
 def _cell(root, task, variant, racers, finals, slope=1.0) -> CellResult:
     """A cell whose seed s evaluates to finals[s] * (update / UPDATES) ** slope after each update."""
-    _, (final, folder) = synthetic.write_cell(root, task, variant, racers, finals, updates=UPDATES, slope=slope)
-    return CellResult.from_final(final, folder)
+    _, cell = synthetic.write_cell(root, task, variant, racers, finals, updates=UPDATES, slope=slope)
+    return cell
 
 
 @pytest.fixture()
