@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from sweeps import longrun, stats
-from sweeps.records import CellResult
 
 import synthetic
 
@@ -27,10 +26,7 @@ def grids(tmp_path, monkeypatch):
         ("3A-Sh-Decent-Comp", 2000 + 20 * Z, 2.0),
         ("3A-Sh-Decent-Noi", 1000 + 20 * Z, 0.0),
     ]
-    finals = [
-        CellResult.from_final(*synthetic.write_cell(long_root, "MultiWalker2d", v, 3, f, updates=UPDATES, slope=s)[1])
-        for v, f, s in specs
-    ]
+    finals = [synthetic.write_cell(long_root, "MultiWalker2d", v, 3, f, updates=UPDATES, slope=s)[1] for v, f, s in specs]
     for variant, mean in (("3A-Sh-Decent", 1000), ("3A-Sh-Decent-Comp", 900)):
         synthetic.write_cell(table_root, "MultiWalker2d", variant, 3, mean + 20 * Z, updates=CUT, slope=0.0)
         (table_root / f"MultiWalker2d__{variant}" / "final.json").write_text("{}")  # finished
