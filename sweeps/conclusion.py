@@ -7,11 +7,12 @@ from __future__ import annotations
 import json
 import os
 
-from sweeps import claims, gap, sensitivity
+from sweeps import claims, gap, longrun, sensitivity
 from sweeps.grids import GRIDS
 from sweeps.variants import parse
 
 MECHANISM_GRID, LONG_GRID = "mechanism", "long"
+LONG_PAIR = ("3A-Sh-Decent-Comp", "3A-Sh-Decent")  # the main claim's treatment and control in the long grid
 
 
 def competition_tests(found: list[sensitivity.Sensitivity]) -> list[sensitivity.Sensitivity]:
@@ -68,6 +69,31 @@ def _mechanisms(root: str) -> str:
     )
 
 
+def _long(root: str) -> str:
+    """What the long cells that have run say about Comp against Decent, as a sentence."""
+    finals = _finished(root, LONG_GRID)
+    total = len(GRIDS[LONG_GRID].run_order())
+    folders = {  # a run that produced NaN failed: it tests nothing
+        (f["task"], f["variant"]): os.path.join(root, LONG_GRID, f"{f['task']}__{f['variant']}") for f in finals if f["finite"]
+    }
+    end = max((f["env_steps"] for f in finals), default=0)
+    main = [
+        t
+        for t in longrun.long_tests(folders, os.path.join(root, "table"), end)
+        if t.claim.improves and (t.claim.treatment, t.claim.control) == LONG_PAIR and t.env_steps == end
+    ]
+    if not main:
+        return (
+            f"Whether the gap closes with a 5x longer run is open until the `long` grid has run "
+            f"({len(finals)} of its {total} cells)."
+        )
+    tested = "; ".join(f"{t.task.removeprefix('Multi')} {100 * t.comparison['relative']:+.1f} % (**{t.verdict}**)" for t in main)
+    return (
+        f"At {end:,} env steps (`results/long/long.md`, {len(finals)} of its {total} cells run), "
+        f"3A-Sh-Decent-Comp against 3A-Sh-Decent on the primary endpoint: {tested}."
+    )
+
+
 def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, root: str) -> str:
     """ "In short"'s first line; `found`: the page's tests under every alternative."""
     mine = competition_tests(found)
@@ -76,13 +102,11 @@ def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, r
     count = {v: sum(s.test.verdict == v for s in mine) for v in ("supported", "not supported", "inconclusive")}
     robust = {v: sum(s.test.verdict == v and s.robust for s in mine) for v in count}
     steps = ", ".join(f"{s:,}" for s in sorted({c.env_steps for c in cells.values()}))
-    long_done, long_total = len(_finished(root, LONG_GRID)), len(GRIDS[LONG_GRID].run_order())
     return (
         f"- **What this concludes, at {steps} env steps per run** (the `cpu` preset; the paper compares "
         f"after 30M-50M, converged): {_verdict(count['supported'], count['not supported'])}. The "
         f"{len(mine)} tests of Comp against Decent with 2 to 5 racers on "
         f"{', '.join(t.removeprefix('Multi') for t in claims.IMPROVED_TASKS)}: {count['supported']} supported "
         f"({robust['supported']} robust), {count['not supported']} not supported ({robust['not supported']} robust), "
-        f"{count['inconclusive']} inconclusive. {_mechanisms(root)} Whether the gap closes with a 5x longer "
-        f"run is open until the `long` grid has run ({long_done} of its {long_total} cells)."
+        f"{count['inconclusive']} inconclusive. {_mechanisms(root)} {_long(root)}"
     )

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from sweeps import longrun, stats
+from sweeps import conclusion, longrun, stats
 
 import synthetic
 
@@ -71,4 +74,18 @@ def test_the_page_has_both_budgets_the_trends_and_a_plot_per_task(grids):
     assert rising == {"3A-Sh-Decent": "no", "3A-Sh-Decent-Comp": "yes", "3A-Sh-Decent-Noi": "no"}
     assert (
         "![long_MultiWalker2d.png](long_MultiWalker2d.png)" in text and (long_root / "long_MultiWalker2d.png").stat().st_size > 0
+    )
+
+
+def test_the_results_page_says_what_the_long_cells_conclude_once_a_pair_has_run(grids):
+    long_root, table_root, finals = grids
+    root = long_root.parent
+    assert conclusion._long(str(root)) == (
+        "Whether the gap closes with a 5x longer run is open until the `long` grid has run (0 of its 12 cells)."
+    )
+    for f in finals:
+        (Path(f.folder) / "final.json").write_text(json.dumps(f.as_record()))
+    assert conclusion._long(str(root)) == (
+        "At 20,000 env steps (`results/long/long.md`, 3 of its 12 cells run), 3A-Sh-Decent-Comp against "
+        "3A-Sh-Decent on the primary endpoint: Walker2d +90.2 % (**supported**)."
     )
