@@ -65,7 +65,7 @@ def _mechanisms(root: str) -> str:
     )
     return (
         f"The share of the Comp-Decent gap each mechanism closes (1: all of it; 95 % CI; "
-        f"`results/mechanism/gap.md`, {len(finals)} of its {total} cells run): {shares}."
+        f"`results/mechanism/gap.md`, {len(finals)} of its {total} cells run): {shares}. {gap.readings_sentence(gaps)}"
     )
 
 

@@ -128,6 +128,28 @@ def gap_markdown(gaps: list[Gap]) -> str:
     return tabulate(rows, headers, tablefmt="github") if rows else "No mechanism cell with its plain cells yet."
 
 
+def reading(g: Gap) -> str:
+    """What a Gap's 95 % CI says: `closes some of it` (the CI lies above 0), `widens it` (below 0),
+    else `no change told apart from 0`."""
+    low, high = g.ci
+    return "closes some of it" if low > 0 else "widens it" if high < 0 else "no change told apart from 0"
+
+
+def readings_sentence(gaps: list[Gap]) -> str:
+    """Which mechanism cells close the gap, by their CIs, as a sentence; "" where none has run."""
+    if not gaps:
+        return ""
+    named = {r: [f"{g.task.removeprefix('Multi')} {g.variant}" for g in gaps if reading(g) == r] for r in map(reading, gaps)}
+    parts = "; ".join(f"{r}: {', '.join(cells)}" for r, cells in named.items())
+    closing = sum(reading(g) == "closes some of it" for g in gaps)
+    verdict = (
+        f"{closing} of the {len(gaps)} mechanism cells close some of the gap"
+        if closing
+        else f"none of the {len(gaps)} mechanism cells closes any of the gap"
+    )
+    return f"By their 95 % CIs, {verdict} ({parts})."
+
+
 def write_gap(mechanism_root: str, table_root: str, finals: list[CellResult]) -> str:
     """Writes mechanism_root/GAP_FILE from the finished mechanism cells `finals`; returns its path."""
     found = [
@@ -137,7 +159,17 @@ def write_gap(mechanism_root: str, table_root: str, finals: list[CellResult]) ->
         if (g := gap_of(f.task, f.variant, mechanism_root, table_root)) is not None
     ]
     text = (
-        "\n\n".join(["# How much of the Comp-Decent gap each mechanism closes", " ".join(__doc__.split()), gap_markdown(found)])
+        "\n\n".join(
+            filter(
+                None,
+                [
+                    "# How much of the Comp-Decent gap each mechanism closes",
+                    " ".join(__doc__.split()),
+                    readings_sentence(found),
+                    gap_markdown(found),
+                ],
+            )
+        )
         + "\n"
     )
     path = os.path.join(mechanism_root, GAP_FILE)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -87,5 +88,21 @@ def test_the_conclusion_line_reports_each_mechanism_cells_share_and_what_is_stil
     assert "2 of its 20 cells run" in text
     assert "Ant 3A-Sh-Decent-Comp+rival-fixed-scale +0.50 [" in text
     assert "Ant 3A-Sh-Decent-Comp+own-x +0.50 [" in text
-    assert text.endswith("(read against the table's Decent: its Decent twin has not run).")
+    assert "(read against the table's Decent: its Decent twin has not run)." in text
+    # both CIs above 0 (three seeds 100 apart each side of a gap of 1000)
+    assert text.endswith(
+        "By their 95 % CIs, 2 of the 2 mechanism cells close some of the gap (closes some of it: "
+        "Ant 3A-Sh-Decent-Comp+rival-fixed-scale, Ant 3A-Sh-Decent-Comp+own-x)."
+    )
     assert conclusion._mechanisms(str(table)) == "No mechanism cell has run yet (0 of 20)."
+
+
+@pytest.mark.parametrize(
+    "ci, read", [((0.1, 0.9), "closes some of it"), ((-0.9, -0.1), "widens it"), ((-0.2, 0.3), "no change told apart from 0")]
+)
+def test_a_gaps_ci_says_whether_it_closes_some_of_the_gap(ci, read):
+    g = gap.Gap(TASK, "3A-Sh-Decent-Comp+own-x", "3A-Sh-Decent", 0.0, 0.0, 0.0, 0.0, ci)
+    assert gap.reading(g) == read
+    sentence = gap.readings_sentence([g, dataclasses.replace(g, variant="3A-Sh-Decent-Comp+layernorm", ci=(-0.9, -0.1))])
+    assert sentence.endswith("Ant 3A-Sh-Decent-Comp+layernorm).") and f"{read}: Ant 3A-Sh-Decent-Comp+own-x" in sentence
+    assert ("1 of the 2 mechanism cells close" in sentence) == (read == "closes some of it")
