@@ -293,8 +293,6 @@ def test_a_finished_cell_is_not_read_back_for_another_backend(smoke):
 
 @SWEEP
 def test_a_cell_is_not_read_back_or_resumed_under_other_settings(smoke, tmp_path):
-    import jax
-
     from sweeps import runner
     from sweeps.runner import run_cell
 
@@ -321,7 +319,7 @@ def test_a_cell_is_not_read_back_or_resumed_under_other_settings(smoke, tmp_path
     shutil.rmtree(again / "ckpt")
     settings = json.loads((again / "settings.json").read_text())
     (again / "settings.json").write_text(json.dumps({**settings, "code_version": "0" * 40}))
-    run_cell(same, str(again), progress=False, devices=tuple(jax.devices()[:1]))  # the fixture's programs (SMOKE_DEVICES)
+    run_cell(same, str(again), progress=False)
     assert json.loads((again / "settings.json").read_text())["code_version"] == runner.code_version()
 
 
