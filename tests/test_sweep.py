@@ -107,20 +107,14 @@ SWEEP = pytest.mark.xdist_group("sweep")
 VOLATILE = ("wall_s", "compile_s", "steps_per_second")  # timings: differ between any two runs
 
 
-# One device: on two, the c backend compiles each program once per device (`ppo.loop.DeviceGroups`),
-# which the fast loop's cold start cannot afford; tests/test_ray.py runs the smoke grid on two. A
-# rerun compared with these records bit for bit must use the same devices: another count is another program.
-SMOKE_DEVICES = ("--devices", "1")
-
-
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
-    """`python -m sweep smoke` once, on one of the suite's 2 host devices (`SMOKE_DEVICES`)."""
+    """`python -m sweep smoke` once (its cells sharded over the suite's 2 host devices)."""
     import jax
 
     assert len(jax.devices()) == 2, "conftest asks for 2 host devices"
     out = tmp_path_factory.mktemp("results")
-    paths = cli.main(["smoke", "--out", str(out), *SMOKE_DEVICES, "--no-progress"])
+    paths = cli.main(["smoke", "--out", str(out), "--no-progress"])
     return out / "smoke", paths
 
 
@@ -243,7 +237,7 @@ def test_a_cell_killed_mid_run_resumes_to_the_same_numbers(smoke, tmp_path):
     # a cell that stops while it trains has its metrics as JSONL; compacted once it is done
     (crashed / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in read_metrics(crashed)))
     (crashed / "metrics.parquet").unlink()
-    cli.main(["smoke", "--out", str(tmp_path), "--only", cell.name, *SMOKE_DEVICES, "--no-progress"])
+    cli.main(["smoke", "--out", str(tmp_path), "--only", cell.name, "--no-progress"])
     assert not (crashed / "metrics.jsonl").exists()
     assert _stable(read_metrics(crashed)) == _stable(read_metrics(folder / cell.name))
     assert _stable(_jsonl(crashed / "evals.jsonl")) == _stable(_jsonl(folder / cell.name / "evals.jsonl"))
@@ -268,7 +262,7 @@ def test_a_cell_whose_newest_checkpoint_is_cut_short_resumes_to_the_same_numbers
     last = max(r["update"] for r in metrics)
     write_metrics(cut, [dict(r, value_loss=-1.0) if r["update"] > last - cell.chunk else r for r in metrics])
     capfd.readouterr()
-    cli.main(["smoke", "--out", str(tmp_path), "--only", cell.name, *SMOKE_DEVICES, "--no-progress"])
+    cli.main(["smoke", "--out", str(tmp_path), "--only", cell.name, "--no-progress"])
     assert not (cut / "metrics.jsonl").exists()
     assert _stable(read_metrics(cut)) == _stable(read_metrics(folder / cell.name))
     assert _stable(_jsonl(cut / "evals.jsonl")) == _stable(_jsonl(folder / cell.name / "evals.jsonl"))
