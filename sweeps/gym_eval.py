@@ -24,7 +24,7 @@ import numpy as np
 
 from ppo.evaluate import policy_action
 from sweeps.export import cell_policies
-from sweeps.records import EVALUATION_FILES, GYM_EPISODES, cached, final_evaluations, store
+from sweeps.records import EVALUATION_FILES, GYM_EPISODES, cached_evaluation, final_evaluations, store
 
 RESULT_FILE = EVALUATION_FILES["gym"]
 
@@ -85,7 +85,7 @@ def evaluate_cell(folder: str, episodes: int = GYM_EPISODES) -> dict:
     cached in `folder/gym_eval.json` for the cell's final update (so a committed cell, whose
     checkpoints are not, still reports it)."""
     update, ours = _own_evaluation(folder)
-    done = cached(folder, RESULT_FILE, update=update, episodes=episodes)
+    done = cached_evaluation(folder, "gym", update, episodes)
     if done:
         return done
     trainer, state = cell_policies(folder, update)  # the checkpoint's, else the policy file's

@@ -20,7 +20,7 @@ import numpy as np
 
 from ppo.evaluate import evaluate
 from sweeps.export import cell_policies
-from sweeps.records import EVALUATION_FILES, cached, evaluate_cells_main, final_evaluations, final_record, store
+from sweeps.records import EVALUATION_FILES, cached_evaluation, evaluate_cells_main, final_evaluations, final_record, store
 
 RESULT_FILE = EVALUATION_FILES["race"]
 RACE_EVAL_KEY = 0
@@ -42,7 +42,7 @@ def evaluate_cell(folder: str) -> dict | None:
     update, finals = final_evaluations(folder)
     if _racers(folder) == 1:
         return None
-    done = cached(folder, RESULT_FILE, update=update)
+    done = cached_evaluation(folder, "race", update)
     if done:
         return done
     trainer, state = cell_policies(folder, update)  # the checkpoint's, else the policy file's

@@ -19,7 +19,7 @@ import numpy as np
 
 from ppo.evaluate import evaluate
 from sweeps.export import cell_policies
-from sweeps.records import EVALUATION_FILES, cached, evaluate_cells_main, final_evaluations, final_record, store
+from sweeps.records import EVALUATION_FILES, cached_evaluation, evaluate_cells_main, final_evaluations, final_record, store
 
 RESULT_FILE = EVALUATION_FILES["racers"]
 RACER_EVAL_KEY = 0
@@ -44,7 +44,7 @@ def evaluate_cell(folder: str) -> dict | None:
     if final_record(folder)["config"]["policy_sharing"] != "separate":
         return None
     update, _ = final_evaluations(folder)
-    done = cached(folder, RESULT_FILE, update=update)
+    done = cached_evaluation(folder, "racers", update)
     if done:
         return done
     trainer, state = cell_policies(folder, update)  # the checkpoint's, else the policy file's

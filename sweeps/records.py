@@ -277,14 +277,18 @@ EVALUATION_FIELDS = {
 EVALUATION_SEEDS = {"gym": "gym_return", "race": "race_return", "racers": "racer_return"}
 
 
+def cached_evaluation(folder: str, kind: str, update: int, episodes: int = GYM_EPISODES) -> dict | None:
+    """The cell's cached policy evaluation of `kind` (EVALUATION_FILES) if it is fresh: computed at
+    `update`, the cell's final one, and Gymnasium's of `episodes` per seed; else None. The one
+    freshness rule of the evaluations' caches, for the evaluators and the pages alike."""
+    return cached(folder, EVALUATION_FILES[kind], update=update, **({"episodes": episodes} if kind == "gym" else {}))
+
+
 def cached_evaluations(folder: str, update: int) -> dict[str, dict | None]:
     """{kind: result} of the cell's cached policy evaluations (EVALUATION_FILES) at `update`, the
-    cell's final one (Gymnasium's also of GYM_EPISODES episodes, as `gym_eval.evaluate_cell`
-    reads it back); None for one absent or stale. Reads only: nothing is computed."""
-    return {
-        kind: cached(folder, name, update=update, **({"episodes": GYM_EPISODES} if kind == "gym" else {}))
-        for kind, name in EVALUATION_FILES.items()
-    }
+    cell's final one (`cached_evaluation`; Gymnasium's of GYM_EPISODES episodes); None for one
+    absent or stale. Reads only: nothing is computed."""
+    return {kind: cached_evaluation(folder, kind, update) for kind in EVALUATION_FILES}
 
 
 def final_policies(folder: str, update: int):

@@ -293,3 +293,20 @@ def test_a_cell_without_cached_evaluations_reads_as_none_and_nan(tmp_path):
     rows = records.load(str(tmp_path))
     assert len(rows) == final["seeds"] and rows[["gym_return", "race_return", "racers_alone_mean"]].isna().all().all()
     assert list(rows["eval_return"]) == [r["eval_return"] for r in records.final_evaluations(str(cell))[1]]
+
+
+def test_the_evaluators_serve_their_cache_by_the_pages_freshness_rule(tmp_path):
+    from ppo import checkpoint
+    from sweeps import gym_eval, race_eval
+
+    source = os.path.join(RESULTS, EVALUATED_CELLS[0])  # committed: no checkpoint to compute one from
+    cell = tmp_path / "table" / os.path.basename(source)
+    shutil.copytree(source, cell)
+    update = records.final_evaluations(str(cell))[0]
+    assert gym_eval.evaluate_cell(str(cell)) == records.cached_evaluation(str(cell), "gym", update)
+    assert race_eval.evaluate_cell(str(cell)) == records.cached_evaluations(str(cell), update)["race"]
+    assert records.cached_evaluation(str(cell), "gym", update, episodes=records.GYM_EPISODES + 1) is None
+    assert records.cached_evaluation(str(cell), "race", update + 1) is None
+    # a stale cache is computed again, from policies this committed cell does not keep
+    with pytest.raises(checkpoint.NoCheckpoint, match="nor a policy file"):
+        gym_eval.evaluate_cell(str(cell), episodes=records.GYM_EPISODES + 1)
