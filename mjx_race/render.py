@@ -46,6 +46,8 @@ CAMERA_AZIMUTH = 60.0  # obliquely across the lanes, so that they spread; +x (th
 CAMERA_MIN_DISTANCE = 4.0
 GIF_WIDTH = 320  # the GIF is a lighter copy for reports
 GIF_MAX_FRAMES = 150
+GIF_COLORS = 96  # one palette for every frame, undithered: a legend's colour reads the same in each
+GIF_PALETTE_FRAMES = 3  # frames, spread over the race, the palette is drawn from
 FONT_LINES = 24  # the legend's font is 1/FONT_LINES of the frame's height (at least MIN_FONT px)
 MIN_FONT = 10
 GL_HELP = (
@@ -231,13 +233,29 @@ def _write_videos(frames, paths: list[str], fps: float, comment: str) -> None:
     for path in paths:
         if path.endswith(".gif"):
             w = min(GIF_WIDTH, gif_frames[0].shape[1])
-            small = [Image.fromarray(f).resize((w, w * f.shape[0] // f.shape[1])) for f in gif_frames]
+            small = _quantized([Image.fromarray(f).resize((w, w * f.shape[0] // f.shape[1])) for f in gif_frames])
             extra: dict[str, Any] = {"comment": comment.encode()} if comment else {}
             with atomic_path(path) as tmp:
                 small[0].save(tmp, save_all=True, append_images=small[1:], duration=int(1000 / fps), loop=0, **extra)
     unknown = [p for p in paths if not p.endswith((".mp4", ".gif"))]
     if unknown:
         raise ValueError(f"unknown video format of {unknown}; allowed: .mp4, .gif")
+
+
+def _quantized(frames: list[Image.Image]) -> list[Image.Image]:
+    """The RGB frames on one palette without dithering (a per-frame palette shifts the legend's
+    colours from frame to frame; dithering's noise makes the GIF larger): GIF_COLORS colours, the
+    racers' LANE_COLORS among them, the rest drawn from GIF_PALETTE_FRAMES frames."""
+    w, h = frames[0].size
+    picks = np.linspace(0, len(frames) - 1, GIF_PALETTE_FRAMES).round().astype(int)
+    mosaic = Image.new("RGB", (w, h * len(picks)))
+    for row, i in enumerate(picks):
+        mosaic.paste(frames[i], (0, h * row))
+    drawn = mosaic.quantize(colors=GIF_COLORS - len(LANE_COLORS), method=Image.Quantize.MEDIANCUT)
+    lanes = [int(255 * c) for rgba in LANE_COLORS for c in rgba[:3]]  # as the legend draws them
+    palette = Image.new("P", (1, 1))
+    palette.putpalette((drawn.getpalette() or [])[: 3 * (GIF_COLORS - len(LANE_COLORS))] + lanes)
+    return [f.quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
 
 
 def render_trajectory(

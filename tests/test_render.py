@@ -48,3 +48,21 @@ def test_render_errors_name_the_bad_value():
         sweeps_render.render_cell("/nonexistent/run")
     with pytest.raises(SystemExit, match="python -m sweeps.render: no complete checkpoint"):
         sweeps_render.main(["/nonexistent/run"])
+
+
+def test_a_gifs_frames_share_one_palette_that_keeps_the_racers_colours():
+    rng = np.random.default_rng(0)
+    lanes = [tuple(int(255 * c) for c in rgba[:3]) for rgba in render.LANE_COLORS]
+    frames = []
+    for i in range(7):  # noise that changes from frame to frame, a legend swatch of each racer
+        pixels = rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)
+        for k, colour in enumerate(lanes):
+            pixels[2 * k : 2 * k + 2, :2] = colour if i % 2 else lanes[-1 - k]
+        frames.append(Image.fromarray(pixels))
+    quantized = render._quantized(frames)
+    palettes = {tuple(f.getpalette()) for f in quantized}
+    assert len(palettes) == 1 and len(next(iter(palettes))) <= 3 * render.GIF_COLORS
+    for i, frame in enumerate(quantized):
+        rgb = np.asarray(frame.convert("RGB"))
+        for k, colour in enumerate(lanes):  # exact, as the legend drew it, in every frame
+            assert tuple(rgb[2 * k, 0]) == (colour if i % 2 else lanes[-1 - k])
