@@ -187,7 +187,7 @@ def annotate(frame: np.ndarray, x: np.ndarray, start: np.ndarray, active: np.nda
     draw.text((size // 2, size // 3), title, fill=(255, 255, 255), font=font)
     for rank, k in enumerate(np.argsort(-x), start=1):
         y = size // 3 + rank * line
-        color = tuple(int(255 * c) for c in LANE_COLORS[k % len(LANE_COLORS)][:3])
+        color = lane_rgb(k)
         draw.rectangle((size // 2, y + 2, size // 2 + size - 4, y + size - 2), fill=color)
         status = "" if active[k] else " (out)"
         draw.text(
@@ -242,6 +242,12 @@ def _write_videos(frames, paths: list[str], fps: float, comment: str) -> None:
         raise ValueError(f"unknown video format of {unknown}; allowed: .mp4, .gif")
 
 
+def lane_rgb(k: int) -> tuple[int, int, int]:
+    """Racer k's colour as 8-bit RGB, as its legend swatch is drawn and its GIF palette keeps it."""
+    r, g, b = (int(255 * c) for c in LANE_COLORS[k % len(LANE_COLORS)][:3])
+    return r, g, b
+
+
 def _quantized(frames: list[Image.Image]) -> list[Image.Image]:
     """The RGB frames on one palette without dithering (a per-frame palette shifts the legend's
     colours from frame to frame; dithering's noise makes the GIF larger): GIF_COLORS colours, the
@@ -252,7 +258,7 @@ def _quantized(frames: list[Image.Image]) -> list[Image.Image]:
     for row, i in enumerate(picks):
         mosaic.paste(frames[i], (0, h * row))
     drawn = mosaic.quantize(colors=GIF_COLORS - len(LANE_COLORS), method=Image.Quantize.MEDIANCUT)
-    lanes = [int(255 * c) for rgba in LANE_COLORS for c in rgba[:3]]  # as the legend draws them
+    lanes = [c for k in range(len(LANE_COLORS)) for c in lane_rgb(k)]
     palette = Image.new("P", (1, 1))
     palette.putpalette((drawn.getpalette() or [])[: 3 * (GIF_COLORS - len(LANE_COLORS))] + lanes)
     return [f.quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]

@@ -139,9 +139,11 @@ def readings_sentence(gaps: list[Gap]) -> str:
     """Which mechanism cells close the gap, by their CIs, as a sentence; "" where none has run."""
     if not gaps:
         return ""
-    named = {r: [f"{g.task.removeprefix('Multi')} {g.variant}" for g in gaps if reading(g) == r] for r in map(reading, gaps)}
+    named: dict[str, list[str]] = {}  # {reading: cells}, readings in their first cell's order
+    for g in gaps:
+        named.setdefault(reading(g), []).append(f"{g.task.removeprefix('Multi')} {g.variant}")
     parts = "; ".join(f"{r}: {', '.join(cells)}" for r, cells in named.items())
-    closing = sum(reading(g) == "closes some of it" for g in gaps)
+    closing = len(named.get("closes some of it", []))
     verdict = (
         f"{closing} of the {len(gaps)} mechanism cells close some of the gap"
         if closing

@@ -52,7 +52,7 @@ def test_render_errors_name_the_bad_value():
 
 def test_a_gifs_frames_share_one_palette_that_keeps_the_racers_colours():
     rng = np.random.default_rng(0)
-    lanes = [tuple(int(255 * c) for c in rgba[:3]) for rgba in render.LANE_COLORS]
+    lanes = [tuple(int(255 * c) for c in rgba[:3]) for rgba in render.LANE_COLORS]  # the legend's
     frames = []
     for i in range(7):  # noise that changes from frame to frame, a legend swatch of each racer
         pixels = rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)
