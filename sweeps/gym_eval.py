@@ -16,10 +16,13 @@ with its deterministic action clipped to the action box, as our env clips it.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import warnings
 
 import gymnasium
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from ppo.evaluate import policy_action
@@ -27,6 +30,26 @@ from sweeps.export import cell_policies
 from sweeps.records import EVALUATION_FILES, GYM_EPISODES, cached_evaluation, final_evaluations, store
 
 RESULT_FILE = EVALUATION_FILES["gym"]
+# Gymnasium's half_cheetah.xml sets the compiler's settotalmass, which MuJoCo deprecates (our race
+# models drop it: `mjx_race.physics`); left alone, every seed's env prints it and logs it to cwd.
+TOTALMASS_DEPRECATION = "compiler attribute 'settotalmass' is deprecated"
+
+
+@contextlib.contextmanager
+def without_totalmass_deprecation():
+    """MuJoCo's warnings inside the block as Python `RuntimeWarning`s, less the deprecation of
+    `settotalmass`; MuJoCo's own warning handler is restored afterwards."""
+
+    def handle(message: str) -> None:
+        if not message.startswith(TOTALMASS_DEPRECATION):
+            warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(handle)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
 
 
 def seed_policy(trainer, state):
@@ -44,9 +67,11 @@ def gym_env(task):
     with `observe_own_x`, Gymnasium's env keeping the positions
     (`exclude_current_positions_from_observation=False`: x, then y where our task excludes two
     entries) less that y, so x comes first as in ours."""
+    keep_positions = {"exclude_current_positions_from_observation": False} if task.observe_own_x else {}
+    with without_totalmass_deprecation():
+        env = gymnasium.make(task.name, **keep_positions)
     if not task.observe_own_x:
-        return gymnasium.make(task.name), lambda obs: obs
-    env = gymnasium.make(task.name, exclude_current_positions_from_observation=False)
+        return env, lambda obs: obs
     y = np.arange(1, task.excluded_qpos)  # empty where only x is excluded
     return env, lambda obs: np.delete(obs, y, axis=-1)
 
