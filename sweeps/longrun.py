@@ -10,7 +10,11 @@ one-sided test that rules out the paper's effect), Holm-corrected over each budg
 the cut run's effect is the `table` grid's, from its cells of 1,024,000 steps on the same endpoint:
 the two need not agree, since at that point the long run's learning rate is still 80 % of its
 start where the table's has annealed to zero. Each cell is still rising at its end when its seeds'
-last fifth of evaluations beats the fifth before (`stats.trend`, one-sided paired t-test).
+last fifth of evaluations beats the fifth before (`stats.trend`, one-sided paired t-test). Each
+cell's final policies also run in Gymnasium's own v5 env (`sweeps.gym_eval`), whose integrator is
+not always the one they trained under (docs/physics.md): the share of their return they keep
+there, beside the `table` cell's at 1,024,000 steps, says whether the longer run learned the
+task or our physics.
 """
 
 from __future__ import annotations
@@ -22,12 +26,14 @@ import numpy as np
 from tabulate import tabulate
 
 from mjx_race.atomic import atomic_path, write_atomic
+from mjx_race.tasks import TASKS
 from sweeps import claims, report, stats
-from sweeps.records import CellResult, evaluations
+from sweeps.records import CellResult, cached_evaluation, evaluations, final_evaluations
 from sweeps.report import plt  # pyplot on the Agg backend that `report` selects
 
 LONG_FILE = "long.md"
 CUT_STEPS = 1_024_000  # the `table` grid's budget: where the long run is cut for the first test
+KEEPS = 0.9  # a seed keeps its return in Gymnasium's env at this share of our evaluation's or more
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,6 +181,46 @@ def trends_markdown(folders: dict[tuple[str, str], str]) -> str:
     return tabulate(rows, headers, tablefmt="github") if rows else "No cell of the grid has finished yet."
 
 
+def _gym_evaluation(folder: str) -> dict | None:
+    """The cell's fresh Gymnasium evaluation of its final policies, or None."""
+    return cached_evaluation(folder, "gym", final_evaluations(folder)[0]) if os.path.exists(folder) else None
+
+
+def _kept(gym: dict | None) -> str:
+    """A Gymnasium evaluation's share of our return, and how many seeds keep KEEPS of theirs."""
+    if gym is None:
+        return "-"
+    seeds = gym["ratio_per_seed"]
+    return f"{gym['ratio']:.2f} ({sum(r >= KEEPS for r in seeds)} of {len(seeds)})"
+
+
+def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
+    """Per long cell: its final policies' return in Gymnasium's env against ours, the share kept
+    (and how many seeds keep KEEPS of theirs) beside the table cell's, and the integrators."""
+    rows = []
+    for f in finals:
+        gym, table = _gym_evaluation(f.folder), _gym_evaluation(os.path.join(table_root, f"{f.task}__{f.variant}"))
+        rows.append(
+            [
+                f.task.removeprefix("Multi"),
+                f.variant,
+                "-" if gym is None else f"{gym['our_return_mean']:.0f} -> {gym['gym_return_mean']:.0f}",
+                _kept(gym),
+                _kept(table),
+                f"{(f.physics or {}).get('integrator', '?')} / {TASKS[f.task].gymnasium_physics.integrator}",
+            ]
+        )
+    headers = [
+        "task",
+        "cell",
+        "return, ours -> Gymnasium's",
+        f"share kept (seeds keeping {KEEPS:.0%})",
+        "the table's 1M cell's",
+        "integrator, trained / Gymnasium's",
+    ]
+    return tabulate(rows, headers, tablefmt="github") if rows else "No cell of the grid has finished yet."
+
+
 TABLE_COLOUR = "0.55"  # the table grid's 1M-step curves: grey, in their variant's line style
 
 
@@ -220,6 +266,8 @@ def write_long(long_root: str, table_root: str, finals: list[CellResult]) -> str
             tests_markdown(long_tests(folders, table_root, end)),
             "## Still rising at the end?",
             trends_markdown(folders),
+            "## In Gymnasium's own env",
+            transfer_markdown([f for f in finals if f.finite], table_root),
             "## Learning curves",
             "\n".join(f"![{os.path.basename(p)}]({os.path.basename(p)})" for p in plots),
         ]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from sweeps import conclusion, longrun, stats
+from sweeps.records import EVALUATION_FILES, GYM_EPISODES
 
 import synthetic
 
@@ -67,7 +68,7 @@ def test_the_page_has_both_budgets_the_trends_and_a_plot_per_task(grids):
     path = longrun.write_long(str(long_root), str(table_root), finals)
     text = open(path).read()
     rows = [line for line in text.splitlines() if line.startswith("| ") and "Walker2d" in line]
-    tests, trends = rows[:6], rows[6:]
+    tests, trends = rows[:6], rows[6:9]  # then the Gymnasium section's
     assert [r.split("|")[4].strip() for r in tests] == ["10,000"] * 3 + ["20,000"] * 3
     assert "-10.0 %" in tests[0] and "**not supported**" in tests[0] and "**supported**" in tests[3]
     rising = {r.split("|")[2].strip(): r.split("|")[-2].strip() for r in trends}
@@ -75,6 +76,26 @@ def test_the_page_has_both_budgets_the_trends_and_a_plot_per_task(grids):
     assert (
         "![long_MultiWalker2d.png](long_MultiWalker2d.png)" in text and (long_root / "long_MultiWalker2d.png").stat().st_size > 0
     )
+
+
+def _gym_eval(folder: Path, update: int, ours: float, gyms: list[float]) -> None:
+    """A Gymnasium evaluation of the cell's final policies, as `sweeps.gym_eval` caches it."""
+    ratios = [g / ours for g in gyms]
+    result = dict(update=update, episodes=GYM_EPISODES, our_return_mean=ours, gym_return_mean=float(np.mean(gyms)))
+    result.update(ratio=float(np.mean(gyms)) / ours, ratio_per_seed=ratios)
+    (folder / EVALUATION_FILES["gym"]).write_text(json.dumps(result))
+
+
+def test_the_page_says_what_share_of_their_return_the_policies_keep_in_gymnasium(grids):
+    long_root, table_root, finals = grids
+    _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent", UPDATES, 1000.0, [1000.0] * 7 + [500.0] * 3)
+    _gym_eval(table_root / "MultiWalker2d__3A-Sh-Decent", CUT, 1000.0, [990.0] * 10)
+    _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent-Comp", UPDATES - 1, 2000.0, [2000.0] * 10)  # stale: ignored
+    text = open(longrun.write_long(str(long_root), str(table_root), finals)).read()
+    section = text.split("## In Gymnasium's own env")[1].split("##")[0]
+    rows = {r.split("|")[2].strip(): [c.strip() for c in r.split("|")[3:-1]] for r in section.splitlines() if "Walker2d" in r}
+    assert rows["3A-Sh-Decent"] == ["1000 -> 850", "0.85 (7 of 10)", "0.99 (10 of 10)", "euler / rk4"]
+    assert rows["3A-Sh-Decent-Comp"] == ["-", "-", "-", "euler / rk4"]  # no fresh evaluation, no table cell's
 
 
 def test_the_results_page_says_what_the_long_cells_conclude_once_a_pair_has_run(grids):
