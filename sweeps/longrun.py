@@ -182,8 +182,8 @@ def trends_markdown(folders: dict[tuple[str, str], str]) -> str:
 
 
 def _gym_evaluation(folder: str) -> dict | None:
-    """The cell's fresh Gymnasium evaluation of its final policies, or None."""
-    return cached_evaluation(folder, "gym", final_evaluations(folder)[0]) if os.path.exists(folder) else None
+    """The finished cell's fresh Gymnasium evaluation of its final policies, or None."""
+    return cached_evaluation(folder, "gym", final_evaluations(folder)[0])
 
 
 def _kept(gym: dict | None) -> str:
@@ -199,7 +199,8 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
     (and how many seeds keep KEEPS of theirs) beside the table cell's, and the integrators."""
     rows = []
     for f in finals:
-        gym, table = _gym_evaluation(f.folder), _gym_evaluation(os.path.join(table_root, f"{f.task}__{f.variant}"))
+        table_cell = os.path.join(table_root, f"{f.task}__{f.variant}")
+        gym, table = _gym_evaluation(f.folder), _gym_evaluation(table_cell) if _finished(table_cell) else None
         rows.append(
             [
                 f.task.removeprefix("Multi"),
