@@ -14,7 +14,8 @@ last fifth of evaluations beats the fifth before (`stats.trend`, one-sided paire
 cell's final policies also run in Gymnasium's own v5 env (`sweeps.gym_eval`), whose integrator is
 not always the one they trained under (docs/physics.md): the share of their return they keep
 there, beside the `table` cell's at 1,024,000 steps, says whether the longer run learned the
-task or our physics.
+task or our physics, and each pair's difference there, beside ours, whether a verdict would
+change with the physics.
 """
 
 from __future__ import annotations
@@ -105,8 +106,11 @@ def _budget_tests(folders: dict[tuple[str, str], str], table_root: str, budget: 
     ]
 
 
-def _scores(folders: dict[tuple[str, str], str], claim: claims.Claim, task: str, budget: int) -> tuple[np.ndarray, np.ndarray]:
-    """([S] treatment, [S] control): the primary endpoint of the two cells cut at `budget`."""
+def _scores(
+    folders: dict[tuple[str, str], str], claim: claims.Claim, task: str, budget: int | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """([S] treatment, [S] control): the primary endpoint of the two cells cut at `budget` (None:
+    at their end)."""
     treatment, control = (stats.primary_returns(folders[task, v], until=budget) for v in (claim.treatment, claim.control))
     return treatment, control
 
@@ -222,6 +226,27 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
     return tabulate(rows, headers, tablefmt="github") if rows else "No cell of the grid has finished yet."
 
 
+def _difference(compared: dict) -> str:
+    c = compared
+    return f"{c['difference']:+.0f} ({_percent(c['relative'])}) [{c['ci_low']:+.0f}, {c['ci_high']:+.0f}]"
+
+
+def gym_pairs_markdown(folders: dict[tuple[str, str], str]) -> str:
+    """Each testable pair's difference at the end on our primary endpoint and on its seeds' returns
+    in Gymnasium's env (`gym_eval`'s per-seed means), with bootstrap CIs; pairs not both evaluated
+    there are left out. Descriptive: the verdicts are the tests' above, on our evaluation."""
+    rows = []
+    for claim, task in _pairs(folders):
+        treatment, control = (_gym_evaluation(folders[task, v]) for v in (claim.treatment, claim.control))
+        if treatment is None or control is None:
+            continue
+        ours = stats.compare(*_scores(folders, claim, task, None))
+        theirs = stats.compare(np.asarray(treatment["gym_return"]), np.asarray(control["gym_return"]))
+        rows.append([task.removeprefix("Multi"), f"{claim.treatment} vs {claim.control}", _difference(ours), _difference(theirs)])
+    headers = ["task", "treatment vs control", "difference at the end, ours (95 % CI)", "in Gymnasium's env"]
+    return tabulate(rows, headers, tablefmt="github") if rows else "No pair of the grid's cells is evaluated in Gymnasium yet."
+
+
 TABLE_COLOUR = "0.55"  # the table grid's 1M-step curves: grey, in their variant's line style
 
 
@@ -269,6 +294,7 @@ def write_long(long_root: str, table_root: str, finals: list[CellResult]) -> str
             trends_markdown(folders),
             "## In Gymnasium's own env",
             transfer_markdown([f for f in finals if f.finite], table_root),
+            gym_pairs_markdown(folders),
             "## Learning curves",
             "\n".join(f"![{os.path.basename(p)}]({os.path.basename(p)})" for p in plots),
         ]

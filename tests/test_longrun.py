@@ -81,7 +81,9 @@ def test_the_page_has_both_budgets_the_trends_and_a_plot_per_task(grids):
 def _gym_eval(folder: Path, update: int, ours: float, gyms: list[float]) -> None:
     """A Gymnasium evaluation of the cell's final policies, as `sweeps.gym_eval` caches it."""
     ratios = [g / ours for g in gyms]
-    result = dict(update=update, episodes=GYM_EPISODES, our_return_mean=ours, gym_return_mean=float(np.mean(gyms)))
+    result = dict(
+        update=update, episodes=GYM_EPISODES, our_return_mean=ours, gym_return=gyms, gym_return_mean=float(np.mean(gyms))
+    )
     result.update(ratio=float(np.mean(gyms)) / ours, ratio_per_seed=ratios)
     (folder / EVALUATION_FILES["gym"]).write_text(json.dumps(result))
 
@@ -96,6 +98,19 @@ def test_the_page_says_what_share_of_their_return_the_policies_keep_in_gymnasium
     rows = {r.split("|")[2].strip(): [c.strip() for c in r.split("|")[3:-1]] for r in section.splitlines() if "Walker2d" in r}
     assert rows["3A-Sh-Decent"] == ["1000 -> 850", "0.85 (7 of 10)", "0.99 (10 of 10)", "euler / rk4"]
     assert rows["3A-Sh-Decent-Comp"] == ["-", "-", "-", "euler / rk4"]  # no fresh evaluation, no table cell's
+    assert "No pair of the grid's cells is evaluated in Gymnasium yet." in section
+
+
+def test_the_page_compares_each_pair_in_gymnasium_beside_ours(grids):
+    long_root, table_root, finals = grids
+    _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent", UPDATES, 1000.0, [1000.0] * 5 + [500.0] * 5)
+    _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent-Comp", UPDATES, 2000.0, list(800.0 + 20 * Z))
+    text = open(longrun.write_long(str(long_root), str(table_root), finals)).read()
+    section = text.split("## In Gymnasium's own env")[1].split("##")[0]
+    (row,) = [r for r in section.splitlines() if "3A-Sh-Decent-Comp vs 3A-Sh-Decent" in r]
+    ours, theirs = (c.strip() for c in row.split("|")[3:5])
+    assert ours.startswith("+902 (+90.2 %)")  # the primary endpoint at the end, as the tests above
+    assert theirs.startswith("+50 (+6.7 %)")  # 800 against 750
 
 
 def test_the_results_page_says_what_the_long_cells_conclude_once_a_pair_has_run(grids):
