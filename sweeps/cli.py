@@ -517,6 +517,7 @@ def _report(args, out: str, finals: list[CellResult]) -> dict:
         paths["gap"] = gap.write_gap(out, os.path.join(args.out, "table"), finals)
         print(f"gap closed: {paths['gap']}")
     if args.grid == "long":  # against the plain cells of `table`, at their budget and at its end
+        longrun.evaluate_under_trained_physics(finals)
         paths["long"] = longrun.write_long(out, os.path.join(args.out, "table"), finals)
         print(f"long run: {paths['long']}")
     if paths["videos"]:

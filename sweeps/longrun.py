@@ -13,9 +13,9 @@ start where the table's has annealed to zero. Each cell is still rising at its e
 last fifth of evaluations beats the fifth before (`stats.trend`, one-sided paired t-test). Each
 cell's final policies also run in Gymnasium's own v5 env (`sweeps.gym_eval`), whose integrator is
 not always the one they trained under (docs/physics.md): the share of their return they keep
-there, beside the `table` cell's at 1,024,000 steps, says whether the longer run learned the
-task or our physics, and each pair's difference there, beside ours, whether a verdict would
-change with the physics.
+there, beside the `table` cell's at 1,024,000 steps, and the share they keep in it under the
+integrator they trained under, say whether the longer run learned the task or our physics; each
+pair's difference there, beside ours, says whether a verdict would change with the physics.
 """
 
 from __future__ import annotations
@@ -185,9 +185,26 @@ def trends_markdown(folders: dict[tuple[str, str], str]) -> str:
     return tabulate(rows, headers, tablefmt="github") if rows else "No cell of the grid has finished yet."
 
 
-def _gym_evaluation(folder: str) -> dict | None:
-    """The finished cell's fresh Gymnasium evaluation of its final policies, or None."""
-    return cached_evaluation(folder, "gym", final_evaluations(folder)[0])
+def _gym_evaluation(folder: str, integrator: str | None = None) -> dict | None:
+    """The finished cell's fresh Gymnasium evaluation of its final policies (under `integrator`,
+    None: Gymnasium's own), or None."""
+    return cached_evaluation(folder, "gym", final_evaluations(folder)[0], integrator=integrator)
+
+
+def _trained_integrator(cell: CellResult) -> str | None:
+    """The integrator the cell trained under where it is not Gymnasium's own, else None."""
+    trained = (cell.physics or {}).get("integrator")
+    return trained if trained != TASKS[cell.task].gymnasium_physics.integrator else None
+
+
+def evaluate_under_trained_physics(finals: list[CellResult]) -> None:
+    """Evaluates (and caches) each finite cell's final policies in Gymnasium's env under the
+    integrator it trained under, where that is not Gymnasium's own (`gym_eval --integrator`)."""
+    from sweeps import gym_eval  # JAX and Gymnasium: only where a policy runs
+
+    for cell in finals:
+        if cell.finite and (integrator := _trained_integrator(cell)):
+            gym_eval.evaluate_cell(cell.folder, integrator=integrator)
 
 
 def _kept(gym: dict | None) -> str:
@@ -205,6 +222,7 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
     for f in finals:
         table_cell = os.path.join(table_root, f"{f.task}__{f.variant}")
         gym, table = _gym_evaluation(f.folder), _gym_evaluation(table_cell) if _finished(table_cell) else None
+        trained = _trained_integrator(f)
         rows.append(
             [
                 f.task.removeprefix("Multi"),
@@ -213,6 +231,7 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
                 _kept(gym),
                 _kept(table),
                 f"{(f.physics or {}).get('integrator', '?')} / {TASKS[f.task].gymnasium_physics.integrator}",
+                _kept(_gym_evaluation(f.folder, trained)) if trained else "(the same)",
             ]
         )
     headers = [
@@ -222,6 +241,7 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
         f"share kept (seeds keeping {KEEPS:.0%})",
         "the table's 1M cell's",
         "integrator, trained / Gymnasium's",
+        "share kept in Gymnasium under the trained one",
     ]
     return tabulate(rows, headers, tablefmt="github") if rows else "No cell of the grid has finished yet."
 

@@ -277,11 +277,22 @@ EVALUATION_FIELDS = {
 EVALUATION_SEEDS = {"gym": "gym_return", "race": "race_return", "racers": "racer_return"}
 
 
-def cached_evaluation(folder: str, kind: str, update: int, episodes: int = GYM_EPISODES) -> dict | None:
+def gym_file(integrator: str | None = None) -> str:
+    """The file caching a Gymnasium evaluation: EVALUATION_FILES["gym"] in Gymnasium's own physics,
+    else one per integrator set in its env (`sweeps.gym_eval --integrator`)."""
+    return EVALUATION_FILES["gym"] if integrator is None else f"gym_eval_{integrator}.json"
+
+
+def cached_evaluation(
+    folder: str, kind: str, update: int, episodes: int = GYM_EPISODES, integrator: str | None = None
+) -> dict | None:
     """The cell's cached policy evaluation of `kind` (EVALUATION_FILES) if it is fresh: computed at
-    `update`, the cell's final one, and Gymnasium's of `episodes` per seed; else None. The one
-    freshness rule of the evaluations' caches, for the evaluators and the pages alike."""
-    return cached(folder, EVALUATION_FILES[kind], update=update, **({"episodes": episodes} if kind == "gym" else {}))
+    `update`, the cell's final one, and Gymnasium's of `episodes` per seed (under `integrator`, None:
+    Gymnasium's own); else None. The one freshness rule of the evaluations' caches, for the
+    evaluators and the pages alike."""
+    if kind != "gym":
+        return cached(folder, EVALUATION_FILES[kind], update=update)
+    return cached(folder, gym_file(integrator), update=update, episodes=episodes, integrator=integrator)
 
 
 def cached_evaluations(folder: str, update: int) -> dict[str, dict | None]:

@@ -1,5 +1,6 @@
 """Gymnasium's reference env is made without MuJoCo's `settotalmass` deprecation (its
-half_cheetah.xml sets it), and MuJoCo's other warnings still reach the user."""
+half_cheetah.xml sets it), MuJoCo's other warnings still reach the user, and its integrator can be
+set to another one."""
 
 from __future__ import annotations
 
@@ -30,3 +31,14 @@ def test_other_mujoco_warnings_pass_through_as_python_warnings():
             handler(f"{gym_eval.TOTALMASS_DEPRECATION} and will be removed")
         with pytest.warns(RuntimeWarning, match="MuJoCo: Nan, Inf or huge value"):
             handler("Nan, Inf or huge value in QACC at DOF 0.")
+
+
+def test_the_integrator_is_gymnasiums_unless_set_and_a_bad_name_lists_the_allowed():
+    hopper = mjx_race.tasks.TASKS["MultiHopper"]
+    own, _ = gym_eval.gym_env(hopper)
+    euler, _ = gym_eval.gym_env(hopper, "euler")
+    assert own.unwrapped.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4  # Gymnasium's hopper.xml
+    assert euler.unwrapped.model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    own.close(), euler.close()
+    with pytest.raises(ValueError, match=r"unknown integrator 'verlet'; allowed: \['euler', 'implicit'"):
+        gym_eval.gym_env(hopper, "verlet")

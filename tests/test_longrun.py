@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sweeps import conclusion, longrun, stats
-from sweeps.records import EVALUATION_FILES, GYM_EPISODES
+from sweeps.records import GYM_EPISODES, gym_file
 
 import synthetic
 
@@ -78,14 +78,12 @@ def test_the_page_has_both_budgets_the_trends_and_a_plot_per_task(grids):
     )
 
 
-def _gym_eval(folder: Path, update: int, ours: float, gyms: list[float]) -> None:
+def _gym_eval(folder: Path, update: int, ours: float, gyms: list[float], integrator: str | None = None) -> None:
     """A Gymnasium evaluation of the cell's final policies, as `sweeps.gym_eval` caches it."""
-    ratios = [g / ours for g in gyms]
-    result = dict(
-        update=update, episodes=GYM_EPISODES, our_return_mean=ours, gym_return=gyms, gym_return_mean=float(np.mean(gyms))
-    )
-    result.update(ratio=float(np.mean(gyms)) / ours, ratio_per_seed=ratios)
-    (folder / EVALUATION_FILES["gym"]).write_text(json.dumps(result))
+    mean = float(np.mean(gyms))
+    result = dict(update=update, episodes=GYM_EPISODES, our_return_mean=ours, gym_return=gyms, gym_return_mean=mean)
+    result.update(ratio=mean / ours, ratio_per_seed=[g / ours for g in gyms], integrator=integrator)
+    (folder / gym_file(integrator)).write_text(json.dumps(result))
 
 
 def test_the_page_says_what_share_of_their_return_the_policies_keep_in_gymnasium(grids):
@@ -93,11 +91,12 @@ def test_the_page_says_what_share_of_their_return_the_policies_keep_in_gymnasium
     _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent", UPDATES, 1000.0, [1000.0] * 7 + [500.0] * 3)
     _gym_eval(table_root / "MultiWalker2d__3A-Sh-Decent", CUT, 1000.0, [990.0] * 10)
     _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent-Comp", UPDATES - 1, 2000.0, [2000.0] * 10)  # stale: ignored
+    _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent", UPDATES, 1000.0, [1010.0] * 10, integrator="euler")
     text = open(longrun.write_long(str(long_root), str(table_root), finals)).read()
     section = text.split("## In Gymnasium's own env")[1].split("##")[0]
     rows = {r.split("|")[2].strip(): [c.strip() for c in r.split("|")[3:-1]] for r in section.splitlines() if "Walker2d" in r}
-    assert rows["3A-Sh-Decent"] == ["1000 -> 850", "0.85 (7 of 10)", "0.99 (10 of 10)", "euler / rk4"]
-    assert rows["3A-Sh-Decent-Comp"] == ["-", "-", "-", "euler / rk4"]  # no fresh evaluation, no table cell's
+    assert rows["3A-Sh-Decent"] == ["1000 -> 850", "0.85 (7 of 10)", "0.99 (10 of 10)", "euler / rk4", "1.01 (10 of 10)"]
+    assert rows["3A-Sh-Decent-Comp"] == ["-", "-", "-", "euler / rk4", "-"]  # no fresh evaluation, no table cell's
     assert "No pair of the grid's cells is evaluated in Gymnasium yet." in section
 
 
