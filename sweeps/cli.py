@@ -12,6 +12,7 @@ import argparse
 import contextlib
 import dataclasses
 import fnmatch
+import functools
 import importlib
 import os
 import sys
@@ -26,7 +27,7 @@ from ppo import checkpoint
 from ppo.compile_cache import use_compile_cache
 from sweeps import claim, gap, gym_eval, longrun, plan, race_eval, racer_eval, report, watchdog
 from sweeps.grids import FINDINGS_GRIDS, GRIDS
-from sweeps.records import CellResult
+from sweeps.records import CellResult, gym_file
 from sweeps.runner import SettingsDiffer, finished_final, make_cell, reuse_cell, run_cell
 from sweeps.variants import parse
 
@@ -127,21 +128,30 @@ def with_policy_evals(final: dict, folder: str) -> CellResult:
     read back without its checkpoints (a clone: they are not committed) and without a cached
     result is reported without that result (its fields None), and says so, rather than failing
     the grid's report."""
-    gym, race, each = (_evaluation(module, folder) for module in (gym_eval, race_eval, racer_eval))
+    gym, race, each = (_evaluation(m.evaluate_cell, m.RESULT_FILE, folder) for m in (gym_eval, race_eval, racer_eval))
     return CellResult.from_final(final, folder).with_evaluations(gym, race, each)
 
 
-def _evaluation(module, folder: str) -> dict | None:
-    """`module.evaluate_cell(folder)`, or None (with a warning) where it needs a checkpoint and the
-    cell has none; any other failure (a record missing, a damaged checkpoint) is raised."""
+def _evaluation(evaluate_cell, result_file: str, folder: str) -> dict | None:
+    """`evaluate_cell(folder)`, cached in `result_file`, or None (with a warning) where it needs a
+    checkpoint and the cell has none; any other failure (a record missing, a damaged checkpoint)
+    is raised."""
     try:
-        return module.evaluate_cell(folder)
+        return evaluate_cell(folder)
     except checkpoint.NoCheckpoint as err:
         sys.stderr.write(
-            f"{folder}: no up-to-date {module.RESULT_FILE} and no checkpoint to compute it from "
-            f"({err}); the report leaves it out\n"
+            f"{folder}: no up-to-date {result_file} and no checkpoint to compute it from ({err}); the report leaves it out\n"
         )
         return None
+
+
+def _under_trained_integrator(finals: list[CellResult]) -> None:
+    """Each finite cell's policies in Gymnasium's env under the integrator it trained under, where
+    that is not Gymnasium's own (`gym_eval --integrator`; cached, read by `longrun`)."""
+    for cell in finals:
+        if cell.finite and (integrator := longrun.trained_integrator(cell)):
+            evaluate = functools.partial(gym_eval.evaluate_cell, integrator=integrator)
+            _evaluation(evaluate, gym_file(integrator), cell.folder)
 
 
 PROG = "python -m sweep"
@@ -517,7 +527,7 @@ def _report(args, out: str, finals: list[CellResult]) -> dict:
         paths["gap"] = gap.write_gap(out, os.path.join(args.out, "table"), finals)
         print(f"gap closed: {paths['gap']}")
     if args.grid == "long":  # against the plain cells of `table`, at their budget and at its end
-        longrun.evaluate_under_trained_physics(finals)
+        _under_trained_integrator(finals)
         paths["long"] = longrun.write_long(out, os.path.join(args.out, "table"), finals)
         print(f"long run: {paths['long']}")
     if paths["videos"]:

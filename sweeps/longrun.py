@@ -191,20 +191,10 @@ def _gym_evaluation(folder: str, integrator: str | None = None) -> dict | None:
     return cached_evaluation(folder, "gym", final_evaluations(folder)[0], integrator=integrator)
 
 
-def _trained_integrator(cell: CellResult) -> str | None:
+def trained_integrator(cell: CellResult) -> str | None:
     """The integrator the cell trained under where it is not Gymnasium's own, else None."""
     trained = (cell.physics or {}).get("integrator")
     return trained if trained != TASKS[cell.task].gymnasium_physics.integrator else None
-
-
-def evaluate_under_trained_physics(finals: list[CellResult]) -> None:
-    """Evaluates (and caches) each finite cell's final policies in Gymnasium's env under the
-    integrator it trained under, where that is not Gymnasium's own (`gym_eval --integrator`)."""
-    from sweeps import gym_eval  # JAX and Gymnasium: only where a policy runs
-
-    for cell in finals:
-        if cell.finite and (integrator := _trained_integrator(cell)):
-            gym_eval.evaluate_cell(cell.folder, integrator=integrator)
 
 
 def _kept(gym: dict | None) -> str:
@@ -222,7 +212,7 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
     for f in finals:
         table_cell = os.path.join(table_root, f"{f.task}__{f.variant}")
         gym, table = _gym_evaluation(f.folder), _gym_evaluation(table_cell) if _finished(table_cell) else None
-        trained = _trained_integrator(f)
+        trained = trained_integrator(f)
         rows.append(
             [
                 f.task.removeprefix("Multi"),
@@ -246,8 +236,8 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
     return tabulate(rows, headers, tablefmt="github") if rows else "No cell of the grid has finished yet."
 
 
-def _difference(compared: dict) -> str:
-    c = compared
+def _difference(c: dict) -> str:
+    """A `stats.compare` result as difference (relative) [95 % CI]."""
     return f"{c['difference']:+.0f} ({_percent(c['relative'])}) [{c['ci_low']:+.0f}, {c['ci_high']:+.0f}]"
 
 

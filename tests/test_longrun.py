@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from sweeps import conclusion, longrun, stats
+from ppo import checkpoint
+from sweeps import cli, conclusion, gym_eval, longrun, stats
 from sweeps.records import GYM_EPISODES, gym_file
 
 import synthetic
@@ -124,3 +126,23 @@ def test_the_results_page_says_what_the_long_cells_conclude_once_a_pair_has_run(
         "At 20,000 env steps (`results/long/long.md`, 3 of its 12 cells run), 3A-Sh-Decent-Comp against "
         "3A-Sh-Decent on the primary endpoint: Walker2d +90.2 % (**supported**)."
     )
+
+
+def test_the_long_report_evaluates_in_gymnasium_under_the_trained_integrator_where_it_differs(tmp_path, monkeypatch, capsys):
+    calls = []
+
+    def evaluate_cell(folder, integrator=None):
+        calls.append((Path(folder).name, integrator))
+        if "Noi" in folder:
+            raise checkpoint.NoCheckpoint(f"{folder}: no checkpoint")
+
+    monkeypatch.setattr(gym_eval, "evaluate_cell", evaluate_cell)
+    walker = [
+        synthetic.write_cell(tmp_path, "MultiWalker2d", v, 3, Z, updates=2)[1] for v in ("3A-Sh-Decent", "3A-Sh-Decent-Noi")
+    ]
+    ant = synthetic.write_cell(tmp_path, "MultiAnt", "3A-Sh-Decent", 3, Z, updates=2)[1]
+    rk4_ant = dataclasses.replace(ant, physics={**ant.physics, "integrator": "rk4"})  # Gymnasium's own: nothing to run
+    broken = dataclasses.replace(walker[0], finite=False)
+    cli._under_trained_integrator([*walker, rk4_ant, broken])
+    assert calls == [("MultiWalker2d__3A-Sh-Decent", "euler"), ("MultiWalker2d__3A-Sh-Decent-Noi", "euler")]
+    assert "no up-to-date gym_eval_euler.json and no checkpoint" in capsys.readouterr().err  # left out, not raised
