@@ -133,9 +133,9 @@ def with_policy_evals(final: dict, folder: str) -> CellResult:
 
 
 def _evaluation(evaluate_cell, result_file: str, folder: str) -> dict | None:
-    """`evaluate_cell(folder)`, cached in `result_file`, or None (with a warning) where it needs a
-    checkpoint and the cell has none; any other failure (a record missing, a damaged checkpoint)
-    is raised."""
+    """`evaluate_cell(folder)`, or None (with a warning naming its cache, `result_file`) where it
+    needs a checkpoint and the cell has none; any other failure (a record missing, a damaged
+    checkpoint) is raised."""
     try:
         return evaluate_cell(folder)
     except checkpoint.NoCheckpoint as err:

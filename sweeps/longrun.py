@@ -12,10 +12,12 @@ the two need not agree, since at that point the long run's learning rate is stil
 start where the table's has annealed to zero. Each cell is still rising at its end when its seeds'
 last fifth of evaluations beats the fifth before (`stats.trend`, one-sided paired t-test). Each
 cell's final policies also run in Gymnasium's own v5 env (`sweeps.gym_eval`), whose integrator is
-not always the one they trained under (docs/physics.md): the share of their return they keep
-there, beside the `table` cell's at 1,024,000 steps, and the share they keep in it under the
-integrator they trained under, say whether the longer run learned the task or our physics; each
-pair's difference there, beside ours, says whether a verdict would change with the physics.
+not always the one they trained under (docs/physics.md). The share of their return they keep
+there, beside the `table` cell's at 1,024,000 steps and beside the share they keep with only its
+integrator set to the one they trained under (its solver options stay Gymnasium's), tells the
+integrator's part of the loss from the rest (reset states, code). Each pair's difference there,
+beside the same final policies' difference in our evaluation, shows whether the gap depends on
+the physics; it is descriptive, the verdicts are the tests' above.
 """
 
 from __future__ import annotations
@@ -106,11 +108,8 @@ def _budget_tests(folders: dict[tuple[str, str], str], table_root: str, budget: 
     ]
 
 
-def _scores(
-    folders: dict[tuple[str, str], str], claim: claims.Claim, task: str, budget: int | None
-) -> tuple[np.ndarray, np.ndarray]:
-    """([S] treatment, [S] control): the primary endpoint of the two cells cut at `budget` (None:
-    at their end)."""
+def _scores(folders: dict[tuple[str, str], str], claim: claims.Claim, task: str, budget: int) -> tuple[np.ndarray, np.ndarray]:
+    """([S] treatment, [S] control): the primary endpoint of the two cells cut at `budget`."""
     treatment, control = (stats.primary_returns(folders[task, v], until=budget) for v in (claim.treatment, claim.control))
     return treatment, control
 
@@ -211,8 +210,13 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
     rows = []
     for f in finals:
         table_cell = os.path.join(table_root, f"{f.task}__{f.variant}")
-        gym, table = _gym_evaluation(f.folder), _gym_evaluation(table_cell) if _finished(table_cell) else None
-        trained = trained_integrator(f)
+        gym = _gym_evaluation(f.folder)
+        table = _gym_evaluation(table_cell) if _finished(table_cell) else None
+        trained, theirs = (f.physics or {}).get("integrator"), TASKS[f.task].gymnasium_physics.integrator
+        if trained is None:  # a record that predates its physics options
+            under_trained = "?"
+        else:
+            under_trained = "(the same)" if trained == theirs else _kept(_gym_evaluation(f.folder, trained))
         rows.append(
             [
                 f.task.removeprefix("Multi"),
@@ -220,8 +224,8 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
                 "-" if gym is None else f"{gym['our_return_mean']:.0f} -> {gym['gym_return_mean']:.0f}",
                 _kept(gym),
                 _kept(table),
-                f"{(f.physics or {}).get('integrator', '?')} / {TASKS[f.task].gymnasium_physics.integrator}",
-                _kept(_gym_evaluation(f.folder, trained)) if trained else "(the same)",
+                f"{trained or '?'} / {theirs}",
+                under_trained,
             ]
         )
     headers = [
@@ -242,18 +246,19 @@ def _difference(c: dict) -> str:
 
 
 def gym_pairs_markdown(folders: dict[tuple[str, str], str]) -> str:
-    """Each testable pair's difference at the end on our primary endpoint and on its seeds' returns
-    in Gymnasium's env (`gym_eval`'s per-seed means), with bootstrap CIs; pairs not both evaluated
-    there are left out. Descriptive: the verdicts are the tests' above, on our evaluation."""
+    """Each testable pair's difference between the final policies, in our final evaluation and in
+    Gymnasium's env (`gym_eval`'s per-seed means of both), with bootstrap CIs; pairs not both
+    evaluated there are left out. Descriptive: the verdicts are the tests' above, on our endpoint."""
     rows = []
     for claim, task in _pairs(folders):
         treatment, control = (_gym_evaluation(folders[task, v]) for v in (claim.treatment, claim.control))
         if treatment is None or control is None:
             continue
-        ours = stats.compare(*_scores(folders, claim, task, None))
-        theirs = stats.compare(np.asarray(treatment["gym_return"]), np.asarray(control["gym_return"]))
+        ours, theirs = (
+            stats.compare(np.asarray(treatment[key]), np.asarray(control[key])) for key in ("our_return", "gym_return")
+        )
         rows.append([task.removeprefix("Multi"), f"{claim.treatment} vs {claim.control}", _difference(ours), _difference(theirs)])
-    headers = ["task", "treatment vs control", "difference at the end, ours (95 % CI)", "in Gymnasium's env"]
+    headers = ["task", "treatment vs control", "final policies' difference, ours (95 % CI)", "in Gymnasium's env"]
     return tabulate(rows, headers, tablefmt="github") if rows else "No pair of the grid's cells is evaluated in Gymnasium yet."
 
 

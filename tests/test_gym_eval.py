@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import warnings
 
+import gymnasium
 import mujoco
 import pytest
 
@@ -14,6 +15,13 @@ from sweeps import gym_eval
 
 
 def test_halfcheetah_env_is_made_without_the_totalmass_deprecation(capfd, tmp_path, monkeypatch):
+    seen: list[str] = []
+    mujoco.set_mju_user_warning(seen.append)
+    try:
+        gymnasium.make("HalfCheetah-v5").close()
+    finally:
+        mujoco.set_mju_user_warning(None)
+    assert any(m.startswith(gym_eval.TOTALMASS_DEPRECATION) for m in seen)  # this MuJoCo warns: the test can fail
     monkeypatch.chdir(tmp_path)  # MuJoCo's default handler also appends to ./MUJOCO_LOG.TXT
     env, _ = gym_eval.gym_env(mjx_race.tasks.TASKS["MultiHalfCheetah"])
     env.close()

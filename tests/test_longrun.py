@@ -81,10 +81,15 @@ def test_the_page_has_both_budgets_the_trends_and_a_plot_per_task(grids):
 
 
 def _gym_eval(folder: Path, update: int, ours: float, gyms: list[float], integrator: str | None = None) -> None:
-    """A Gymnasium evaluation of the cell's final policies, as `sweeps.gym_eval` caches it."""
+    """A Gymnasium evaluation of the cell's final policies, as `sweeps.gym_eval` caches it; our
+    final evaluation's seeds spread about `ours`. Under Gymnasium's own integrator the file has no
+    `integrator` key, as those written before the option."""
+    own = list(ours + 10 * Z)
     mean = float(np.mean(gyms))
-    result = dict(update=update, episodes=GYM_EPISODES, our_return_mean=ours, gym_return=gyms, gym_return_mean=mean)
-    result.update(ratio=mean / ours, ratio_per_seed=[g / ours for g in gyms], integrator=integrator)
+    result = dict(update=update, episodes=GYM_EPISODES, our_return=own, our_return_mean=ours, gym_return=gyms)
+    result.update(gym_return_mean=mean, ratio=mean / ours, ratio_per_seed=[g / o for g, o in zip(gyms, own)])
+    if integrator is not None:
+        result["integrator"] = integrator
     (folder / gym_file(integrator)).write_text(json.dumps(result))
 
 
@@ -100,6 +105,9 @@ def test_the_page_says_what_share_of_their_return_the_policies_keep_in_gymnasium
     assert rows["3A-Sh-Decent"] == ["1000 -> 850", "0.85 (7 of 10)", "0.99 (10 of 10)", "euler / rk4", "1.01 (10 of 10)"]
     assert rows["3A-Sh-Decent-Comp"] == ["-", "-", "-", "euler / rk4", "-"]  # no fresh evaluation, no table cell's
     assert "No pair of the grid's cells is evaluated in Gymnasium yet." in section
+    legacy = dataclasses.replace(finals[2], physics=None)  # a record that predates its physics options
+    row = longrun.transfer_markdown([legacy], str(table_root)).splitlines()[-1]
+    assert [c.strip() for c in row.split("|")[-3:-1]] == ["? / rk4", "?"]
 
 
 def test_the_page_compares_each_pair_in_gymnasium_beside_ours(grids):
@@ -110,7 +118,7 @@ def test_the_page_compares_each_pair_in_gymnasium_beside_ours(grids):
     section = text.split("## In Gymnasium's own env")[1].split("##")[0]
     (row,) = [r for r in section.splitlines() if "3A-Sh-Decent-Comp vs 3A-Sh-Decent" in r]
     ours, theirs = (c.strip() for c in row.split("|")[3:5])
-    assert ours.startswith("+902 (+90.2 %)")  # the primary endpoint at the end, as the tests above
+    assert ours.startswith("+1000 (+100.0 %)")  # the same final policies in our final evaluation
     assert theirs.startswith("+50 (+6.7 %)")  # 800 against 750
 
 

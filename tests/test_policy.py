@@ -17,7 +17,7 @@ import ppo
 from ppo import checkpoint, networks
 from ppo import policy as policy_file
 from ppo.evaluate import policy_action
-from sweeps import cli, gym_eval, race_eval, runner
+from sweeps import cli, gym_eval, race_eval, records, runner
 
 CELL = "MultiHopper__2A-Sh-Decent-Comp"  # the smoke grid's competitive cell: 2 seeds, 2 racers
 MAX_BYTES = 1_000_000  # the budget per cell
@@ -119,6 +119,10 @@ def test_a_clone_evaluates_from_the_policy_file_alone(clone):
     alone = gym_eval.evaluate_cell(str(clone), episodes=3)
     assert alone["episodes"] == 3 and len(alone["gym_return"]) == 2 and np.isfinite(alone["gym_return_mean"])
     assert (clone / gym_eval.RESULT_FILE).exists()
+    euler = gym_eval.evaluate_cell(str(clone), episodes=3, integrator="euler")  # cached apart, read back
+    assert euler["integrator"] == "euler" and (clone / records.gym_file("euler")).exists()
+    assert records.cached_evaluation(str(clone), "gym", euler["update"], 3, "euler") == euler
+    assert records.cached_evaluation(str(clone), "gym", alone["update"], 3) == alone  # Gymnasium's own, untouched
     race = race_eval.evaluate_cell(str(clone))
     assert len(race["race_return"]) == 2 and np.isfinite(race["race_return_mean"])
 
