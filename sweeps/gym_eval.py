@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import warnings
 from typing import cast
 
@@ -72,8 +73,8 @@ def gym_env(task, integrator: str | None = None):
     `observe_own_x`, Gymnasium's env keeping the positions
     (`exclude_current_positions_from_observation=False`: x, then y where our task excludes two
     entries) less that y, so x comes first as in ours."""
-    if integrator is not None and integrator not in INTEGRATORS:
-        raise ValueError(f"unknown integrator {integrator!r}; allowed: {sorted(INTEGRATORS)}")
+    if integrator is not None:
+        dataclasses.replace(task.gymnasium_physics, integrator=integrator).validate()
     keep_positions = {"exclude_current_positions_from_observation": False} if task.observe_own_x else {}
     with without_totalmass_deprecation():
         env = gymnasium.make(task.name, **keep_positions)

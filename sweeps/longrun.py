@@ -212,11 +212,11 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
         table_cell = os.path.join(table_root, f"{f.task}__{f.variant}")
         gym = _gym_evaluation(f.folder)
         table = _gym_evaluation(table_cell) if _finished(table_cell) else None
-        trained, theirs = (f.physics or {}).get("integrator"), TASKS[f.task].gymnasium_physics.integrator
+        trained, other = (f.physics or {}).get("integrator"), trained_integrator(f)
         if trained is None:  # a record that predates its physics options
             under_trained = "?"
         else:
-            under_trained = "(the same)" if trained == theirs else _kept(_gym_evaluation(f.folder, trained))
+            under_trained = _kept(_gym_evaluation(f.folder, other)) if other else "(the same)"
         rows.append(
             [
                 f.task.removeprefix("Multi"),
@@ -224,7 +224,7 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
                 "-" if gym is None else f"{gym['our_return_mean']:.0f} -> {gym['gym_return_mean']:.0f}",
                 _kept(gym),
                 _kept(table),
-                f"{trained or '?'} / {theirs}",
+                f"{trained or '?'} / {TASKS[f.task].gymnasium_physics.integrator}",
                 under_trained,
             ]
         )
