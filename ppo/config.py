@@ -54,10 +54,14 @@ class PPOConfig:
     rival_obs: RivalObs = "running"
     """How the competitive slots (the last 2 x obs_slots entries, [x_j - x_i, v_j - v_i] per rival)
     reach the networks: `running`, standardised by the running normaliser like every entry (with
-    `normalize_obs`); `fixed_scale`, divided by a fixed physical scale instead
-    (`ppo.networks.RIVAL_X_SCALE`, `RIVAL_V_SCALE`) and clipped as normalised entries are, the
-    normaliser's statistics of them unused. Zero slots (Decent, the solo evaluation) read zero
-    either way."""
+    `normalize_obs`); `fixed_scale`, divided by a fixed physical scale instead (`rival_x_scale`,
+    `rival_v_scale`) and clipped as normalised entries are, the normaliser's statistics of them
+    unused. Zero slots (Decent, the solo evaluation) read zero either way."""
+    rival_x_scale: float = 1.0
+    """With `rival_obs="fixed_scale"`: the forward gap, in metres, that reads 1 (about a body
+    length); gaps past OBS_CLIP times it read as OBS_CLIP."""
+    rival_v_scale: float = 1.0
+    """With `rival_obs="fixed_scale"`: the speed difference, in m/s, that reads 1."""
     input_norm: InputNorm = "none"
     """An input normalisation layer at the front of the actor and the critic: `none`, or
     `layernorm` (`flax.linen.LayerNorm` over the whole observation, learned scale and bias, as the
@@ -135,6 +139,9 @@ class PPOConfig:
         for name in ("rollout_length", "num_worlds", "num_epochs", "num_minibatches", "eval_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("rival_x_scale", "rival_v_scale"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0 (a physical scale), got {getattr(self, name)}")
         if self.final_eval_episodes < 0:
             raise ValueError(f"final_eval_episodes must be >= 0 (0: eval_episodes), got {self.final_eval_episodes}")
         samples = self.env_steps_per_update * (num_racers if self.policy_sharing == "shared" else 1)

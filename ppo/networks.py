@@ -19,12 +19,9 @@ BETA_OFFSET = 1.0  # alpha, beta = 1 + softplus(.) keeps the Beta unimodal (Chou
 BETA_EPS = 1e-6
 OBS_CLIP = 10.0  # normalised observations are clipped to +-10 (as in most PPO baselines)
 VAR_EPS = 1e-8
-# `rival_obs="fixed_scale"`: a rival's gap in metres and its speed difference in m/s, each divided
-# by one physical unit. The robots are about a metre long and walk at metres per second, so a
-# gap of a body length reads 1; an early race's gaps (centimetres) stay small, where the running
-# normaliser would blow them up to unit variance, and gaps past OBS_CLIP metres read as OBS_CLIP.
-RIVAL_X_SCALE = 1.0  # m
-RIVAL_V_SCALE = 1.0  # m/s
+# `rival_obs="fixed_scale"` divides a rival's gap (m) and speed difference (m/s) by a physical
+# scale (`PPOConfig.rival_x_scale`, `rival_v_scale`): an early race's gaps (centimetres) stay
+# small, where the running normaliser would blow them up to unit variance.
 
 
 class MLP(nn.Module):
@@ -149,14 +146,15 @@ class Normalizer:
         return jnp.clip((obs - self.mean) / jnp.sqrt(self.var + VAR_EPS), -OBS_CLIP, OBS_CLIP)
 
 
-def rival_scale(obs_slots: int) -> jax.Array:
+def rival_scale(obs_slots: int, x_scale: float, v_scale: float) -> jax.Array:
     """[2 * obs_slots] the fixed scale of each competitive entry: [x gap, v gap] per slot."""
-    return jnp.tile(jnp.array([RIVAL_X_SCALE, RIVAL_V_SCALE], jnp.float32), obs_slots)
+    return jnp.tile(jnp.array([x_scale, v_scale], jnp.float32), obs_slots)
 
 
-def fixed_scale_rivals(obs: jax.Array, normed: jax.Array, obs_slots: int) -> jax.Array:
-    """`normed` (obs [..., D] as the normaliser gives it) with its last 2 * obs_slots entries, the
-    competitive part, replaced by obs's own divided by `rival_scale` and clipped to +-OBS_CLIP."""
-    width = 2 * obs_slots
-    rivals = jnp.clip(obs[..., -width:] / rival_scale(obs_slots), -OBS_CLIP, OBS_CLIP)
+def fixed_scale_rivals(obs: jax.Array, normed: jax.Array, scale: jax.Array) -> jax.Array:
+    """`normed` (obs [..., D] as the normaliser gives it) with its last len(scale) entries, the
+    competitive part (`rival_scale`), replaced by obs's own divided by `scale` and clipped to
+    +-OBS_CLIP."""
+    width = scale.shape[0]
+    rivals = jnp.clip(obs[..., -width:] / scale, -OBS_CLIP, OBS_CLIP)
     return jnp.concatenate([normed[..., :-width], rivals], axis=-1)

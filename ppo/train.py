@@ -141,7 +141,8 @@ class Trainer:
         when `separate`; with `rival_obs="fixed_scale"` the competitive part at its fixed scale)."""
         normed = self.per_racer(lambda nz, o: nz(o), normalizer, obs) if self.cfg.normalize_obs else obs
         if self.cfg.rival_obs == "fixed_scale":
-            return networks.fixed_scale_rivals(obs, normed, self.env.obs_slots)
+            scale = networks.rival_scale(self.env.obs_slots, self.cfg.rival_x_scale, self.cfg.rival_v_scale)
+            return networks.fixed_scale_rivals(obs, normed, scale)
         return normed
 
     def _dist(self, head):

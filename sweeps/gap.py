@@ -20,6 +20,8 @@ import numpy as np
 from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
+from ppo import policy as policy_file
+from ppo.config import PPOConfig
 from sweeps import stats
 from sweeps.records import CellResult
 from sweeps.variants import MECHANISMS, Variant, parse
@@ -152,6 +154,57 @@ def readings_sentence(gaps: list[Gap]) -> str:
     return f"By their 95 % CIs, {verdict} ({parts})."
 
 
+@dataclasses.dataclass(frozen=True)
+class RivalInputs:
+    """A cell's competitive entries over its whole training, as its running normaliser tracked
+    them (its policy file's statistics; the racer's own zero slot pooled in, as the normaliser
+    pools it): the std of the forward gap (m) and of the speed difference (m/s), the mean over
+    seeds and slots, and the same as the networks saw them."""
+
+    task: str
+    variant: str
+    x_std: float
+    v_std: float
+    seen_x: float
+    """1 under the running normaliser (it standardises them); x_std / rival_x_scale at a fixed scale."""
+    seen_v: float
+
+
+def rival_inputs(task: str, variant: str, folder: str) -> RivalInputs | None:
+    """The RivalInputs of a finished cell, None where it has no policy file or no running
+    statistics (`normalize_obs` off)."""
+    if not os.path.exists(os.path.join(folder, policy_file.POLICY_FILE)):
+        return None
+    meta, arrays = policy_file.read_policies(folder)
+    cfg = PPOConfig.from_dict(meta.config)  # fields the file predates at their defaults
+    if not cfg.normalize_obs:
+        return None
+    slots = meta.obs.obs_slots
+    std = np.sqrt(np.asarray(arrays["normalizer"]["var"])[..., -2 * slots :]).reshape(-1, slots, 2)
+    x, v = float(std[..., 0].mean()), float(std[..., 1].mean())
+    fixed = cfg.rival_obs == "fixed_scale"
+    seen = (x / cfg.rival_x_scale, v / cfg.rival_v_scale) if fixed else (1.0, 1.0)
+    return RivalInputs(task, variant, x, v, *seen)
+
+
+def rival_inputs_markdown(rows: list[RivalInputs]) -> str:
+    table = [[r.task.removeprefix("Multi"), r.variant, r.x_std, r.v_std, r.seen_x, r.seen_v] for r in rows]
+    headers = ["task", "cell", "x gap std (m)", "v gap std (m/s)", "as the networks see them: x", "v"]
+    if not table:
+        return "No mechanism cell with a policy file yet."
+    return tabulate(table, headers, tablefmt="github", floatfmt=".2f")
+
+
+RIVAL_INPUTS_TEXT = (
+    "## The rival inputs in training\n\nThe std of each cell's competitive entries over its whole "
+    "training, as its running normaliser tracked them (`gap.rival_inputs`, from its policy file; the "
+    "mean over seeds and rival slots, the racer's own zero slot pooled in), and as its networks saw "
+    "them: the running normaliser makes them 1, a fixed scale (`rival-fixed-scale`: 1 m and 1 m/s; "
+    "`rival-spread-scale`: `sweeps.variants.RIVAL_SPREAD`) makes them the std over the scale, "
+    "clipped at 10. Cells without running statistics (`layernorm`) are left out."
+)
+
+
 def write_gap(mechanism_root: str, table_root: str, finals: list[CellResult]) -> str:
     """Writes mechanism_root/GAP_FILE from the finished mechanism cells `finals`; returns its path."""
     found = [
@@ -160,20 +213,21 @@ def write_gap(mechanism_root: str, table_root: str, finals: list[CellResult]) ->
         if parse(f.variant).mechanism and parse(f.variant).competition != "none"
         if (g := gap_of(f.task, f.variant, mechanism_root, table_root)) is not None
     ]
-    text = (
-        "\n\n".join(
-            filter(
-                None,
-                [
-                    "# How much of the Comp-Decent gap each mechanism closes",
-                    " ".join(__doc__.split()),
-                    readings_sentence(found),
-                    gap_markdown(found),
-                ],
-            )
-        )
-        + "\n"
-    )
+    inputs = [
+        r
+        for f in finals
+        if parse(f.variant).competition != "none"
+        if (r := rival_inputs(f.task, f.variant, f.folder)) is not None
+    ]
+    parts = [
+        "# How much of the Comp-Decent gap each mechanism closes",
+        " ".join(__doc__.split()),
+        readings_sentence(found),
+        gap_markdown(found),
+        RIVAL_INPUTS_TEXT,
+        rival_inputs_markdown(inputs),
+    ]
+    text = "\n\n".join(filter(None, parts)) + "\n"
     path = os.path.join(mechanism_root, GAP_FILE)
     write_atomic(path, text)
     return path

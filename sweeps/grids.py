@@ -114,12 +114,16 @@ _ANT, _WALKER, _CHEETAH = "MultiAnt", "MultiWalker2d", "MultiHalfCheetah"
 # Ant 3A's rival-fixed-scale and own-x first (its gap opens over training), then each mechanism on
 # Walker2d and HalfCheetah 5A (Comp; Decent too where the mechanism changes Decent: own-x,
 # layernorm; fallen-hidden not on HalfCheetah, which never falls), then Ant 3A's other mechanisms.
+# rival-spread-scale, added after the first rival-fixed-scale cells widened the gap where the gaps
+# spread to 10-20 m (Ant, HalfCheetah), runs next on those two.
 _MECHANISM_CELLS = (
     (_ANT, "3A-Sh-Decent-Comp+rival-fixed-scale"),
     (_ANT, "3A-Sh-Decent-Comp+own-x"),
     (_ANT, "3A-Sh-Decent+own-x"),
     (_WALKER, "5A-Sh-Decent-Comp+rival-fixed-scale"),
     (_CHEETAH, "5A-Sh-Decent-Comp+rival-fixed-scale"),
+    (_ANT, "3A-Sh-Decent-Comp+rival-spread-scale"),
+    (_CHEETAH, "5A-Sh-Decent-Comp+rival-spread-scale"),
     (_WALKER, "5A-Sh-Decent-Comp+own-x"),
     (_WALKER, "5A-Sh-Decent+own-x"),
     (_CHEETAH, "5A-Sh-Decent-Comp+own-x"),

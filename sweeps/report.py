@@ -153,6 +153,8 @@ BASE_COLOURS.update(
     {
         "3A-Sh-Decent+rival-fixed-scale": "darkgoldenrod",
         "5A-Sh-Decent+rival-fixed-scale": "goldenrod",
+        "3A-Sh-Decent+rival-spread-scale": "darkred",
+        "5A-Sh-Decent+rival-spread-scale": "lightcoral",
         "3A-Sh-Decent+own-x": "teal",
         "5A-Sh-Decent+own-x": "darkturquoise",
         "3A-Sh-Decent+layernorm": "indigo",

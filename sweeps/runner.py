@@ -84,12 +84,14 @@ def make_cell(
         raise ValueError(
             f"{task}__{variant.name}: {variant.mechanism} needs racers that fall, and {task}'s never do (no health check)"
         )
+    if mechanism.by_task and task not in dict(mechanism.by_task):
+        raise ValueError(f"{task}__{variant.name}: {variant.mechanism} is set for {sorted(dict(mechanism.by_task))} only")
     cfg = budget.config_for(
         task,
         policy_sharing=variant.policy_sharing,
         critic_input=variant.critic_input,
         distribution=distribution_for(task),
-        **dict(mechanism.config),
+        **dict(mechanism.config_for(task)),
     )
     return Cell(
         task,

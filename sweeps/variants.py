@@ -29,12 +29,32 @@ class Mechanism:
     """The competition modes it changes anything in; on any other it would rerun the plain variant."""
     needs_falls: bool = False
     """Only on tasks whose racers can fall (a health check)."""
+    by_task: tuple = ()
+    """(task, ((PPOConfig field, value), ...)) pairs set after `config` on that task; where
+    given, only the tasks it names have cells."""
 
+    def config_for(self, task: str) -> tuple:
+        """(PPOConfig field, value) pairs on `task`: `config`, then `by_task`'s for it."""
+        return self.config + dict(self.by_task).get(task, ())
+
+
+RIVAL_SPREAD = {"MultiAnt": (10.0, 0.8), "MultiHalfCheetah": (20.0, 1.6)}
+"""Per task, the std of a rival's forward gap (m) and speed difference (m/s) over a 1M-step Comp
+run, as its running normaliser tracks them, rounded: `results/mechanism/gap.md`'s "rival inputs"
+table (Ant 3A's rival-fixed-scale and own-x cells, HalfCheetah 5A's rival-fixed-scale). Walker2d's
+is about 1 m and 1 m/s, rival-fixed-scale's own scale, so it has no cell of rival-spread-scale."""
 
 MECHANISMS = {
     # Comp's gaps at a fixed physical scale, not standardised by the running normaliser; Decent's
     # slots are zero either way, so its cell is the plain variant's
     "rival-fixed-scale": Mechanism(config=(("rival_obs", "fixed_scale"),), competitions=("relative",)),
+    # rival-fixed-scale at the spread the gaps reach in training: late gaps as loud as the running
+    # normaliser makes them, an early race's centimetre gaps still small (its early blow-up alone)
+    "rival-spread-scale": Mechanism(
+        config=(("rival_obs", "fixed_scale"),),
+        competitions=("relative",),
+        by_task=tuple((task, (("rival_x_scale", x), ("rival_v_scale", v))) for task, (x, v) in RIVAL_SPREAD.items()),
+    ),
     # the racer's own x in its observation, as the authors' envs have it
     "own-x": Mechanism(env=(("observe_own_x", True),)),
     # the authors' MAPPO input LayerNorm instead of running statistics

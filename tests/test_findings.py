@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ppo.config import CPU_1M
-from sweeps import claims, findings, stats
+from sweeps import claims, findings, grids, stats
 from sweeps.records import CellResult
 
 import synthetic
@@ -93,7 +93,8 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
         "- **What this concludes, at 4,000 env steps per run** (the `cpu` preset; the paper compares after 30M-50M, "
         "converged): the tests do not settle whether competition improves a shared policy here. The 3 tests of Comp "
         "against Decent with 2 to 5 racers on Ant, Walker2d, HalfCheetah: 1 supported (1 robust), 1 not supported "
-        "(1 robust), 1 inconclusive. No mechanism cell has run yet (0 of 20). Whether the gap closes with a 5x "
+        f"(1 robust), 1 inconclusive. No mechanism cell has run yet (0 of {len(grids.GRIDS['mechanism'].cells)}). "
+        "Whether the gap closes with a 5x "
         "longer run is open until the `long` grid has run (0 of its 12 cells)."
     )
     assert holds.startswith("- **What holds under every alternative** (3 of 4 verdicts are robust, 1 fragile")

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from sweeps import conclusion, gap
+from sweeps import conclusion, gap, grids
 from sweeps.records import CellResult
 
 TASK = "MultiAnt"
@@ -85,7 +85,7 @@ def test_the_conclusion_line_reports_each_mechanism_cells_share_and_what_is_stil
     _cell(mechanism, "3A-Sh-Decent-Comp+rival-fixed-scale", [2500, 2600, 2400])
     _cell(mechanism, "3A-Sh-Decent-Comp+own-x", [2500, 2500, 2500])  # its Decent twin has not run
     text = conclusion._mechanisms(str(mechanism.parent))
-    assert "2 of its 20 cells run" in text
+    assert f"2 of its {len(grids.GRIDS['mechanism'].cells)} cells run" in text
     assert "Ant 3A-Sh-Decent-Comp+rival-fixed-scale +0.50 [" in text
     assert "Ant 3A-Sh-Decent-Comp+own-x +0.50 [" in text
     assert "(read against the table's Decent: its Decent twin has not run)." in text
@@ -94,7 +94,8 @@ def test_the_conclusion_line_reports_each_mechanism_cells_share_and_what_is_stil
         "By their 95 % CIs, 2 of the 2 mechanism cells close some of the gap (closes some of it: "
         "Ant 3A-Sh-Decent-Comp+rival-fixed-scale, Ant 3A-Sh-Decent-Comp+own-x)."
     )
-    assert conclusion._mechanisms(str(table)) == "No mechanism cell has run yet (0 of 20)."
+    cells = len(grids.GRIDS["mechanism"].cells)
+    assert conclusion._mechanisms(str(table)) == f"No mechanism cell has run yet (0 of {cells})."
 
 
 @pytest.mark.parametrize(
@@ -106,3 +107,42 @@ def test_a_gaps_ci_says_whether_it_closes_some_of_the_gap(ci, read):
     sentence = gap.readings_sentence([g, dataclasses.replace(g, variant="3A-Sh-Decent-Comp+layernorm", ci=(-0.9, -0.1))])
     assert sentence.endswith("Ant 3A-Sh-Decent-Comp+layernorm).") and f"{read}: Ant 3A-Sh-Decent-Comp+own-x" in sentence
     assert ("1 of the 2 mechanism cells close" in sentence) == (read == "closes some of it")
+
+
+def _policy_file(folder, cfg, x_std: float, v_std: float) -> None:
+    """A 2-seed policy file of a 3-racer Hopper race whose normaliser holds rival stds x_std, v_std."""
+    import jax
+    import jax.numpy as jnp
+
+    import mjx_race
+    import ppo
+    from ppo import networks
+    from ppo import policy as policy_file
+
+    trainer = ppo.make_train(mjx_race.make("MultiHopper", 3, backend="c"), cfg)
+    d, slots = trainer.env.obs_size, trainer.env.obs_slots
+    var = jnp.ones((2, d)).at[:, -2 * slots :].set(jnp.tile(jnp.array([x_std, v_std]) ** 2, slots))
+    actor = jax.vmap(lambda k: trainer.actor_net.init(k, jnp.zeros(d)))(jax.random.split(jax.random.PRNGKey(0), 2))
+    params = policy_file.PolicyParams(actor, networks.Normalizer(jnp.zeros((2, d)), var, jnp.full(2, 100.0)))
+    meta = policy_file.describe(trainer, 2, 0, "relative", "3A-Sh-Decent-Comp+rival-spread-scale")
+    folder.mkdir(parents=True, exist_ok=True)
+    policy_file.save_policies(str(folder), meta, policy_file.policy_arrays(params))
+
+
+def test_rival_inputs_read_the_normaliser_and_the_scale_the_networks_saw(tmp_path):
+    import ppo
+
+    small = ppo.PPOConfig(rollout_length=4, num_worlds=2, total_env_steps=8, num_epochs=1)
+    _policy_file(tmp_path / "running", small, 12.0, 0.5)
+    fixed = small.replace(rival_obs="fixed_scale", rival_x_scale=4.0, rival_v_scale=0.25)
+    _policy_file(tmp_path / "fixed", fixed, 12.0, 0.5)
+    running = gap.rival_inputs(TASK, "3A-Sh-Decent-Comp", str(tmp_path / "running"))
+    scaled = gap.rival_inputs(TASK, "3A-Sh-Decent-Comp+rival-spread-scale", str(tmp_path / "fixed"))
+    assert (running.x_std, running.v_std) == pytest.approx((12.0, 0.5))
+    assert (running.seen_x, running.seen_v) == (1.0, 1.0)
+    assert (scaled.seen_x, scaled.seen_v) == pytest.approx((3.0, 2.0))
+    assert gap.rival_inputs(TASK, "3A-Sh-Decent-Comp", str(tmp_path / "none")) is None  # no policy file
+    _policy_file(tmp_path / "layernorm", small.replace(normalize_obs=False, input_norm="layernorm"), 12.0, 0.5)
+    assert gap.rival_inputs(TASK, "3A-Sh-Decent-Comp+layernorm", str(tmp_path / "layernorm")) is None
+    rows = [line.split("|")[1:-1] for line in gap.rival_inputs_markdown([running, scaled]).splitlines()[2:]]
+    assert [[c.strip() for c in r[2:]] for r in rows] == [["12.00", "0.50", "1.00", "1.00"], ["12.00", "0.50", "3.00", "2.00"]]

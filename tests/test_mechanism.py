@@ -17,7 +17,7 @@ import probe_env
 from ppo import networks
 from ppo.loop import _fold_keys
 from sweeps import cli, grids, gym_eval, runner
-from sweeps.variants import MECHANISMS, parse
+from sweeps.variants import MECHANISMS, RIVAL_SPREAD, parse
 
 SMALL = ppo.PPOConfig(rollout_length=20, num_worlds=4, total_env_steps=20 * 4 * 6, num_epochs=3, eval_episodes=2)
 HOPPER = "MultiHopper"
@@ -35,11 +35,21 @@ def test_fixed_scale_rival_slots_are_raw_over_scale_and_the_rest_standardised():
     nz = networks.Normalizer(jnp.linspace(-1, 1, d), jnp.linspace(0.5, 3.0, d), jnp.array(10.0))
     seen = np.asarray(trainer.normalize(nz, obs))
     np.testing.assert_allclose(seen[..., :p], np.asarray(nz(obs))[..., :p], rtol=1e-6)
-    scale = np.tile([networks.RIVAL_X_SCALE, networks.RIVAL_V_SCALE], 3)
+    scale = np.tile([1.0, 1.0], 3)  # the defaults: 1 m, 1 m/s
     np.testing.assert_allclose(seen[..., p:], np.clip(np.asarray(obs)[..., p:] / scale, -10, 10), rtol=1e-6)
     assert not np.allclose(seen[..., p:], np.asarray(nz(obs))[..., p:])  # not the normaliser's
     plain = ppo.make_train(probe_env.make(3), SMALL)
     np.testing.assert_array_equal(plain.normalize(nz, obs), nz(obs))  # today's default
+    spread = ppo.make_train(probe_env.make(3), SMALL.replace(rival_obs="fixed_scale", rival_x_scale=10.0, rival_v_scale=0.5))
+    wide = np.asarray(spread.normalize(nz, obs))
+    np.testing.assert_allclose(wide[..., p:], np.clip(np.asarray(obs)[..., p:] / np.tile([10.0, 0.5], 3), -10, 10), rtol=1e-6)
+    np.testing.assert_array_equal(wide[..., :p], seen[..., :p])
+
+
+def test_a_rival_scale_must_be_positive():
+    for field in ("rival_x_scale", "rival_v_scale"):
+        with pytest.raises(ValueError, match=f"{field} must be > 0"):
+            SMALL.replace(**{field: 0.0}).validate(3)
 
 
 @pytest.mark.slow
@@ -172,6 +182,18 @@ def test_mechanism_names_round_trip_and_errors_list_the_allowed():
     budget = grids.GRIDS["mechanism"].budgets["cpu"]
     with pytest.raises(ValueError, match="never do"):
         runner.make_cell("MultiHalfCheetah", parse("5A-Sh-Decent-Comp+fallen-hidden"), 1, budget)
+    with pytest.raises(ValueError, match=r"rival-spread-scale is set for \['MultiAnt', 'MultiHalfCheetah'\] only"):
+        runner.make_cell("MultiWalker2d", parse("5A-Sh-Decent-Comp+rival-spread-scale"), 1, budget)
+
+
+def test_rival_spread_scale_sets_its_tasks_spread_and_nothing_else():
+    budget = grids.GRIDS["mechanism"].budgets["cpu"]
+    for task, (x, v) in RIVAL_SPREAD.items():
+        spread = runner.make_cell(task, parse("3A-Sh-Decent-Comp+rival-spread-scale"), 1, budget)
+        fixed = runner.make_cell(task, parse("3A-Sh-Decent-Comp+rival-fixed-scale"), 1, budget)
+        assert (spread.cfg.rival_x_scale, spread.cfg.rival_v_scale) == (x, v)
+        assert spread.cfg == fixed.cfg.replace(rival_x_scale=x, rival_v_scale=v)
+        assert (fixed.cfg.rival_x_scale, fixed.cfg.rival_v_scale) == (1.0, 1.0)
 
 
 def test_mechanism_grid_cells_set_their_options_and_keep_folders_apart():
@@ -182,7 +204,7 @@ def test_mechanism_grid_cells_set_their_options_and_keep_folders_apart():
         "MultiAnt__3A-Sh-Decent+own-x",
     ]
     assert len({c.name for c in cells}) == len(cells) and all("+" in c.name for c in cells)
-    (one,) = cli.cells_of("mechanism", "cpu", None, "MultiAnt__3A*rival*")
+    (one,) = cli.cells_of("mechanism", "cpu", None, "MultiAnt__3A*rival-fixed*")
     assert one.cfg.rival_obs == "fixed_scale" and one.cfg.final_eval_episodes == 10 and one.seeds == 10
     assert one.cfg.total_env_steps == 1_024_000 and one.cfg.init_log_std == -0.5 and not one.env_options
     by = {c.name: c for c in cells}
@@ -209,7 +231,8 @@ def test_long_grid_anneals_over_its_run_task_by_task():
 
 def test_an_old_record_without_the_new_fields_still_reads_back():
     cell = cli.cells_of("table", "cpu", None, "MultiHopper__3A-Sh-Decent-Comp")[0]
-    old = {k: v for k, v in cell.cfg.to_record().items() if k not in ("rival_obs", "input_norm", "final_eval_episodes")}
+    added = ("rival_obs", "rival_x_scale", "rival_v_scale", "input_norm", "final_eval_episodes")
+    old = {k: v for k, v in cell.cfg.to_record().items() if k not in added}
     runner.check_settings({"config": old, "env": {"backend": "c"}}, cell, "folder")
     with pytest.raises(runner.SettingsDiffer, match="rival_obs"):
         runner.check_settings({"config": {**old, "rival_obs": "fixed_scale"}, "env": {"backend": "c"}}, cell, "folder")

@@ -219,9 +219,13 @@ def test_onnx_models_act_as_the_jax_policy(cell, tmp_path):
 
 @pytest.mark.slow
 def test_onnx_models_of_beta_and_separate_policies_act_as_the_jax_policy(tmp_path):
-    """HalfCheetah's Beta (its mean in the box) and one policy per racer, from fresh parameters."""
+    """HalfCheetah's Beta (its mean in the box), and one policy per racer with its rivals at a fixed
+    scale, from fresh parameters."""
     (spec,) = cli.cells_of("smoke", "cpu", None, CELL)
-    cases = (("MultiHalfCheetah", {"distribution": "beta"}), ("MultiHopper", {"policy_sharing": "separate"}))
+    cases = (
+        ("MultiHalfCheetah", {"distribution": "beta"}),
+        ("MultiHopper", {"policy_sharing": "separate", "rival_obs": "fixed_scale", "rival_x_scale": 10.0, "rival_v_scale": 0.5}),
+    )
     for task, fields in cases:
         trainer = ppo.make_train(mjx_race.make(task, 2), spec.cfg.replace(**fields))
         params = _separate_policies(trainer, 2) if trainer.separate else _shared_policies(trainer, 2)
