@@ -200,8 +200,8 @@ RIVAL_INPUTS_TEXT = (
     "training, as its running normaliser tracked them (`gap.rival_inputs`, from its policy file; the "
     "mean over seeds and rival slots, the racer's own zero slot pooled in), and as its networks saw "
     "them: the running normaliser makes them 1, a fixed scale (`rival-fixed-scale`: 1 m and 1 m/s; "
-    "`rival-spread-scale`: `sweeps.variants.RIVAL_SPREAD`) makes them the std over the scale, "
-    "clipped at 10. Cells without running statistics (`layernorm`) are left out."
+    "`rival-spread-scale`: `sweeps.variants.RIVAL_SPREAD`) makes them the std over the scale "
+    "(before the networks' clip at 10). Cells without running statistics (`layernorm`) are left out."
 )
 
 
