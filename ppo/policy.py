@@ -171,7 +171,13 @@ def read_policies(path: str) -> tuple[PolicyMeta, dict]:
             f"`python -m sweep export CELL` writes it from the cell's checkpoint)"
         )
     with open(path, "rb") as f:
-        payload = serialization.msgpack_restore(f.read())
+        data = f.read()
+    try:
+        payload = serialization.msgpack_restore(data)
+    except ValueError as e:  # msgpack's errors for bytes that are not one msgpack object
+        raise ValueError(f"{path!r} is not a policy file (a {POLICY_FILE}): {e}") from e
+    if not isinstance(payload, dict):
+        raise ValueError(f"{path!r} is not a policy file (a {POLICY_FILE}): it holds a {type(payload).__name__}")
     if payload.get("format") != FORMAT:
         raise ValueError(f"{path!r} is format {payload.get('format')!r}; this code reads {FORMAT!r}")
     return PolicyMeta.from_json(payload["meta"]), {k: payload[k] for k in ("actor", "normalizer")}

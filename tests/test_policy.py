@@ -9,6 +9,7 @@ import shutil
 
 import jax
 import jax.numpy as jnp
+import msgpack
 import numpy as np
 import pytest
 
@@ -109,6 +110,15 @@ def test_bad_arguments_name_the_allowed_values(cell, tmp_path):
         ppo.load_policy(str(folder))(np.zeros(12))
     with pytest.raises(FileNotFoundError, match="python -m sweep export CELL"):
         ppo.load_policy(str(tmp_path))
+
+
+def test_a_file_that_is_no_policy_file_is_named_so(tmp_path):
+    gif, listed = tmp_path / "race.gif", tmp_path / "list.msgpack"
+    gif.write_bytes(b"GIF89a" + bytes(range(256)))
+    listed.write_bytes(msgpack.packb([1, 2, 3]))
+    for path, why in ((gif, "is not a policy file"), (listed, "it holds a list")):
+        with pytest.raises(ValueError, match=why):
+            ppo.load_policy(str(path))
 
 
 @pytest.mark.slow
