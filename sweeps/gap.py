@@ -201,7 +201,11 @@ RIVAL_INPUTS_TEXT = (
     "mean over seeds and rival slots, the racer's own zero slot pooled in), and as its networks saw "
     "them: the running normaliser makes them 1, a fixed scale (`rival-fixed-scale`: 1 m and 1 m/s; "
     "`rival-spread-scale`: `sweeps.variants.RIVAL_SPREAD`) makes them the std over the scale "
-    "(before the networks' clip at 10). Cells without running statistics (`layernorm`) are left out."
+    "(before the networks' clip at 10). `rival-spread-scale` sets each task's scale to the spread its "
+    "gaps reach: its networks see them at about 1, as Comp's do once its normaliser has caught up, but "
+    "an early race's centimetre gaps stay small, where the running normaliser blows them up to 1. It "
+    "differs from Comp mostly in the early scale. Cells without running statistics (`layernorm`) are "
+    "left out."
 )
 
 
