@@ -58,8 +58,8 @@ class PPOConfig:
     `rival_v_scale`) and clipped as normalised entries are, the normaliser's statistics of them
     unused. Zero slots (Decent, the solo evaluation) read zero either way."""
     rival_x_scale: float = 1.0
-    """With `rival_obs="fixed_scale"`: the forward gap, in metres, that reads 1 (about a body
-    length); gaps past OBS_CLIP times it read as OBS_CLIP."""
+    """With `rival_obs="fixed_scale"`: the forward gap, in metres, that reads 1 (the default: about
+    a body length); gaps past OBS_CLIP times it read as OBS_CLIP."""
     rival_v_scale: float = 1.0
     """With `rival_obs="fixed_scale"`: the speed difference, in m/s, that reads 1."""
     input_norm: InputNorm = "none"

@@ -48,9 +48,9 @@ def input_transform(policy: Policy) -> tuple[np.ndarray, ...]:
     if meta.normalize_obs:
         center, scale = racer(norm.mean).astype(np.float32), np.sqrt(racer(norm.var) + meta.var_eps).astype(np.float32)
         low[:], high[:] = -meta.obs_clip, meta.obs_clip
-    if cfg.get("rival_obs", "running") == "fixed_scale":
+    full = policy.trainer.cfg  # the file's config, fields it predates at their defaults
+    if full.rival_obs == "fixed_scale":
         width = 2 * meta.obs.obs_slots
-        full = policy.trainer.cfg  # the file's config, fields it predates at their defaults
         rivals = networks.rival_scale(meta.obs.obs_slots, full.rival_x_scale, full.rival_v_scale)
         center[-width:], scale[-width:] = 0.0, np.asarray(rivals)
         low[-width:], high[-width:] = -meta.obs_clip, meta.obs_clip

@@ -174,11 +174,12 @@ def read_policies(path: str) -> tuple[PolicyMeta, dict]:
         data = f.read()
     try:
         payload = serialization.msgpack_restore(data)
-    except ValueError as e:  # msgpack's errors for bytes that are not one msgpack object
+    except (ValueError, TypeError) as e:  # msgpack's errors for bytes that are not one msgpack object
         raise ValueError(f"{path!r} is not a policy file (a {POLICY_FILE}): {e}") from e
-    if not isinstance(payload, dict):
-        raise ValueError(f"{path!r} is not a policy file (a {POLICY_FILE}): it holds a {type(payload).__name__}")
-    if payload.get("format") != FORMAT:
+    if not isinstance(payload, dict) or "format" not in payload:
+        held = f"a {type(payload).__name__}" + (" without a 'format' key" if isinstance(payload, dict) else "")
+        raise ValueError(f"{path!r} is not a policy file (a {POLICY_FILE}): it holds {held}")
+    if payload["format"] != FORMAT:
         raise ValueError(f"{path!r} is format {payload.get('format')!r}; this code reads {FORMAT!r}")
     return PolicyMeta.from_json(payload["meta"]), {k: payload[k] for k in ("actor", "normalizer")}
 

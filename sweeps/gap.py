@@ -20,8 +20,8 @@ import numpy as np
 from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
+from mjx_race.base import PAIR_SIZE
 from ppo import policy as policy_file
-from ppo.config import PPOConfig
 from sweeps import stats
 from sweeps.records import CellResult
 from sweeps.variants import MECHANISMS, Variant, parse
@@ -166,7 +166,8 @@ class RivalInputs:
     x_std: float
     v_std: float
     seen_x: float
-    """1 under the running normaliser (it standardises them); x_std / rival_x_scale at a fixed scale."""
+    """1 under the running normaliser (it standardises them); x_std / rival_x_scale at a fixed scale,
+    before the networks' clip."""
     seen_v: float
 
 
@@ -176,11 +177,11 @@ def rival_inputs(task: str, variant: str, folder: str) -> RivalInputs | None:
     if not os.path.exists(os.path.join(folder, policy_file.POLICY_FILE)):
         return None
     meta, arrays = policy_file.read_policies(folder)
-    cfg = PPOConfig.from_dict(meta.config)  # fields the file predates at their defaults
+    cfg = policy_file.policy_trainer(meta).cfg  # fields the file predates at their defaults
     if not cfg.normalize_obs:
         return None
-    slots = meta.obs.obs_slots
-    std = np.sqrt(np.asarray(arrays["normalizer"]["var"])[..., -2 * slots :]).reshape(-1, slots, 2)
+    var = np.asarray(arrays["normalizer"]["var"])[..., meta.obs.competitive_start :]  # [S, (N,) slots * pair]
+    std = np.sqrt(var).reshape(-1, meta.obs.obs_slots, PAIR_SIZE)  # [x gap, v gap] per slot
     x, v = float(std[..., 0].mean()), float(std[..., 1].mean())
     fixed = cfg.rival_obs == "fixed_scale"
     seen = (x / cfg.rival_x_scale, v / cfg.rival_v_scale) if fixed else (1.0, 1.0)
@@ -189,23 +190,23 @@ def rival_inputs(task: str, variant: str, folder: str) -> RivalInputs | None:
 
 def rival_inputs_markdown(rows: list[RivalInputs]) -> str:
     table = [[r.task.removeprefix("Multi"), r.variant, r.x_std, r.v_std, r.seen_x, r.seen_v] for r in rows]
-    headers = ["task", "cell", "x gap std (m)", "v gap std (m/s)", "as the networks see them: x", "v"]
+    headers = ["task", "mechanism cell", "x gap std (m)", "v gap std (m/s)", "as the networks see them: x", "v"]
     if not table:
         return "No mechanism cell with a policy file yet."
     return tabulate(table, headers, tablefmt="github", floatfmt=".2f")
 
 
 RIVAL_INPUTS_TEXT = (
-    "## The rival inputs in training\n\nThe std of each cell's competitive entries over its whole "
-    "training, as its running normaliser tracked them (`gap.rival_inputs`, from its policy file; the "
-    "mean over seeds and rival slots, the racer's own zero slot pooled in), and as its networks saw "
-    "them: the running normaliser makes them 1, a fixed scale (`rival-fixed-scale`: 1 m and 1 m/s; "
-    "`rival-spread-scale`: `sweeps.variants.RIVAL_SPREAD`) makes them the std over the scale "
-    "(before the networks' clip at 10). `rival-spread-scale` sets each task's scale to the spread its "
-    "gaps reach: its networks see them at about 1, as Comp's do once its normaliser has caught up, but "
-    "an early race's centimetre gaps stay small, where the running normaliser blows them up to 1. It "
-    "differs from Comp mostly in the early scale. Cells without running statistics (`layernorm`) are "
-    "left out."
+    "## The rival inputs in training\n\nThe std of each Comp mechanism cell's competitive entries over "
+    "its whole training, as its running normaliser tracked them (`gap.rival_inputs`, from its policy "
+    "file; the mean over seeds and rival slots, the racer's own zero slot pooled in, as the normaliser "
+    "pools it), and the same as its networks saw them: the running normaliser standardises them to 1; "
+    "a fixed scale (`rival-fixed-scale`: 1 m and 1 m/s; `rival-spread-scale`: "
+    "`sweeps.variants.RIVAL_SPREAD`) divides them by the scale (the networks then clip at 10). "
+    "`rival-spread-scale` sets each task's scale to the spread its gaps reached in the first cells here, "
+    "so that late in training they reach the networks at about the scale the running normaliser gives "
+    "them, while an early race's centimetre gaps stay small, where the running normaliser blows them "
+    "up to 1. Cells without running statistics (`layernorm`) are left out."
 )
 
 
@@ -220,8 +221,8 @@ def write_gap(mechanism_root: str, table_root: str, finals: list[CellResult]) ->
     inputs = [
         r
         for f in finals
-        if parse(f.variant).competition != "none"
-        if (r := rival_inputs(f.task, f.variant, f.folder)) is not None
+        if parse(f.variant).competition == "relative"
+        if (r := rival_inputs(f.task, f.variant, os.path.join(mechanism_root, f"{f.task}__{f.variant}"))) is not None
     ]
     parts = [
         "# How much of the Comp-Decent gap each mechanism closes",

@@ -39,10 +39,12 @@ class Mechanism:
 
 
 RIVAL_SPREAD = {"MultiAnt": (10.0, 0.8), "MultiHalfCheetah": (20.0, 1.6)}
-"""Per task, the std of a rival's forward gap (m) and speed difference (m/s) over a 1M-step Comp
-run, as its running normaliser tracks them, rounded: `results/mechanism/gap.md`'s "rival inputs"
-table (Ant 3A's rival-fixed-scale and own-x cells, HalfCheetah 5A's rival-fixed-scale). Walker2d's
-is about 1 m and 1 m/s, rival-fixed-scale's own scale, so it has no cell of rival-spread-scale."""
+"""Per task, the std of a rival's forward gap (m) and speed difference (m/s) over a 1M-step run of
+Comp, as its running normaliser tracks them (pooled with the racer's own zero slot, as it pools
+them), rounded: `results/mechanism/gap.md`'s "rival inputs" table, from the first Comp mechanism
+cells (Ant 3A's rival-fixed-scale and own-x, HalfCheetah 5A's rival-fixed-scale; the `table`
+grid's plain Comp cells have no policy files). Walker2d's is about 1 m and 1 m/s, rival-fixed-
+scale's own scale, so it has no cell of rival-spread-scale."""
 
 MECHANISMS = {
     # Comp's gaps at a fixed physical scale, not standardised by the running normaliser; Decent's

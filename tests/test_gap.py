@@ -146,3 +146,18 @@ def test_rival_inputs_read_the_normaliser_and_the_scale_the_networks_saw(tmp_pat
     assert gap.rival_inputs(TASK, "3A-Sh-Decent-Comp+layernorm", str(tmp_path / "layernorm")) is None
     rows = [line.split("|")[1:-1] for line in gap.rival_inputs_markdown([running, scaled]).splitlines()[2:]]
     assert [[c.strip() for c in r[2:]] for r in rows] == [["12.00", "0.50", "1.00", "1.00"], ["12.00", "0.50", "3.00", "2.00"]]
+
+
+def test_the_page_lists_each_comp_cells_rival_inputs_from_its_policy_file(roots):
+    import ppo
+
+    mechanism, table = roots
+    fixed = "3A-Sh-Decent-Comp+rival-fixed-scale"
+    _cell(mechanism, fixed, [1900, 2000, 2100])
+    small = ppo.PPOConfig(rollout_length=4, num_worlds=2, total_env_steps=8, num_epochs=1, rival_obs="fixed_scale")
+    _policy_file(mechanism / f"{TASK}__{fixed}", small, 9.0, 0.75)
+    _cell(mechanism, "3A-Sh-Decent+own-x", [3000, 3000, 3000])  # Decent: no rival inputs to list
+    text = open(gap.write_gap(str(mechanism), str(table), [_finished(TASK, fixed), _finished(TASK, "3A-Sh-Decent+own-x")])).read()
+    inputs = text.split("## The rival inputs in training")[1]
+    rows = [[c.strip() for c in line.split("|")[1:-1]] for line in inputs.splitlines() if line.startswith("| Ant")]
+    assert rows == [["Ant", fixed, "9.00", "0.75", "9.00", "0.75"]]

@@ -113,10 +113,13 @@ def test_bad_arguments_name_the_allowed_values(cell, tmp_path):
 
 
 def test_a_file_that_is_no_policy_file_is_named_so(tmp_path):
-    gif, listed = tmp_path / "race.gif", tmp_path / "list.msgpack"
+    gif, listed, ext, other = (tmp_path / name for name in ("race.gif", "list.msgpack", "ext.msgpack", "dict.msgpack"))
     gif.write_bytes(b"GIF89a" + bytes(range(256)))
     listed.write_bytes(msgpack.packb([1, 2, 3]))
-    for path, why in ((gif, "is not a policy file"), (listed, "it holds a list")):
+    ext.write_bytes(b"\xd4\x01\x00")  # a msgpack ext type flax cannot read
+    other.write_bytes(msgpack.packb({"a": 1}))
+    cases = ((gif, "is not a policy file"), (listed, "it holds a list"), (ext, "is not a policy file"))
+    for path, why in cases + ((other, "a dict without a 'format' key"),):
         with pytest.raises(ValueError, match=why):
             ppo.load_policy(str(path))
 
