@@ -77,21 +77,31 @@ def _long(root: str) -> str:
         (f["task"], f["variant"]): os.path.join(root, LONG_GRID, f"{f['task']}__{f['variant']}") for f in finals if f["finite"]
     }
     end = max((f["env_steps"] for f in finals), default=0)
-    main = [
+    pair = [
         t
         for t in longrun.long_tests(folders, os.path.join(root, "table"), end)
-        if t.claim.improves and (t.claim.treatment, t.claim.control) == LONG_PAIR and t.env_steps == end
+        if (t.claim.treatment, t.claim.control) == LONG_PAIR and t.env_steps == end
     ]
-    if not main:
+
+    def still_open(where: str) -> str:
         return (
-            f"Whether the gap closes with a 5x longer run is open until the `long` grid has run "
+            f"Whether the gap closes{where} with a 5x longer run is open until the `long` grid has run "
             f"({len(finals)} of its {total} cells)."
         )
-    tested = "; ".join(f"{t.task.removeprefix('Multi')} {100 * t.comparison['relative']:+.1f} % (**{t.verdict}**)" for t in main)
-    return (
+
+    if not pair:
+        return still_open("")
+    tested = "; ".join(
+        f"{t.task.removeprefix('Multi')} {100 * t.comparison['relative']:+.1f} % (**{t.verdict}**"
+        + ("" if t.claim.improves else ", the paper's claim of no gain there")
+        + ")"
+        for t in pair
+    )
+    found = (
         f"At {end:,} env steps (`results/long/long.md`, {len(finals)} of its {total} cells run), "
         f"3A-Sh-Decent-Comp against 3A-Sh-Decent on the primary endpoint: {tested}."
     )
+    return found if any(t.claim.improves for t in pair) else f"{found} {still_open(' where the paper claims a gain')}"
 
 
 def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, root: str) -> str:

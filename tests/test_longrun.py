@@ -136,6 +136,25 @@ def test_the_results_page_says_what_the_long_cells_conclude_once_a_pair_has_run(
     )
 
 
+def test_the_results_page_gives_hoppers_pair_and_says_the_claimed_gains_are_open(tmp_path, monkeypatch):
+    """Hopper's claim is no gain: its pair is reported, and the question of the gap stays open."""
+    monkeypatch.setattr(longrun, "CUT_STEPS", CUT * synthetic.STEPS_PER_UPDATE)
+    long_root = tmp_path / "long"
+    for variant in ("3A-Sh-Decent", "3A-Sh-Decent-Comp"):
+        _, final = synthetic.write_cell(long_root, "MultiHopper", variant, 3, 1000 + 20 * Z, updates=UPDATES, slope=0.0)
+        (Path(final.folder) / "final.json").write_text(json.dumps(final.as_record()))
+    text = conclusion._long(str(tmp_path))
+    assert text.startswith(
+        "At 20,000 env steps (`results/long/long.md`, 2 of its 12 cells run), 3A-Sh-Decent-Comp against "
+        "3A-Sh-Decent on the primary endpoint: Hopper +0.0 % (**"
+    )
+    assert ", the paper's claim of no gain there)." in text
+    assert text.endswith(
+        "Whether the gap closes where the paper claims a gain with a 5x longer run is open until the `long` "
+        "grid has run (2 of its 12 cells)."
+    )
+
+
 def test_the_long_report_evaluates_in_gymnasium_under_the_trained_integrator_where_it_differs(tmp_path, monkeypatch, capsys):
     calls = []
 
