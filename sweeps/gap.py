@@ -147,7 +147,7 @@ def readings_sentence(gaps: list[Gap]) -> str:
     parts = "; ".join(f"{r}: {', '.join(cells)}" for r, cells in named.items())
     closing = len(named.get("closes some of it", []))
     verdict = (
-        f"{closing} of the {len(gaps)} mechanism cells close some of the gap"
+        f"{closing} of the {len(gaps)} mechanism cells {'closes' if closing == 1 else 'close'} some of the gap"
         if closing
         else f"none of the {len(gaps)} mechanism cells closes any of the gap"
     )

@@ -106,7 +106,7 @@ def test_a_gaps_ci_says_whether_it_closes_some_of_the_gap(ci, read):
     assert gap.reading(g) == read
     sentence = gap.readings_sentence([g, dataclasses.replace(g, variant="3A-Sh-Decent-Comp+layernorm", ci=(-0.9, -0.1))])
     assert sentence.endswith("Ant 3A-Sh-Decent-Comp+layernorm).") and f"{read}: Ant 3A-Sh-Decent-Comp+own-x" in sentence
-    assert ("1 of the 2 mechanism cells close" in sentence) == (read == "closes some of it")
+    assert ("1 of the 2 mechanism cells closes some" in sentence) == (read == "closes some of it")
 
 
 def _policy_file(folder, cfg, x_std: float, v_std: float) -> None:
