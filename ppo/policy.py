@@ -213,12 +213,10 @@ class _PolicyEnv(Env):
         raise NotImplementedError(_NO_RACE)
 
 
-def policy_trainer(meta: PolicyMeta):
-    """A `ppo.Trainer` of the file's config over a bare `_PolicyEnv`: its `normalize`, actor and
-    `policy_action` are the training run's (whatever the config's observation options), but it
-    can neither reset nor step."""
+def policy_config(meta: PolicyMeta):
+    """The file's `ppo.PPOConfig` (fields it predates at their defaults); a field this code does
+    not know is an error naming the code version that wrote it."""
     from ppo.config import PPOConfig
-    from ppo.train import Trainer
 
     unknown = sorted(set(meta.config) - {f.name for f in dataclasses.fields(PPOConfig)})
     if unknown:
@@ -226,6 +224,16 @@ def policy_trainer(meta: PolicyMeta):
             f"the policy file's config has fields this code does not know: {unknown} "
             f"(written by code version {meta.code_version}: run that code)"
         )
+    return PPOConfig.from_dict(meta.config)
+
+
+def policy_trainer(meta: PolicyMeta):
+    """A `ppo.Trainer` of the file's config over a bare `_PolicyEnv`: its `normalize`, actor and
+    `policy_action` are the training run's (whatever the config's observation options), but it
+    can neither reset nor step."""
+    from ppo.train import Trainer
+
+    cfg = policy_config(meta)
     env = _PolicyEnv(
         meta.num_racers,
         meta.action_size,
@@ -234,7 +242,7 @@ def policy_trainer(meta: PolicyMeta):
         jnp.asarray(meta.action_low, jnp.float32),
         jnp.asarray(meta.action_high, jnp.float32),
     )
-    return Trainer(env, PPOConfig.from_dict(meta.config))
+    return Trainer(env, cfg)
 
 
 @struct.dataclass

@@ -177,7 +177,7 @@ def rival_inputs(task: str, variant: str, folder: str) -> RivalInputs | None:
     if not os.path.exists(os.path.join(folder, policy_file.POLICY_FILE)):
         return None
     meta, arrays = policy_file.read_policies(folder)
-    cfg = policy_file.policy_trainer(meta).cfg  # fields the file predates at their defaults
+    cfg = policy_file.policy_config(meta)
     if not cfg.normalize_obs:
         return None
     var = np.asarray(arrays["normalizer"]["var"])[..., meta.obs.competitive_start :]  # [S, (N,) slots * pair]
