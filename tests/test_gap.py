@@ -110,7 +110,8 @@ def test_a_gaps_ci_says_whether_it_closes_some_of_the_gap(ci, read):
 
 
 def _policy_file(folder, cfg, x_std: float, v_std: float) -> None:
-    """A 2-seed policy file of a 3-racer Hopper race whose normaliser holds rival stds x_std, v_std."""
+    """A 2-seed policy file of a 3-racer Hopper race whose normaliser holds rival stds x_std, v_std
+    (leaves [S, ...], or [S, N, ...] when `cfg.policy_sharing` is `separate`)."""
     import jax
     import jax.numpy as jnp
 
@@ -121,9 +122,12 @@ def _policy_file(folder, cfg, x_std: float, v_std: float) -> None:
 
     trainer = ppo.make_train(mjx_race.make("MultiHopper", 3, backend="c"), cfg)
     d, slots = trainer.env.obs_size, trainer.env.obs_slots
-    var = jnp.ones((2, d)).at[:, -2 * slots :].set(jnp.tile(jnp.array([x_std, v_std]) ** 2, slots))
-    actor = jax.vmap(lambda k: trainer.actor_net.init(k, jnp.zeros(d)))(jax.random.split(jax.random.PRNGKey(0), 2))
-    params = policy_file.PolicyParams(actor, networks.Normalizer(jnp.zeros((2, d)), var, jnp.full(2, 100.0)))
+    lead = (2, 3) if trainer.separate else (2,)
+    var = jnp.ones((*lead, d)).at[..., -2 * slots :].set(jnp.tile(jnp.array([x_std, v_std]) ** 2, slots))
+    keys = jax.random.split(jax.random.PRNGKey(0), lead)
+    init = lambda k: trainer.actor_net.init(k, jnp.zeros(d))  # noqa: E731
+    actor = jax.vmap(jax.vmap(init))(keys) if trainer.separate else jax.vmap(init)(keys)
+    params = policy_file.PolicyParams(actor, networks.Normalizer(jnp.zeros((*lead, d)), var, jnp.full(lead, 100.0)))
     meta = policy_file.describe(trainer, 2, 0, "relative", "3A-Sh-Decent-Comp+rival-spread-scale")
     folder.mkdir(parents=True, exist_ok=True)
     policy_file.save_policies(str(folder), meta, policy_file.policy_arrays(params))
@@ -146,6 +150,15 @@ def test_rival_inputs_read_the_normaliser_and_the_scale_the_networks_saw(tmp_pat
     assert gap.rival_inputs(TASK, "3A-Sh-Decent-Comp+layernorm", str(tmp_path / "layernorm")) is None
     rows = [line.split("|")[1:-1] for line in gap.rival_inputs_markdown([running, scaled]).splitlines()[2:]]
     assert [[c.strip() for c in r[2:]] for r in rows] == [["12.00", "0.50", "1.00", "1.00"], ["12.00", "0.50", "3.00", "2.00"]]
+
+
+def test_rival_inputs_pool_the_racers_of_one_policy_per_racer(tmp_path):
+    import ppo
+
+    separate = ppo.PPOConfig(rollout_length=4, num_worlds=2, total_env_steps=8, num_epochs=1, policy_sharing="separate")
+    _policy_file(tmp_path / "sp", separate, 6.0, 0.4)
+    sp = gap.rival_inputs(TASK, "3A-Sp-Decent-Comp", str(tmp_path / "sp"))  # normaliser [S, N, D]
+    assert (sp.x_std, sp.v_std, sp.seen_x, sp.seen_v) == pytest.approx((6.0, 0.4, 1.0, 1.0))
 
 
 def test_the_page_lists_each_comp_cells_rival_inputs_from_its_policy_file(roots):
