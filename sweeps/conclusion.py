@@ -58,14 +58,9 @@ def _mechanisms(root: str) -> str:
     total = len(GRIDS[MECHANISM_GRID].run_order())
     if not gaps:
         return f"No mechanism cell has run yet ({len(finals)} of {total})."
-    shares = "; ".join(
-        f"{g.task.removeprefix('Multi')} {g.variant} {g.closed:+.2f} [{g.ci[0]:+.2f}, {g.ci[1]:+.2f}]"
-        + (" (read against the table's Decent: its Decent twin has not run)" if "not run yet" in g.control else "")
-        for g in gaps
-    )
     return (
-        f"The share of the Comp-Decent gap each mechanism closes (1: all of it; 95 % CI; "
-        f"`results/mechanism/gap.md`, {len(finals)} of its {total} cells run): {shares}. {gap.readings_sentence(gaps)}"
+        f"The share of the Comp-Decent gap each mechanism cell closes (1: all of it), with its 95 % CI "
+        f"(`results/mechanism/gap.md`, {len(finals)} of its {total} cells run). {gap.readings_sentence(gaps)}"
     )
 
 
@@ -105,7 +100,8 @@ def _long(root: str) -> str:
 
 
 def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, root: str) -> str:
-    """ "In short"'s first line; `found`: the page's tests under every alternative."""
+    """ "In short"'s first item (a line, then the mechanism's and the long run's as sub-items);
+    `found`: the page's tests under every alternative."""
     mine = competition_tests(found)
     if not mine:
         return ""
@@ -118,5 +114,5 @@ def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, r
         f"{len(mine)} tests of Comp against Decent with 2 to 5 racers on "
         f"{', '.join(t.removeprefix('Multi') for t in claims.IMPROVED_TASKS)}: {count['supported']} supported "
         f"({robust['supported']} robust), {count['not supported']} not supported ({robust['not supported']} robust), "
-        f"{count['inconclusive']} inconclusive. {_mechanisms(root)} {_long(root)}"
+        f"{count['inconclusive']} inconclusive.\n  - {_mechanisms(root)}\n  - {_long(root)}"
     )

@@ -137,13 +137,20 @@ def reading(g: Gap) -> str:
     return "closes some of it" if low > 0 else "widens it" if high < 0 else "no change told apart from 0"
 
 
+def described(g: Gap) -> str:
+    """A Gap as the sentences name it: its cell, the share it closes and its 95 % CI."""
+    twin = " (read against the table's Decent: its Decent twin has not run)" if "not run yet" in g.control else ""
+    return f"{g.task.removeprefix('Multi')} {g.variant} {g.closed:+.2f} [{g.ci[0]:+.2f}, {g.ci[1]:+.2f}]{twin}"
+
+
 def readings_sentence(gaps: list[Gap]) -> str:
-    """Which mechanism cells close the gap, by their CIs, as a sentence; "" where none has run."""
+    """Which mechanism cells close the gap, by their CIs, with each one's share and CI, as a
+    sentence; "" where none has run."""
     if not gaps:
         return ""
     named: dict[str, list[str]] = {}  # {reading: cells}, readings in their first cell's order
     for g in gaps:
-        named.setdefault(reading(g), []).append(f"{g.task.removeprefix('Multi')} {g.variant}")
+        named.setdefault(reading(g), []).append(described(g))
     parts = "; ".join(f"{r}: {', '.join(cells)}" for r, cells in named.items())
     closing = len(named.get("closes some of it", []))
     verdict = (

@@ -88,15 +88,15 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     ) in short  # the same racers: no robot-sample part
     # Hopper's margin is ruled out against the margin as a fixed number, not with the paper's spread (d)
     assert "Hopper **supported** (fragile, +0.0 %)" in short
-    conclusion, holds = short.strip().splitlines()[:2]
+    conclusion, mechanism, long, holds = short.strip().splitlines()[:4]
     assert conclusion == (
         "- **What this concludes, at 4,000 env steps per run** (the `cpu` preset; the paper compares after 30M-50M, "
         "converged): the tests do not settle whether competition improves a shared policy here. The 3 tests of Comp "
         "against Decent with 2 to 5 racers on Ant, Walker2d, HalfCheetah: 1 supported (1 robust), 1 not supported "
-        f"(1 robust), 1 inconclusive. No mechanism cell has run yet (0 of {len(grids.GRIDS['mechanism'].cells)}). "
-        "Whether the gap closes with a 5x "
-        "longer run is open until the `long` grid has run (0 of its 12 cells)."
+        "(1 robust), 1 inconclusive."
     )
+    assert mechanism == f"  - No mechanism cell has run yet (0 of {len(grids.GRIDS['mechanism'].cells)})."
+    assert long == "  - Whether the gap closes with a 5x longer run is open until the `long` grid has run (0 of its 12 cells)."
     assert holds.startswith("- **What holds under every alternative** (3 of 4 verdicts are robust, 1 fragile")
     assert "supported (3A-Sh-Decent-Comp vs 3A-Sh-Decent on Ant)" in holds  # not Hopper's: fragile
     assert "| Hopper      | 3A-Sh-Decent-Comp vs 3A-Sh-Decent | supported (1; 9.6e-07)" in text  # the sensitivity table

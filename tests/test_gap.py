@@ -86,14 +86,13 @@ def test_the_conclusion_line_reports_each_mechanism_cells_share_and_what_is_stil
     _cell(mechanism, "3A-Sh-Decent-Comp+own-x", [2500, 2500, 2500])  # its Decent twin has not run
     text = conclusion._mechanisms(str(mechanism.parent))
     assert f"2 of its {len(grids.GRIDS['mechanism'].cells)} cells run" in text
-    assert "Ant 3A-Sh-Decent-Comp+rival-fixed-scale +0.50 [" in text
-    assert "Ant 3A-Sh-Decent-Comp+own-x +0.50 [" in text
-    assert "(read against the table's Decent: its Decent twin has not run)." in text
-    # both CIs above 0 (three seeds 100 apart each side of a gap of 1000)
-    assert text.endswith(
-        "By their 95 % CIs, 2 of the 2 mechanism cells close some of the gap (closes some of it: "
-        "Ant 3A-Sh-Decent-Comp+rival-fixed-scale, Ant 3A-Sh-Decent-Comp+own-x)."
-    )
+    # both CIs above 0 (three seeds 100 apart each side of a gap of 1000); each cell named once
+    shares = text.split("By their 95 % CIs, 2 of the 2 mechanism cells close some of the gap (closes some of it: ")
+    fixed, own_x = shares[1].split(", Ant ")
+    assert fixed.startswith("Ant 3A-Sh-Decent-Comp+rival-fixed-scale +0.50 [") and fixed.endswith("]")
+    assert own_x.startswith("3A-Sh-Decent-Comp+own-x +0.50 [")
+    assert own_x.endswith("] (read against the table's Decent: its Decent twin has not run)).")
+    assert text.count("3A-Sh-Decent-Comp+own-x") == 1
     cells = len(grids.GRIDS["mechanism"].cells)
     assert conclusion._mechanisms(str(table)) == f"No mechanism cell has run yet (0 of {cells})."
 
@@ -105,7 +104,8 @@ def test_a_gaps_ci_says_whether_it_closes_some_of_the_gap(ci, read):
     g = gap.Gap(TASK, "3A-Sh-Decent-Comp+own-x", "3A-Sh-Decent", 0.0, 0.0, 0.0, 0.0, ci)
     assert gap.reading(g) == read
     sentence = gap.readings_sentence([g, dataclasses.replace(g, variant="3A-Sh-Decent-Comp+layernorm", ci=(-0.9, -0.1))])
-    assert sentence.endswith("Ant 3A-Sh-Decent-Comp+layernorm).") and f"{read}: Ant 3A-Sh-Decent-Comp+own-x" in sentence
+    assert sentence.endswith("Ant 3A-Sh-Decent-Comp+layernorm +0.00 [-0.90, -0.10]).")
+    assert f"{read}: Ant 3A-Sh-Decent-Comp+own-x +0.00 [{ci[0]:+.2f}, {ci[1]:+.2f}]" in sentence
     assert ("1 of the 2 mechanism cells closes some" in sentence) == (read == "closes some of it")
 
 
