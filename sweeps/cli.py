@@ -528,7 +528,7 @@ def _report(args, out: str, finals: list[CellResult]) -> dict:
         print(f"gap closed: {paths['gap']}")
     if args.grid == "long":  # against the plain cells of `table`, at their budget and at its end
         _under_trained_integrator(finals)
-        paths["long"] = longrun.write_long(out, os.path.join(args.out, "table"), finals)
+        paths["long"] = longrun.write_long(out, os.path.join(args.out, "table"), finals, len(whole))
         print(f"long run: {paths['long']}")
     if paths["videos"]:
         print(f"races: {', '.join(paths['videos'])}")

@@ -7,12 +7,11 @@ from __future__ import annotations
 import json
 import os
 
-from sweeps import claims, gap, longrun, sensitivity
+from sweeps import claims, gap, longrun, sensitivity, stats
 from sweeps.grids import GRIDS
 from sweeps.variants import parse
 
 MECHANISM_GRID, LONG_GRID = "mechanism", "long"
-LONG_PAIR = ("3A-Sh-Decent-Comp", "3A-Sh-Decent")  # the main claim's treatment and control in the long grid
 
 
 def competition_tests(found: list[sensitivity.Sensitivity]) -> list[sensitivity.Sensitivity]:
@@ -38,12 +37,32 @@ def _finished(root: str, grid: str) -> list[dict]:
     return out
 
 
-def _verdict(supported: int, not_supported: int) -> str:
+def _verdict(supported: int, not_supported: int, tests: int) -> str:
     if supported == 0 and not_supported > 0:
-        return "competition does not improve a shared policy here"
-    if supported > not_supported:
+        return "no test finds that competition improves a shared policy here"
+    if supported > tests / 2:
         return "competition improves a shared policy on most of the tests here"
     return "the tests do not settle whether competition improves a shared policy here"
+
+
+def _worse(s: sensitivity.Sensitivity) -> bool:
+    """Whether a test finds the treatment worse by Welch's test (Holm), not only short of the
+    paper's effect."""
+    c = s.test.env_steps
+    return c.p_holm < stats.ALPHA and c.difference < 0
+
+
+def _how_not_supported(tests: list[sensitivity.Sensitivity]) -> str:
+    """ "; " and how many of the `not supported` tests find Comp worse by Welch's test and how many
+    only rule the paper's gain out, "" where there are none."""
+    worse = sum(map(_worse, tests))
+    if not tests:
+        return ""
+    if worse == len(tests):
+        return "; all find Comp worse by Welch's test"
+    if worse == 0:
+        return "; all only rule the paper's gain out"
+    return f"; {worse} find Comp worse by Welch's test, {len(tests) - worse} only rule the paper's gain out"
 
 
 def _mechanisms(root: str) -> str:
@@ -58,9 +77,12 @@ def _mechanisms(root: str) -> str:
     total = len(GRIDS[MECHANISM_GRID].run_order())
     if not gaps:
         return f"No mechanism cell has run yet ({len(finals)} of {total})."
+    twins = sum(parse(f["variant"]).competition == "none" for f in finals)
     return (
-        f"The share of the Comp-Decent gap each mechanism cell closes (1: all of it), with its 95 % CI "
-        f"(`results/mechanism/gap.md`, {len(finals)} of its {total} cells run). {gap.readings_sentence(gaps)}"
+        f"The share of the Comp-Decent gap each mechanism cell closes (1 - the gap with it / the gap without "
+        f"it, on the primary endpoint; 1: all of it, 0: none, below 0: it widens), with its 95 % CI "
+        f"(`results/mechanism/gap.md`, which says what each mechanism changes; {len(finals)} of its {total} "
+        f"cells run, {twins} of them {'a Decent twin' if twins == 1 else 'Decent twins'}). {gap.readings_sentence(gaps)}"
     )
 
 
@@ -75,7 +97,7 @@ def _long(root: str) -> str:
     pair = [
         t
         for t in longrun.long_tests(folders, os.path.join(root, "table"), end)
-        if (t.claim.treatment, t.claim.control) == LONG_PAIR and t.env_steps == end
+        if (t.claim.treatment, t.claim.control) == longrun.MAIN_PAIR and t.env_steps == end
     ]
 
     def still_open(where: str) -> str:
@@ -107,12 +129,14 @@ def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, r
         return ""
     count = {v: sum(s.test.verdict == v for s in mine) for v in ("supported", "not supported", "inconclusive")}
     robust = {v: sum(s.test.verdict == v and s.robust for s in mine) for v in count}
+    how = _how_not_supported([s for s in mine if s.test.verdict == "not supported"])
     steps = ", ".join(f"{s:,}" for s in sorted({c.env_steps for c in cells.values()}))
     return (
         f"- **What this concludes, at {steps} env steps per run** (the `cpu` preset; the paper compares "
-        f"after 30M-50M, converged): {_verdict(count['supported'], count['not supported'])}. The "
+        f"after 30M-50M, converged): {_verdict(count['supported'], count['not supported'], len(mine))}. The "
         f"{len(mine)} tests of Comp against Decent with 2 to 5 racers on "
         f"{', '.join(t.removeprefix('Multi') for t in claims.IMPROVED_TASKS)}: {count['supported']} supported "
-        f"({robust['supported']} robust), {count['not supported']} not supported ({robust['not supported']} robust), "
+        f"({robust['supported']} robust), {count['not supported']} not supported ({robust['not supported']} robust"
+        f"{how}), "
         f"{count['inconclusive']} inconclusive.\n  - {_mechanisms(root)}\n  - {_long(root)}"
     )

@@ -5,12 +5,13 @@ and `python -m sweep ablation` rewrite it after their own report), so every numb
 regenerated from `results/`. A claim is tested per task as "treatment beats control" on the final
 evaluations of 10 seeds each (equal env steps, as the paper compares): Welch's t-test and a
 bootstrap 95 % CI of the difference (`sweeps.stats.compare`; the CI is not adjusted for the
-file's many tests, so it may exclude 0 where the Holm p is above 0.05). Where the two cells'
-racer counts differ (N racers against SA) the test is run again at equal robot samples: the
-N-racer curve is read where it had as many robot samples as the other cell at its end (each
-seed's, linearly between the two evaluations around that point), partway
-through its own run, with fewer updates and its learning rate not yet annealed, so that test
-weighs data together with update count and schedule. Where the counts are equal the two bases
+file's many tests, and a percentile bootstrap of 10 seeds a cell is somewhat narrower than
+Welch's test, so it may exclude 0 where the Holm p, or even the unadjusted one, is above 0.05).
+Where the two cells' racer counts differ (N racers against SA) the test is run again at equal
+robot samples: the N-racer curve is read where it had as many robot samples as the other cell at
+its end (each seed's, linearly between the two evaluations around that point), partway through
+its own run, with fewer updates and its learning rate not yet annealed, so that test weighs data
+together with update count and schedule. Where the counts are equal the two bases
 are one comparison, and it is not repeated. A cell of one policy per racer (`Sp`) has as many
 robot samples as its shared twin, but each of its N policies learns from 1/N of them: the
 ablation's claim for a shared policy tests sharing and its data together, as the paper's does.
@@ -936,18 +937,35 @@ def _in_short(found: list[Test], powers: list[Power], robust: list | None = None
         mine = [t for t in found if t.claim is claim]
         if mine:
             lines.append(f"- {claim.text}: " + ", ".join(_short(t, marks.get(id(t))) for t in mine) + ".")
+    if line := _power_line(powers):
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def _pct_range(values: list[float]) -> str:
+    return f"{100 * min(values):.1f} to {100 * max(values):.1f} %"
+
+
+def _power_line(powers: list[Power]) -> str | None:
+    """What the seeds detect, over the tests where the paper's table gives a gain the claim states
+    (beside those gains) and over all; None where no test has a detectable difference."""
     relative = [p.relative for p in powers if p.relative is not None]
     claimed = [(p.claimed, p.relative) for p in powers if p.claimed is not None and p.relative is not None]
-    if relative:
-        below = sum(gain < detectable for gain, detectable in claimed)
-        lines.append(
-            f"- At these seeds' spread Welch's two-sided t-test (p < {ALPHA}, before Holm's correction) "
-            f"finds with {100 * POWER:.0f} % power a difference of {100 * min(relative):.1f} to "
-            f"{100 * max(relative):.1f} % of the control; the paper's own gain is smaller than that on "
-            f"{below} of the {len(claimed)} tests where its table gives a gain the claim states "
-            f'(below, "What the seeds can tell apart").'
-        )
-    return "\n".join(lines)
+    if not relative:
+        return None
+    head = (
+        f"- At these seeds' spread Welch's two-sided t-test (p < {ALPHA}, before Holm's correction) finds with "
+        f"{100 * POWER:.0f} % power a difference of"
+    )
+    tail = '(below, "What the seeds can tell apart").'
+    if not claimed:
+        return f"{head} {_pct_range(relative)} of the control {tail}"
+    below = sum(gain < detectable for gain, detectable in claimed)
+    return (
+        f"{head} {_pct_range([d for _, d in claimed])} of the control on the {len(claimed)} tests where the "
+        f"paper's table gives a gain the claim states ({_pct_range(relative)} over all {len(relative)} tests); "
+        f"the paper's own gain is smaller than that on {below} of those {len(claimed)} {tail}"
+    )
 
 
 RACERS_NOTE = (

@@ -5,10 +5,16 @@ its task and racer count in `results/table`: the gap is Decent's score minus the
 variant's (Comp, or Noi for a noise mechanism). A mechanism that changes only the treated variant
 closes (treated+m - treated) / gap of it; one that changes Decent too (own-x, layernorm) is read
 against its own Decent+m where that cell has run: 1 - (Decent+m - treated+m) / gap (until then
-as one of the treated variant only, and the page says so). 1 closes the
-gap, 0 leaves it, below 0 widens it. Scores are each seed's primary endpoint
-(`stats.primary_returns`); the 95 % CI resamples every cell's seeds on its own (a percentile
-bootstrap, fixed seed), as the cells are independent runs.
+as one of the treated variant only, and the page says so). 1 closes the gap, 0 leaves it, below
+0 widens it. A mechanism of both can close the gap by lowering Decent+m more than treated+m: the
+Decent twin column below shows which. Scores are the means over seeds of each seed's primary
+endpoint (its mean over the last tenth of its evaluations, `stats.primary_returns`), not the last
+evaluation that `results/table/table.md` shows, so the two pages' means differ. The 95 % CI
+resamples every cell's seeds on its own (a percentile bootstrap, fixed seed), as the cells are
+independent runs; it is not adjusted for the page's several cells, and with 10 seeds per cell a
+percentile bootstrap is somewhat narrower than a t interval. `rival-spread-scale`'s scales were
+set from this grid's first cells, so its cells follow up what those showed; they are not a test
+planned before the data.
 """
 
 from __future__ import annotations
@@ -46,6 +52,8 @@ class Gap:
     closed: float
     """Share of the plain gap closed (1: all of it)."""
     ci: tuple[float, float]
+    twin: float | None = None
+    """The Decent twin's score (Decent+m) where the share is read against it, else None."""
 
 
 def _decent_name(v: Variant) -> str:
@@ -102,6 +110,7 @@ def gap_of(task: str, variant: str, mechanism_root: str, table_root: str) -> Gap
         float(decent_s.mean()),
         _closed(*samples),
         _bootstrap(samples, np.random.default_rng(SEED)),
+        None if twin_s is None else float(twin_s.mean()),
     )
 
 
@@ -113,6 +122,7 @@ def gap_markdown(gaps: list[Gap]) -> str:
             f"{g.treated:.0f}",
             f"{g.plain:.0f}",
             f"{g.decent:.0f}",
+            "-" if g.twin is None else f"{g.twin:.0f}",
             g.control,
             f"{g.closed:+.2f} [{g.ci[0]:+.2f}, {g.ci[1]:+.2f}]",
         ]
@@ -124,17 +134,22 @@ def gap_markdown(gaps: list[Gap]) -> str:
         "its score",
         "plain treated (table)",
         "Decent (table)",
+        "its Decent twin (Decent+m)",
         "read against",
         "share of the gap closed [95 % CI]",
     ]
     return tabulate(rows, headers, tablefmt="github") if rows else "No mechanism cell with its plain cells yet."
 
 
+READINGS = ("closes some of it", "no change told apart from 0", "widens it")
+
+
 def reading(g: Gap) -> str:
-    """What a Gap's 95 % CI says: `closes some of it` (the CI lies above 0), `widens it` (below 0),
-    else `no change told apart from 0`."""
+    """What a Gap's 95 % CI says (one of READINGS): it closes some of the gap (the CI lies above
+    0), widens it (below 0), or neither."""
     low, high = g.ci
-    return "closes some of it" if low > 0 else "widens it" if high < 0 else "no change told apart from 0"
+    closes, unclear, widens = READINGS
+    return closes if low > 0 else widens if high < 0 else unclear
 
 
 def described(g: Gap) -> str:
@@ -144,21 +159,29 @@ def described(g: Gap) -> str:
 
 
 def readings_sentence(gaps: list[Gap]) -> str:
-    """Which mechanism cells close the gap, by their CIs, with each one's share and CI, as a
-    sentence; "" where none has run."""
+    """Which mechanism cells close the gap, by their CIs, with each one's share and CI, readings in
+    READINGS' order, as a sentence; "" where none has run."""
     if not gaps:
         return ""
-    named: dict[str, list[str]] = {}  # {reading: cells}, readings in their first cell's order
-    for g in gaps:
-        named.setdefault(reading(g), []).append(described(g))
-    parts = "; ".join(f"{r}: {', '.join(cells)}" for r, cells in named.items())
-    closing = len(named.get("closes some of it", []))
+    named = {r: [described(g) for g in gaps if reading(g) == r] for r in READINGS}
+    parts = "; ".join(f"{r}: {', '.join(cells)}" for r, cells in named.items() if cells)
+    closing = len(named[READINGS[0]])
     verdict = (
         f"{closing} of the {len(gaps)} mechanism cells {'closes' if closing == 1 else 'close'} some of the gap"
         if closing
         else f"none of the {len(gaps)} mechanism cells closes any of the gap"
     )
-    return f"By their 95 % CIs, {verdict} ({parts})."
+    explored = (
+        " `rival-spread-scale`'s scales were set from this grid's first cells."
+        if any(parse(g.variant).mechanism == "rival-spread-scale" for g in gaps)
+        else ""
+    )
+    return f"By their 95 % CIs (not adjusted for the {len(gaps)} cells), {verdict} ({parts}).{explored}"
+
+
+def mechanisms_markdown() -> str:
+    """What each mechanism changes (`sweeps.variants.MECHANISMS`), as a list."""
+    return "\n".join(f"- `{name}`: {m.text}." for name, m in MECHANISMS.items())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -209,7 +232,8 @@ RIVAL_INPUTS_TEXT = (
     "file; the mean over seeds and rival slots, the racer's own zero slot pooled in, as the normaliser "
     "pools it), and the same as its networks saw them: the running normaliser standardises them to 1; "
     "a fixed scale (`rival-fixed-scale`: 1 m and 1 m/s; `rival-spread-scale`: "
-    "`sweeps.variants.RIVAL_SPREAD`) divides them by the scale (the networks then clip at 10). "
+    "`sweeps.variants.RIVAL_SPREAD`) divides them by the scale; these columns are before the networks' clip at 10, so a std near "
+    "or above 10 means many of its inputs were clipped. "
     "`rival-spread-scale` sets each task's scale to the spread its gaps reached in the first cells here, "
     "so that late in training they reach the networks at about the scale the running normaliser gives "
     "them, while an early race's centimetre gaps stay small, where the running normaliser blows them "
@@ -234,6 +258,7 @@ def write_gap(mechanism_root: str, table_root: str, finals: list[CellResult]) ->
     parts = [
         "# How much of the Comp-Decent gap each mechanism closes",
         " ".join(__doc__.split()),
+        "The mechanisms (`sweeps.variants.MECHANISMS`):\n\n" + mechanisms_markdown(),
         readings_sentence(found),
         gap_markdown(found),
         RIVAL_INPUTS_TEXT,

@@ -6,7 +6,9 @@ whose two variants it trains (Comp against Decent and against Noi, Noi against D
 no improvement) is tested twice on the primary endpoint (each seed's mean over the last tenth of
 its evaluations): on the run cut at 1,024,000 env steps (its evaluations up to there) and at its
 end. The verdicts are the results page's (`claims.verdict_of`: Welch's two-sided test, and the
-one-sided test that rules out the paper's effect), Holm-corrected over each budget's tests. Beside
+one-sided test that rules out the paper's effect), Holm-corrected over each budget's tests; the
+95 % CI is a percentile bootstrap of the difference (`stats.compare`), which with 10 seeds a cell
+is somewhat narrower than Welch's test, so it can exclude 0 where Welch's p is above 0.05. Beside
 the cut run's effect is the `table` grid's, from its cells of 1,024,000 steps on the same endpoint:
 the two need not agree, since at that point the long run's learning rate is still 80 % of its
 start where the table's has annealed to zero. Each cell is still rising at its end when its seeds'
@@ -36,6 +38,7 @@ from sweeps.report import plt  # pyplot on the Agg backend that `report` selects
 
 LONG_FILE = "long.md"
 CUT_STEPS = 1_024_000  # the `table` grid's budget: where the long run is cut for the first test
+MAIN_PAIR = ("3A-Sh-Decent-Comp", "3A-Sh-Decent")  # the main claim's treatment and control here
 KEEPS = 0.9  # a seed keeps its return in Gymnasium's env at this share of our evaluation's or more
 
 
@@ -232,10 +235,10 @@ def transfer_markdown(finals: list[CellResult], table_root: str) -> str:
         "task",
         "cell",
         "return, ours -> Gymnasium's",
-        f"share kept (seeds keeping {KEEPS:.0%})",
+        f"Gymnasium's / ours (seeds at {KEEPS:.0%} or more)",
         "the table's 1M cell's",
         "integrator, trained / Gymnasium's",
-        "share kept in Gymnasium under the trained one",
+        "Gymnasium's / ours, its integrator set to the trained one",
     ]
     return tabulate(rows, headers, tablefmt="github") if rows else "No cell of the grid has finished yet."
 
@@ -258,7 +261,12 @@ def gym_pairs_markdown(folders: dict[tuple[str, str], str]) -> str:
             stats.compare(np.asarray(treatment[key]), np.asarray(control[key])) for key in ("our_return", "gym_return")
         )
         rows.append([task.removeprefix("Multi"), f"{claim.treatment} vs {claim.control}", _difference(ours), _difference(theirs)])
-    headers = ["task", "treatment vs control", "final policies' difference, ours (95 % CI)", "in Gymnasium's env"]
+    headers = [
+        "task",
+        "treatment vs control",
+        "final policies' difference, ours (a fresh evaluation, not the primary endpoint; 95 % CI)",
+        "in Gymnasium's env",
+    ]
     return tabulate(rows, headers, tablefmt="github") if rows else "No pair of the grid's cells is evaluated in Gymnasium yet."
 
 
@@ -290,9 +298,26 @@ def plot_task(long_root: str, table_root: str, task: str, variants: list[str]) -
     return path
 
 
-def write_long(long_root: str, table_root: str, finals: list[CellResult]) -> str:
-    """Writes long_root/LONG_FILE (and a plot per task) from the grid's finished cells `finals`;
-    returns its path."""
+def status_sentence(folders: dict[tuple[str, str], str], cells: int) -> str:
+    """How many of the grid's `cells` have run, on which tasks, and on which of the tasks the paper
+    sees a gain on the main claim (Comp against Decent) is tested, from the finished `folders`."""
+    tasks = list(dict.fromkeys(t for t, _ in folders))
+    tested = [t for t in claims.IMPROVED_TASKS if all((t, v) in folders for v in MAIN_PAIR)]
+    ran = f"{len(folders)} of the grid's {cells} cells have run" + (f" ({_names(tasks)})" if tasks else "")
+    where = _names(tested) if tested else "none of them yet"
+    return (
+        f"{ran}. The main claim ({MAIN_PAIR[0]} beats {MAIN_PAIR[1]} on {_names(claims.IMPROVED_TASKS)}, "
+        f"where the paper sees a gain) is tested here once a task's two cells have run: on {where}."
+    )
+
+
+def _names(tasks) -> str:
+    return ", ".join(t.removeprefix("Multi") for t in tasks)
+
+
+def write_long(long_root: str, table_root: str, finals: list[CellResult], cells: int) -> str:
+    """Writes long_root/LONG_FILE (and a plot per task) from the grid's finished cells `finals`,
+    of its `cells`; returns its path."""
     folders = {(f.task, f.variant): f.folder for f in finals if f.finite}  # a run that produced NaN tests nothing
     end = max((f.env_steps for f in finals), default=CUT_STEPS)
     plots = [
@@ -302,6 +327,7 @@ def write_long(long_root: str, table_root: str, finals: list[CellResult]) -> str
     text = "\n\n".join(
         [
             "# The main claim at 5x the budget",
+            status_sentence(folders, cells),
             " ".join(__doc__.split("\n\n", 1)[1].split()),
             f"## Claim tests at {CUT_STEPS:,} env steps and at the end",
             tests_markdown(long_tests(folders, table_root, end)),

@@ -32,6 +32,8 @@ class Mechanism:
     by_task: tuple = ()
     """(task, ((PPOConfig field, value), ...)) pairs set after `config` on that task; where
     given, only the tasks it names have cells."""
+    text: str = ""
+    """What it changes, as the results pages say it."""
 
     def config_for(self, task: str) -> tuple:
         """(PPOConfig field, value) pairs on `task`: `config`, then `by_task`'s for it."""
@@ -47,26 +49,44 @@ grid's plain Comp cells have no policy files). Walker2d's is about 1 m and 1 m/s
 scale's own scale, so it has no cell of rival-spread-scale."""
 
 MECHANISMS = {
-    # Comp's gaps at a fixed physical scale, not standardised by the running normaliser; Decent's
-    # slots are zero either way, so its cell is the plain variant's
-    "rival-fixed-scale": Mechanism(config=(("rival_obs", "fixed_scale"),), competitions=("relative",)),
-    # rival-fixed-scale at the spread the gaps reach in training: late gaps as loud as the running
-    # normaliser makes them, an early race's centimetre gaps still small (its early blow-up alone)
+    "rival-fixed-scale": Mechanism(
+        config=(("rival_obs", "fixed_scale"),),
+        competitions=("relative",),  # Decent's slots are zero either way: its cell is the plain variant's
+        text="Comp's rival gaps left out of the running normaliser and divided by a fixed 1 m and 1 m/s instead",
+    ),
     "rival-spread-scale": Mechanism(
         config=(("rival_obs", "fixed_scale"),),
         competitions=("relative",),
         by_task=tuple((task, (("rival_x_scale", x), ("rival_v_scale", v))) for task, (x, v) in RIVAL_SPREAD.items()),
+        text=(
+            "rival-fixed-scale at the spread the gaps reach in training (`sweeps.variants.RIVAL_SPREAD`): "
+            "late gaps reach the networks at about the running normaliser's unit scale, an early race's "
+            "centimetre gaps stay small (the normaliser's early blow-up alone)"
+        ),
     ),
-    # the racer's own x in its observation, as the authors' envs have it
-    "own-x": Mechanism(env=(("observe_own_x", True),)),
-    # the authors' MAPPO input LayerNorm instead of running statistics
-    "layernorm": Mechanism(config=(("input_norm", "layernorm"), ("normalize_obs", False))),
-    # a fallen rival's slot reads zero from its fall on
-    "fallen-hidden": Mechanism(env=(("hide_fallen_rivals", True),), competitions=("relative",), needs_falls=True),
-    # Noi's N(0, 1) noise taken as metres and m/s (the authors' Walker law, in raw units) and fed
-    # at rival-fixed-scale's scale, not standardised to unit variance by the running normaliser:
-    # the noise control of rival-fixed-scale's Comp (one compiled program serves both)
-    "noise-raw-scale": Mechanism(config=(("rival_obs", "fixed_scale"),), competitions=("noise",)),
+    "own-x": Mechanism(
+        env=(("observe_own_x", True),),
+        text="the racer's own absolute forward position in its observation, as the authors' envs have it; Comp and Decent",
+    ),
+    "layernorm": Mechanism(
+        config=(("input_norm", "layernorm"), ("normalize_obs", False)),
+        text="an input LayerNorm (the authors' MAPPO) instead of the running normaliser; Comp and Decent",
+    ),
+    "fallen-hidden": Mechanism(
+        env=(("hide_fallen_rivals", True),),
+        competitions=("relative",),
+        needs_falls=True,
+        text="a fallen rival's slot reads zero from its fall on, not its frozen, growing gap; tasks whose racers fall",
+    ),
+    # one compiled program serves it and rival-fixed-scale's Comp
+    "noise-raw-scale": Mechanism(
+        config=(("rival_obs", "fixed_scale"),),
+        competitions=("noise",),
+        text=(
+            "Noi's N(0, 1) noise read as metres and m/s and fed at rival-fixed-scale's scale, not standardised "
+            "to unit variance: the noise control of rival-fixed-scale"
+        ),
+    ),
 }
 
 

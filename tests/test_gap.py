@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from sweeps import conclusion, gap, grids
+from sweeps import conclusion, gap, grids, variants
 from sweeps.records import CellResult
 
 TASK = "MultiAnt"
@@ -55,7 +55,9 @@ def test_a_mechanism_of_both_is_read_against_its_own_decent(roots):
     _cell(mechanism, "3A-Sh-Decent-Comp+own-x", [2500, 2500, 2500])
     _cell(mechanism, "3A-Sh-Decent+own-x", [2750, 2750, 2750])  # own-x lifts Decent too
     g = gap.gap_of(TASK, "3A-Sh-Decent-Comp+own-x", str(mechanism), str(table))
-    assert g.control == "3A-Sh-Decent+own-x" and g.closed == pytest.approx(0.75)
+    assert g.control == "3A-Sh-Decent+own-x" and g.closed == pytest.approx(0.75) and g.twin == pytest.approx(2750)
+    (row,) = gap.gap_markdown([g]).splitlines()[2:]  # the twin's score beside the table's Decent
+    assert [c.strip() for c in row.split("|")[3:7]] == ["2500", "2000", "3000", "2750"]
 
 
 def test_a_mechanism_of_both_without_its_decent_twin_says_so(roots):
@@ -63,6 +65,7 @@ def test_a_mechanism_of_both_without_its_decent_twin_says_so(roots):
     _cell(mechanism, "3A-Sh-Decent-Comp+own-x", [2500, 2500, 2500])
     g = gap.gap_of(TASK, "3A-Sh-Decent-Comp+own-x", str(mechanism), str(table))
     assert g.control == "3A-Sh-Decent (table; 3A-Sh-Decent+own-x not run yet)" and g.closed == pytest.approx(0.5)
+    assert g.twin is None and gap.gap_markdown([g]).splitlines()[2].split("|")[6].strip() == "-"
 
 
 def test_the_page_lists_only_cells_with_their_plain_cells(roots):
@@ -85,9 +88,11 @@ def test_the_conclusion_line_reports_each_mechanism_cells_share_and_what_is_stil
     _cell(mechanism, "3A-Sh-Decent-Comp+rival-fixed-scale", [2500, 2600, 2400])
     _cell(mechanism, "3A-Sh-Decent-Comp+own-x", [2500, 2500, 2500])  # its Decent twin has not run
     text = conclusion._mechanisms(str(mechanism.parent))
-    assert f"2 of its {len(grids.GRIDS['mechanism'].cells)} cells run" in text
+    assert f"2 of its {len(grids.GRIDS['mechanism'].cells)} cells run, 0 of them Decent twins)" in text
+    assert "(1 - the gap with it / the gap without it, on the primary endpoint; 1: all of it" in text
     # both CIs above 0 (three seeds 100 apart each side of a gap of 1000); each cell named once
-    shares = text.split("By their 95 % CIs, 2 of the 2 mechanism cells close some of the gap (closes some of it: ")
+    closing = "By their 95 % CIs (not adjusted for the 2 cells), 2 of the 2 mechanism cells close some of the gap"
+    shares = text.split(f"{closing} (closes some of it: ")
     fixed, own_x = shares[1].split(", Ant ")
     assert fixed.startswith("Ant 3A-Sh-Decent-Comp+rival-fixed-scale +0.50 [") and fixed.endswith("]")
     assert own_x.startswith("3A-Sh-Decent-Comp+own-x +0.50 [")
@@ -107,6 +112,22 @@ def test_a_gaps_ci_says_whether_it_closes_some_of_the_gap(ci, read):
     assert sentence.endswith("Ant 3A-Sh-Decent-Comp+layernorm +0.00 [-0.90, -0.10]).")
     assert f"{read}: Ant 3A-Sh-Decent-Comp+own-x +0.00 [{ci[0]:+.2f}, {ci[1]:+.2f}]" in sentence
     assert ("1 of the 2 mechanism cells closes some" in sentence) == (read == "closes some of it")
+
+
+def test_the_readings_come_in_a_fixed_order_and_the_data_chosen_scale_is_flagged():
+    g = gap.Gap(TASK, "3A-Sh-Decent-Comp+rival-fixed-scale", "3A-Sh-Decent", 0.0, 0.0, 0.0, 0.0, (-0.9, -0.1))
+    spread = dataclasses.replace(g, variant="3A-Sh-Decent-Comp+rival-spread-scale", ci=(0.1, 0.9))
+    unclear = dataclasses.replace(g, variant="3A-Sh-Decent-Comp+own-x", ci=(-0.1, 0.1))
+    sentence = gap.readings_sentence([g, unclear, spread])  # widens first among the cells
+    assert sentence.index("closes some of it:") < sentence.index("no change told apart") < sentence.index("widens it:")
+    assert sentence.endswith("`rival-spread-scale`'s scales were set from this grid's first cells.")
+    assert not gap.readings_sentence([g, unclear]).endswith("first cells.")
+
+
+def test_every_mechanism_is_said_on_the_page():
+    lines = gap.mechanisms_markdown().splitlines()
+    assert [line.split("`")[1] for line in lines] == list(variants.MECHANISMS)
+    assert all(len(line.split(": ", 1)[1]) > 20 for line in lines)
 
 
 def _policy_file(folder, cfg, x_std: float, v_std: float) -> None:

@@ -67,8 +67,15 @@ def test_a_claim_is_tested_at_the_cut_and_at_the_end_beside_the_tables_effect(gr
 
 def test_the_page_has_both_budgets_the_trends_and_a_plot_per_task(grids):
     long_root, table_root, finals = grids
-    path = longrun.write_long(str(long_root), str(table_root), finals)
+    path = longrun.write_long(str(long_root), str(table_root), finals, 12)
     text = open(path).read()
+    assert (
+        "3 of the grid's 12 cells have run (Walker2d). The main claim (3A-Sh-Decent-Comp beats 3A-Sh-Decent on "
+        "Ant, Walker2d, HalfCheetah, where the paper sees a gain) is tested here once a task's two cells have run: "
+        "on Walker2d."
+    ) in text
+    comp_only = {(f.task, f.variant): f.folder for f in finals if f.variant != "3A-Sh-Decent"}
+    assert longrun.status_sentence(comp_only, 12).endswith("two cells have run: on none of them yet.")
     rows = [line for line in text.splitlines() if line.startswith("| ") and "Walker2d" in line]
     tests, trends = rows[:6], rows[6:9]  # then the Gymnasium section's
     assert [r.split("|")[4].strip() for r in tests] == ["10,000"] * 3 + ["20,000"] * 3
@@ -99,7 +106,7 @@ def test_the_page_says_what_share_of_their_return_the_policies_keep_in_gymnasium
     _gym_eval(table_root / "MultiWalker2d__3A-Sh-Decent", CUT, 1000.0, [990.0] * 10)
     _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent-Comp", UPDATES - 1, 2000.0, [2000.0] * 10)  # stale: ignored
     _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent", UPDATES, 1000.0, [1010.0] * 10, integrator="euler")
-    text = open(longrun.write_long(str(long_root), str(table_root), finals)).read()
+    text = open(longrun.write_long(str(long_root), str(table_root), finals, 12)).read()
     section = text.split("## In Gymnasium's own env")[1].split("##")[0]
     rows = {r.split("|")[2].strip(): [c.strip() for c in r.split("|")[3:-1]] for r in section.splitlines() if "Walker2d" in r}
     assert rows["3A-Sh-Decent"] == ["1000 -> 850", "0.85 (7 of 10)", "0.99 (10 of 10)", "euler / rk4", "1.01 (10 of 10)"]
@@ -114,7 +121,7 @@ def test_the_page_compares_each_pair_in_gymnasium_beside_ours(grids):
     long_root, table_root, finals = grids
     _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent", UPDATES, 1000.0, [1000.0] * 5 + [500.0] * 5)
     _gym_eval(long_root / "MultiWalker2d__3A-Sh-Decent-Comp", UPDATES, 2000.0, list(800.0 + 20 * Z))
-    text = open(longrun.write_long(str(long_root), str(table_root), finals)).read()
+    text = open(longrun.write_long(str(long_root), str(table_root), finals, 12)).read()
     section = text.split("## In Gymnasium's own env")[1].split("##")[0]
     (row,) = [r for r in section.splitlines() if "3A-Sh-Decent-Comp vs 3A-Sh-Decent" in r]
     ours, theirs = (c.strip() for c in row.split("|")[3:5])
