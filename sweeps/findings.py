@@ -47,6 +47,7 @@ from scipy import stats as sps
 from tabulate import tabulate
 
 from mjx_race.atomic import write_atomic
+from mjx_race.tasks import TASKS
 from ppo.config import CPU_1M, PAPER
 from sweeps import across, conclusion, reproduce, sensitivity, stats
 from sweeps.claims import (
@@ -288,6 +289,7 @@ def _settings(cells: Cells) -> str:
     cfg = finals[0].config
     physics = {
         f.task.removeprefix("Multi"): "{integrator} {solver} {iterations}/{ls_iterations}".format(**f.physics)
+        + _gymnasium_integrator(f.task, f.physics["integrator"])
         for f in finals
         if f.physics is not None
     }
@@ -303,6 +305,13 @@ def _settings(cells: Cells) -> str:
         + ". The runs read back refuse other settings (`sweeps/runner.check_settings`), so none of "
         "them mixes settings. " + _paper_departures(finals)
     )
+
+
+def _gymnasium_integrator(task: str, integrator: str) -> str:
+    """ " (Gymnasium v5: rk4, docs/physics.md)" where `task`'s cells trained under another integrator
+    than Gymnasium's env has, else ""."""
+    theirs = TASKS[task].gymnasium_physics.integrator
+    return "" if integrator == theirs else f" (Gymnasium v5: {theirs}, docs/physics.md)"
 
 
 def _task_departures(finals: list[CellResult]) -> str:

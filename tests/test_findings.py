@@ -467,6 +467,13 @@ def test_each_racers_policy_alone_is_shown_for_one_policy_per_racer(tmp_path):
     assert findings._robot_cell(sp) == "as at env steps (same racers, 1/3 of them per policy of 3A-Sp-Decent-Comp)"
 
 
+def test_what_ran_flags_an_integrator_off_gymnasiums(cells):
+    physics = findings._settings(cells).split("physics (integrator, solver, iterations / line search): ")[1].split(". ")[0]
+    # the fixture's cells all trained under euler: flagged where Gymnasium's env has rk4
+    assert physics.startswith("Ant euler newton 100/50 (Gymnasium v5: rk4, docs/physics.md), Walker2d euler")
+    assert physics.endswith("HalfCheetah euler newton 100/50")
+
+
 def test_what_ran_names_the_fields_off_the_preset_per_task_and_against_the_papers(cells):
     from ppo.config import PAPER
 
