@@ -55,9 +55,9 @@ def _worse(s: sensitivity.Sensitivity) -> bool:
 def _how_not_supported(tests: list[sensitivity.Sensitivity]) -> str:
     """ "; " and how many of the `not supported` tests find Comp worse by Welch's test and how many
     only rule the paper's gain out, "" where there are none."""
-    worse = sum(map(_worse, tests))
     if not tests:
         return ""
+    worse = sum(map(_worse, tests))
     if worse == len(tests):
         return "; all find Comp worse by Welch's test"
     if worse == 0:

@@ -220,7 +220,7 @@ def rival_inputs(task: str, variant: str, folder: str) -> RivalInputs | None:
 
 def rival_inputs_markdown(rows: list[RivalInputs]) -> str:
     table = [[r.task.removeprefix("Multi"), r.variant, r.x_std, r.v_std, r.seen_x, r.seen_v] for r in rows]
-    headers = ["task", "mechanism cell", "x gap std (m)", "v gap std (m/s)", "as the networks see them: x", "v"]
+    headers = ["task", "mechanism cell", "x gap std (m)", "v gap std (m/s)", "as the networks see them (before the clip): x", "v"]
     if not table:
         return "No mechanism cell with a policy file yet."
     return tabulate(table, headers, tablefmt="github", floatfmt=".2f")
@@ -232,8 +232,8 @@ RIVAL_INPUTS_TEXT = (
     "file; the mean over seeds and rival slots, the racer's own zero slot pooled in, as the normaliser "
     "pools it), and the same as its networks saw them: the running normaliser standardises them to 1; "
     "a fixed scale (`rival-fixed-scale`: 1 m and 1 m/s; `rival-spread-scale`: "
-    "`sweeps.variants.RIVAL_SPREAD`) divides them by the scale; these columns are before the networks' clip at 10, so a std near "
-    "or above 10 means many of its inputs were clipped. "
+    "`sweeps.variants.RIVAL_SPREAD`) divides them by the scale. These columns are before the networks' "
+    "clip at 10, so a std near or above 10 means many of its inputs were clipped. "
     "`rival-spread-scale` sets each task's scale to the spread its gaps reached in the first cells here, "
     "so that late in training they reach the networks at about the scale the running normaliser gives "
     "them, while an early race's centimetre gaps stay small, where the running normaliser blows them "
