@@ -12,6 +12,7 @@ import numpy as np
 from tabulate import tabulate
 
 from sweeps import claims, stats
+from sweeps.text import task_names
 from sweeps.variants import parse
 
 CONTRAST_RESAMPLES = 2_000  # a contrast's bootstrap (a Mann-Whitney U per task each, for the probability of
@@ -115,10 +116,6 @@ def contrasts(cells: claims.Cells) -> list[Contrast]:
     return out
 
 
-def _names(tasks) -> str:
-    return ", ".join(t.removeprefix("Multi") for t in tasks)
-
-
 def task_means_table(cells: claims.Cells) -> str:
     """A row per variant: its mean normalised score on each task with a CI ("-": no cell or no SA)."""
     keys = sorted(cells, key=claims.task_key)
@@ -138,7 +135,7 @@ def contrasts_table(found: list[Contrast]) -> str:
     rows = [
         [
             f"{c.claim.treatment} vs {c.claim.control}",
-            _names(c.tasks),
+            task_names(c.tasks),
             str(c.mean_difference),
             str(c.iqm_difference),
             str(c.improvement) if c.improvement else "-",

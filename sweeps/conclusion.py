@@ -9,6 +9,7 @@ import os
 
 from sweeps import claims, gap, longrun, sensitivity, stats
 from sweeps.grids import GRIDS
+from sweeps.text import task_names
 from sweeps.variants import parse
 
 MECHANISM_GRID, LONG_GRID = "mechanism", "long"
@@ -53,16 +54,17 @@ def _worse(s: sensitivity.Sensitivity) -> bool:
 
 
 def _how_not_supported(tests: list[sensitivity.Sensitivity]) -> str:
-    """ "; " and how many of the `not supported` tests find Comp worse by Welch's test and how many
-    only rule the paper's gain out, "" where there are none."""
+    """How many of the `not supported` tests find Comp worse by Welch's test and how many only rule
+    the paper's gain out, as a sentence after a space; "" where there are none."""
     if not tests:
         return ""
     worse = sum(map(_worse, tests))
-    if worse == len(tests):
-        return "; all find Comp worse by Welch's test"
-    if worse == 0:
-        return "; all only rule the paper's gain out"
-    return f"; {worse} find Comp worse by Welch's test, {len(tests) - worse} only rule the paper's gain out"
+    short = len(tests) - worse
+    parts = [
+        f"{worse} {'finds' if worse == 1 else 'find'} Comp worse by Welch's test" if worse else "",
+        f"{short} only {'rules' if short == 1 else 'rule'} the paper's gain out" if short else "",
+    ]
+    return f" Of the {len(tests)} not supported, {' and '.join(filter(None, parts))}."
 
 
 def _mechanisms(root: str) -> str:
@@ -135,8 +137,7 @@ def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, r
         f"- **What this concludes, at {steps} env steps per run** (the `cpu` preset; the paper compares "
         f"after 30M-50M, converged): {_verdict(count['supported'], count['not supported'], len(mine))}. The "
         f"{len(mine)} tests of Comp against Decent with 2 to 5 racers on "
-        f"{', '.join(t.removeprefix('Multi') for t in claims.IMPROVED_TASKS)}: {count['supported']} supported "
-        f"({robust['supported']} robust), {count['not supported']} not supported ({robust['not supported']} robust"
-        f"{how}), "
-        f"{count['inconclusive']} inconclusive.\n  - {_mechanisms(root)}\n  - {_long(root)}"
+        f"{task_names(claims.IMPROVED_TASKS)}: {count['supported']} supported "
+        f"({robust['supported']} robust), {count['not supported']} not supported ({robust['not supported']} robust), "
+        f"{count['inconclusive']} inconclusive.{how}\n  - {_mechanisms(root)}\n  - {_long(root)}"
     )

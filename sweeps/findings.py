@@ -66,6 +66,7 @@ from sweeps.claims import (
 )
 from sweeps.records import CellResult, cached, evaluations
 from sweeps.report import PAPER_MAX_RACERS, RACERS_FILE, X_AXES, curve_path, plot_racers, table_markdown
+from sweeps.text import plural, task_names
 from sweeps.variants import parse
 
 FINDINGS_FILE = "README.md"
@@ -520,14 +521,9 @@ def _provenance_line(found: list[Provenance]) -> str:
     resumed = sum(len(p.versions) > 1 for p in found)
     return (
         f"Provenance of every cell (code versions, resumes, reruns): [`results/{PROVENANCE_FILE}`]({PROVENANCE_FILE}); "
-        f"{_count(len(versions), 'code version')}, {_count(resumed, 'cell')} resumed under another version than "
+        f"{plural(len(versions), 'code version')}, {plural(resumed, 'cell')} resumed under another version than "
         f"started them, {sum(p.dirty for p in found)} started or finished with uncommitted changes (`+dirty`); {_reran(found)}"
     )
-
-
-def _count(n: int, thing: str) -> str:
-    """ "1 cell", "2 cells"."""
-    return f"{n} {thing}{'' if n == 1 else 's'}"
 
 
 def _reran(found: list[Provenance]) -> str:
@@ -535,7 +531,7 @@ def _reran(found: list[Provenance]) -> str:
     where a cell differs in its learning only."""
     reran = {p.name: p.rerun for p in found if p.rerun}
     elsewhere = [p.elsewhere["elsewhere"]["verdict"] for p in found if p.elsewhere]
-    other = f"; {_count(len(elsewhere), 'cell')} rerun on other CPU code, compared in distribution: " + _counted(elsewhere)
+    other = f"; {plural(len(elsewhere), 'cell')} rerun on other CPU code, compared in distribution: " + _counted(elsewhere)
     other = other if elsewhere else ""
     if not reran:
         return f"no cell has been retrained to check it (`python -m sweep reproduce CELL`){other}."
@@ -957,7 +953,8 @@ def _pct_range(values: list[float]) -> str:
 
 def _power_line(powers: list[Power]) -> str | None:
     """What the seeds detect, over the tests where the paper's table gives a gain the claim states
-    (beside those gains) and over all; None where no test has a detectable difference."""
+    (beside those gains) and over all; None where no test has a relative detectable difference
+    (a control mean of 0)."""
     relative = [p.relative for p in powers if p.relative is not None]
     claimed = [(p.claimed, p.relative) for p in powers if p.claimed is not None and p.relative is not None]
     if not relative:
@@ -971,9 +968,9 @@ def _power_line(powers: list[Power]) -> str | None:
         return f"{head} {_pct_range(relative)} of the control {tail}"
     below = sum(gain < detectable for gain, detectable in claimed)
     return (
-        f"{head} {_pct_range([d for _, d in claimed])} of the control on the {len(claimed)} tests where the "
-        f"paper's table gives a gain the claim states ({_pct_range(relative)} over all {len(relative)} tests); "
-        f"the paper's own gain is smaller than that on {below} of those {len(claimed)} {tail}"
+        f"{head} {_pct_range([d for _, d in claimed])} of the control on the {plural(len(claimed), 'test')} where "
+        f"the paper's table gives a gain the claim states ({_pct_range(relative)} over all "
+        f"{plural(len(relative), 'test')}); the paper's own gain is smaller than that on {below} of them {tail}"
     )
 
 
@@ -1030,7 +1027,7 @@ def _sign_test(cells: Cells) -> str | None:
     p = sps.binomtest(below, len(differences)).pvalue
     return (
         f"Pooled over racer counts (the Discussion: competition helps regardless of N), on "
-        f"{', '.join(t.removeprefix('Multi') for t in IMPROVED_TASKS)}: Comp's mean is below Decent's on "
+        f"{task_names(IMPROVED_TASKS)}: Comp's mean is below Decent's on "
         f"{below} of {len(differences)} (task, N) pairs. A two-sided sign test over them (each pair from its own "
         f"training runs, of its own task or racer count, so the signs are independent under no effect; one "
         f"test, outside the page's Holm families): p = {p:.2g}"

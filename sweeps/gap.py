@@ -30,6 +30,7 @@ from mjx_race.base import PAIR_SIZE
 from ppo import policy as policy_file
 from sweeps import stats
 from sweeps.records import CellResult
+from sweeps.text import plural
 from sweeps.variants import MECHANISMS, Variant, parse
 
 GAP_FILE = "gap.md"
@@ -158,9 +159,11 @@ def described(g: Gap) -> str:
     return f"{g.task.removeprefix('Multi')} {g.variant} {g.closed:+.2f} [{g.ci[0]:+.2f}, {g.ci[1]:+.2f}]{twin}"
 
 
-def readings_sentence(gaps: list[Gap]) -> str:
+def readings_sentence(gaps: list[Gap], flag_explored: bool = True) -> str:
     """Which mechanism cells close the gap, by their CIs, with each one's share and CI, readings in
-    READINGS' order, as a sentence; "" where none has run."""
+    READINGS' order, as a sentence; "" where none has run. `flag_explored`: say that
+    `rival-spread-scale`'s scales came from the grid's first cells, where one of its cells is read
+    (gap.md says it in its method text)."""
     if not gaps:
         return ""
     named = {r: [described(g) for g in gaps if reading(g) == r] for r in READINGS}
@@ -173,10 +176,10 @@ def readings_sentence(gaps: list[Gap]) -> str:
     )
     explored = (
         " `rival-spread-scale`'s scales were set from this grid's first cells."
-        if any(parse(g.variant).mechanism == "rival-spread-scale" for g in gaps)
+        if flag_explored and any(parse(g.variant).mechanism == "rival-spread-scale" for g in gaps)
         else ""
     )
-    return f"By their 95 % CIs (not adjusted for the {len(gaps)} cells), {verdict} ({parts}).{explored}"
+    return f"By their 95 % CIs (not adjusted for the {plural(len(gaps), 'cell')}), {verdict} ({parts}).{explored}"
 
 
 def mechanisms_markdown() -> str:
@@ -259,7 +262,7 @@ def write_gap(mechanism_root: str, table_root: str, finals: list[CellResult]) ->
         "# How much of the Comp-Decent gap each mechanism closes",
         " ".join(__doc__.split()),
         "The mechanisms (`sweeps.variants.MECHANISMS`):\n\n" + mechanisms_markdown(),
-        readings_sentence(found),
+        readings_sentence(found, flag_explored=False),
         gap_markdown(found),
         RIVAL_INPUTS_TEXT,
         rival_inputs_markdown(inputs),

@@ -35,6 +35,7 @@ from mjx_race.tasks import TASKS
 from sweeps import claims, report, stats
 from sweeps.records import CellResult, cached_evaluation, evaluations, final_evaluations
 from sweeps.report import plt  # pyplot on the Agg backend that `report` selects
+from sweeps.text import task_names
 
 LONG_FILE = "long.md"
 CUT_STEPS = 1_024_000  # the `table` grid's budget: where the long run is cut for the first test
@@ -298,21 +299,23 @@ def plot_task(long_root: str, table_root: str, task: str, variants: list[str]) -
     return path
 
 
-def status_sentence(folders: dict[tuple[str, str], str], cells: int) -> str:
-    """How many of the grid's `cells` have run, on which tasks, and on which of the tasks the paper
-    sees a gain on the main claim (Comp against Decent) is tested, from the finished `folders`."""
-    tasks = list(dict.fromkeys(t for t, _ in folders))
-    tested = [t for t in claims.IMPROVED_TASKS if all((t, v) in folders for v in MAIN_PAIR)]
-    ran = f"{len(folders)} of the grid's {cells} cells have run" + (f" ({_names(tasks)})" if tasks else "")
-    where = _names(tested) if tested else "none of them yet"
+def status_sentence(finals: list[CellResult], cells: int) -> str:
+    """How many of the grid's `cells` have run (`finals`), on which tasks, and on which of the tasks
+    the paper sees a gain on the main claim (Comp against Decent) is tested."""
+    tasks = list(dict.fromkeys(f.task for f in finals))
+    finite = {(f.task, f.variant) for f in finals if f.finite}
+    tested = [t for t in claims.IMPROVED_TASKS if all((t, v) in finite for v in MAIN_PAIR)]
+    failed = len(finals) - len(finite)
+    ran = (
+        f"{len(finals)} of the grid's {cells} cells have run"
+        + (f" ({task_names(tasks)})" if tasks else "")
+        + (f", {failed} of them with NaN, which test nothing" if failed else "")
+    )
+    where = task_names(tested) if tested else "none of them yet"
     return (
-        f"{ran}. The main claim ({MAIN_PAIR[0]} beats {MAIN_PAIR[1]} on {_names(claims.IMPROVED_TASKS)}, "
+        f"{ran}. The main claim ({MAIN_PAIR[0]} beats {MAIN_PAIR[1]} on {task_names(claims.IMPROVED_TASKS)}, "
         f"where the paper sees a gain) is tested here once a task's two cells have run: on {where}."
     )
-
-
-def _names(tasks) -> str:
-    return ", ".join(t.removeprefix("Multi") for t in tasks)
 
 
 def write_long(long_root: str, table_root: str, finals: list[CellResult], cells: int) -> str:
@@ -327,7 +330,7 @@ def write_long(long_root: str, table_root: str, finals: list[CellResult], cells:
     text = "\n\n".join(
         [
             "# The main claim at 5x the budget",
-            status_sentence(folders, cells),
+            status_sentence(finals, cells),
             " ".join(__doc__.split("\n\n", 1)[1].split()),
             f"## Claim tests at {CUT_STEPS:,} env steps and at the end",
             tests_markdown(long_tests(folders, table_root, end)),

@@ -27,6 +27,7 @@ from tabulate import tabulate
 
 from sweeps.records import CellResult, evaluations, final_evaluations
 from sweeps.records import PRIMARY_SHARE, primary_count, primary_returns  # noqa: F401  (the names docs and pages cite)
+from sweeps.text import task_names
 from sweeps.variants import Variant, parse
 
 CONFIDENCE = 0.95
@@ -245,7 +246,7 @@ def iqm_tasks(keys, variant: str) -> str:
     variant) pairs, in the order given) that have both the variant and SA."""
     keys = list(keys)
     sa = {t for t, v in keys if v == "SA"}
-    return ", ".join(t.removeprefix("Multi") for t, v in keys if v == variant and t in sa)
+    return task_names(t for t, v in keys if v == variant and t in sa)
 
 
 def iqm_over_tasks(cells: dict[tuple[str, str], CellResult]) -> dict[str, tuple[float, float, float]]:

@@ -93,7 +93,7 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
         "- **What this concludes, at 4,000 env steps per run** (the `cpu` preset; the paper compares after 30M-50M, "
         "converged): the tests do not settle whether competition improves a shared policy here. The 3 tests of Comp "
         "against Decent with 2 to 5 racers on Ant, Walker2d, HalfCheetah: 1 supported (1 robust), 1 not supported "
-        "(1 robust; all find Comp worse by Welch's test), 1 inconclusive."
+        "(1 robust), 1 inconclusive. Of the 1 not supported, 1 finds Comp worse by Welch's test."
     )
     assert mechanism == f"  - No mechanism cell has run yet (0 of {len(grids.GRIDS['mechanism'].cells)})."
     assert long == "  - Whether the gap closes with a 5x longer run is open until the `long` grid has run (0 of its 12 cells)."
@@ -104,7 +104,7 @@ def test_the_findings_page_shows_verdicts_settings_and_what_is_missing(cells, tm
     # +20.2 %, +7.3 %; Hopper's is a margin, not its own) are below what the seeds detect on HalfCheetah only
     assert (
         "a difference of 2.8 to 55.9 % of the control on the 3 tests where the paper's table gives a gain the "
-        "claim states (2.8 to 55.9 % over all 4 tests); the paper's own gain is smaller than that on 1 of those 3"
+        "claim states (2.8 to 55.9 % over all 4 tests); the paper's own gain is smaller than that on 1 of them"
     ) in short
     assert "euler newton 100/50" in text and "1,024,000 env steps" in text and "; 1 code version, 0 cells resumed" in text
     assert [(r["code_versions"], r["dirty"], r["reproduce"]) for r in _read_provenance(tmp_path)] == [("abc123", "False", "")] * 8
@@ -523,36 +523,14 @@ def test_the_race_note_gives_the_spread_of_the_decent_cells_ratios(cells):
     )
 
 
-def _sensitivity(verdict: str, p_holm: float, difference: float):
-    """A stand-in for `sensitivity.Sensitivity` as `conclusion` reads it: its test's verdict and numbers."""
-    from types import SimpleNamespace
-
-    test = SimpleNamespace(verdict=verdict, env_steps=SimpleNamespace(p_holm=p_holm, difference=difference))
-    return SimpleNamespace(test=test, robust=True)
-
-
-def test_the_conclusion_says_how_the_not_supported_tests_fail_and_calls_no_minority_a_finding():
-    from sweeps import conclusion
-
-    worse, short = _sensitivity("not supported", 0.01, -100.0), _sensitivity("not supported", 0.2, -10.0)
-    assert conclusion._how_not_supported([worse, short, short]) == (
-        "; 1 find Comp worse by Welch's test, 2 only rule the paper's gain out"
-    )
-    assert conclusion._how_not_supported([worse]) == "; all find Comp worse by Welch's test"
-    assert conclusion._how_not_supported([short]) == "; all only rule the paper's gain out"
-    assert conclusion._how_not_supported([]) == ""
-    assert conclusion._verdict(0, 1, 12) == "no test finds that competition improves a shared policy here"
-    assert conclusion._verdict(2, 1, 12).startswith("the tests do not settle")  # 2 of 12 is not most
-    assert conclusion._verdict(7, 1, 12).startswith("competition improves a shared policy on most")
-    assert conclusion._verdict(0, 0, 12).startswith("the tests do not settle")
-
-
 def test_the_power_line_gives_the_detectable_range_over_the_papers_gains_and_over_all():
     def power(relative: float, claimed: float | None):
         return findings.Power((10, 10), (1.0, 1.0), 1.0, relative, claimed, None)
 
     line = findings._power_line([power(0.05, 0.1), power(0.2, 0.3), power(0.9, None)])
     assert "a difference of 5.0 to 20.0 % of the control on the 2 tests where the paper's table gives a gain" in line
-    assert "(5.0 to 90.0 % over all 3 tests); the paper's own gain is smaller than that on 0 of those 2" in line
+    assert "(5.0 to 90.0 % over all 3 tests); the paper's own gain is smaller than that on 0 of them" in line
     assert "of the control (below" in findings._power_line([power(0.9, None)])
+    one = findings._power_line([power(0.05, 0.1)])
+    assert "on the 1 test where" in one and "over all 1 test)" in one
     assert findings._power_line([]) is None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -76,6 +77,7 @@ def test_the_page_lists_only_cells_with_their_plain_cells(roots):
         _finished("MultiHopper", "3A-Sh-Decent-Comp+rival-fixed-scale"),
     ]  # Hopper's: no plain cells
     text = open(gap.write_gap(str(mechanism), str(table), finals)).read()
+    assert "The mechanisms (`sweeps.variants.MECHANISMS`):\n\n- `rival-fixed-scale`: Comp's rival gaps" in text
     rows = [line for line in text.splitlines() if line.startswith("| Ant")]
     assert len(rows) == 1 and "+0.00" in rows[0] and "Hopper" not in text
     again = open(gap.write_gap(str(mechanism), str(table), finals)).read()
@@ -98,8 +100,30 @@ def test_the_conclusion_line_reports_each_mechanism_cells_share_and_what_is_stil
     assert own_x.startswith("3A-Sh-Decent-Comp+own-x +0.50 [")
     assert own_x.endswith("] (read against the table's Decent: its Decent twin has not run)).")
     assert text.count("3A-Sh-Decent-Comp+own-x") == 1
+    _cell(mechanism, "3A-Sh-Decent+own-x", [3000, 3000, 3000])
+    assert "3 of its" in (again := conclusion._mechanisms(str(mechanism.parent))) and "1 of them a Decent twin)" in again
     cells = len(grids.GRIDS["mechanism"].cells)
     assert conclusion._mechanisms(str(table)) == f"No mechanism cell has run yet (0 of {cells})."
+
+
+def _sensitivity(verdict: str, p_holm: float, difference: float):
+    """A stand-in for `sensitivity.Sensitivity` as `conclusion` reads it: its test's verdict and numbers."""
+    test = SimpleNamespace(verdict=verdict, env_steps=SimpleNamespace(p_holm=p_holm, difference=difference))
+    return SimpleNamespace(test=test, robust=True)
+
+
+def test_the_conclusion_says_how_the_not_supported_tests_fail_and_calls_no_minority_a_finding():
+    worse, short = _sensitivity("not supported", 0.01, -100.0), _sensitivity("not supported", 0.2, -10.0)
+    assert conclusion._how_not_supported([worse, short, short]) == (
+        " Of the 3 not supported, 1 finds Comp worse by Welch's test and 2 only rule the paper's gain out."
+    )
+    assert conclusion._how_not_supported([worse, worse]) == " Of the 2 not supported, 2 find Comp worse by Welch's test."
+    assert conclusion._how_not_supported([short]) == " Of the 1 not supported, 1 only rules the paper's gain out."
+    assert conclusion._how_not_supported([]) == ""
+    assert conclusion._verdict(0, 1, 12) == "no test finds that competition improves a shared policy here"
+    assert conclusion._verdict(2, 1, 12).startswith("the tests do not settle")  # 2 of 12 is not most
+    assert conclusion._verdict(7, 1, 12).startswith("competition improves a shared policy on most")
+    assert conclusion._verdict(0, 0, 12).startswith("the tests do not settle")
 
 
 @pytest.mark.parametrize(
@@ -122,6 +146,8 @@ def test_the_readings_come_in_a_fixed_order_and_the_data_chosen_scale_is_flagged
     assert sentence.index("closes some of it:") < sentence.index("no change told apart") < sentence.index("widens it:")
     assert sentence.endswith("`rival-spread-scale`'s scales were set from this grid's first cells.")
     assert not gap.readings_sentence([g, unclear]).endswith("first cells.")
+    assert gap.readings_sentence([spread], flag_explored=False).endswith("+0.90]).")  # gap.md's method text says it
+    assert gap.readings_sentence([spread]).startswith("By their 95 % CIs (not adjusted for the 1 cell), 1 of the 1")
 
 
 def test_every_mechanism_is_said_on_the_page():

@@ -74,8 +74,11 @@ def test_the_page_has_both_budgets_the_trends_and_a_plot_per_task(grids):
         "Ant, Walker2d, HalfCheetah, where the paper sees a gain) is tested here once a task's two cells have run: "
         "on Walker2d."
     ) in text
-    comp_only = {(f.task, f.variant): f.folder for f in finals if f.variant != "3A-Sh-Decent"}
+    comp_only = [f for f in finals if f.variant != "3A-Sh-Decent"]
     assert longrun.status_sentence(comp_only, 12).endswith("two cells have run: on none of them yet.")
+    failed = [dataclasses.replace(finals[0], finite=False), *finals[1:]]  # Decent produced NaN
+    assert longrun.status_sentence(failed, 12).startswith("3 of the grid's 12 cells have run (Walker2d), 1 of them with NaN")
+    assert longrun.status_sentence(failed, 12).endswith("on none of them yet.")
     rows = [line for line in text.splitlines() if line.startswith("| ") and "Walker2d" in line]
     tests, trends = rows[:6], rows[6:9]  # then the Gymnasium section's
     assert [r.split("|")[4].strip() for r in tests] == ["10,000"] * 3 + ["20,000"] * 3
