@@ -260,7 +260,7 @@ def write_gap(mechanism_root: str, table_root: str, finals: list[CellResult]) ->
     ]
     parts = [
         "# How much of the Comp-Decent gap each mechanism closes",
-        " ".join(__doc__.split()),
+        " ".join(__doc__.split("\n\n", 1)[1].split()),  # the title says its first line
         "The mechanisms (`sweeps.variants.MECHANISMS`):\n\n" + mechanisms_markdown(),
         readings_sentence(found, flag_explored=False),
         gap_markdown(found),

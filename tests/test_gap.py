@@ -78,6 +78,7 @@ def test_the_page_lists_only_cells_with_their_plain_cells(roots):
     ]  # Hopper's: no plain cells
     text = open(gap.write_gap(str(mechanism), str(table), finals)).read()
     assert "The mechanisms (`sweeps.variants.MECHANISMS`):\n\n- `rival-fixed-scale`: Comp's rival gaps" in text
+    assert text.split("\n\n")[1].startswith("A mechanism cell (")  # the title, not the docstring's first line again
     rows = [line for line in text.splitlines() if line.startswith("| Ant")]
     assert len(rows) == 1 and "+0.00" in rows[0] and "Hopper" not in text
     again = open(gap.write_gap(str(mechanism), str(table), finals)).read()
