@@ -102,14 +102,12 @@ def _long(root: str) -> str:
         if (t.claim.treatment, t.claim.control) == longrun.MAIN_PAIR and t.env_steps == end
     ]
 
-    def still_open(where: str) -> str:
-        return (
-            f"Whether the gap closes{where} with a 5x longer run is open until the `long` grid has run "
-            f"({len(finals)} of its {total} cells)."
-        )
+    def still_open(where: str, counted: bool) -> str:
+        count = "" if counted else f" ({len(finals)} of its {total} cells)"
+        return f"Whether the gap closes{where} with a 5x longer run is open until the `long` grid has run{count}."
 
     if not pair:
-        return still_open("")
+        return still_open("", counted=False)
     tested = "; ".join(
         f"{t.task.removeprefix('Multi')} {100 * t.comparison['relative']:+.1f} % (**{t.verdict}**"
         + ("" if t.claim.improves else ", the paper's claim of no gain there")
@@ -120,7 +118,9 @@ def _long(root: str) -> str:
         f"At {end:,} env steps (`results/long/long.md`, {len(finals)} of its {total} cells run), "
         f"3A-Sh-Decent-Comp against 3A-Sh-Decent on the primary endpoint: {tested}."
     )
-    return found if any(t.claim.improves for t in pair) else f"{found} {still_open(' where the paper claims a gain')}"
+    if any(t.claim.improves for t in pair):
+        return found
+    return f"{found} {still_open(' where the paper claims a gain', counted=True)}"
 
 
 def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, root: str) -> str:

@@ -55,6 +55,8 @@ class Gap:
     ci: tuple[float, float]
     twin: float | None = None
     """The Decent twin's score (Decent+m) where the share is read against it, else None."""
+    twin_pending: bool = False
+    """The mechanism also changes Decent but its Decent twin has not run: read against the table's Decent."""
 
 
 def _decent_name(v: Variant) -> str:
@@ -112,6 +114,7 @@ def gap_of(task: str, variant: str, mechanism_root: str, table_root: str) -> Gap
         _closed(*samples),
         _bootstrap(samples, np.random.default_rng(SEED)),
         None if twin_s is None else float(twin_s.mean()),
+        changes_decent and not twin_ran,
     )
 
 
@@ -155,7 +158,7 @@ def reading(g: Gap) -> str:
 
 def described(g: Gap) -> str:
     """A Gap as the sentences name it: its cell, the share it closes and its 95 % CI."""
-    twin = " (read against the table's Decent: its Decent twin has not run)" if "not run yet" in g.control else ""
+    twin = " (read against the table's Decent: its Decent twin has not run)" if g.twin_pending else ""
     return f"{g.task.removeprefix('Multi')} {g.variant} {g.closed:+.2f} [{g.ci[0]:+.2f}, {g.ci[1]:+.2f}]{twin}"
 
 

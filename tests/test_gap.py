@@ -58,6 +58,7 @@ def test_a_mechanism_of_both_is_read_against_its_own_decent(roots):
     g = gap.gap_of(TASK, "3A-Sh-Decent-Comp+own-x", str(mechanism), str(table))
     assert g.control == "3A-Sh-Decent+own-x" and g.closed == pytest.approx(0.75) and g.twin == pytest.approx(2750)
     (row,) = gap.gap_markdown([g]).splitlines()[2:]  # the twin's score beside the table's Decent
+    assert not g.twin_pending
     assert [c.strip() for c in row.split("|")[3:7]] == ["2500", "2000", "3000", "2750"]
 
 
@@ -67,6 +68,7 @@ def test_a_mechanism_of_both_without_its_decent_twin_says_so(roots):
     g = gap.gap_of(TASK, "3A-Sh-Decent-Comp+own-x", str(mechanism), str(table))
     assert g.control == "3A-Sh-Decent (table; 3A-Sh-Decent+own-x not run yet)" and g.closed == pytest.approx(0.5)
     assert g.twin is None and gap.gap_markdown([g]).splitlines()[2].split("|")[6].strip() == "-"
+    assert g.twin_pending
 
 
 def test_the_page_lists_only_cells_with_their_plain_cells(roots):

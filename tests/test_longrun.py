@@ -161,7 +161,7 @@ def test_the_results_page_gives_hoppers_pair_and_says_the_claimed_gains_are_open
     assert ", the paper's claim of no gain there)." in text
     assert text.endswith(
         "Whether the gap closes where the paper claims a gain with a 5x longer run is open until the `long` "
-        "grid has run (2 of its 12 cells)."
+        "grid has run."  # the count is said once, in the sentence before
     )
 
 
