@@ -118,9 +118,10 @@ def _long(root: str) -> str:
         f"At {end:,} env steps (`results/long/long.md`, {len(finals)} of its {total} cells run), "
         f"3A-Sh-Decent-Comp against 3A-Sh-Decent on the primary endpoint: {tested}."
     )
-    if any(t.claim.improves for t in pair):
-        return found
-    return f"{found} {still_open(' where the paper claims a gain', counted=True)}"
+    untested = [task for task in claims.IMPROVED_TASKS if task not in {t.task for t in pair}]
+    if len(untested) == len(claims.IMPROVED_TASKS):
+        return f"{found} {still_open(' where the paper claims a gain', counted=True)}"
+    return f"{found} On {task_names(untested)} it is open until their cells have run." if untested else found
 
 
 def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, root: str) -> str:
