@@ -121,7 +121,7 @@ def _long(root: str) -> str:
     untested = [task for task in claims.IMPROVED_TASKS if task not in {t.task for t in pair}]
     if len(untested) == len(claims.IMPROVED_TASKS):
         return f"{found} {still_open(' where the paper claims a gain', counted=True)}"
-    return f"{found} On {task_names(untested)} it is open until their cells have run." if untested else found
+    return f"{found} The pairs on {task_names(untested)} have not run yet." if untested else found
 
 
 def conclusion_line(found: list[sensitivity.Sensitivity], cells: claims.Cells, root: str) -> str:

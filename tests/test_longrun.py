@@ -142,8 +142,8 @@ def test_the_results_page_says_what_the_long_cells_conclude_once_a_pair_has_run(
         (Path(f.folder) / "final.json").write_text(json.dumps(f.as_record()))
     assert conclusion._long(str(root)) == (
         "At 20,000 env steps (`results/long/long.md`, 3 of its 12 cells run), 3A-Sh-Decent-Comp against "
-        "3A-Sh-Decent on the primary endpoint: Walker2d +90.2 % (**supported**). On Ant, HalfCheetah it is "
-        "open until their cells have run."
+        "3A-Sh-Decent on the primary endpoint: Walker2d +90.2 % (**supported**). The pairs on Ant, "
+        "HalfCheetah have not run yet."
     )
 
 
