@@ -103,7 +103,8 @@ def gap_of(task: str, variant: str, mechanism_root: str, table_root: str) -> Gap
     twin_s = stats.primary_returns(twin) if twin_ran else None
     samples = (treated, plain_s, decent_s, twin_s)
     # until its Decent twin has run, a mechanism of both is read as one of the treated variant only
-    control = twin_name if twin_ran else decent + (f" (table; {twin_name} not run yet)" if changes_decent else "")
+    pending = changes_decent and not twin_ran
+    control = twin_name if twin_ran else decent + (f" (table; {twin_name} not run yet)" if pending else "")
     return Gap(
         task,
         variant,
@@ -114,7 +115,7 @@ def gap_of(task: str, variant: str, mechanism_root: str, table_root: str) -> Gap
         _closed(*samples),
         _bootstrap(samples, np.random.default_rng(SEED)),
         None if twin_s is None else float(twin_s.mean()),
-        changes_decent and not twin_ran,
+        pending,
     )
 
 

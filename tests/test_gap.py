@@ -57,8 +57,8 @@ def test_a_mechanism_of_both_is_read_against_its_own_decent(roots):
     _cell(mechanism, "3A-Sh-Decent+own-x", [2750, 2750, 2750])  # own-x lifts Decent too
     g = gap.gap_of(TASK, "3A-Sh-Decent-Comp+own-x", str(mechanism), str(table))
     assert g.control == "3A-Sh-Decent+own-x" and g.closed == pytest.approx(0.75) and g.twin == pytest.approx(2750)
-    (row,) = gap.gap_markdown([g]).splitlines()[2:]  # the twin's score beside the table's Decent
     assert not g.twin_pending
+    (row,) = gap.gap_markdown([g]).splitlines()[2:]  # the twin's score beside the table's Decent
     assert [c.strip() for c in row.split("|")[3:7]] == ["2500", "2000", "3000", "2750"]
 
 
