@@ -228,8 +228,11 @@ class Trainer:
         adv = losses.normalize(batch.advantage, batch.weight) if c.normalize_advantages else batch.advantage
         pg, clip_frac = losses.policy_loss(log_prob, batch.log_prob, adv, batch.weight, c.clip_eps)
         v_loss = losses.value_loss(self.critic_net.apply(critic, batch.critic_obs), batch.target, batch.weight)
+        # Without an entropy bonus the entropy is only reported: its gradient (for a Beta, through
+        # the trigamma function) would be computed and then multiplied by zero.
+        ent_head = head if c.ent_coef else jax.lax.stop_gradient(head)
         entropy = losses.weighted_mean(
-            networks.entropy(c.distribution, head, self.env.action_low, self.env.action_high), batch.weight
+            networks.entropy(c.distribution, ent_head, self.env.action_low, self.env.action_high), batch.weight
         )
         log_ratio = log_prob - batch.log_prob
         approx_kl = losses.weighted_mean(jnp.exp(log_ratio) - 1 - log_ratio, batch.weight)

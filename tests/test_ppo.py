@@ -272,6 +272,34 @@ def test_each_racers_policy_is_evaluated_alone_by_its_own_parameters():
             np.testing.assert_allclose(returns[s, i], float(want), rtol=1e-6)
 
 
+@pytest.mark.parametrize("distribution", ["gaussian", "beta"])
+def test_with_no_entropy_bonus_the_entropy_is_reported_and_not_differentiated(distribution):
+    """ent_coef 0 leaves the gradient the bonus's would be at a vanishing coefficient (the
+    entropy's gradient, through a Beta's trigamma, is left out of the program: no `power` of its
+    series), reports the same entropy, and a bonus still moves the gradient."""
+    cfg = SMALL.replace(distribution=distribution)
+    trainers = {coef: ppo.make_train(probe_env.make(2), cfg.replace(ent_coef=coef)) for coef in (0.0, 1e-30, 0.5)}
+    start = trainers[0.0].init(jax.random.PRNGKey(0))
+    t = trainers[0.0]
+    _, _, out = t._rollout(start)
+    flat = jax.tree.map(t.agent_major, t._batch(start, out, out.reward))
+    params = (start.actor, start.critic)
+
+    def grads(trainer):
+        fn = jax.jit(jax.grad(lambda p: trainer._loss(p, flat), has_aux=True))
+        return fn(params), fn.lower(params).compile().as_text()
+
+    (g0, info0), hlo0 = grads(trainers[0.0])
+    (g_kept, info_kept), hlo_kept = grads(trainers[1e-30])
+    (g_bonus, _), _ = grads(trainers[0.5])
+    for a, b in zip(_leaves(g0), _leaves(g_kept)):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)  # two programs: float32 rounding
+    np.testing.assert_allclose(info0["entropy"], info_kept["entropy"], rtol=1e-6)
+    assert any(not np.allclose(a, b, rtol=1e-3, atol=1e-6) for a, b in zip(_leaves(g0), _leaves(g_bonus)))
+    if distribution == "beta":
+        assert " power(" in hlo_kept and " power(" not in hlo0
+
+
 @pytest.mark.slow
 def test_full_batch_epochs_are_plain_gradient_steps_and_minibatches_are_shuffled(shared_trainer):
     """num_minibatches=1 (the paper's update) is num_epochs Adam steps on the whole batch, in any

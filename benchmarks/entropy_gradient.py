@@ -1,0 +1,86 @@
+"""What differentiating the entropy costs a PPO update with no entropy bonus, side by side in one run.
+
+    python benchmarks/entropy_gradient.py [--tasks MultiHalfCheetah MultiWalker2d] [--variant 3A-Sh-Decent]
+                                          [--updates 2] [--repeats 3]
+
+With `ent_coef` 0 (the cpu preset) the loss reports the policy's entropy without differentiating
+it (`ppo.train`); for a Beta policy (HalfCheetah's) that gradient runs through the trigamma
+function. Each task's rows time `Trainer.run` of the sweep's cell (the cpu budget of `--grid`,
+its task's overrides, 10 seeds over one host device per core, as the sweep runs them) with
+`ent_coef` 0 and with `ent_coef` KEPT, a bonus too small to move any parameter that keeps the
+gradient in the program: the cost the entropy's gradient adds. Both are compiled first, then
+timed from the same start in `--repeats` interleaved rounds (medians), so that a slow spell of a
+shared machine falls on both alike.
+"""
+
+from __future__ import annotations
+
+from mjx_race.host_devices import request_host_devices
+
+request_host_devices()  # before JAX's first use; XLA_FLAGS that set a count win
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import jax  # noqa: E402
+from tabulate import tabulate  # noqa: E402
+
+import ppo  # noqa: E402
+from sweeps import grids  # noqa: E402
+from sweeps.runner import make_cell, trainer_for  # noqa: E402
+from sweeps.variants import parse  # noqa: E402
+
+SEEDS = 10
+KEPT = 1e-30  # an entropy bonus that keeps the gradient in the program and moves nothing
+
+
+def timer(task: str, variant: str, grid: str, ent_coef: float, updates: int):
+    """(timer, compile s): each call of the timer returns the seconds per update of `updates`
+    updates of the cell's programs from the same start."""
+    cell = make_cell(task, parse(variant), SEEDS, grids.GRIDS[grid].budgets["cpu"])
+    cfg = cell.cfg.replace(ent_coef=ent_coef)
+    programs = ppo.seed_programs(trainer_for(cell.task, cell.variant.num_racers, cfg), SEEDS, tuple(jax.devices()))
+    state = programs.init(ppo.seed_keys(0, SEEDS), 0)
+    start = time.perf_counter()
+    programs.prepare(updates)
+    compile_s = time.perf_counter() - start
+
+    def timed() -> float:
+        start = time.perf_counter()
+        jax.block_until_ready(programs.run(state, updates))
+        return (time.perf_counter() - start) / updates
+
+    return timed, compile_s, cfg.distribution
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", nargs="+", default=["MultiHalfCheetah", "MultiWalker2d"])
+    parser.add_argument("--variant", default="3A-Sh-Decent")
+    parser.add_argument("--grid", default="table", help="whose cpu budget sets the cell's config")
+    parser.add_argument("--updates", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved timing rounds")
+    args = parser.parse_args()
+    rows = []
+    for task in args.tasks:
+        (skip, skip_compile, dist), (keep, keep_compile, _) = (
+            timer(task, args.variant, args.grid, coef, args.updates) for coef in (0.0, KEPT)
+        )
+        times: tuple[list[float], list[float]] = ([], [])
+        for _ in range(args.repeats):
+            for timed, out in zip((skip, keep), times):
+                out.append(timed())
+        s, k = (statistics.median(t) for t in times)
+        rows.append([task, dist, f"{k:.2f}", f"{s:.2f}", f"{k / s:.2f}", f"{keep_compile:.0f}", f"{skip_compile:.0f}"])
+        print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
+    print(
+        f"\n{args.variant}, {SEEDS} seeds, the {args.grid} grid's cpu budget, {len(jax.devices())} host devices; "
+        f"medians of {args.repeats} interleaved rounds of {args.updates} updates\n"
+    )
+    headers = ["task", "policy", "s/update, gradient kept", "s/update, ent_coef 0", "ratio", "compile s, kept", "compile s, 0"]
+    print(tabulate(rows, headers, tablefmt="github"))
+
+
+if __name__ == "__main__":
+    main()
