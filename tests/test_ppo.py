@@ -274,13 +274,14 @@ def test_each_racers_policy_is_evaluated_alone_by_its_own_parameters():
 
 @pytest.mark.parametrize("distribution", ["gaussian", "beta"])
 def test_with_no_entropy_bonus_the_entropy_is_reported_and_not_differentiated(distribution):
-    """ent_coef 0 leaves the gradient the bonus's would be at a vanishing coefficient (the
-    entropy's gradient, through a Beta's trigamma, is left out of the program: no `power` of its
-    series), reports the same entropy, and a bonus still moves the gradient."""
+    """With ent_coef 0 the gradient is the one of a vanishing bonus (to float32 rounding: two
+    programs) and the entropy reported is the same, but the entropy's gradient is not in the
+    program (a Beta's runs through the trigamma's series of `power`s); a real bonus still moves
+    the gradient."""
     cfg = SMALL.replace(distribution=distribution)
     trainers = {coef: ppo.make_train(probe_env.make(2), cfg.replace(ent_coef=coef)) for coef in (0.0, 1e-30, 0.5)}
-    start = trainers[0.0].init(jax.random.PRNGKey(0))
     t = trainers[0.0]
+    start = t.init(jax.random.PRNGKey(0))
     _, _, out = t._rollout(start)
     flat = jax.tree.map(t.agent_major, t._batch(start, out, out.reward))
     params = (start.actor, start.critic)
