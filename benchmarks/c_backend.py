@@ -51,6 +51,7 @@ from tabulate import tabulate  # noqa: E402
 import mjx_race  # noqa: E402
 import ppo  # noqa: E402
 from mjx_race import ffi  # noqa: E402
+from timing import interleaved_medians  # noqa: E402
 
 SEEDS = 10
 # the paper's full-batch update at the issue's table shape, and the cpu budget's preset (CPU_1M)
@@ -137,16 +138,6 @@ def race_step(task: str, robots: int, steps: int, backend: str, **options):
     return _timer(lambda s, k: jax.lax.scan(body, s, k)[0], robots * steps, states, keys)
 
 
-def _medians(timers: list, repeats: int) -> list[float]:
-    """Each timer's median over `repeats` rounds, the timers taking turns (so that a slow spell of
-    a shared machine falls on all of them alike)."""
-    rates: list[list[float]] = [[] for _ in timers]
-    for _ in range(repeats):
-        for r, timed in zip(rates, timers):
-            r.append(timed())
-    return [float(np.median(r)) for r in rates]
-
-
 def _exact_differs(task: str, options: dict) -> bool:
     """Whether `exact_contact_forces` steps the task otherwise (RK4 and cfrc_ext read)."""
     return mjx_race.make(task, 1, backend="c", exact_contact_forces=True, **options).physics.exact
@@ -198,7 +189,7 @@ def physics_table(args) -> None:
             ]
         if args.mjx:
             timers.append(race_step(task, b, max(5, args.steps // 20), "mjx", **same))
-        raw, jitted, callback, race, *rest = _medians(timers, args.repeats)
+        raw, jitted, callback, race, *rest = interleaved_medians(timers, args.repeats)
         exact_rates, mjx = (rest[:2], rest[2:]) if exact else ([], rest)
         rows.append(
             [
@@ -313,7 +304,7 @@ def train_table(args) -> None:
                     )
                     labels.append((label + (f", {call}" if call else ""), devices, threads or "-", compile_s))
                     timers.append(timed)
-            raw, *rates = _medians(timers, args.repeats)
+            raw, *rates = interleaved_medians(timers, args.repeats)
             for (label, devices, threads, compile_s), rate in zip(labels, rates):
                 rows.append(
                     [

@@ -20,7 +20,6 @@ from mjx_race.host_devices import request_host_devices
 request_host_devices()  # before JAX's first use; XLA_FLAGS that set a count win
 
 import argparse  # noqa: E402
-import statistics  # noqa: E402
 import time  # noqa: E402
 
 import jax  # noqa: E402
@@ -30,14 +29,15 @@ import ppo  # noqa: E402
 from sweeps import grids  # noqa: E402
 from sweeps.runner import make_cell, trainer_for  # noqa: E402
 from sweeps.variants import parse  # noqa: E402
+from timing import interleaved_medians  # noqa: E402
 
 SEEDS = 10
 KEPT = 1e-30  # an entropy bonus that keeps the gradient in the program and moves nothing
 
 
 def timer(task: str, variant: str, grid: str, ent_coef: float, updates: int):
-    """(timer, compile s): each call of the timer returns the seconds per update of `updates`
-    updates of the cell's programs from the same start."""
+    """(timer, compile s, the policy's distribution): each call of the timer returns the seconds
+    per update of `updates` updates of the cell's programs from the same start."""
     cell = make_cell(task, parse(variant), SEEDS, grids.GRIDS[grid].budgets["cpu"])
     cfg = cell.cfg.replace(ent_coef=ent_coef)
     programs = ppo.seed_programs(trainer_for(cell.task, cell.variant.num_racers, cfg), SEEDS, tuple(jax.devices()))
@@ -67,11 +67,7 @@ def main():
         (skip, skip_compile, dist), (keep, keep_compile, _) = (
             timer(task, args.variant, args.grid, coef, args.updates) for coef in (0.0, KEPT)
         )
-        times: tuple[list[float], list[float]] = ([], [])
-        for _ in range(args.repeats):
-            for timed, out in zip((skip, keep), times):
-                out.append(timed())
-        s, k = (statistics.median(t) for t in times)
+        s, k = interleaved_medians([skip, keep], args.repeats)
         rows.append([task, dist, f"{k:.2f}", f"{s:.2f}", f"{k / s:.2f}", f"{keep_compile:.0f}", f"{skip_compile:.0f}"])
         print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
     print(
