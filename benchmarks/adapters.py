@@ -2,7 +2,8 @@
 
     python benchmarks/adapters.py [--steps K] [--worlds W]
 
-Random actions; every env is stepped K times after a warm-up (compilation excluded). Rows:
+Random actions; every env is stepped K times (RaceVectorEnv K / 4, each of its steps stepping W
+worlds) after a warm-up (compilation excluded). Rows:
 Gymnasium's Hopper-v5 (C MuJoCo, its Python), RaceGymEnv (one racer, the c backend), the
 PettingZoo RaceParallelEnv (3 racers: env steps and racer steps), RaceVectorEnv (W worlds).
 """

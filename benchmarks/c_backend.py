@@ -54,6 +54,7 @@ from mjx_race import ffi  # noqa: E402
 from timing import interleaved_medians  # noqa: E402
 
 SEEDS = 10
+RAW_TRAIN_STEPS = 100  # env steps of the train table's raw-batch reference
 # the paper's full-batch update at the issue's table shape, and the cpu budget's preset (CPU_1M)
 PRESETS = {"table": ppo.PPOConfig(rollout_length=256, num_worlds=16, num_epochs=15), "cpu": ppo.config.CPU_1M}
 
@@ -62,7 +63,7 @@ def raw_batch(env, robots: int, steps: int):
     """A timer: each call returns env steps/s of `mujoco.batch` stepping `robots` simulations of
     env's model and options from rest under the same random controls."""
     model = env.physics.mj_model
-    batch = mj_batch.Batch(model, robots, os.cpu_count() or 1)
+    batch = mj_batch.Batch(model, robots, mjx_race.cpu_count())
     ctrl = _controls(model, robots, steps)
 
     def timed() -> float:
@@ -79,9 +80,10 @@ def raw_batch(env, robots: int, steps: int):
 
 
 def _controls(model: mujoco.MjModel, robots: int, steps: int) -> np.ndarray:
-    """[steps, robots, nu] uniform random controls, the same for raw stepping and the backend."""
+    """[steps, robots, nu] uniform random controls, the same for raw stepping and the backend (in
+    float32, the backend's dtype, so that raw stepping reads the same values)."""
     low, high = model.actuator_ctrlrange.T
-    return np.random.default_rng(0).uniform(low, high, (steps, robots, model.nu))
+    return np.random.default_rng(0).uniform(low, high, (steps, robots, model.nu)).astype(np.float32)
 
 
 def _timer(fn, samples: int, *args):
@@ -114,7 +116,7 @@ def c_call(call: str | None):
 
 def jitted_physics(env, robots: int, steps: int, call: str, **options):
     """A timer of env steps/s of the `c` backend's physics step in a jitted scan (robots as racers),
-    from rest under raw_batch's controls (the same trajectories), calling MuJoCo through `call`."""
+    from rest under raw_batch's controls, calling MuJoCo through `call`."""
     with c_call(call):
         physics = mjx_race.make(env.task_name, robots, backend="c", **options).physics
     assert physics.call == call
@@ -207,7 +209,7 @@ def physics_table(args) -> None:
         )
         print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
     print(
-        f"\nenv steps/s (medians of {args.repeats} interleaved rounds), 1 JAX device, {os.cpu_count()} "
+        f"\nenv steps/s (medians of {args.repeats} interleaved rounds), 1 JAX device, {mjx_race.cpu_count()} "
         f"MuJoCo threads, {'Gymnasium' if args.gymnasium else 'the c default'}'s physics options\n"
     )
     print(tabulate(rows, PHYSICS_HEADERS, tablefmt="github"))
@@ -294,7 +296,7 @@ def train_table(args) -> None:
         for racers in args.racers:
             robots = SEEDS * PRESETS[args.preset].num_worlds * racers
             labels: list[tuple[str, int, int | str, float]] = []  # (label, devices, threads, compile s) of each row
-            timers = [raw_batch(env, robots, 100)]  # the raw batch's, then each row's
+            timers = [raw_batch(env, robots, RAW_TRAIN_STEPS)]  # the raw batch's, then each row's
             for (label, backend, physics), devices in itertools.product(_backends(args, task), args.devices):
                 for threads, call in itertools.product(
                     _group_threads(args, backend, devices), args.calls if backend == "c" else [None]
@@ -328,7 +330,7 @@ def train_table(args) -> None:
     print(
         f"\n{SEEDS} seeds x {cfg.num_worlds} worlds x {cfg.rollout_length} steps, {cfg.num_minibatches} "
         f"minibatches x {cfg.num_epochs} epochs ({args.preset}); medians of {args.repeats} interleaved "
-        f"rounds; raw batch: the c default's options, {os.cpu_count()} threads\n"
+        f"rounds; raw batch: the c default's options, {mjx_race.cpu_count()} threads\n"
     )
     print(tabulate(rows, TRAIN_HEADERS, tablefmt="github"))
 
@@ -338,7 +340,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("what", choices=("physics", "train"))
     parser.add_argument("--tasks", nargs="+", default=None)
     parser.add_argument("--robots", type=int, default=512, help="physics: B (Ant and Humanoid: B / 2)")
-    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--steps", type=int, default=200, help="physics: env steps of each timed run")
     parser.add_argument("--racers", type=int, nargs="+", default=[3], help="train: N of each row (e.g. 1 3)")
     parser.add_argument(
         "--gymnasium",
@@ -371,7 +373,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The options of the `train` table (and the shared timing rounds)."""
+    """The options of the `train` table, and those both tables read (timing rounds, --mjx, --exact)."""
     parser.add_argument("--updates", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=5, help="interleaved timing rounds (each row once a round)")
     parser.add_argument(
@@ -380,7 +382,9 @@ def _train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
         default="table",
         help="train: the paper's full-batch update at the table shape, or the cpu preset",
     )
-    parser.add_argument("--mjx", action="store_true", help="add the MJX column (minutes of compiling)")
+    parser.add_argument(
+        "--mjx", action="store_true", help="physics: add the MJX column; train: an MJX row (minutes of compiling)"
+    )
     parser.add_argument(
         "--exact",
         action="store_true",

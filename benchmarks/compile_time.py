@@ -1,6 +1,6 @@
 """Seconds to trace, lower and compile each program of sweep cells, and what a second cell reuses.
 
-    python benchmarks/compile_time.py [--task MultiHopper] [--variants 2A-Sh-Decent 2A-Sh-Decent-Comp]
+    python benchmarks/compile_time.py [--task MultiHopper] [--variants 2A-Sh-Decent 2A-Sh-Decent-Comp SA]
                                       [--grid smoke] [--seeds 2]
 
 For each cell in turn (the sweep's own `trainer_for` and `SeedPrograms`, sharded over one host
@@ -48,7 +48,7 @@ def cell_rows(cell, seen: set[int]) -> list[list]:
         before = programs.compile_seconds
         programs.prepare(cell.chunk)
         spent = programs.compile_seconds - before
-        return [[cell.name, "all three (shared with an earlier cell)", "-", "-", f"{spent:.2f}"]]
+        return [[cell.name, "all (shared with an earlier cell)", "-", "-", f"{spent:.2f}"]]
     seen.add(id(programs))
     labels = {
         "init": "init",

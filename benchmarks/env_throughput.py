@@ -10,8 +10,6 @@ random controls. A robot-step is one environment step (frame_skip physics steps)
 
 from __future__ import annotations
 
-import os
-
 from mjx_race.host_devices import request_host_devices  # noqa: E402
 
 request_host_devices()  # before JAX's first use; XLA_FLAGS that set a count win
@@ -59,7 +57,7 @@ def mjx_rate(env, worlds: int, steps: int) -> tuple[float, float]:
 
 def c_rate(model: mujoco.MjModel, robots: int, frame_skip: int, batch: int, steps: int) -> float:
     """Robot-steps per second of C MuJoCo rolling out `batch` copies of `model` on all threads."""
-    nthread = os.cpu_count() or 1
+    nthread = mjx_race.cpu_count()
     data = [mujoco.MjData(model) for _ in range(nthread)]
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     state0 = np.zeros((batch, mujoco.mj_stateSize(model, spec)))
@@ -98,7 +96,8 @@ def main():
                 print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
     headers = ["task", "N", "layout", "MJX robot-steps/s", "C MuJoCo robot-steps/s", "MJX / C", "compile s"]
     print(
-        f"\n{len(jax.devices())} host devices, {os.cpu_count()} threads for C MuJoCo, {args.worlds} worlds x {args.steps} steps\n"
+        f"\n{len(jax.devices())} host devices, {mjx_race.cpu_count()} threads for C MuJoCo, "
+        f"{args.worlds} worlds x {args.steps} steps\n"
     )
     print(tabulate(rows, headers, tablefmt="github"))
 

@@ -2,11 +2,13 @@
 
     python benchmarks/physics_profile.py [--episodes 5] [--steps 200]
 
-For every task, Gymnasium's own environment is run twice on the same reset states and the same
-random actions (uniform over the control range): once with Gymnasium's model options, once with
-ours (`TaskConfig.physics`). Printed per task: the one-step relative observation error from the
-same state (median over the visited states of the Gymnasium run), and the mean random-policy
-return and episode length under each profile (the statistics a learner sees).
+For every task, Gymnasium's own environment is run twice on the same reset states and random
+actions (uniform over the control range, one generator per run, seeded alike): once with
+Gymnasium's model options, once with ours (`TaskConfig.physics`). The two runs' actions agree
+until one profile ends an episode earlier than the other; from there on they are other draws.
+Printed per task: the one-step relative observation error from the same state (median over the
+visited states of the Gymnasium run), and the mean random-policy return and episode length under
+each profile (the statistics a learner sees).
 """
 
 from __future__ import annotations

@@ -1,10 +1,11 @@
 """Stability of every task's default physics profile, MJX and C MuJoCo side by side.
 
     python benchmarks/stability.py [--tasks MultiHopper ...] [--backends mjx c] [--worlds 256] [--steps 1000]
-                                   [--profile mjx|c] [--integrator euler]
+                                   [--profile mjx|c|gymnasium] [--integrator euler]
 
-`--profile` picks whose default profile is checked: the `mjx` backend's (ours, the default) or
-the `c` backend's (Gymnasium's options); `--integrator` replaces its integrator.
+`--profile` picks the profile checked: the `mjx` backend's default (ours, the default), the `c`
+backend's (`TaskConfig.c_physics`) or Gymnasium's exact options; `--integrator` replaces its
+integrator.
 
 Steps `--worlds` single-robot worlds for `--steps` environment steps under bang-bang and uniform
 random controls with no resets (`mjx_race.stability`), and prints, per task, backend and law,
