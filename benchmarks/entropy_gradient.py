@@ -20,38 +20,13 @@ from mjx_race.host_devices import request_host_devices
 request_host_devices()  # before JAX's first use; XLA_FLAGS that set a count win
 
 import argparse  # noqa: E402
-import time  # noqa: E402
 
 import jax  # noqa: E402
 from tabulate import tabulate  # noqa: E402
 
-import ppo  # noqa: E402
-from sweeps import grids  # noqa: E402
-from sweeps.runner import make_cell, trainer_for  # noqa: E402
-from sweeps.variants import parse  # noqa: E402
-from timing import interleaved_medians  # noqa: E402
+from timing import SEEDS, interleaved_medians, update_timer  # noqa: E402
 
-SEEDS = 10
 KEPT = 1e-30  # an entropy bonus that keeps the gradient in the program and moves nothing
-
-
-def timer(task: str, variant: str, grid: str, ent_coef: float, updates: int):
-    """(timer, compile s, the policy's distribution): each call of the timer returns the seconds
-    per update of `updates` updates of the cell's programs from the same start."""
-    cell = make_cell(task, parse(variant), SEEDS, grids.GRIDS[grid].budgets["cpu"])
-    cfg = cell.cfg.replace(ent_coef=ent_coef)
-    programs = ppo.seed_programs(trainer_for(cell.task, cell.variant.num_racers, cfg), SEEDS, tuple(jax.devices()))
-    state = programs.init(ppo.seed_keys(0, SEEDS), 0)
-    start = time.perf_counter()
-    programs.prepare(updates)
-    compile_s = time.perf_counter() - start
-
-    def timed() -> float:
-        start = time.perf_counter()
-        jax.block_until_ready(programs.run(state, updates))
-        return (time.perf_counter() - start) / updates
-
-    return timed, compile_s, cfg.distribution
 
 
 def main():
@@ -64,11 +39,12 @@ def main():
     args = parser.parse_args()
     rows = []
     for task in args.tasks:
-        (skip, skip_compile, dist), (keep, keep_compile, _) = (
-            timer(task, args.variant, args.grid, coef, args.updates) for coef in (0.0, KEPT)
+        (skip, skip_compile, cfg), (keep, keep_compile, _) = (
+            update_timer(task, args.variant, args.grid, args.updates, ent_coef=coef) for coef in (0.0, KEPT)
         )
         s, k = interleaved_medians([skip, keep], args.repeats)
-        rows.append([task, dist, f"{k:.2f}", f"{s:.2f}", f"{k / s:.2f}", f"{keep_compile:.0f}", f"{skip_compile:.0f}"])
+        rows.append([task, cfg.distribution, f"{k:.2f}", f"{s:.2f}", f"{k / s:.2f}"])
+        rows[-1] += [f"{keep_compile:.0f}", f"{skip_compile:.0f}"]
         print(tabulate(rows[-1:], tablefmt="plain"), flush=True)
     print(
         f"\n{args.variant}, {SEEDS} seeds, the {args.grid} grid's cpu budget, {len(jax.devices())} host devices; "

@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import ctypes
 import os
+import pathlib
 import threading
 
 import mujoco
@@ -39,6 +41,24 @@ def state_offsets(model: mujoco.MjModel) -> dict:
 
 
 CPUS_ENV = "MJX_RACE_CPUS"  # a cap on cpu_count: a scheduler's share of a node (a Ray task's CPUs)
+
+
+TIMERS_ENV = "MJX_RACE_MUJOCO_TIMERS"  # "1": leave MuJoCo's stage timers (MjData.timer) running
+
+
+def stop_stage_timers() -> bool:
+    """Clears MuJoCo's clock callback (`mjcb_time`, one per process) unless $MJX_RACE_MUJOCO_TIMERS
+    is 1; returns whether it is clear. The Python bindings install a clock, so every stage of every
+    step reads it twice to fill `MjData.timer`, which the c backend never reads; no physics quantity
+    reads the clock, so the steps are the same. `mujoco.set_mjcb_time(None)` puts the bindings'
+    clock back (a profile of MuJoCo's stages)."""
+    if os.environ.get(TIMERS_ENV) == "1":
+        return False
+    libraries = sorted(pathlib.Path(mujoco.__file__).parent.glob("libmujoco*"))
+    if not libraries:  # a wheel laid out otherwise: the timers stay on
+        return False
+    ctypes.c_void_p.in_dll(ctypes.CDLL(str(libraries[-1])), "mjcb_time").value = None
+    return True
 
 
 def cpu_count() -> int:
@@ -90,6 +110,7 @@ class Batches:
     def __init__(self, model: mujoco.MjModel, nthread: int, post_constraint: bool, fields: tuple[str, ...] = DERIVED):
         self.model, self.nthread, self.post_constraint = model, nthread, post_constraint
         self.fields, self.offsets = fields, state_offsets(model)
+        stop_stage_timers()  # for the FFI handlers' steps too: they share the wheel's libmujoco
         self._free: dict[tuple[int, int, bool], list] = {}  # (nsim, nthread, loop) -> free steppers
         self._lock = threading.Lock()
 

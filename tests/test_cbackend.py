@@ -433,3 +433,38 @@ def test_concurrent_callbacks_each_get_their_own_batch():
     for a, b in zip(one_by_one, together):
         np.testing.assert_array_equal(a, b)
     assert 1 <= len(batches._free[4, 1, False]) <= 3  # made on demand, at most one per concurrent caller
+
+
+def _stepped(model: mujoco.MjModel, steps: int = 20) -> mujoco.MjData:
+    """MjData after `steps` mj_steps from reset under a fixed control."""
+    data = mujoco.MjData(model)
+    data.ctrl[:] = 0.5
+    for _ in range(steps):
+        mujoco.mj_step(model, data)
+    return data
+
+
+def test_the_c_backend_stops_mujocos_stage_timers_and_steps_alike(monkeypatch):
+    """MuJoCo's Python bindings install a clock that every stage of a step reads to fill
+    MjData.timer; making a `c` env clears it (the FFI handlers share the wheel's libmujoco, so this
+    covers their steps too), $MJX_RACE_MUJOCO_TIMERS=1 keeps it, and the steps are the same bits
+    either way (one program, one machine)."""
+    from mjx_race import c_host
+
+    model = mjx_race.make("MultiHopper", 1, backend="c").physics.mj_model
+    step_timer = mujoco.mjtTimer.mjTIMER_STEP
+    try:
+        mujoco.set_mjcb_time(None)  # the bindings' clock back
+        monkeypatch.setenv(c_host.TIMERS_ENV, "1")
+        assert not c_host.stop_stage_timers()
+        mjx_race.make("MultiHopper", 1, backend="c")
+        timed = _stepped(model)
+        assert timed.timer[step_timer].duration > 0
+        monkeypatch.delenv(c_host.TIMERS_ENV)
+        mjx_race.make("MultiHopper", 1, backend="c")
+        untimed = _stepped(model)
+        assert untimed.timer[step_timer].duration == 0 and untimed.timer[step_timer].number == 20
+        for field in ("qpos", "qvel", "qacc", "cfrc_ext"):
+            np.testing.assert_array_equal(getattr(timed, field), getattr(untimed, field))
+    finally:
+        c_host.stop_stage_timers()  # as every `c` env leaves the process
