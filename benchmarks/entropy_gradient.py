@@ -19,23 +19,16 @@ from mjx_race.host_devices import request_host_devices
 
 request_host_devices()  # before JAX's first use; XLA_FLAGS that set a count win
 
-import argparse  # noqa: E402
-
 import jax  # noqa: E402
 from tabulate import tabulate  # noqa: E402
 
-from timing import SEEDS, interleaved_medians, update_timer  # noqa: E402
+from timing import SEEDS, cell_parser, interleaved_medians, update_timer  # noqa: E402
 
 KEPT = 1e-30  # an entropy bonus that keeps the gradient in the program and moves nothing
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tasks", nargs="+", default=["MultiHalfCheetah", "MultiWalker2d"])
-    parser.add_argument("--variant", default="3A-Sh-Decent")
-    parser.add_argument("--grid", default="table", help="whose cpu budget sets the cell's config")
-    parser.add_argument("--updates", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=3, help="interleaved timing rounds")
+    parser = cell_parser(__doc__)
     args = parser.parse_args()
     rows = []
     for task in args.tasks:

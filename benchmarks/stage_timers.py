@@ -19,7 +19,6 @@ from mjx_race.host_devices import request_host_devices
 
 request_host_devices()  # before JAX's first use; XLA_FLAGS that set a count win
 
-import argparse  # noqa: E402
 import time  # noqa: E402
 
 import jax  # noqa: E402
@@ -30,7 +29,7 @@ from tabulate import tabulate  # noqa: E402
 import mjx_race  # noqa: E402
 from mjx_race import c_host  # noqa: E402
 from sweeps.variants import parse  # noqa: E402
-from timing import SEEDS, interleaved_medians, update_timer  # noqa: E402
+from timing import SEEDS, cell_parser, interleaved_medians, update_timer  # noqa: E402
 
 CONTROL = 0.5  # every actuator's, in its control range's units for all the tasks here
 
@@ -72,13 +71,8 @@ def raw_steps(task: str, robots: int, steps: int):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tasks", nargs="+", default=["MultiHalfCheetah", "MultiWalker2d"])
-    parser.add_argument("--variant", default="3A-Sh-Decent")
-    parser.add_argument("--grid", default="table", help="whose cpu budget sets the cell's config")
-    parser.add_argument("--updates", type=int, default=2)
+    parser = cell_parser(__doc__)
     parser.add_argument("--steps", type=int, default=200, help="env steps of each raw-stepping run")
-    parser.add_argument("--repeats", type=int, default=3, help="interleaved timing rounds")
     args = parser.parse_args()
     rows = []
     for task in args.tasks:

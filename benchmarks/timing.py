@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import time
 from collections.abc import Callable, Sequence
 
@@ -24,6 +25,17 @@ def interleaved_medians(timers: Sequence[Callable[[], float]], repeats: int) -> 
         for r, timed in zip(rates, timers):
             r.append(timed())
     return [float(np.median(r)) for r in rates]
+
+
+def cell_parser(doc: str) -> argparse.ArgumentParser:
+    """The options of a benchmark that times sweep cells' updates (`update_timer`)."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", nargs="+", default=["MultiHalfCheetah", "MultiWalker2d"])
+    parser.add_argument("--variant", default="3A-Sh-Decent")
+    parser.add_argument("--grid", default="table", help="whose cpu budget sets the cell's config")
+    parser.add_argument("--updates", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved timing rounds")
+    return parser
 
 
 def update_timer(task: str, variant: str, grid: str, updates: int, **overrides):
